@@ -1,0 +1,275 @@
+//! The formula tree, held in fixed-capacity storage.
+//!
+//! A [`Formula`] is an arena of nodes in post-order: every node comes after its children, and
+//! the root is the last node. Identical subformulas are stored once (the parser hash-conses),
+//! so the arena is a DAG and a `let` that is used twice costs nothing extra. Storage is a pair of
+//! `heapless::Vec`s sized by the const parameter `N`; parsing allocates nothing.
+
+use heapless::Vec;
+
+/// Index of a node in a [`Formula`]'s arena.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct NodeId(pub(crate) u16);
+
+impl NodeId {
+    /// The position of this node in [`Formula::nodes`].
+    #[inline]
+    pub const fn index(self) -> usize {
+        self.0 as usize
+    }
+}
+
+/// A discrete-time interval `[lo, hi]` in samples; `hi == None` is `inf`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Interval {
+    /// First offset of the window.
+    pub lo: u32,
+    /// Last offset of the window, or `None` for an unbounded window.
+    pub hi: Option<u32>,
+}
+
+impl Interval {
+    /// `[0, inf]`, the interval of `G φ`, `F φ` and `φ U ψ` written without one.
+    pub const UNBOUNDED: Interval = Interval { lo: 0, hi: None };
+
+    /// True when the window has a finite end.
+    #[inline]
+    pub const fn is_bounded(&self) -> bool {
+        self.hi.is_some()
+    }
+
+    /// What the interval adds to the horizon: `hi`, or `lo` for `[lo, inf]` (STL.md).
+    #[inline]
+    pub const fn horizon(&self) -> u32 {
+        match self.hi {
+            Some(hi) => hi,
+            None => self.lo,
+        }
+    }
+}
+
+/// The comparison of a normalised predicate `a·s - c ~ 0`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Comparison {
+    /// `a·s - c > 0`
+    Greater,
+    /// `a·s - c >= 0`
+    GreaterOrEqual,
+}
+
+/// One `coefficient * channel` summand of a predicate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Term {
+    /// Index into the channel list the formula was parsed against.
+    pub channel: u16,
+    /// The coefficient (finite).
+    pub coefficient: f64,
+}
+
+/// A linear predicate normalised to `Σ terms - constant ~ 0`.
+///
+/// Its terms live in the formula's term pool; read them with [`Formula::terms`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Predicate {
+    pub(crate) first_term: u16,
+    pub(crate) term_count: u16,
+    /// `c` in `a·s - c ~ 0` (finite).
+    pub constant: f64,
+    /// `>` or `>=`; `<` and `<=` were normalised away by negating both sides.
+    pub comparison: Comparison,
+}
+
+/// One operator of the formula tree; children are [`NodeId`]s into the same arena.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Node {
+    /// `true`: robustness `+∞`.
+    True,
+    /// `false`: robustness `−∞`.
+    False,
+    /// A linear predicate over the channels.
+    Predicate(Predicate),
+    /// `!φ`
+    Not(NodeId),
+    /// `φ & ψ`
+    And(NodeId, NodeId),
+    /// `φ | ψ`
+    Or(NodeId, NodeId),
+    /// `φ -> ψ`
+    Implies(NodeId, NodeId),
+    /// `G[a,b] φ`
+    Always(Interval, NodeId),
+    /// `F[a,b] φ`
+    Eventually(Interval, NodeId),
+    /// `φ U[a,b] ψ`
+    Until(Interval, NodeId, NodeId),
+}
+
+impl Node {
+    /// The children of this node, left to right (at most two).
+    pub fn children(&self) -> impl Iterator<Item = NodeId> + '_ {
+        let (a, b) = match *self {
+            Node::True | Node::False | Node::Predicate(_) => (None, None),
+            Node::Not(c) | Node::Always(_, c) | Node::Eventually(_, c) => (Some(c), None),
+            Node::And(l, r) | Node::Or(l, r) | Node::Implies(l, r) | Node::Until(_, l, r) => {
+                (Some(l), Some(r))
+            }
+        };
+        a.into_iter().chain(b)
+    }
+
+    /// The interval of a temporal operator.
+    pub fn interval(&self) -> Option<Interval> {
+        match *self {
+            Node::Always(i, _) | Node::Eventually(i, _) | Node::Until(i, _, _) => Some(i),
+            _ => None,
+        }
+    }
+}
+
+/// A node together with what the parser derived for it.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Entry {
+    pub(crate) node: Node,
+    /// hor(φ) from STL.md.
+    pub(crate) horizon: u32,
+    /// Height of the subtree (a leaf is 1); bounded by [`crate::MAX_NESTING`].
+    pub(crate) height: u8,
+    /// Byte offset of the operator (or the predicate's first token) in the source text.
+    pub(crate) offset: u32,
+}
+
+/// The default node capacity of a [`Formula`]: the paper's specifications need under 60.
+pub const DEFAULT_CAPACITY: usize = 128;
+
+/// A parsed STL formula in fixed-capacity storage: at most `N` nodes and `N` predicate terms.
+///
+/// Build one with [`Formula::parse`]. Equality is structural (source offsets are ignored), so
+/// `parse(print(f)) == f`.
+#[derive(Clone, Debug)]
+pub struct Formula<const N: usize = DEFAULT_CAPACITY> {
+    pub(crate) entries: Vec<Entry, N>,
+    pub(crate) terms: Vec<Term, N>,
+    /// One more than the largest channel index any predicate reads (0 if none).
+    pub(crate) channels_read: u16,
+}
+
+impl<const N: usize> Formula<N> {
+    pub(crate) const CAPACITY_OK: () = assert!(
+        N > 0 && N <= u16::MAX as usize,
+        "Formula capacity must be in 1..=65535"
+    );
+
+    pub(crate) const fn empty() -> Self {
+        #[allow(clippy::let_unit_value)]
+        let () = Self::CAPACITY_OK;
+        Formula {
+            entries: Vec::new(),
+            terms: Vec::new(),
+            channels_read: 0,
+        }
+    }
+
+    /// The root node (the whole formula).
+    #[inline]
+    pub fn root(&self) -> NodeId {
+        // A parsed formula has at least one node; the root is allocated last.
+        NodeId(self.entries.len().saturating_sub(1) as u16)
+    }
+
+    /// Number of distinct nodes (shared subformulas count once).
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    /// Always false for a parsed formula; provided for completeness.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+
+    /// The node at `id`. Panics only if `id` came from a different formula.
+    #[inline]
+    pub fn node(&self, id: NodeId) -> &Node {
+        &self.entries[id.index()].node
+    }
+
+    /// All nodes in post-order (children before parents), with their ids.
+    pub fn nodes(&self) -> impl ExactSizeIterator<Item = (NodeId, &Node)> + '_ {
+        self.entries
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (NodeId(i as u16), &e.node))
+    }
+
+    /// hor(φ) of the subformula at `id`: how many samples after t its value at t depends on.
+    #[inline]
+    pub fn horizon(&self, id: NodeId) -> u32 {
+        self.entries[id.index()].horizon
+    }
+
+    /// Byte offset in the source text where the subformula at `id` was first written.
+    #[inline]
+    pub fn offset(&self, id: NodeId) -> usize {
+        self.entries[id.index()].offset as usize
+    }
+
+    /// The `coefficient * channel` terms of a predicate of this formula.
+    #[inline]
+    pub fn terms(&self, p: &Predicate) -> &[Term] {
+        let start = p.first_term as usize;
+        &self.terms[start..start + p.term_count as usize]
+    }
+
+    /// One more than the largest channel index read: a trace needs at least this many channels.
+    #[inline]
+    pub fn channels_read(&self) -> usize {
+        self.channels_read as usize
+    }
+
+    /// Appends `node`, or returns the id of an identical node already present (hash-consing).
+    ///
+    /// For a new predicate, its terms must already sit at the end of the term pool; when the
+    /// predicate turns out to be a duplicate they are removed again.
+    pub(crate) fn intern(&mut self, entry: Entry) -> Result<NodeId, Entry> {
+        if let Some(i) = self
+            .entries
+            .iter()
+            .position(|e| self.same_node(&e.node, &entry.node))
+        {
+            if let Node::Predicate(p) = entry.node {
+                self.terms.truncate(p.first_term as usize);
+            }
+            return Ok(NodeId(i as u16));
+        }
+        self.entries.push(entry)?;
+        Ok(NodeId((self.entries.len() - 1) as u16))
+    }
+
+    fn same_node(&self, a: &Node, b: &Node) -> bool {
+        match (a, b) {
+            (Node::Predicate(p), Node::Predicate(q)) => {
+                p.constant == q.constant
+                    && p.comparison == q.comparison
+                    && self.terms(p) == self.terms(q)
+            }
+            _ => a == b,
+        }
+    }
+}
+
+impl<const N: usize, const M: usize> PartialEq<Formula<M>> for Formula<N> {
+    fn eq(&self, other: &Formula<M>) -> bool {
+        self.entries.len() == other.entries.len()
+            && self.entries.iter().zip(other.entries.iter()).all(|(a, b)| {
+                match (&a.node, &b.node) {
+                    (Node::Predicate(p), Node::Predicate(q)) => {
+                        p.constant == q.constant
+                            && p.comparison == q.comparison
+                            && self.terms(p) == other.terms(q)
+                    }
+                    (x, y) => x == y,
+                }
+            })
+    }
+}

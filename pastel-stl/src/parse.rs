@@ -1,0 +1,552 @@
+//! Recursive-descent parser for the dialect of `shared/STL.md`.
+//!
+//! The parser writes straight into a [`Formula`]'s fixed storage. `let` definitions are
+//! checked where they stand and expanded where they are used (the arena hash-conses, so an
+//! expansion used twice is stored once); definitions that are never used leave nothing behind.
+//! Recursion is bounded by [`MAX_NESTING`], so no input can overflow the stack.
+
+use heapless::Vec;
+
+use crate::ast::{Comparison, Entry, Formula, Interval, Node, NodeId, Predicate, Term};
+use crate::error::{ParseError, ParseErrorKind as Kind};
+use crate::lex::{Keyword, Spanned, Token, next_token};
+
+/// Deepest nesting accepted: of parentheses, prefix operators and `let` expansions while
+/// parsing, and of the resulting tree. Deep enough for any hand-written spec, shallow enough
+/// that the parser's stack stays within a few tens of KiB.
+pub const MAX_NESTING: usize = 64;
+
+/// Most `let` definitions in one spec.
+pub const MAX_LETS: usize = 32;
+
+/// Parses `source` against the channel names `channels` into a formula of default capacity.
+///
+/// # Errors
+/// A [`ParseError`] with the byte offset of the first problem: lexing, grammar, unknown names,
+/// bad intervals, non-linear terms, too deep or over capacity.
+///
+/// # Examples
+/// ```
+/// let phi = pastel_stl::parse("G[0,10] (x > 1 & y <= 2 * x)", &["x", "y"]).unwrap();
+/// assert_eq!(phi.horizon(phi.root()), 10);
+/// ```
+pub fn parse(source: &str, channels: &[&str]) -> Result<Formula, ParseError> {
+    Formula::parse(source, channels)
+}
+
+impl<const N: usize> Formula<N> {
+    /// Parses `source` against the channel names `channels`, into storage for `N` nodes.
+    ///
+    /// # Errors
+    /// See [`parse`].
+    pub fn parse(source: &str, channels: &[&str]) -> Result<Self, ParseError> {
+        if channels.len() > u16::MAX as usize {
+            return Err(ParseError::new(0, 0, Kind::TooManyChannels));
+        }
+        let mut parser = Parser {
+            src: source,
+            channels,
+            current: next_token(source, 0)?,
+            lets: Vec::new(),
+            visible_lets: 0,
+            depth: 0,
+            out: Formula::empty(),
+        };
+        parser.spec()?;
+        Ok(parser.out)
+    }
+}
+
+struct LetDef<'s> {
+    name: &'s str,
+    /// Offset of the first token of the body.
+    body: usize,
+}
+
+struct Parser<'s, 'c, const N: usize> {
+    src: &'s str,
+    channels: &'c [&'c str],
+    current: Spanned<'s>,
+    lets: Vec<LetDef<'s>, MAX_LETS>,
+    /// How many of `lets` the text being parsed may refer to.
+    visible_lets: usize,
+    depth: usize,
+    out: Formula<N>,
+}
+
+/// Binding strength, lowest first; the printer uses the same table.
+pub(crate) mod prec {
+    pub const IMPLIES: u8 = 1;
+    pub const OR: u8 = 2;
+    pub const AND: u8 = 3;
+    pub const UNTIL: u8 = 4;
+    pub const UNARY: u8 = 5;
+}
+
+impl<'s, const N: usize> Parser<'s, '_, N> {
+    // ---- tokens ----
+
+    fn advance(&mut self) -> Result<(), ParseError> {
+        self.current = next_token(self.src, self.current.end)?;
+        Ok(())
+    }
+
+    fn error_here(&self, kind: Kind) -> ParseError {
+        ParseError::new(
+            self.current.start,
+            self.current.end - self.current.start,
+            kind,
+        )
+    }
+
+    fn expect(&mut self, token: Token<'_>, expected: &'static str) -> Result<usize, ParseError> {
+        if self.current.token != token {
+            return Err(self.error_here(Kind::UnexpectedToken { expected }));
+        }
+        let start = self.current.start;
+        self.advance()?;
+        Ok(start)
+    }
+
+    /// Runs `f` one nesting level deeper.
+    fn nested<T>(
+        &mut self,
+        f: impl FnOnce(&mut Self) -> Result<T, ParseError>,
+    ) -> Result<T, ParseError> {
+        if self.depth >= MAX_NESTING {
+            return Err(self.error_here(Kind::TooDeep));
+        }
+        self.depth += 1;
+        let result = f(self);
+        self.depth -= 1;
+        result
+    }
+
+    // ---- storage ----
+
+    fn push(&mut self, node: Node, horizon: u32, offset: usize) -> Result<NodeId, ParseError> {
+        let height = node
+            .children()
+            .map(|c| self.out.entries[c.index()].height)
+            .max()
+            .unwrap_or(0)
+            + 1;
+        if height as usize > MAX_NESTING {
+            return Err(ParseError::new(offset, 0, Kind::TooDeep));
+        }
+        let entry = Entry {
+            node,
+            horizon,
+            height,
+            offset: offset as u32,
+        };
+        self.out
+            .intern(entry)
+            .map_err(|_| ParseError::new(offset, 0, Kind::CapacityExceeded { capacity: N }))
+    }
+
+    fn horizon(&self, id: NodeId) -> u32 {
+        self.out.entries[id.index()].horizon
+    }
+
+    fn binary(
+        &mut self,
+        make: fn(NodeId, NodeId) -> Node,
+        l: NodeId,
+        r: NodeId,
+        offset: usize,
+    ) -> Result<NodeId, ParseError> {
+        let horizon = self.horizon(l).max(self.horizon(r));
+        self.push(make(l, r), horizon, offset)
+    }
+
+    fn temporal_horizon(
+        &self,
+        interval: Interval,
+        child: u32,
+        offset: usize,
+    ) -> Result<u32, ParseError> {
+        interval.horizon().checked_add(child).ok_or(ParseError::new(
+            offset,
+            1,
+            Kind::HorizonOverflow,
+        ))
+    }
+
+    // ---- grammar ----
+
+    /// `spec := ('let' IDENT '=' formula ';')* formula EOF`
+    fn spec(&mut self) -> Result<(), ParseError> {
+        while self.current.token == Token::Keyword(Keyword::Let) {
+            self.definition()?;
+        }
+        self.visible_lets = self.lets.len();
+        self.formula()?;
+        if self.current.token != Token::Eof {
+            return Err(self.error_here(Kind::TrailingInput));
+        }
+        Ok(())
+    }
+
+    fn definition(&mut self) -> Result<(), ParseError> {
+        self.advance()?; // `let`
+        let Token::Ident(name) = self.current.token else {
+            return Err(self.error_here(Kind::UnexpectedToken {
+                expected: "a name after `let`",
+            }));
+        };
+        if self.channels.contains(&name) {
+            return Err(self.error_here(Kind::LetShadowsChannel));
+        }
+        if self.lets.iter().any(|d| d.name == name) {
+            return Err(self.error_here(Kind::DuplicateLet));
+        }
+        if self.lets.is_full() {
+            return Err(self.error_here(Kind::TooManyLets));
+        }
+        self.advance()?;
+        self.expect(Token::Equals, "`=`")?;
+        let body = self.current.start;
+        // Check the body now; it is built again wherever it is used.
+        let (nodes, terms, read) = (
+            self.out.entries.len(),
+            self.out.terms.len(),
+            self.out.channels_read,
+        );
+        self.visible_lets = self.lets.len();
+        self.formula()?;
+        self.out.entries.truncate(nodes);
+        self.out.terms.truncate(terms);
+        self.out.channels_read = read;
+        self.expect(Token::Semicolon, "`;` after the `let` definition")?;
+        // Cannot fail: checked `is_full` above.
+        let _ = self.lets.push(LetDef { name, body });
+        Ok(())
+    }
+
+    /// `formula := implies`; `implies := or ('->' implies)?`
+    fn formula(&mut self) -> Result<NodeId, ParseError> {
+        let lhs = self.or()?;
+        if matches!(
+            self.current.token,
+            Token::Arrow | Token::Keyword(Keyword::Implies)
+        ) {
+            let at = self.current.start;
+            self.advance()?;
+            let rhs = self.nested(Self::formula)?;
+            return self.binary(Node::Implies, lhs, rhs, at);
+        }
+        Ok(lhs)
+    }
+
+    /// `or := and (('|' | '||' | 'or') and)*`
+    fn or(&mut self) -> Result<NodeId, ParseError> {
+        let mut lhs = self.and()?;
+        while matches!(self.current.token, Token::Or | Token::Keyword(Keyword::Or)) {
+            let at = self.current.start;
+            self.advance()?;
+            let rhs = self.and()?;
+            lhs = self.binary(Node::Or, lhs, rhs, at)?;
+        }
+        Ok(lhs)
+    }
+
+    /// `and := until (('&' | '&&' | 'and') until)*`
+    fn and(&mut self) -> Result<NodeId, ParseError> {
+        let mut lhs = self.until()?;
+        while matches!(
+            self.current.token,
+            Token::And | Token::Keyword(Keyword::And)
+        ) {
+            let at = self.current.start;
+            self.advance()?;
+            let rhs = self.until()?;
+            lhs = self.binary(Node::And, lhs, rhs, at)?;
+        }
+        Ok(lhs)
+    }
+
+    /// `until := unary (('U' | 'until') interval? unary)?`
+    fn until(&mut self) -> Result<NodeId, ParseError> {
+        let lhs = self.unary()?;
+        if self.current.token != Token::Keyword(Keyword::Until) {
+            return Ok(lhs);
+        }
+        let at = self.current.start;
+        self.advance()?;
+        let interval = self.interval()?;
+        let rhs = self.unary()?;
+        let child = self.horizon(lhs).max(self.horizon(rhs));
+        let horizon = self.temporal_horizon(interval, child, at)?;
+        self.push(Node::Until(interval, lhs, rhs), horizon, at)
+    }
+
+    /// `unary := ('!'|'not') unary | ('G'|...) interval? unary | ('F'|...) interval? unary | primary`
+    fn unary(&mut self) -> Result<NodeId, ParseError> {
+        let at = self.current.start;
+        match self.current.token {
+            Token::Not | Token::Keyword(Keyword::Not) => {
+                self.advance()?;
+                let child = self.nested(Self::unary)?;
+                let horizon = self.horizon(child);
+                self.push(Node::Not(child), horizon, at)
+            }
+            Token::Keyword(k @ (Keyword::Always | Keyword::Eventually)) => {
+                self.advance()?;
+                let interval = self.interval()?;
+                let child = self.nested(Self::unary)?;
+                let horizon = self.temporal_horizon(interval, self.horizon(child), at)?;
+                let node = if k == Keyword::Always {
+                    Node::Always(interval, child)
+                } else {
+                    Node::Eventually(interval, child)
+                };
+                self.push(node, horizon, at)
+            }
+            _ => self.primary(),
+        }
+    }
+
+    /// `interval := '[' INT ',' (INT | 'inf') ']'`, optional.
+    fn interval(&mut self) -> Result<Interval, ParseError> {
+        if self.current.token != Token::LBracket {
+            return Ok(Interval::UNBOUNDED);
+        }
+        let open = self.current.start;
+        self.advance()?;
+        let lo = self.integer()?;
+        self.expect(Token::Comma, "`,` between interval bounds")?;
+        let hi = if self.current.token == Token::Keyword(Keyword::Inf) {
+            self.advance()?;
+            None
+        } else {
+            Some(self.integer()?)
+        };
+        let close = self.expect(Token::RBracket, "`]` to close the interval")?;
+        if let Some(hi) = hi {
+            if lo > hi {
+                return Err(ParseError::new(
+                    open,
+                    close + 1 - open,
+                    Kind::EmptyInterval { lo, hi },
+                ));
+            }
+        }
+        Ok(Interval { lo, hi })
+    }
+
+    fn integer(&mut self) -> Result<u32, ParseError> {
+        let Token::Number(text) = self.current.token else {
+            return Err(self.error_here(Kind::UnexpectedToken {
+                expected: "an integer interval bound",
+            }));
+        };
+        if !text.bytes().all(|b| b.is_ascii_digit()) {
+            return Err(self.error_here(Kind::IntervalBoundNotInteger));
+        }
+        let value = text
+            .parse::<u32>()
+            .map_err(|_| self.error_here(Kind::IntervalBoundOutOfRange))?;
+        self.advance()?;
+        Ok(value)
+    }
+
+    /// `primary := '(' formula ')' | 'true' | 'false' | predicate | IDENT`
+    fn primary(&mut self) -> Result<NodeId, ParseError> {
+        let at = self.current.start;
+        match self.current.token {
+            Token::LParen => {
+                self.advance()?;
+                let inner = self.nested(Self::formula)?;
+                self.expect(Token::RParen, "`)`")?;
+                Ok(inner)
+            }
+            Token::Keyword(Keyword::True) => {
+                self.advance()?;
+                self.push(Node::True, 0, at)
+            }
+            Token::Keyword(Keyword::False) => {
+                self.advance()?;
+                self.push(Node::False, 0, at)
+            }
+            Token::Ident(name) => match self.find_let(name) {
+                Some(body) => self.expand(body),
+                None => self.predicate(),
+            },
+            Token::Number(_) | Token::Minus => self.predicate(),
+            _ => Err(self.error_here(Kind::UnexpectedToken {
+                expected: "a formula",
+            })),
+        }
+    }
+
+    fn find_let(&self, name: &str) -> Option<usize> {
+        self.lets[..self.visible_lets]
+            .iter()
+            .position(|d| d.name == name)
+    }
+
+    /// Parses the body of `let` number `index` in place of the name under the cursor.
+    fn expand(&mut self, index: usize) -> Result<NodeId, ParseError> {
+        let use_site = self.current;
+        let visible = self.visible_lets;
+        let body = self.lets[index].body;
+        let id = self.nested(|p| {
+            p.visible_lets = index;
+            p.current = next_token(p.src, body)?;
+            p.formula()
+        });
+        self.visible_lets = visible;
+        self.current = use_site;
+        let id = id?;
+        self.advance()?;
+        Ok(id)
+    }
+
+    /// `predicate := linexpr ('<' | '<=' | '>' | '>=') linexpr`, normalised to `a·s - c ~ 0`.
+    fn predicate(&mut self) -> Result<NodeId, ParseError> {
+        let at = self.current.start;
+        let first_term = self.out.terms.len();
+        let lhs_constant = self.linexpr(first_term, 1.0)?;
+        let (comparison, flip) = match self.current.token {
+            Token::Greater => (Comparison::Greater, false),
+            Token::GreaterEqual => (Comparison::GreaterOrEqual, false),
+            Token::Less => (Comparison::Greater, true),
+            Token::LessEqual => (Comparison::GreaterOrEqual, true),
+            _ => return Err(self.error_here(Kind::MissingComparison)),
+        };
+        self.advance()?;
+        let rhs_constant = self.linexpr(first_term, -1.0)?;
+        // `lhs > rhs`  ⇔  (lhs_terms - rhs_terms)·s - (rhs_c - lhs_c) > 0; `<` negates both.
+        let mut constant = rhs_constant - lhs_constant;
+        if flip {
+            constant = -constant;
+            for term in &mut self.out.terms[first_term..] {
+                term.coefficient = -term.coefficient;
+            }
+        }
+        let overflow = ParseError::new(at, self.current.start - at, Kind::CoefficientOverflow);
+        if !constant.is_finite()
+            || self.out.terms[first_term..]
+                .iter()
+                .any(|t| !t.coefficient.is_finite())
+        {
+            return Err(overflow);
+        }
+        let predicate = Predicate {
+            first_term: first_term as u16,
+            term_count: (self.out.terms.len() - first_term) as u16,
+            constant,
+            comparison,
+        };
+        self.push(Node::Predicate(predicate), 0, at)
+    }
+
+    /// `linexpr := ['-'] term (('+' | '-') term)*`. Channel terms are added, times `sign`, into
+    /// the pool from `first_term`; returns the sum of the constants.
+    fn linexpr(&mut self, first_term: usize, sign: f64) -> Result<f64, ParseError> {
+        let mut constant: Option<f64> = None;
+        let mut term_sign = 1.0;
+        if self.current.token == Token::Minus {
+            term_sign = -1.0;
+            self.advance()?;
+        }
+        loop {
+            let term_at = self.current.start;
+            let (coefficient, channel) = self.term()?;
+            let value = term_sign * coefficient;
+            match channel {
+                None => constant = Some(constant.map_or(value, |c| c + value)),
+                Some(channel) => self.add_term(first_term, channel, sign * value, term_at)?,
+            }
+            term_sign = match self.current.token {
+                Token::Plus => 1.0,
+                Token::Minus => -1.0,
+                _ => return Ok(constant.unwrap_or(0.0)),
+            };
+            self.advance()?;
+        }
+    }
+
+    fn add_term(
+        &mut self,
+        first_term: usize,
+        channel: u16,
+        value: f64,
+        at: usize,
+    ) -> Result<(), ParseError> {
+        if let Some(t) = self.out.terms[first_term..]
+            .iter_mut()
+            .find(|t| t.channel == channel)
+        {
+            t.coefficient += value;
+            return Ok(());
+        }
+        self.out
+            .terms
+            .push(Term {
+                channel,
+                coefficient: value,
+            })
+            .map_err(|_| ParseError::new(at, 0, Kind::CapacityExceeded { capacity: N }))?;
+        self.out.channels_read = self.out.channels_read.max(channel + 1);
+        Ok(())
+    }
+
+    /// `term := NUMBER | NUMBER '*' IDENT | IDENT`
+    fn term(&mut self) -> Result<(f64, Option<u16>), ParseError> {
+        match self.current.token {
+            Token::Number(text) => {
+                let value = self.number(text)?;
+                self.advance()?;
+                if self.current.token != Token::Star {
+                    return Ok((value, None));
+                }
+                self.advance()?;
+                let Token::Ident(name) = self.current.token else {
+                    return Err(self.error_here(Kind::NonLinear));
+                };
+                let channel = self.channel(name)?;
+                self.advance()?;
+                self.no_product()?;
+                Ok((value, Some(channel)))
+            }
+            Token::Ident(name) => {
+                let channel = self.channel(name)?;
+                self.advance()?;
+                self.no_product()?;
+                Ok((1.0, Some(channel)))
+            }
+            _ => Err(self.error_here(Kind::UnexpectedToken {
+                expected: "a number or a channel",
+            })),
+        }
+    }
+
+    fn no_product(&self) -> Result<(), ParseError> {
+        if self.current.token == Token::Star {
+            return Err(self.error_here(Kind::NonLinear));
+        }
+        Ok(())
+    }
+
+    fn number(&self, text: &str) -> Result<f64, ParseError> {
+        match text.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            Ok(_) => Err(self.error_here(Kind::NumberOutOfRange)),
+            Err(_) => Err(self.error_here(Kind::InvalidNumber)),
+        }
+    }
+
+    fn channel(&self, name: &str) -> Result<u16, ParseError> {
+        if let Some(i) = self.channels.iter().position(|c| *c == name) {
+            return Ok(i as u16);
+        }
+        let kind = if self.find_let(name).is_some() {
+            Kind::FormulaInArithmetic
+        } else {
+            Kind::UnknownName
+        };
+        Err(self.error_here(kind))
+    }
+}

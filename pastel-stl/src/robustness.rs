@@ -1,0 +1,264 @@
+//! Exact offline robustness ρ(φ, t) for every t where it is defined (STL.md).
+//!
+//! Nodes are evaluated bottom-up in arena order, each into its own row of a caller-given
+//! scratch buffer: node `i` gets `n − hor(i)` values, one per t where it is defined.
+//! Every operator costs O(n), independent of interval widths:
+//! - `G`/`F` use the van Herk–Gil-Werman sliding window ([`crate::window`]);
+//! - `φ U[a,b] ψ` uses the decomposition (exact for min/max robustness, the quantitative
+//!   form of the identity in Donzé, Ferrère, Maler 2013)
+//!   `ρ(t) = min( min φ[t, t+a-1],  U∞(t+a),  max ψ[t+a, t+b] )`
+//!   where `U∞(s) = max(ψ(s), min(φ(s), U∞(s+1)))` is the unbounded until from `s` to the
+//!   last sample where both operands are defined.
+
+use crate::Real;
+use crate::ast::{Formula, Node, NodeId};
+use crate::error::EvalError;
+use crate::trace::Trace;
+use crate::window::{sliding, suffixes};
+
+/// Temporary rows (of the trace length) used by `G`, `F` and `U`.
+const TEMP_ROWS: usize = 3;
+
+/// Values ρ(φ, t) are defined at for a trace of `n` samples: `n − hor(φ)`, or 0.
+#[inline]
+pub fn defined_len(horizon: u32, n: usize) -> usize {
+    n.saturating_sub(horizon as usize)
+}
+
+/// Length of the scratch buffer that [`evaluate`] needs for `formula` on `n` samples.
+pub fn scratch_len<const N: usize>(formula: &Formula<N>, n: usize) -> usize {
+    formula
+        .entries
+        .iter()
+        .map(|e| defined_len(e.horizon, n))
+        .sum::<usize>()
+        + TEMP_ROWS * n
+}
+
+/// ρ(φ, t) for t = 0 .. n − hor(φ), written into `scratch` and returned as a slice of it.
+///
+/// Uses no heap: `scratch` must hold [`scratch_len`] values. Only the channels the formula
+/// reads are checked for finiteness.
+///
+/// # Errors
+/// [`EvalError::MissingChannel`] if the trace is narrower than the formula's channels,
+/// [`EvalError::NonFinite`] for a NaN or infinite input, [`EvalError::ScratchTooSmall`],
+/// and [`EvalError::NotANumber`] if a predicate's arithmetic overflows into NaN.
+///
+/// # Examples
+/// ```
+/// use pastel_stl::{parse, robustness, Trace};
+/// let phi = parse("F[0,2] x > 1", &["x"]).unwrap();
+/// let x = [0.0, 0.5, 3.0, 2.0];
+/// let trace = Trace::new(&x, 1).unwrap();
+/// let mut scratch = [0.0; 32];
+/// assert!(robustness::scratch_len(&phi, x.len()) <= scratch.len());
+/// let rho = robustness::evaluate(&phi, &trace, &mut scratch).unwrap();
+/// assert_eq!(rho, &[2.0, 2.0]);
+/// ```
+pub fn evaluate<'s, F: Real, const N: usize>(
+    formula: &Formula<N>,
+    trace: &Trace<'_, F>,
+    scratch: &'s mut [F],
+) -> Result<&'s [F], EvalError> {
+    let n = trace.len();
+    let needed = formula.channels_read();
+    if trace.width() < needed {
+        return Err(EvalError::MissingChannel {
+            needed,
+            width: trace.width(),
+        });
+    }
+    trace.check_finite(needed)?;
+    let total = scratch_len(formula, n);
+    if scratch.len() < total {
+        return Err(EvalError::ScratchTooSmall {
+            needed: total,
+            got: scratch.len(),
+        });
+    }
+    let (rows, temps) = scratch[..total].split_at_mut(total - TEMP_ROWS * n);
+    let (temp_a, temps) = temps.split_at_mut(n);
+    let (temp_b, temp_c) = temps.split_at_mut(n);
+    let mut temps = Temps {
+        block: temp_a,
+        until: temp_b,
+        window: temp_c,
+    };
+
+    // Start of each node's row in `rows`; children come first, so their rows are done.
+    let mut starts = [0usize; N];
+    let mut next = 0;
+    for (i, entry) in formula.entries.iter().enumerate() {
+        starts[i] = next;
+        let len = defined_len(entry.horizon, n);
+        let (done, rest) = rows.split_at_mut(next);
+        let out = &mut rest[..len];
+        let row = |c: NodeId| {
+            let e = &formula.entries[c.index()];
+            &done[starts[c.index()]..starts[c.index()] + defined_len(e.horizon, n)]
+        };
+        eval_node(
+            formula,
+            NodeId(i as u16),
+            &entry.node,
+            trace,
+            out,
+            row,
+            &mut temps,
+        )?;
+        next += len;
+    }
+    let root = formula.root().index();
+    Ok(&rows[starts[root]..next])
+}
+
+/// Whether the trace satisfies φ: ρ(φ, 0) > 0, using `scratch` as for [`evaluate`].
+///
+/// # Errors
+/// As [`evaluate`], and [`EvalError::Undefined`] when the trace is shorter than hor(φ) + 1.
+pub fn satisfied<F: Real, const N: usize>(
+    formula: &Formula<N>,
+    trace: &Trace<'_, F>,
+    scratch: &mut [F],
+) -> Result<bool, EvalError> {
+    let rho = evaluate(formula, trace, scratch)?;
+    match rho.first() {
+        Some(&r) => Ok(r > F::ZERO),
+        None => Err(EvalError::Undefined {
+            t: 0,
+            horizon: formula.horizon(formula.root()),
+            len: trace.len(),
+        }),
+    }
+}
+
+/// [`evaluate`] into a freshly allocated buffer.
+///
+/// # Errors
+/// As [`evaluate`].
+#[cfg(feature = "alloc")]
+pub fn evaluate_vec<F: Real, const N: usize>(
+    formula: &Formula<N>,
+    trace: &Trace<'_, F>,
+) -> Result<alloc::vec::Vec<F>, EvalError> {
+    let mut scratch = alloc::vec![F::ZERO; scratch_len(formula, trace.len())];
+    let len = evaluate(formula, trace, &mut scratch)?.len();
+    let root_start = scratch_len(formula, trace.len()) - TEMP_ROWS * trace.len() - len;
+    scratch.truncate(root_start + len);
+    scratch.drain(..root_start);
+    Ok(scratch)
+}
+
+struct Temps<'a, F> {
+    /// Block-suffix scratch for the sliding window.
+    block: &'a mut [F],
+    /// U∞ of an until.
+    until: &'a mut [F],
+    /// max ψ over an until's window.
+    window: &'a mut [F],
+}
+
+fn eval_node<'r, F: Real, const N: usize>(
+    formula: &Formula<N>,
+    id: NodeId,
+    node: &Node,
+    trace: &Trace<'_, F>,
+    out: &mut [F],
+    row: impl Fn(NodeId) -> &'r [F],
+    temps: &mut Temps<'_, F>,
+) -> Result<(), EvalError> {
+    match *node {
+        Node::True => out.fill(F::INFINITY),
+        Node::False => out.fill(F::NEG_INFINITY),
+        Node::Predicate(ref p) => {
+            let terms = formula.terms(p);
+            let c = F::from_f64(p.constant);
+            for (t, o) in out.iter_mut().enumerate() {
+                let s = trace.sample(t);
+                let mut acc = match terms.split_first() {
+                    Some((first, _)) => F::from_f64(first.coefficient) * s[first.channel as usize],
+                    None => F::ZERO,
+                };
+                for term in terms.iter().skip(1) {
+                    acc = acc + F::from_f64(term.coefficient) * s[term.channel as usize];
+                }
+                let value = acc - c;
+                if value.is_nan() {
+                    return Err(EvalError::NotANumber {
+                        node: id,
+                        sample: t,
+                    });
+                }
+                *o = value;
+            }
+        }
+        Node::Not(c) => {
+            for (o, &v) in out.iter_mut().zip(row(c)) {
+                *o = -v;
+            }
+        }
+        Node::And(l, r) => zip(out, row(l), row(r), F::min2),
+        Node::Or(l, r) => zip(out, row(l), row(r), F::max2),
+        Node::Implies(l, r) => zip(out, row(l), row(r), |a, b| (-a).max2(b)),
+        Node::Always(i, c) | Node::Eventually(i, c) => {
+            let op: fn(F, F) -> F = if matches!(node, Node::Always(..)) {
+                F::min2
+            } else {
+                F::max2
+            };
+            let child = &row(c)[(i.lo as usize).min(row(c).len())..];
+            match i.hi {
+                Some(hi) => sliding(child, (hi - i.lo) as usize + 1, out, temps.block, op),
+                None => suffixes(child, out, op),
+            }
+        }
+        Node::Until(i, l, r) => {
+            if out.is_empty() {
+                return Ok(());
+            }
+            let a = i.lo as usize;
+            // Both operands are defined on s = 0 .. m.
+            let m = row(l).len().min(row(r).len());
+            let (phi, psi) = (&row(l)[..m], &row(r)[..m]);
+            let until = &mut temps.until[..m];
+            until[m - 1] = psi[m - 1];
+            for s in (0..m - 1).rev() {
+                until[s] = psi[s].max2(phi[s].min2(until[s + 1]));
+            }
+            // φ must hold on [t, t+a-1].
+            if a == 0 {
+                out.fill(F::INFINITY);
+            } else {
+                sliding(phi, a, out, temps.block, F::min2);
+            }
+            match i.hi {
+                Some(hi) => {
+                    let window = &mut temps.window[..out.len()];
+                    sliding(
+                        &psi[a..],
+                        (hi - i.lo) as usize + 1,
+                        window,
+                        temps.block,
+                        F::max2,
+                    );
+                    for (t, o) in out.iter_mut().enumerate() {
+                        *o = o.min2(until[t + a].min2(window[t]));
+                    }
+                }
+                None => {
+                    for (t, o) in out.iter_mut().enumerate() {
+                        *o = o.min2(until[t + a]);
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn zip<F: Real>(out: &mut [F], l: &[F], r: &[F], op: impl Fn(F, F) -> F) {
+    for ((o, &a), &b) in out.iter_mut().zip(l).zip(r) {
+        *o = op(a, b);
+    }
+}

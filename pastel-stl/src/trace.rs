@@ -1,0 +1,64 @@
+//! A borrowed, row-major signal: sample `t` is `values[t * width .. (t + 1) * width]`.
+
+use crate::Real;
+use crate::error::EvalError;
+
+/// A signal of `len()` samples of `width()` channels each, borrowed from the caller.
+#[derive(Clone, Copy, Debug)]
+pub struct Trace<'a, F> {
+    values: &'a [F],
+    width: usize,
+}
+
+impl<'a, F: Real> Trace<'a, F> {
+    /// Wraps row-major `values` with `width` channels per sample.
+    ///
+    /// # Errors
+    /// [`EvalError::TraceShape`] if `width` is 0 or does not divide `values.len()`.
+    pub fn new(values: &'a [F], width: usize) -> Result<Self, EvalError> {
+        if width == 0 || values.len() % width != 0 {
+            return Err(EvalError::TraceShape {
+                len: values.len(),
+                width,
+            });
+        }
+        Ok(Trace { values, width })
+    }
+
+    /// Number of samples.
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.values.len() / self.width
+    }
+
+    /// True when there are no samples.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// Channels per sample.
+    #[inline]
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Sample `t` (panics if `t >= len()`, like slice indexing).
+    #[inline]
+    pub fn sample(&self, t: usize) -> &'a [F] {
+        &self.values[t * self.width..(t + 1) * self.width]
+    }
+
+    /// The first non-finite value of the first `channels` channels, as an error.
+    pub(crate) fn check_finite(&self, channels: usize) -> Result<(), EvalError> {
+        for t in 0..self.len() {
+            if let Some(channel) = self.sample(t)[..channels]
+                .iter()
+                .position(|v| !v.is_finite())
+            {
+                return Err(EvalError::NonFinite { sample: t, channel });
+            }
+        }
+        Ok(())
+    }
+}

@@ -61,6 +61,9 @@ struct LetDef<'s> {
     name: &'s str,
     /// Offset of the first token of the body.
     body: usize,
+    /// The body's node once built: it does not depend on where it is used, so later uses
+    /// cost O(1) instead of a re-parse (which would be exponential in chains of `let`s).
+    built: Option<NodeId>,
 }
 
 struct Parser<'s, 'c, const N: usize> {
@@ -218,9 +221,16 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         self.out.entries.truncate(nodes);
         self.out.terms.truncate(terms);
         self.out.channels_read = read;
+        for def in &mut self.lets {
+            def.built = None;
+        }
         self.expect(Token::Semicolon, "`;` after the `let` definition")?;
         // Cannot fail: checked `is_full` above.
-        let _ = self.lets.push(LetDef { name, body });
+        let _ = self.lets.push(LetDef {
+            name,
+            body,
+            built: None,
+        });
         Ok(())
     }
 
@@ -388,6 +398,10 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
 
     /// Parses the body of `let` number `index` in place of the name under the cursor.
     fn expand(&mut self, index: usize) -> Result<NodeId, ParseError> {
+        if let Some(id) = self.lets[index].built {
+            self.advance()?;
+            return Ok(id);
+        }
         let use_site = self.current;
         let visible = self.visible_lets;
         let body = self.lets[index].body;
@@ -399,6 +413,7 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         self.visible_lets = visible;
         self.current = use_site;
         let id = id?;
+        self.lets[index].built = Some(id);
         self.advance()?;
         Ok(id)
     }

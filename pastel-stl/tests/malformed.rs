@@ -1,0 +1,143 @@
+//! Malformed input: every case gives a positioned error, none panics or overflows the stack.
+
+use pastel_stl::{Formula, ParseErrorKind as K, parse};
+
+const CHANNELS: [&str; 3] = ["x", "y", "vx"];
+
+#[test]
+fn each_malformed_input_gives_a_positioned_error() {
+    let expected = |e: &'static str| K::UnexpectedToken { expected: e };
+    #[rustfmt::skip]
+    let table: &[(&str, usize, K)] = &[
+        ("", 0, expected("a formula")),
+        ("x >", 3, expected("a number or a channel")),
+        ("x > 0 &", 7, expected("a formula")),
+        ("(x > 0", 6, expected("`)`")),
+        ("x > 0)", 5, K::TrailingInput),
+        ("x > 0 y > 0", 6, K::TrailingInput),
+        ("x", 1, K::MissingComparison),
+        ("x + 1", 5, K::MissingComparison),
+        ("x == 1", 2, K::MissingComparison),
+        ("z > 0", 0, K::UnknownName),
+        ("G[0,5] (x > 0 & speed < 1)", 16, K::UnknownName),
+        ("x * y > 0", 2, K::NonLinear),
+        ("x * 2 > 0", 2, K::NonLinear),
+        ("2 * 3 > x", 4, K::NonLinear),
+        ("2 * x * y > 0", 6, K::NonLinear),
+        ("x > - - 1", 6, expected("a number or a channel")),
+        ("x > 1e999", 4, K::NumberOutOfRange),
+        ("x > 1.", 4, K::InvalidNumber),
+        ("x > 1e+", 4, K::InvalidNumber),
+        ("x > 0 ∧ y > 0", 6, K::UnexpectedChar('∧')),
+        ("x > 0 @", 6, K::UnexpectedChar('@')),
+        ("G[5,2] x > 0", 1, K::EmptyInterval { lo: 5, hi: 2 }),
+        ("G[0.5,2] x > 0", 2, K::IntervalBoundNotInteger),
+        ("G[1e3,2000] x > 0", 2, K::IntervalBoundNotInteger),
+        ("G[0,99999999999] x > 0", 4, K::IntervalBoundOutOfRange),
+        ("G[-1,2] x > 0", 2, expected("an integer interval bound")),
+        ("G[0,2 x > 0", 6, expected("`]` to close the interval")),
+        ("G[0;2] x > 0", 3, expected("`,` between interval bounds")),
+        ("G[inf,2] x > 0", 2, expected("an integer interval bound")),
+        ("G[0,4294967295] G[0,1] x > 0", 0, K::HorizonOverflow),
+        ("x > 0 U[0,4294967295] F[0,1] y > 0", 6, K::HorizonOverflow),
+        ("let x = y > 0; x", 4, K::LetShadowsChannel),
+        ("let a = y > 0; let a = x > 0; a", 19, K::DuplicateLet),
+        ("let a = y > 0 a", 14, expected("`;` after the `let` definition")),
+        ("let = y > 0; x > 0", 4, expected("a name after `let`")),
+        ("let a y > 0; a", 6, expected("`=`")),
+        ("let a = b; let b = x > 0; a", 8, K::UnknownName),
+        ("let a = a; a", 8, K::UnknownName),
+        ("let a = x > 0; a + 1 > 0", 17, K::TrailingInput),
+        ("let a = x > 0; 2 * a > 0", 19, K::FormulaInArithmetic),
+        ("let a = x > 0; x + a > 0", 19, K::FormulaInArithmetic),
+        ("let G = x > 0; G", 4, expected("a name after `let`")),
+        ("x > 0 U[0,1] y > 0 U[0,1] x > 0", 19, K::TrailingInput),
+        ("1e309 * x > 0", 0, K::NumberOutOfRange),
+        ("1e308*x + 1e308*x > 0", 0, K::CoefficientOverflow),
+        ("1e308 + 1e308 > x", 0, K::CoefficientOverflow),
+    ];
+    for &(src, offset, kind) in table {
+        let err = parse(src, &CHANNELS).expect_err(src);
+        assert_eq!(
+            (err.offset, err.kind),
+            (offset, kind),
+            "{src:?}: {}",
+            err.with_source(src)
+        );
+        // Rendering never panics and names the offset.
+        assert!(
+            err.with_source(src)
+                .to_string()
+                .contains(&format!("byte {offset}"))
+        );
+    }
+}
+
+#[test]
+fn nesting_past_the_limit_is_an_error_not_a_stack_overflow() {
+    for (open, close) in [
+        ("(", ")"),
+        ("!", ""),
+        ("not ", ""),
+        ("G[0,1] ", ""),
+        ("F ", ""),
+    ] {
+        let src = format!("{}x > 0{}", open.repeat(100_000), close.repeat(100_000));
+        let err = parse(&src, &CHANNELS).unwrap_err();
+        assert_eq!(err.kind, K::TooDeep, "{open}");
+    }
+    let implies = "x > 0 -> ".repeat(100_000) + "x > 0";
+    assert_eq!(parse(&implies, &CHANNELS).unwrap_err().kind, K::TooDeep);
+    // Long flat chains are not deep, but they are big.
+    let chain = (0..200)
+        .map(|i| format!("x > {i}"))
+        .collect::<Vec<_>>()
+        .join(" & ");
+    let err = Formula::<1024>::parse(&chain, &CHANNELS).unwrap_err();
+    assert_eq!(err.kind, K::TooDeep);
+    assert!(
+        Formula::<1024>::parse(
+            &chain
+                .replace(" & ", " | ")
+                .split(" | ")
+                .take(60)
+                .collect::<Vec<_>>()
+                .join(" | "),
+            &CHANNELS
+        )
+        .is_ok()
+    );
+}
+
+#[test]
+fn over_capacity_is_an_error() {
+    let chain = (0..40)
+        .map(|i| format!("x > {i}"))
+        .collect::<Vec<_>>()
+        .join(" | ");
+    let err = Formula::<16>::parse(&chain, &CHANNELS).unwrap_err();
+    assert_eq!(err.kind, K::CapacityExceeded { capacity: 16 });
+    // Terms are bounded by the same capacity.
+    let wide = format!("{} > 0", ["x", "y"].repeat(3).join(" + ")); // two distinct terms
+    assert!(Formula::<2>::parse(&wide, &CHANNELS).is_ok());
+    let err = Formula::<2>::parse("x + y + vx > 0", &CHANNELS).unwrap_err();
+    assert_eq!(err.kind, K::CapacityExceeded { capacity: 2 });
+}
+
+#[test]
+fn let_expansion_depth_is_bounded() {
+    // Each definition doubles the tree; sharing keeps it small, the depth limit keeps it finite.
+    let mut src = String::from("let d0 = x > 0;\n");
+    for i in 1..32 {
+        src.push_str(&format!("let d{i} = d{} & G[0,1] d{};\n", i - 1, i - 1));
+    }
+    src.push_str("d31");
+    let phi = parse(&src, &CHANNELS).expect("sharing keeps 32 doublings small");
+    assert_eq!(phi.len(), 1 + 2 * 31);
+    let mut deep = String::from("let d0 = x > 0;\n");
+    for i in 1..32 {
+        deep.push_str(&format!("let d{i} = !(!d{});\n", i - 1));
+    }
+    deep.push_str("d31");
+    assert_eq!(parse(&deep, &CHANNELS).unwrap_err().kind, K::TooDeep);
+}

@@ -1,0 +1,130 @@
+//! The `robustness` example, run as a process: agrees with the brute-force oracle on random
+//! formulas and signals, and rejects malformed input with a positioned error and status 2.
+
+#[path = "../pastel-stl/tests/support/mod.rs"]
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use proptest::prelude::*;
+use support::{CHANNELS, case, oracle, signal};
+
+/// The example binary that `cargo test` builds beside this test (target/<profile>/examples).
+fn example() -> PathBuf {
+    let deps = std::env::current_exe().unwrap();
+    let bin = deps
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join("examples")
+        .join("robustness");
+    assert!(
+        bin.exists(),
+        "{} is missing: run the whole suite (`cargo test --release`), which builds examples",
+        bin.display()
+    );
+    bin
+}
+
+fn run(spec: &str, csv: &str) -> Output {
+    let dir = tempfile::tempdir().unwrap();
+    let (spec_path, csv_path) = (dir.path().join("spec.stl"), dir.path().join("signal.csv"));
+    std::fs::write(&spec_path, spec).unwrap();
+    std::fs::write(&csv_path, csv).unwrap();
+    run_files(&spec_path, &csv_path)
+}
+
+fn run_files(spec: &Path, csv: &Path) -> Output {
+    Command::new(example())
+        .arg("--spec")
+        .arg(spec)
+        .arg("--signal")
+        .arg(csv)
+        .output()
+        .unwrap()
+}
+
+fn csv(signal: &[[f64; 3]]) -> String {
+    let mut s = CHANNELS.join(",") + "\n";
+    for row in signal {
+        s.push_str(&format!("{},{},{}\n", row[0], row[1], row[2]));
+    }
+    s
+}
+
+fn table(out: &Output) -> Vec<f64> {
+    let text = String::from_utf8(out.stdout.clone()).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some("t,robustness"));
+    lines
+        .enumerate()
+        .map(|(i, line)| {
+            let (t, r) = line.split_once(',').unwrap();
+            assert_eq!(t.parse::<usize>().unwrap(), i);
+            r.parse().unwrap()
+        })
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+    #[test]
+    fn example_agrees_with_oracle(case in case(), signal in signal(40)) {
+        let out = run(&case.text, &csv(&signal));
+        prop_assert!(out.status.success(), "{}\n{}", case.text, String::from_utf8_lossy(&out.stderr));
+        prop_assert_eq!(table(&out), oracle(&case.expr, &signal), "formula: {}", case.text);
+    }
+}
+
+#[test]
+fn malformed_specs_exit_2_with_the_byte_offset() {
+    let signal = "x,y,vx\n0,0,0\n1,1,1\n";
+    for (spec, offset) in [
+        ("G[0,5] (x > 0 & speed < 1)", 16),
+        ("F[3,1] x > 0", 1),
+        ("x * y > 0", 2),
+        ("(x > 0", 6),
+        ("", 0),
+        ("G[0,1] x > 1e999", 11),
+    ] {
+        let out = run(spec, signal);
+        assert_eq!(out.status.code(), Some(2), "{spec}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(&format!("at byte {offset}")), "{spec}: {err}");
+        assert!(out.stdout.is_empty(), "{spec}");
+    }
+}
+
+#[test]
+fn malformed_signals_and_arguments_exit_2() {
+    for (csv, needle) in [
+        ("x,y\n1,2\n3,abc\n", "line 3"),
+        ("x,y\n1,NaN\n", "sample 0, channel `y`"),
+        ("x,y\n1,2,3\n", "line 2"),
+    ] {
+        let out = run("x > 0", csv);
+        assert_eq!(out.status.code(), Some(2), "{csv}");
+        assert!(
+            String::from_utf8_lossy(&out.stderr).contains(needle),
+            "{csv}"
+        );
+    }
+    let missing = run_files(
+        Path::new("/nonexistent/spec.stl"),
+        Path::new("/nonexistent.csv"),
+    );
+    assert_eq!(missing.status.code(), Some(2));
+    let no_args = Command::new(example()).output().unwrap();
+    assert_eq!(no_args.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&no_args.stderr).contains("usage"));
+}
+
+#[test]
+fn short_signal_prints_only_the_header() {
+    let out = run("F[0,5] x > 0", "x,y,vx\n0,0,0\n");
+    assert!(out.status.success());
+    assert_eq!(table(&out), Vec::<f64>::new());
+}

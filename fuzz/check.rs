@@ -19,19 +19,31 @@ pub fn parse_round_trip(data: &[u8]) {
     let printed = phi.display(&CHANNELS).to_string();
     let again = match Formula::<128>::parse(&printed, &CHANNELS) {
         Ok(f) => f,
-        Err(e) => panic!("printed text does not parse: {}\n{printed}", e.with_source(&printed)),
+        Err(e) => panic!(
+            "printed text does not parse: {}\n{printed}",
+            e.with_source(&printed)
+        ),
     };
-    assert!(again == phi, "round trip changed the formula:\n{text}\n{printed}");
+    assert!(
+        again == phi,
+        "round trip changed the formula:\n{text}\n{printed}"
+    );
     assert_eq!(again.display(&CHANNELS).to_string(), printed);
 
     // Evaluation of whatever parsed: errors are fine, panics are not.
-    let samples: Vec<f64> = (0..12 * CHANNELS.len()).map(|i| ((i * 37) % 11) as f64 - 5.0).collect();
+    let samples: Vec<f64> = (0..12 * CHANNELS.len())
+        .map(|i| ((i * 37) % 11) as f64 - 5.0)
+        .collect();
     let trace = Trace::new(&samples, CHANNELS.len()).unwrap();
     let a = robustness::evaluate_vec(&phi, &trace);
     let b = robustness::evaluate_vec(&again, &trace);
     assert_eq!(a.is_ok(), b.is_ok());
     if let (Ok(a), Ok(b)) = (a, b) {
         assert_eq!(a.len(), b.len());
-        assert!(a.iter().zip(&b).all(|(x, y)| x == y || (x.is_nan() && y.is_nan())));
+        assert!(
+            a.iter()
+                .zip(&b)
+                .all(|(x, y)| x == y || (x.is_nan() && y.is_nan()))
+        );
     }
 }

@@ -25,5 +25,9 @@ fn core_builds_and_runs_without_std_or_an_allocator() {
     let status = Command::new(dir.join("target/release/pastel-nostd-check"))
         .status()
         .expect("the no_std binary runs");
-    assert_eq!(status.code(), Some(0), "the no_std binary found a wrong value");
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "the no_std binary found a wrong value"
+    );
 }

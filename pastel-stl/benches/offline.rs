@@ -52,8 +52,18 @@ fn bench_formula<F: Real>(c: &mut Criterion, group: &str, id: BenchmarkId, spec:
 }
 
 fn reach_avoid(c: &mut Criterion) {
-    bench_formula::<f64>(c, "offline/reach_avoid", BenchmarkId::from_parameter("f64"), REACH_AVOID);
-    bench_formula::<f32>(c, "offline/reach_avoid", BenchmarkId::from_parameter("f32"), REACH_AVOID);
+    bench_formula::<f64>(
+        c,
+        "offline/reach_avoid",
+        BenchmarkId::from_parameter("f64"),
+        REACH_AVOID,
+    );
+    bench_formula::<f32>(
+        c,
+        "offline/reach_avoid",
+        BenchmarkId::from_parameter("f32"),
+        REACH_AVOID,
+    );
 }
 
 fn always_window(c: &mut Criterion) {

@@ -45,6 +45,7 @@ extern crate alloc;
 mod ast;
 mod error;
 mod lex;
+pub mod monitor;
 mod parse;
 mod print;
 mod real;
@@ -54,6 +55,7 @@ mod window;
 
 pub use ast::{Comparison, DEFAULT_CAPACITY, Formula, Interval, Node, NodeId, Predicate, Term};
 pub use error::{EvalError, ParseError, ParseErrorKind, WithSource};
+pub use monitor::{Bounds, Monitor, MonitorError, Verdict};
 pub use parse::{MAX_LETS, MAX_NESTING, parse};
 pub use print::Display;
 pub use real::Real;

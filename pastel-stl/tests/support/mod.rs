@@ -79,10 +79,10 @@ fn term() -> impl Strategy<Value = Term> {
         })
 }
 
-fn window() -> impl Strategy<Value = Window> {
-    (0u32..4, prop::option::weighted(0.8, 0u32..6)).prop_map(|(lo, width)| Window {
+fn window(bounded: bool) -> impl Strategy<Value = Window> {
+    (0u32..4, 0u32..6, prop::bool::weighted(0.8)).prop_map(move |(lo, width, finite)| Window {
         lo,
-        hi: width.map(|w| lo + w),
+        hi: (bounded || finite).then_some(lo + width),
     })
 }
 
@@ -99,17 +99,18 @@ fn leaf() -> impl Strategy<Value = Expr> {
     ]
 }
 
-pub fn expr() -> impl Strategy<Value = Expr> {
-    leaf().prop_recursive(5, 24, 2, |inner| {
+/// A random formula; with `bounded`, every interval is finite (what a monitor accepts).
+pub fn expr(bounded: bool) -> impl Strategy<Value = Expr> {
+    leaf().prop_recursive(5, 24, 2, move |inner| {
         prop_oneof![
             inner.clone().prop_map(|e| Expr::Not(Box::new(e))),
             (inner.clone(), inner.clone()).prop_map(|(a, b)| Expr::And(Box::new(a), Box::new(b))),
             (inner.clone(), inner.clone()).prop_map(|(a, b)| Expr::Or(Box::new(a), Box::new(b))),
             (inner.clone(), inner.clone())
                 .prop_map(|(a, b)| Expr::Implies(Box::new(a), Box::new(b))),
-            (window(), inner.clone()).prop_map(|(w, e)| Expr::Always(w, Box::new(e))),
-            (window(), inner.clone()).prop_map(|(w, e)| Expr::Eventually(w, Box::new(e))),
-            (window(), inner.clone(), inner).prop_map(|(w, a, b)| Expr::Until(
+            (window(bounded), inner.clone()).prop_map(|(w, e)| Expr::Always(w, Box::new(e))),
+            (window(bounded), inner.clone()).prop_map(|(w, e)| Expr::Eventually(w, Box::new(e))),
+            (window(bounded), inner.clone(), inner).prop_map(|(w, a, b)| Expr::Until(
                 w,
                 Box::new(a),
                 Box::new(b)
@@ -120,7 +121,16 @@ pub fn expr() -> impl Strategy<Value = Expr> {
 
 /// A random formula rendered with random keywords, spacing, comments and `let`s.
 pub fn case() -> impl Strategy<Value = Case> {
-    (expr(), prop::collection::vec(any::<u8>(), 64)).prop_map(|(expr, choices)| {
+    case_of(expr(false))
+}
+
+/// As [`case`], with finite intervals only.
+pub fn bounded_case() -> impl Strategy<Value = Case> {
+    case_of(expr(true))
+}
+
+fn case_of(expr: impl Strategy<Value = Expr>) -> impl Strategy<Value = Case> {
+    (expr, prop::collection::vec(any::<u8>(), 64)).prop_map(|(expr, choices)| {
         let mut r = Renderer {
             choices,
             next: 0,

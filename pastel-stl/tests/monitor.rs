@@ -1,0 +1,156 @@
+//! The online monitor against offline robustness and the brute-force oracle.
+
+mod support;
+
+use pastel_stl::{Monitor, MonitorError, Trace, parse, robustness};
+use proptest::prelude::*;
+use support::{CHANNELS, bounded_case, case, flatten, oracle, signal};
+
+type M64 = Monitor<f64, 128, 4096>;
+type M32 = Monitor<f32, 128, 4096>;
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+    /// Pushed one by one, samples give exactly the offline values, in order, each as soon as
+    /// it is determined; bounds on ρ(φ, 0) contain the final value and only tighten.
+    #[test]
+    fn online_equals_offline_and_bounds_are_sound(case in bounded_case(), signal in signal(40)) {
+        let phi = parse(&case.text, &CHANNELS).unwrap();
+        let expected = oracle(&case.expr, &signal);
+        let values = flatten::<f64>(&signal);
+        let offline = robustness::evaluate_vec(&phi, &Trace::new(&values, 3).unwrap()).unwrap();
+        prop_assert_eq!(&offline, &expected);
+
+        let mut m = M64::new(&phi).unwrap();
+        let mut m32 = M32::new(&phi).unwrap();
+        let horizon = phi.horizon(phi.root()) as usize;
+        let (mut online, mut online32) = (Vec::new(), Vec::new());
+        let (mut lo, mut hi) = (f64::NEG_INFINITY, f64::INFINITY);
+        for (k, s) in signal.iter().enumerate() {
+            let v = m.push(s).unwrap();
+            prop_assert_eq!(v.step, k);
+            if let Some((t, r)) = v.robustness {
+                prop_assert_eq!(t + horizon, k);
+                online.push(r);
+            } else {
+                prop_assert!(k < horizon);
+            }
+            // Sound and monotone.
+            prop_assert!(v.bounds.lo >= lo && v.bounds.hi <= hi, "bounds widened at {}: {:?}", k, v.bounds);
+            (lo, hi) = (v.bounds.lo, v.bounds.hi);
+            if let Some(&final_value) = expected.first() {
+                prop_assert!(lo <= final_value && final_value <= hi,
+                    "step {}: {} not in [{}, {}]\nformula: {}", k, final_value, lo, hi, case.text);
+            }
+            if k >= horizon {
+                prop_assert_eq!((lo, hi), (expected[0], expected[0]));
+            }
+            let s32 = s.map(|x| x as f32);
+            if let Some((_, r)) = m32.push(&s32).unwrap().robustness {
+                online32.push(f64::from(r));
+            }
+        }
+        prop_assert_eq!(&online, &expected, "formula: {}", case.text);
+        prop_assert_eq!(&online32, &expected, "f32, formula: {}", case.text);
+        prop_assert_eq!(m.value(phi.root()).map(|(_, r)| r), expected.last().copied());
+    }
+
+    /// A rejected sample leaves the monitor exactly as it was; `reset` makes it new.
+    #[test]
+    fn rejected_samples_change_nothing(case in bounded_case(), signal in signal(30), bad in 0usize..30, channel in 0usize..3) {
+        let phi = parse(&case.text, &CHANNELS).unwrap();
+        let mut m = M64::new(&phi).unwrap();
+        let mut reference = M64::new(&phi).unwrap();
+        for (k, s) in signal.iter().enumerate() {
+            if k == bad {
+                let mut poisoned = *s;
+                poisoned[channel] = if k % 2 == 0 { f64::NAN } else { f64::INFINITY };
+                let needed = phi.channels_read();
+                match m.push(&poisoned) {
+                    Err(MonitorError::NonFinite { channel: c }) => prop_assert_eq!(c, channel),
+                    Ok(_) => prop_assert!(channel >= needed, "accepted a non-finite read channel"),
+                    Err(e) => prop_assert!(false, "{e}"),
+                }
+                if channel >= needed {
+                    // An unread channel is accepted: keep both monitors in step.
+                    reference.push(&poisoned).unwrap();
+                }
+                prop_assert_eq!(m.push(&[1.0, 2.0][..]).err(), (phi.channels_read() > 2).then_some(
+                    MonitorError::SampleWidth { needed: phi.channels_read(), got: 2 }));
+                if phi.channels_read() <= 2 {
+                    reference.push(&[1.0, 2.0]).unwrap();
+                }
+            }
+            prop_assert_eq!(m.push(s).unwrap(), reference.push(s).unwrap());
+        }
+        let replay: Vec<_> = signal.iter().map(|s| reference.push(s).unwrap().robustness).collect();
+        let mut fresh = M64::new(&phi).unwrap();
+        reference.reset();
+        for (s, _) in signal.iter().zip(&replay) {
+            prop_assert_eq!(reference.push(s).unwrap(), fresh.push(s).unwrap());
+        }
+    }
+
+    /// Unbounded operators are rejected with the operator's position.
+    #[test]
+    fn unbounded_operators_are_rejected(case in case()) {
+        let phi = parse(&case.text, &CHANNELS).unwrap();
+        let unbounded = phi.nodes().find(|(_, n)| n.interval().is_some_and(|i| !i.is_bounded()));
+        match (M64::new(&phi), unbounded) {
+            (Ok(_), None) => {}
+            (Err(MonitorError::Unbounded { offset, .. }), Some(_)) => {
+                let op = &case.text[offset..];
+                prop_assert!(["G", "F", "U", "always", "globally", "eventually", "finally", "until"]
+                    .iter().any(|k| op.starts_with(k)), "offset {} points at {:?}", offset, op);
+            }
+            (Err(MonitorError::CapacityExceeded { .. }), _) => {}
+            (r, u) => prop_assert!(false, "{:?} / {:?}", r.err(), u),
+        }
+    }
+}
+
+#[test]
+fn unbounded_error_names_operator_and_byte() {
+    let phi = parse("x > 0 & F[2,inf] y > 1", &CHANNELS).unwrap();
+    assert_eq!(
+        M64::new(&phi).unwrap_err(),
+        MonitorError::Unbounded {
+            operator: "F",
+            offset: 8
+        }
+    );
+    assert!(M64::new(&phi).unwrap_err().to_string().contains("byte 8"));
+}
+
+#[test]
+fn capacity_is_checked_before_the_first_sample() {
+    let phi = parse("G[0,10000] x > 0", &CHANNELS).unwrap();
+    let needed = Monitor::<f32, 128, 64>::required_len(&phi).unwrap();
+    assert_eq!(needed, 2 * 10_001 + 8 + 1 + 1);
+    assert_eq!(
+        Monitor::<f32, 128, 64>::new(&phi).unwrap_err(),
+        MonitorError::CapacityExceeded {
+            needed,
+            capacity: 64
+        }
+    );
+}
+
+#[test]
+fn bounds_detect_secured_and_lost_early() {
+    // Reach x > 5 within 10 steps while staying below 8 for 10 steps.
+    let phi = parse("F[0,10] x > 5 & G[0,10] x < 8", &CHANNELS).unwrap();
+    let mut m = M64::new(&phi).unwrap();
+    let v = m.push(&[6.0, 0.0, 0.0]).unwrap();
+    assert!(!v.bounds.secured() && !v.bounds.lost()); // G still open
+    let v = m.push(&[9.0, 0.0, 0.0]).unwrap();
+    assert!(v.bounds.lost(), "{:?}", v.bounds); // x = 9 broke G at step 1
+    assert_eq!(v.bounds.hi, -1.0);
+
+    let phi = parse("F[0,10] x > 5 | G[0,10] x < 8", &CHANNELS).unwrap();
+    let mut m = M64::new(&phi).unwrap();
+    assert!(!m.push(&[1.0, 0.0, 0.0]).unwrap().bounds.secured());
+    let v = m.push(&[7.0, 0.0, 0.0]).unwrap();
+    assert!(v.bounds.secured() && v.bounds.lo == 2.0, "{:?}", v.bounds); // F met at step 1
+}

@@ -17,7 +17,7 @@
 //! only rise. `lo > 0` means the mission is already secured; `hi <= 0` that it is already lost.
 
 use crate::ast::{Formula, Node, NodeId};
-use crate::window::{Streaming, streaming_len};
+use crate::window::{Streaming, op, streaming_len};
 use crate::{DEFAULT_CAPACITY, Real};
 
 /// The default scalar capacity of a [`Monitor`]: enough for the paper's specifications.
@@ -122,12 +122,60 @@ pub struct Verdict<F> {
     pub bounds: Bounds<F>,
 }
 
-/// Per-node layout and scalar state.
+/// A node's instruction, resolved once at construction (the hot loop reads only these).
+#[derive(Clone, Copy, Debug)]
+enum Op {
+    Constant,
+    Predicate,
+    Not(u16),
+    And(u16, u16),
+    Or(u16, u16),
+    Implies(u16, u16),
+    Always(u16),
+    Eventually(u16),
+    Until { phi: u16, psi: u16, a: u32, b: u32 },
+}
+
+/// One instruction: the op, hor(node), and how far back (in samples) it reads each child:
+/// `hor(node) − hor(child)` for `&`, `|`, `->`; for `U` the lags of φ at t and of ψ at t + a.
+#[derive(Clone, Copy, Debug)]
+struct Step {
+    op: Op,
+    horizon: u32,
+    lags: [u32; 2],
+    /// Whether a parent reads this node's older values (it then keeps a ring).
+    ring: bool,
+}
+
+/// A predicate `c0·s[ch0] + Σ rest − constant`, with its coefficients converted once.
+#[derive(Clone, Copy, Debug)]
+struct Linear<F> {
+    node: u16,
+    channel: u16,
+    coefficient: F,
+    constant: F,
+    /// Further terms (beyond the first) in the formula's term pool: start, count.
+    rest: (u16, u16),
+}
+
+/// Everything `push` changes, apart from the program it runs (so the two borrow apart).
+#[derive(Clone, Debug)]
+struct State<F, const N: usize, const B: usize> {
+    slots: [Slot<F>; N],
+    /// Every node's newest determined value.
+    newest: [F; N],
+    /// Rings (nodes with keep > 1) and `G`/`F` windows.
+    buffer: [F; B],
+}
+
+/// Per-node storage and the state behind the bounds.
 #[derive(Clone, Copy, Debug)]
 struct Slot<F> {
-    /// Start of this node's ring of values in the buffer; value at time t is at `t % keep`.
+    /// Ring of the newest `keep` values in the buffer (only when a parent reads back, keep > 1).
     history: usize,
     keep: usize,
+    /// Ring position of the newest value.
+    pos: usize,
     /// Start of the `G`/`F` window buffer.
     window_at: usize,
     window: Streaming<F>,
@@ -155,8 +203,13 @@ struct Slot<F> {
 #[derive(Clone, Debug)]
 pub struct Monitor<F: Real, const N: usize = DEFAULT_CAPACITY, const B: usize = DEFAULT_BUFFER> {
     formula: Formula<N>,
-    slots: [Slot<F>; N],
-    buffer: [F; B],
+    program: [Step; N],
+    state: State<F, N, B>,
+    /// The predicates, compiled: coefficients already in `F`.
+    predicates: [Linear<F>; N],
+    predicate_count: usize,
+    /// This sample's predicate values, checked before any state changes (scratch, not state).
+    scratch: [F; N],
     /// Samples pushed so far.
     steps: usize,
 }
@@ -168,41 +221,39 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
     /// [`MonitorError::Unbounded`] for an operator with an `inf` interval.
     pub fn required_len(formula: &Formula<N>) -> Result<usize, MonitorError> {
         let (keep, windows) = Self::plan(formula)?;
-        Ok(keep[..formula.len()].iter().sum::<usize>() + windows)
+        Ok(keep[..formula.len()]
+            .iter()
+            .filter(|&&k| k > 1)
+            .sum::<usize>()
+            + windows)
     }
 
-    /// History length of each node and total window storage.
+    /// Ring length of each node (1: only the newest value is read) and total window storage.
     fn plan(formula: &Formula<N>) -> Result<([usize; N], usize), MonitorError> {
         let mut keep = [1usize; N];
         let mut windows = 0;
-        let hor = |id: NodeId| formula.horizon(id) as usize;
         for (id, node) in formula.nodes() {
-            let h = hor(id);
-            match *node {
-                Node::And(l, r) | Node::Or(l, r) | Node::Implies(l, r) => {
-                    keep[l.index()] = keep[l.index()].max(h - hor(l) + 1);
-                    keep[r.index()] = keep[r.index()].max(h - hor(r) + 1);
+            let lags = lags(formula, id, node);
+            for (child, lag) in node.children().zip(lags) {
+                if !matches!(node, Node::Always(..) | Node::Eventually(..)) {
+                    keep[child.index()] = keep[child.index()].max(lag as usize + 1);
                 }
-                Node::Always(i, _) | Node::Eventually(i, _) | Node::Until(i, _, _) => {
-                    let operator = match node {
-                        Node::Always(..) => "G",
-                        Node::Eventually(..) => "F",
-                        _ => "U",
-                    };
-                    let Some(hi) = i.hi else {
-                        return Err(MonitorError::Unbounded {
-                            operator,
-                            offset: formula.offset(id),
-                        });
-                    };
-                    if let Node::Until(_, l, r) = *node {
-                        keep[l.index()] = keep[l.index()].max(h - hor(l) + 1);
-                        keep[r.index()] = keep[r.index()].max(h - i.lo as usize - hor(r) + 1);
-                    } else {
-                        windows += streaming_len((hi - i.lo) as usize + 1);
-                    }
+            }
+            if let Some(i) = node.interval() {
+                let operator = match node {
+                    Node::Always(..) => "G",
+                    Node::Eventually(..) => "F",
+                    _ => "U",
+                };
+                let Some(hi) = i.hi else {
+                    return Err(MonitorError::Unbounded {
+                        operator,
+                        offset: formula.offset(id),
+                    });
+                };
+                if !matches!(node, Node::Until(..)) {
+                    windows += streaming_len((hi - i.lo) as usize + 1);
                 }
-                _ => {}
             }
         }
         Ok((keep, windows))
@@ -223,32 +274,105 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             });
         }
         let mut next = 0;
+        let mut predicates = [Linear {
+            node: 0,
+            channel: 0,
+            coefficient: F::ZERO,
+            constant: F::ZERO,
+            rest: (0, 0),
+        }; N];
+        let mut predicate_count = 0;
         let slots = core::array::from_fn(|i| {
             let mut slot = Slot {
                 history: 0,
                 keep: 1,
+                pos: 0,
                 window_at: 0,
                 window: Streaming::new(1),
                 zero: Bounds::UNKNOWN,
                 zero_acc: F::ZERO,
             };
             if let Some(entry) = formula.entries.get(i) {
-                slot.history = next;
                 slot.keep = keep[i];
-                next += keep[i];
+                if keep[i] > 1 {
+                    slot.history = next;
+                    next += keep[i];
+                }
                 if let Node::Always(iv, _) | Node::Eventually(iv, _) = entry.node {
                     let w = (iv.hi.unwrap_or(iv.lo) - iv.lo) as usize + 1;
                     slot.window = Streaming::new(w);
                     slot.window_at = next;
                     next += streaming_len(w);
                 }
+                if let Node::Predicate(ref p) = entry.node {
+                    let terms = formula.terms(p);
+                    let (channel, coefficient) = terms
+                        .first()
+                        .map_or((0, F::ZERO), |t| (t.channel, F::from_f64(t.coefficient)));
+                    predicates[predicate_count] = Linear {
+                        node: i as u16,
+                        channel,
+                        coefficient,
+                        constant: F::from_f64(p.constant),
+                        rest: match p.term_count {
+                            0 => (0, 0),
+                            n => (p.first_term + 1, n - 1),
+                        },
+                    };
+                    predicate_count += 1;
+                }
             }
             slot
         });
+        let program = core::array::from_fn(|i| match formula.entries.get(i) {
+            Some(entry) => {
+                let id = NodeId(i as u16);
+                let op = match entry.node {
+                    Node::True | Node::False => Op::Constant,
+                    Node::Predicate(_) => Op::Predicate,
+                    Node::Not(c) => Op::Not(c.0),
+                    Node::And(l, r) => Op::And(l.0, r.0),
+                    Node::Or(l, r) => Op::Or(l.0, r.0),
+                    Node::Implies(l, r) => Op::Implies(l.0, r.0),
+                    Node::Always(_, c) => Op::Always(c.0),
+                    Node::Eventually(_, c) => Op::Eventually(c.0),
+                    Node::Until(iv, l, r) => Op::Until {
+                        phi: l.0,
+                        psi: r.0,
+                        a: iv.lo,
+                        b: iv.hi.unwrap_or(iv.lo),
+                    },
+                };
+                Step {
+                    op,
+                    horizon: entry.horizon,
+                    lags: lags(formula, id, &entry.node),
+                    ring: keep[i] > 1,
+                }
+            }
+            None => Step {
+                op: Op::Constant,
+                horizon: 0,
+                lags: [0; 2],
+                ring: false,
+            },
+        });
+        let newest = core::array::from_fn(|i| match formula.entries.get(i).map(|e| e.node) {
+            Some(Node::True) => F::INFINITY,
+            Some(Node::False) => F::NEG_INFINITY,
+            _ => F::ZERO,
+        });
         let mut monitor = Monitor {
             formula: formula.clone(),
-            slots,
-            buffer: [F::ZERO; B],
+            program,
+            state: State {
+                slots,
+                newest,
+                buffer: [F::ZERO; B],
+            },
+            predicates,
+            predicate_count,
+            scratch: [F::ZERO; N],
             steps: 0,
         };
         monitor.reset();
@@ -258,7 +382,9 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
     /// Forgets every sample: the monitor is as new.
     pub fn reset(&mut self) {
         self.steps = 0;
-        for (slot, entry) in self.slots.iter_mut().zip(self.formula.entries.iter()) {
+        for (slot, entry) in self.state.slots.iter_mut().zip(self.formula.entries.iter()) {
+            // The first value goes to ring position 0.
+            slot.pos = slot.keep - 1;
             slot.window.reset();
             slot.zero = Bounds::UNKNOWN;
             slot.zero_acc = match entry.node {
@@ -282,18 +408,12 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
     pub fn value(&self, id: NodeId) -> Option<(usize, F)> {
         let h = self.formula.horizon(id) as usize;
         let t = self.steps.checked_sub(h + 1)?;
-        Some((t, self.at(id, t)))
+        Some((t, self.state.newest[id.index()]))
     }
 
     /// Bounds on ρ(ψ, 0) for subformula `id` given the samples so far.
     pub fn bounds_at_zero(&self, id: NodeId) -> Bounds<F> {
-        self.slots[id.index()].zero
-    }
-
-    #[inline(always)]
-    fn at(&self, id: NodeId, t: usize) -> F {
-        let slot = &self.slots[id.index()];
-        self.buffer[slot.history + t % slot.keep]
+        self.state.slots[id.index()].zero
     }
 
     /// Takes the next sample (channels in the order the spec was parsed against).
@@ -312,142 +432,195 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         if let Some(channel) = sample[..needed].iter().position(|v| !v.is_finite()) {
             return Err(MonitorError::NonFinite { channel });
         }
-        // Predicates first, so that a NaN leaves no trace.
-        let mut predicates = [F::ZERO; N];
-        for (id, node) in self.formula.nodes() {
-            if let Node::Predicate(ref p) = *node {
-                let terms = self.formula.terms(p);
-                let mut acc = match terms.split_first() {
-                    Some((first, _)) => {
-                        F::from_f64(first.coefficient) * sample[first.channel as usize]
-                    }
-                    None => F::ZERO,
-                };
-                for term in terms.iter().skip(1) {
-                    acc = acc + F::from_f64(term.coefficient) * sample[term.channel as usize];
-                }
-                let value = acc - F::from_f64(p.constant);
-                if value.is_nan() {
-                    return Err(MonitorError::NotANumber { node: id });
-                }
-                predicates[id.index()] = value;
+        // Predicates first, into scratch, so that a NaN leaves no trace.
+        for p in &self.predicates[..self.predicate_count] {
+            // A predicate without terms reads channel 0 with coefficient 0 (no sample needed).
+            let mut acc = if needed == 0 {
+                F::ZERO
+            } else {
+                p.coefficient * sample[p.channel as usize]
+            };
+            let (start, count) = (p.rest.0 as usize, p.rest.1 as usize);
+            for term in &self.formula.terms[start..start + count] {
+                acc = acc + F::from_f64(term.coefficient) * sample[term.channel as usize];
             }
+            let value = acc - p.constant;
+            if value.is_nan() {
+                return Err(MonitorError::NotANumber {
+                    node: NodeId(p.node),
+                });
+            }
+            self.scratch[p.node as usize] = value;
         }
 
         let k = self.steps;
-        let root_horizon = self.formula.horizon(self.formula.root()) as usize;
-        for i in 0..self.formula.len() {
-            let entry = self.formula.entries[i];
-            let id = NodeId(i as u16);
-            let h = entry.horizon as usize;
-            let value = self.step_node(id, &entry.node, k, h, &predicates);
-            if let Some(v) = value {
-                let slot = &self.slots[i];
-                self.buffer[slot.history + (k - h) % slot.keep] = v;
+        let root = self.formula.root();
+        let root_horizon = self.formula.horizon(root) as usize;
+        let early = k <= root_horizon;
+        let (program, state) = (&self.program[..self.formula.len()], &mut self.state);
+        let ctx = Context {
+            program: &self.program,
+            scratch: &self.scratch,
+            formula: &self.formula,
+        };
+        if early {
+            for (i, step) in program.iter().enumerate() {
+                let value = state.step_node::<true>(&ctx, i, step, k);
+                state.record(i, step, value);
+                state.slots[i].zero = state.zero_bounds(&ctx, i, k);
             }
-            if k <= root_horizon {
-                self.slots[i].zero = self.zero_bounds(id, &entry.node, k, h, value);
+        } else {
+            // Steady state: every node is determined, no bounds left to track.
+            for (i, step) in program.iter().enumerate() {
+                let value = state.step_node::<false>(&ctx, i, step, k);
+                state.record(i, step, value);
             }
         }
         self.steps = k + 1;
-        let root = self.formula.root();
         Ok(Verdict {
             step: k,
-            robustness: self.value(root).filter(|&(t, _)| t + root_horizon == k),
-            bounds: self.slots[root.index()].zero,
+            robustness: (k >= root_horizon)
+                .then(|| (k - root_horizon, self.state.newest[root.index()])),
+            bounds: self.state.slots[root.index()].zero,
         })
     }
+}
 
-    /// ρ(node, k − h) if it is determined at step k.
-    #[inline]
-    fn step_node(
-        &mut self,
-        id: NodeId,
-        node: &Node,
-        k: usize,
-        h: usize,
-        predicates: &[F; N],
-    ) -> Option<F> {
-        if k < h {
-            // Not yet determined; a `G`/`F` still feeds its window below.
-            if let Node::Always(_, c) | Node::Eventually(_, c) = *node {
-                self.feed_window(id, node, c, k);
+/// What the nodes read but never change during a push.
+struct Context<'a, F, const N: usize> {
+    program: &'a [Step; N],
+    scratch: &'a [F; N],
+    formula: &'a Formula<N>,
+}
+
+impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
+    /// Stores node `i`'s value determined this step (if any).
+    #[inline(always)]
+    fn record(&mut self, i: usize, step: &Step, value: Option<F>) {
+        if let Some(v) = value {
+            self.newest[i] = v;
+            if step.ring {
+                let slot = &mut self.slots[i];
+                slot.pos = if slot.pos + 1 == slot.keep {
+                    0
+                } else {
+                    slot.pos + 1
+                };
+                self.buffer[slot.history + slot.pos] = v;
             }
-            return None;
         }
-        let t = k - h;
-        Some(match *node {
-            Node::True => F::INFINITY,
-            Node::False => F::NEG_INFINITY,
-            Node::Predicate(_) => predicates[id.index()],
-            Node::Not(c) => -self.at(c, t),
-            Node::And(l, r) => self.at(l, t).min2(self.at(r, t)),
-            Node::Or(l, r) => self.at(l, t).max2(self.at(r, t)),
-            Node::Implies(l, r) => (-self.at(l, t)).max2(self.at(r, t)),
-            Node::Always(_, c) | Node::Eventually(_, c) => {
-                // k >= h = b + hor(c): the window is full.
-                self.feed_window(id, node, c, k).unwrap_or(F::NEG_INFINITY)
+    }
+
+    /// The value of node `c` from `lag` samples before its newest (`lag < keep` by construction).
+    #[inline(always)]
+    fn back(&self, c: u16, lag: u32) -> F {
+        if lag == 0 {
+            return self.newest[c as usize];
+        }
+        let slot = &self.slots[c as usize];
+        let lag = lag as usize;
+        let i = if slot.pos >= lag {
+            slot.pos - lag
+        } else {
+            slot.pos + slot.keep - lag
+        };
+        self.buffer[slot.history + i]
+    }
+
+    /// ρ(node i, k − hor) if it is determined at step k. Children were stepped already.
+    /// `EARLY`: the first hor(φ) + 1 steps, when nodes may be undetermined and bounds tracked.
+    #[inline(always)]
+    fn step_node<const EARLY: bool>(
+        &mut self,
+        ctx: &Context<'_, F, N>,
+        i: usize,
+        step: &Step,
+        k: usize,
+    ) -> Option<F> {
+        let h = step.horizon as usize;
+        let [la, lb] = step.lags;
+        // Every node but the windows waits until it is determined; windows take every value.
+        let determined = !EARLY || k >= h;
+        match step.op {
+            Op::Always(c) | Op::Eventually(c) => {
+                let tc = if EARLY {
+                    k.checked_sub(ctx.program[c as usize].horizon as usize)?
+                } else {
+                    0
+                };
+                let aggregate = if matches!(step.op, Op::Always(_)) {
+                    self.feed_window::<false, EARLY>(ctx, i, c, tc)
+                } else {
+                    self.feed_window::<true, EARLY>(ctx, i, c, tc)
+                };
+                // Full from k = b − a + hor(c) on, but ρ(t) needs t = k − h >= 0.
+                aggregate.filter(|_| determined)
             }
-            Node::Until(i, l, r) => {
-                let (a, b) = (i.lo as usize, i.hi.unwrap_or(i.lo) as usize);
+            _ if !determined => None,
+            Op::Constant => Some(self.newest[i]),
+            Op::Predicate => Some(ctx.scratch[i]),
+            Op::Not(c) => Some(-self.back(c, 0)),
+            Op::And(l, r) => Some(self.back(l, la).min2(self.back(r, lb))),
+            Op::Or(l, r) => Some(self.back(l, la).max2(self.back(r, lb))),
+            Op::Implies(l, r) => Some((-self.back(l, la)).max2(self.back(r, lb))),
+            Op::Until { phi, psi, a, b } => {
+                // ρ(t) = max over t1 in [t+a, t+b] of min(ψ(t1), min φ[t, t1-1]); d = t1 − t.
                 let mut best = F::NEG_INFINITY;
-                let mut phi = F::INFINITY;
-                for t1 in t..=t + b {
-                    if t1 >= t + a {
-                        best = best.max2(self.at(r, t1).min2(phi));
+                let mut run = F::INFINITY;
+                for d in 0..=b {
+                    if d >= a {
+                        best = best.max2(self.back(psi, lb + a - d).min2(run));
                     }
-                    if t1 < t + b {
-                        phi = phi.min2(self.at(l, t1));
+                    if d < b {
+                        run = run.min2(self.back(phi, la - d));
                     }
                 }
-                best
-            }
-        })
-    }
-
-    /// Pushes the child's newest value (if it has one at step k) into a `G`/`F` window.
-    #[inline]
-    fn feed_window(&mut self, id: NodeId, node: &Node, child: NodeId, k: usize) -> Option<F> {
-        let tc = k.checked_sub(self.formula.horizon(child) as usize)?;
-        let v = self.at(child, tc);
-        let op: fn(F, F) -> F = if matches!(node, Node::Always(..)) {
-            F::min2
-        } else {
-            F::max2
-        };
-        let slot = &mut self.slots[id.index()];
-        let w = slot.window.width();
-        let buffer = &mut self.buffer[slot.window_at..slot.window_at + streaming_len(w)];
-        // Track the time-0 window [a, b] for the bounds.
-        if let Some(interval) = node.interval() {
-            if (interval.lo as usize..=interval.hi.unwrap_or(interval.lo) as usize).contains(&tc) {
-                slot.zero_acc = op(slot.zero_acc, v);
+                Some(best)
             }
         }
-        slot.window.push(buffer, v, op)
     }
 
-    /// Bounds on ρ(node, 0) after step k, given its value determined at this step (if any).
-    fn zero_bounds(
-        &self,
-        id: NodeId,
-        node: &Node,
-        k: usize,
-        h: usize,
-        value: Option<F>,
-    ) -> Bounds<F> {
-        if k == h {
-            // Time 0 is determined exactly at step hor(node).
-            if let Some(v) = value {
-                return Bounds { lo: v, hi: v };
+    /// Pushes child `c`'s value at time `tc` into node `i`'s `G` (`MAX = false`) or `F` window.
+    #[inline(always)]
+    fn feed_window<const MAX: bool, const EARLY: bool>(
+        &mut self,
+        ctx: &Context<'_, F, N>,
+        i: usize,
+        c: u16,
+        tc: usize,
+    ) -> Option<F> {
+        let v = self.newest[c as usize];
+        let slot = &mut self.slots[i];
+        if EARLY {
+            // Track the time-0 window [a, b] for the bounds.
+            if let Some(iv) = ctx.formula.entries[i].node.interval() {
+                if (iv.lo as usize..=iv.hi.unwrap_or(iv.lo) as usize).contains(&tc) {
+                    slot.zero_acc = op::<F, MAX>(slot.zero_acc, v);
+                }
             }
         }
-        if k > h {
-            // Settled earlier: keep it.
-            return self.slots[id.index()].zero;
+        let buffer =
+            &mut self.buffer[slot.window_at..slot.window_at + streaming_len(slot.window.width())];
+        slot.window.push::<MAX>(buffer, v)
+    }
+
+    /// Bounds on ρ(node i, 0) after step k (runs only until the root's time 0 is determined).
+    fn zero_bounds(&self, ctx: &Context<'_, F, N>, i: usize, k: usize) -> Bounds<F> {
+        let h = ctx.program[i].horizon as usize;
+        if k >= h {
+            // Time 0 was determined at step hor(node); at that step `newest` holds it.
+            return if k == h {
+                Bounds {
+                    lo: self.newest[i],
+                    hi: self.newest[i],
+                }
+            } else {
+                self.slots[i].zero
+            };
         }
         let z = |c: NodeId| self.slots[c.index()].zero;
-        match *node {
+        let node = ctx.formula.entries[i].node;
+        match node {
             Node::True | Node::False | Node::Predicate(_) => Bounds::UNKNOWN,
             Node::Not(c) => Bounds {
                 lo: -z(c).hi,
@@ -465,10 +638,10 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                 lo: (-z(l).hi).max2(z(r).lo),
                 hi: (-z(l).lo).max2(z(r).hi),
             },
-            Node::Always(i, c) | Node::Eventually(i, c) => {
-                let acc = self.slots[id.index()].zero_acc;
+            Node::Always(iv, c) | Node::Eventually(iv, c) => {
+                let acc = self.slots[i].zero_acc;
                 // With a = 0, the child's own time-0 bounds also constrain the window.
-                let child = if i.lo == 0 { z(c) } else { Bounds::UNKNOWN };
+                let child = if iv.lo == 0 { z(c) } else { Bounds::UNKNOWN };
                 if matches!(node, Node::Always(..)) {
                     Bounds {
                         lo: F::NEG_INFINITY,
@@ -483,5 +656,17 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             }
             Node::Until(..) => Bounds::UNKNOWN,
         }
+    }
+}
+
+/// How far back node `id` reads each child (see [`Step::lags`]).
+fn lags<const N: usize>(formula: &Formula<N>, id: NodeId, node: &Node) -> [u32; 2] {
+    let h = formula.horizon(id);
+    match *node {
+        Node::And(l, r) | Node::Or(l, r) | Node::Implies(l, r) => {
+            [h - formula.horizon(l), h - formula.horizon(r)]
+        }
+        Node::Until(iv, l, r) => [h - formula.horizon(l), h - iv.lo - formula.horizon(r)],
+        _ => [0, 0],
     }
 }

@@ -202,15 +202,17 @@ fn eval_node<'r, F: Real, const N: usize>(
         Node::Or(l, r) => zip(out, row(l), row(r), F::max2),
         Node::Implies(l, r) => zip(out, row(l), row(r), |a, b| (-a).max2(b)),
         Node::Always(i, c) | Node::Eventually(i, c) => {
-            let op: fn(F, F) -> F = if matches!(node, Node::Always(..)) {
-                F::min2
-            } else {
-                F::max2
-            };
             let child = &row(c)[(i.lo as usize).min(row(c).len())..];
-            match i.hi {
-                Some(hi) => sliding(child, (hi - i.lo) as usize + 1, out, temps.block, op),
-                None => suffixes(child, out, op),
+            let always = matches!(node, Node::Always(..));
+            match (i.hi, always) {
+                (Some(hi), true) => {
+                    sliding::<F, false>(child, (hi - i.lo) as usize + 1, out, temps.block)
+                }
+                (Some(hi), false) => {
+                    sliding::<F, true>(child, (hi - i.lo) as usize + 1, out, temps.block)
+                }
+                (None, true) => suffixes::<F, false>(child, out),
+                (None, false) => suffixes::<F, true>(child, out),
             }
         }
         Node::Until(i, l, r) => {
@@ -230,18 +232,12 @@ fn eval_node<'r, F: Real, const N: usize>(
             if a == 0 {
                 out.fill(F::INFINITY);
             } else {
-                sliding(phi, a, out, temps.block, F::min2);
+                sliding::<F, false>(phi, a, out, temps.block);
             }
             match i.hi {
                 Some(hi) => {
                     let window = &mut temps.window[..out.len()];
-                    sliding(
-                        &psi[a..],
-                        (hi - i.lo) as usize + 1,
-                        window,
-                        temps.block,
-                        F::max2,
-                    );
+                    sliding::<F, true>(&psi[a..], (hi - i.lo) as usize + 1, window, temps.block);
                     for (t, o) in out.iter_mut().enumerate() {
                         *o = o.min2(until[t + a].min2(window[t]));
                     }

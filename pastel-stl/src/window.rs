@@ -7,16 +7,16 @@
 
 use crate::Real;
 
-/// `out[i] = op(x[i], …, x[i + w - 1])` for every `i < out.len()`.
+/// `out[i] = min (or max, with `MAX`) of x[i], …, x[i + w - 1]` for every `i < out.len()`.
 ///
 /// Reads `x[.. out.len() + w - 1]`; `suffix` is scratch of at least that length. `w >= 1`.
-pub(crate) fn sliding<F: Real>(
+pub(crate) fn sliding<F: Real, const MAX: bool>(
     x: &[F],
     w: usize,
     out: &mut [F],
     suffix: &mut [F],
-    op: fn(F, F) -> F,
 ) {
+    let op = op::<F, MAX>;
     if out.is_empty() {
         return;
     }
@@ -47,7 +47,8 @@ pub(crate) fn sliding<F: Real>(
 }
 
 /// `out[i] = op(x[i], …, x[x.len() - 1])`: the aggregate of every suffix.
-pub(crate) fn suffixes<F: Real>(x: &[F], out: &mut [F], op: fn(F, F) -> F) {
+pub(crate) fn suffixes<F: Real, const MAX: bool>(x: &[F], out: &mut [F]) {
+    let op = op::<F, MAX>;
     let n = out.len();
     if n == 0 {
         return;
@@ -62,12 +63,18 @@ pub(crate) fn suffixes<F: Real>(x: &[F], out: &mut [F], op: fn(F, F) -> F) {
     }
 }
 
-/// Block totals kept by [`Streaming`]: a window touches at most 5 blocks.
+/// Block totals kept by [`Streaming`] (a power of two): a window touches at most 5 blocks.
 const TOTALS: usize = 8;
 
 /// Buffer length (values) that a [`Streaming`] window of width `w` needs.
 pub(crate) const fn streaming_len(w: usize) -> usize {
     if w <= 1 { 0 } else { 2 * w + TOTALS }
+}
+
+/// `min` (`MAX = false`) or `max` (`MAX = true`), chosen at compile time so it inlines.
+#[inline(always)]
+pub(crate) fn op<F: Real, const MAX: bool>(a: F, b: F) -> F {
+    if MAX { a.max2(b) } else { a.min2(b) }
 }
 
 /// A sliding min/max over the last `w` pushed values with **worst-case** O(1) work per push.
@@ -76,15 +83,25 @@ pub(crate) const fn streaming_len(w: usize) -> usize {
 /// is a suffix of an old block, at most a few whole blocks (their totals are kept), and a
 /// prefix of the current block (a running aggregate). The suffix aggregates of each block are
 /// computed one per push while the *next* block arrives, and are first needed only after that,
-/// so no push ever does more than: one suffix step, one prefix step and at most five combines.
-/// The values live in a caller-given buffer of [`streaming_len`]`(w)`:
-/// `values (w) | suffixes (w) | block totals (8)`.
+/// so no push ever does more than: one suffix step, one prefix step and at most five combines,
+/// with no division (ring positions are counters). The values live in a caller-given buffer of
+/// [`streaming_len`]`(w)`: `values (w) | suffixes (w) | block totals (8)`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Streaming<F> {
     w: usize,
     s: usize,
+    /// Values pushed, saturating at `w`.
     count: usize,
+    /// Aggregate of the current block so far.
     prefix: F,
+    /// Ring position of the next value.
+    pos: usize,
+    /// Position in its block, and block number, of the next value.
+    j: usize,
+    block: usize,
+    /// The same for the oldest value of the next full window.
+    start_j: usize,
+    start_block: usize,
 }
 
 impl<F: Real> Streaming<F> {
@@ -94,57 +111,84 @@ impl<F: Real> Streaming<F> {
             s: (w / 2).max(1),
             count: 0,
             prefix: F::ZERO,
+            pos: 0,
+            j: 0,
+            block: 0,
+            start_j: 0,
+            start_block: 0,
         }
     }
 
     pub(crate) fn reset(&mut self) {
-        self.count = 0;
+        *self = Self::new(self.w);
     }
 
     pub(crate) fn width(&self) -> usize {
         self.w
     }
 
-    /// Pushes `v`; once `w` values have arrived, returns `op` over the newest `w`.
-    #[inline]
-    pub(crate) fn push(&mut self, buf: &mut [F], v: F, op: fn(F, F) -> F) -> Option<F> {
-        let (w, s, c) = (self.w, self.s, self.count);
-        self.count = c + 1;
+    /// Pushes `v`; once `w` values have arrived, returns min (or max) over the newest `w`.
+    #[inline(always)]
+    pub(crate) fn push<const MAX: bool>(&mut self, buf: &mut [F], v: F) -> Option<F> {
+        let w = self.w;
         if w <= 1 {
             return Some(v);
         }
         let (values, rest) = buf.split_at_mut(w);
         let (suffix, totals) = rest.split_at_mut(w);
-        values[c % w] = v;
-        let (block, j) = (c / s, c % s);
-        self.prefix = if j == 0 { v } else { op(self.prefix, v) };
-        if j == s - 1 {
+        let (p, s, j, block) = (self.pos, self.s, self.j, self.block);
+        values[p] = v;
+        self.prefix = if j == 0 {
+            v
+        } else {
+            op::<F, MAX>(self.prefix, v)
+        };
+        if j + 1 == s {
             totals[block % TOTALS] = self.prefix;
         }
-        // One step of the previous block's suffix aggregates, last element first.
+        // One step of the previous block's suffix aggregates, last element first: element
+        // `block*s - 1 - j` sits at ring position `p - 1 - 2j` (2j <= w - 2, so one wrap).
         if block >= 1 {
-            let idx = block * s - 1 - j;
-            let p = idx % w;
-            suffix[p] = if j == 0 {
-                values[p]
+            let mut q = p + w - 1 - 2 * j;
+            if q >= w {
+                q -= w;
+            }
+            suffix[q] = if j == 0 {
+                values[q]
             } else {
-                op(values[p], suffix[(idx + 1) % w])
+                let next = if q + 1 == w { 0 } else { q + 1 };
+                op::<F, MAX>(values[q], suffix[next])
             };
         }
-        if c + 1 < w {
-            return None;
+        self.pos = if p + 1 == w { 0 } else { p + 1 };
+        if j + 1 == s {
+            self.j = 0;
+            self.block = block + 1;
+        } else {
+            self.j = j + 1;
         }
-        // Window [start, c]: a suffix (or whole) of block `first`, whole blocks, then the prefix.
-        let start = c + 1 - w;
-        let first = start / s;
-        let head = if start % s == 0 {
+        if self.count < w {
+            self.count += 1;
+            if self.count < w {
+                return None;
+            }
+        }
+        // Window [c+1-w, c]: its oldest value is at ring position `self.pos` (now c+1 mod w).
+        let (sj, first) = (self.start_j, self.start_block);
+        let head = if sj == 0 {
             totals[first % TOTALS]
         } else {
-            suffix[start % w]
+            suffix[self.pos]
         };
-        let mut acc = op(head, self.prefix);
+        let mut acc = op::<F, MAX>(head, self.prefix);
         for b in first + 1..block {
-            acc = op(acc, totals[b % TOTALS]);
+            acc = op::<F, MAX>(acc, totals[b % TOTALS]);
+        }
+        if sj + 1 == s {
+            self.start_j = 0;
+            self.start_block = first + 1;
+        } else {
+            self.start_j = sj + 1;
         }
         Some(acc)
     }
@@ -161,7 +205,7 @@ mod tests {
             let n = x.len() + 1 - w;
             let mut out = [0.0; 23];
             let mut scratch = [0.0; 23];
-            sliding(&x, w, &mut out[..n], &mut scratch, f64::min);
+            sliding::<f64, false>(&x, w, &mut out[..n], &mut scratch);
             for i in 0..n {
                 let naive = x[i..i + w].iter().copied().fold(f64::INFINITY, f64::min);
                 assert_eq!(out[i], naive, "w={w} i={i}");
@@ -173,9 +217,9 @@ mod tests {
     fn suffixes_match_naive() {
         let x = [3.0, -1.0, 4.0, 1.0, -5.0, 9.0];
         let mut out = [0.0; 4];
-        suffixes(&x, &mut out, f64::max);
+        suffixes::<f64, true>(&x, &mut out);
         assert_eq!(out, [9.0, 9.0, 9.0, 9.0]);
-        suffixes(&x, &mut out, f64::min);
+        suffixes::<f64, false>(&x, &mut out);
         assert_eq!(out, [-5.0, -5.0, -5.0, -5.0]);
     }
 
@@ -184,10 +228,15 @@ mod tests {
         let x: [f64; 200] = core::array::from_fn(|i| ((i * 7919 + 13) % 101) as f64 - 50.0);
         let mut buf = [0.0; 2 * 64 + 8];
         for w in 1..=64 {
-            for op in [f64::min as fn(f64, f64) -> f64, f64::max] {
+            for max in [false, true] {
+                let op = if max { f64::max } else { f64::min };
                 let mut win = Streaming::new(w);
                 for (c, &v) in x.iter().enumerate() {
-                    let got = win.push(&mut buf, v, op);
+                    let got = if max {
+                        win.push::<true>(&mut buf, v)
+                    } else {
+                        win.push::<false>(&mut buf, v)
+                    };
                     if c + 1 < w {
                         assert_eq!(got, None);
                     } else {

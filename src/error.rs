@@ -3,7 +3,7 @@
 use std::fmt;
 use std::path::PathBuf;
 
-use pastel_stl::{EvalError, ParseError};
+use pastel_stl::{Caret, EvalError, MonitorError, ParseError};
 
 /// An error from reading files, parsing a spec or evaluating it.
 #[derive(Debug)]
@@ -32,6 +32,14 @@ pub enum Error {
     },
     /// Evaluation failed.
     Eval(EvalError),
+    /// The online monitor rejected the spec or a sample; `rendered` adds the spec line for
+    /// positioned errors.
+    Monitor {
+        /// The monitor's error.
+        error: MonitorError,
+        /// The error, with a caret under the operator where it has a position.
+        rendered: String,
+    },
 }
 
 impl Error {
@@ -40,6 +48,18 @@ impl Error {
             line,
             message: message.into(),
         }
+    }
+}
+
+impl Error {
+    pub(crate) fn monitor(error: MonitorError, spec: &str) -> Self {
+        let rendered = match error {
+            MonitorError::Unbounded { offset, .. } => {
+                format!("{error} {}", Caret::new(spec, offset, 1))
+            }
+            _ => error.to_string(),
+        };
+        Error::Monitor { error, rendered }
     }
 }
 
@@ -57,6 +77,7 @@ impl fmt::Display for Error {
             } => write!(f, "signal: {message}"),
             Error::Spec { rendered, .. } => write!(f, "spec: {rendered}"),
             Error::Eval(e) => write!(f, "evaluation: {e}"),
+            Error::Monitor { rendered, .. } => write!(f, "monitor: {rendered}"),
         }
     }
 }
@@ -67,6 +88,7 @@ impl std::error::Error for Error {
             Error::Io { source, .. } => Some(source),
             Error::Spec { error, .. } => Some(error),
             Error::Eval(e) => Some(e),
+            Error::Monitor { error, .. } => Some(error),
             Error::Signal { .. } => None,
         }
     }

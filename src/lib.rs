@@ -32,3 +32,33 @@ pub fn offline_robustness(spec: &str, signal: &Signal) -> Result<Vec<f64>, Error
     let formula = signal.parse_spec(spec)?;
     Ok(stl::robustness::evaluate_vec(&formula, &signal.trace())?)
 }
+
+/// Buffer capacity (scalars) of the monitor behind [`online_robustness`]: windows up to
+/// about 30,000 samples wide.
+pub const ONLINE_BUFFER: usize = 1 << 16;
+
+/// The same values as [`offline_robustness`], produced by pushing the samples one by one
+/// through a [`stl::Monitor`]: one value per t determined by the end of the signal.
+///
+/// # Errors
+/// As [`offline_robustness`], and [`Error::Monitor`] for an unbounded operator or a spec
+/// needing more than [`ONLINE_BUFFER`] values.
+pub fn online_robustness(spec: &str, signal: &Signal) -> Result<Vec<f64>, Error> {
+    type Online = stl::Monitor<f64, { stl::DEFAULT_CAPACITY }, ONLINE_BUFFER>;
+    let formula = signal.parse_spec(spec)?;
+    let monitor_error = |error| Error::monitor(error, spec);
+    // 512 KiB of state: build it on the heap (the std-side convenience; the core never does).
+    let mut monitor = Box::new(Online::new(&formula).map_err(monitor_error)?);
+    let trace = signal.trace();
+    let mut out = Vec::with_capacity(signal.len());
+    for t in 0..trace.len() {
+        if let Some((_, rho)) = monitor
+            .push(trace.sample(t))
+            .map_err(monitor_error)?
+            .robustness
+        {
+            out.push(rho);
+        }
+    }
+    Ok(out)
+}

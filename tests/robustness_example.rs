@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use proptest::prelude::*;
-use support::{CHANNELS, case, oracle, signal};
+use support::{CHANNELS, bounded_case, case, oracle, signal};
 
 /// The example binary that `cargo test` builds beside this test (target/<profile>/examples).
 fn example() -> PathBuf {
@@ -29,19 +29,24 @@ fn example() -> PathBuf {
 }
 
 fn run(spec: &str, csv: &str) -> Output {
+    run_mode(spec, csv, &[])
+}
+
+fn run_mode(spec: &str, csv: &str, extra: &[&str]) -> Output {
     let dir = tempfile::tempdir().unwrap();
     let (spec_path, csv_path) = (dir.path().join("spec.stl"), dir.path().join("signal.csv"));
     std::fs::write(&spec_path, spec).unwrap();
     std::fs::write(&csv_path, csv).unwrap();
-    run_files(&spec_path, &csv_path)
+    run_files(&spec_path, &csv_path, extra)
 }
 
-fn run_files(spec: &Path, csv: &Path) -> Output {
+fn run_files(spec: &Path, csv: &Path, extra: &[&str]) -> Output {
     Command::new(example())
         .arg("--spec")
         .arg(spec)
         .arg("--signal")
         .arg(csv)
+        .args(extra)
         .output()
         .unwrap()
 }
@@ -77,6 +82,27 @@ proptest! {
         prop_assert!(out.status.success(), "{}\n{}", case.text, String::from_utf8_lossy(&out.stderr));
         prop_assert_eq!(table(&out), oracle(&case.expr, &signal), "formula: {}", case.text);
     }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(10_000))]
+
+    /// `--online` prints the same rows, pushed sample by sample through the monitor.
+    #[test]
+    fn online_example_agrees_with_oracle(case in bounded_case(), signal in signal(40)) {
+        let out = run_mode(&case.text, &csv(&signal), &["--online"]);
+        prop_assert!(out.status.success(), "{}\n{}", case.text, String::from_utf8_lossy(&out.stderr));
+        prop_assert_eq!(table(&out), oracle(&case.expr, &signal), "formula: {}", case.text);
+    }
+}
+
+#[test]
+fn online_rejects_unbounded_operators_with_their_byte() {
+    let out = run_mode("x > 0 & F[2,inf] y > 1", "x,y\n0,0\n", &["--online"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("unbounded `F` at byte 8"), "{err}");
+    assert!(err.contains("        ^"), "{err}");
 }
 
 #[test]
@@ -115,6 +141,7 @@ fn malformed_signals_and_arguments_exit_2() {
     let missing = run_files(
         Path::new("/nonexistent/spec.stl"),
         Path::new("/nonexistent.csv"),
+        &[],
     );
     assert_eq!(missing.status.code(), Some(2));
     let no_args = Command::new(example()).output().unwrap();

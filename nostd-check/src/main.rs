@@ -1,4 +1,5 @@
-//! Exercises the no_std API end to end: parse, evaluate in `f32` on stack buffers, print.
+//! Exercises the no_std API end to end: parse, evaluate offline and online in `f32`, in
+//! fixed memory.
 //! Exit status 0 means every value came out as expected.
 
 #![no_std]
@@ -6,7 +7,7 @@
 
 use core::panic::PanicInfo;
 
-use pastel_stl::{Formula, Trace, robustness};
+use pastel_stl::{Formula, Monitor, Trace, robustness};
 
 #[panic_handler]
 fn panic(_: &PanicInfo) -> ! {
@@ -30,6 +31,19 @@ fn check() -> Result<(), u8> {
     // Defined at t = 0, 1; R1 is reached with margin 1 (at (2, 8)), the obstacle never touched.
     if rho != [1.0, 1.0] {
         return Err(4);
+    }
+    // The online monitor, in fixed memory: the same values, one sample at a time.
+    let mut monitor: Monitor<f32, 64, 128> = Monitor::new(&phi).map_err(|_| 6)?;
+    let mut online = [0.0_f32; 2];
+    let mut count = 0;
+    for sample in samples.chunks_exact(2) {
+        if let Some((t, r)) = monitor.push(sample).map_err(|_| 7)?.robustness {
+            online[t] = r;
+            count += 1;
+        }
+    }
+    if count != 2 || online != [1.0, 1.0] || !monitor.push(&[f32::NAN, 0.0]).is_err() {
+        return Err(8);
     }
     // Errors still work without `std`: an unknown channel is positioned.
     match pastel_stl::parse("G[0,5] (x > 0 & z < 1)", &channels) {

@@ -165,14 +165,9 @@ pub struct WithSource<'a> {
 
 impl fmt::Display for WithSource<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let src = self.source;
-        let at = self.error.offset.min(src.len());
-        let line_start = src[..at].rfind('\n').map_or(0, |i| i + 1);
-        let line_end = src[at..].find('\n').map_or(src.len(), |i| at + i);
-        let line_no = src[..line_start].matches('\n').count() + 1;
-        let column = src[line_start..at].chars().count() + 1;
-        let found = &src[at..(at + self.error.len).min(line_end)];
+        let caret = Caret::new(self.source, self.error.offset, self.error.len);
         write!(f, "{} at byte {}", self.error.kind, self.error.offset)?;
+        let found = caret.text();
         if let ParseErrorKind::UnexpectedToken { .. } = self.error.kind {
             if found.is_empty() {
                 f.write_str(", found end of input")?;
@@ -182,17 +177,62 @@ impl fmt::Display for WithSource<'_> {
         } else if !found.is_empty() {
             write!(f, " (`{found}`)")?;
         }
-        writeln!(f, " (line {line_no}, column {column})")?;
-        writeln!(f, "  | {}", &src[line_start..line_end])?;
+        write!(f, " {caret}")
+    }
+}
+
+/// The line of `source` around a byte range, with a caret under it:
+/// `(line L, column C)`, the line, then `^^^`. Used by every positioned error.
+#[derive(Clone, Copy, Debug)]
+pub struct Caret<'a> {
+    source: &'a str,
+    offset: usize,
+    len: usize,
+}
+
+impl<'a> Caret<'a> {
+    /// Points at `len` bytes from `offset` (clamped to the source and to its line).
+    pub fn new(source: &'a str, offset: usize, len: usize) -> Self {
+        let mut offset = offset.min(source.len());
+        while !source.is_char_boundary(offset) {
+            offset -= 1;
+        }
+        Caret {
+            source,
+            offset,
+            len,
+        }
+    }
+
+    fn line_end(&self) -> usize {
+        self.source[self.offset..]
+            .find('\n')
+            .map_or(self.source.len(), |i| self.offset + i)
+    }
+
+    /// The text under the caret.
+    pub fn text(&self) -> &'a str {
+        let mut end = (self.offset + self.len).min(self.line_end());
+        while !self.source.is_char_boundary(end) {
+            end -= 1;
+        }
+        &self.source[self.offset..end]
+    }
+}
+
+impl fmt::Display for Caret<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (src, at) = (self.source, self.offset);
+        let line_start = src[..at].rfind('\n').map_or(0, |i| i + 1);
+        let line_no = src[..line_start].matches('\n').count() + 1;
+        let column = src[line_start..at].chars().count() + 1;
+        writeln!(f, "(line {line_no}, column {column})")?;
+        writeln!(f, "  | {}", &src[line_start..self.line_end()])?;
         f.write_str("  | ")?;
         for _ in 1..column {
             f.write_str(" ")?;
         }
-        let width = src[at..(at + self.error.len).min(line_end)]
-            .chars()
-            .count()
-            .max(1);
-        for _ in 0..width {
+        for _ in 0..self.text().chars().count().max(1) {
             f.write_str("^")?;
         }
         Ok(())

@@ -54,7 +54,7 @@ mod trace;
 mod window;
 
 pub use ast::{Comparison, DEFAULT_CAPACITY, Formula, Interval, Node, NodeId, Predicate, Term};
-pub use error::{EvalError, ParseError, ParseErrorKind, WithSource};
+pub use error::{Caret, EvalError, ParseError, ParseErrorKind, WithSource};
 pub use monitor::{Bounds, Monitor, MonitorError, Verdict};
 pub use parse::{MAX_LETS, MAX_NESTING, parse};
 pub use print::Display;

@@ -1,0 +1,89 @@
+//! A counting global allocator proves that parsing, building a monitor, pushing samples,
+//! evaluating offline into a caller buffer, and a rejected sample allocate nothing.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use pastel_stl::{Formula, Monitor, Trace, robustness};
+
+struct Counting;
+
+thread_local! {
+    // Const-initialised: reading it never allocates.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards every call to `System` unchanged; only counts this thread's allocations.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System.alloc` above with this layout.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
+
+const SPEC: &str = "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
+                    let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
+                    G[0,30] !O1 & F[0,15] G[0,10] R1 & (x > 0 U[0,5] y > 1)";
+
+#[test]
+fn parse_build_push_and_offline_allocate_nothing() {
+    // Everything the test itself needs is made before counting starts.
+    let samples: [[f64; 2]; 200] = core::array::from_fn(|t| [2.0 + (t % 3) as f64 * 0.1, 8.0]);
+    let flat: [f64; 400] = core::array::from_fn(|i| samples[i / 2][i % 2]);
+    let mut scratch = [0.0_f64; 8192];
+    let mut results = [0.0_f64; 200];
+    let mut count = 0;
+
+    let before = allocations();
+    let phi: Formula<64> = Formula::parse(SPEC, &["x", "y"]).unwrap();
+    let mut monitor: Monitor<f64, 64, 512> = Monitor::new(&phi).unwrap();
+    for s in &samples {
+        if let Some((_, r)) = monitor.push(s).unwrap().robustness {
+            results[count] = r;
+            count += 1;
+        }
+    }
+    assert!(monitor.push(&[f64::NAN, 0.0]).is_err());
+    let copy = monitor.clone();
+    monitor.reset();
+    let trace = Trace::new(&flat, 2).unwrap();
+    let offline = robustness::evaluate(&phi, &trace, &mut scratch).unwrap();
+    let same = offline.len() == count && offline.iter().zip(&results).all(|(a, b)| a == b);
+    let after = allocations();
+
+    assert_eq!(
+        after - before,
+        0,
+        "allocations in parse / new / push / evaluate"
+    );
+    assert!(same, "online and offline disagree");
+    assert_eq!(copy.steps(), samples.len());
+}
+
+#[test]
+fn the_counter_counts() {
+    let before = allocations();
+    let v = std::hint::black_box(vec![1u8; 16]);
+    assert!(
+        allocations() > before,
+        "the counting allocator is not in effect"
+    );
+    drop(v);
+}

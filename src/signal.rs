@@ -30,7 +30,7 @@ impl Signal {
                 ));
             }
         }
-        if values.len() % channels.len() != 0 {
+        if !values.len().is_multiple_of(channels.len()) {
             return Err(Error::signal(
                 None,
                 "values do not split into whole samples",

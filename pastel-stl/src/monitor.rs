@@ -593,10 +593,10 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
         let slot = &mut self.slots[i];
         if EARLY {
             // Track the time-0 window [a, b] for the bounds.
-            if let Some(iv) = ctx.formula.entries[i].node.interval() {
-                if (iv.lo as usize..=iv.hi.unwrap_or(iv.lo) as usize).contains(&tc) {
-                    slot.zero_acc = op::<F, MAX>(slot.zero_acc, v);
-                }
+            if let Some(iv) = ctx.formula.entries[i].node.interval()
+                && (iv.lo as usize..=iv.hi.unwrap_or(iv.lo) as usize).contains(&tc)
+            {
+                slot.zero_acc = op::<F, MAX>(slot.zero_acc, v);
             }
         }
         let buffer =

@@ -333,14 +333,14 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
             Some(self.integer()?)
         };
         let close = self.expect(Token::RBracket, "`]` to close the interval")?;
-        if let Some(hi) = hi {
-            if lo > hi {
-                return Err(ParseError::new(
-                    open,
-                    close + 1 - open,
-                    Kind::EmptyInterval { lo, hi },
-                ));
-            }
+        if let Some(hi) = hi
+            && lo > hi
+        {
+            return Err(ParseError::new(
+                open,
+                close + 1 - open,
+                Kind::EmptyInterval { lo, hi },
+            ));
         }
         Ok(Interval { lo, hi })
     }

@@ -16,7 +16,7 @@ impl<'a, F: Real> Trace<'a, F> {
     /// # Errors
     /// [`EvalError::TraceShape`] if `width` is 0 or does not divide `values.len()`.
     pub fn new(values: &'a [F], width: usize) -> Result<Self, EvalError> {
-        if width == 0 || values.len() % width != 0 {
+        if width == 0 || !values.len().is_multiple_of(width) {
             return Err(EvalError::TraceShape {
                 len: values.len(),
                 width,

@@ -26,19 +26,20 @@ pub(crate) fn sliding<F: Real, const MAX: bool>(
     }
     let m = out.len() + w - 1;
     let (x, suffix) = (&x[..m], &mut suffix[..m]);
-    // Suffix aggregate within each block, scanning backwards.
-    suffix[m - 1] = x[m - 1];
-    for j in (0..m - 1).rev() {
-        suffix[j] = if (j + 1) % w == 0 {
-            x[j]
-        } else {
-            op(x[j], suffix[j + 1])
-        };
+    // Suffix aggregate within each block (the last one may be partial), scanning backwards.
+    for start in (0..m).step_by(w) {
+        let end = (start + w).min(m);
+        suffix[end - 1] = x[end - 1];
+        for j in (start..end - 1).rev() {
+            suffix[j] = op(x[j], suffix[j + 1]);
+        }
     }
     // Prefix aggregate within each block, scanning forwards, combined as it goes.
     let mut prefix = x[0];
-    for j in 0..m {
-        prefix = if j % w == 0 { x[j] } else { op(prefix, x[j]) };
+    let mut in_block = 0; // j % w, without the division
+    for (j, &v) in x.iter().enumerate() {
+        prefix = if in_block == 0 { v } else { op(prefix, v) };
+        in_block = if in_block + 1 == w { 0 } else { in_block + 1 };
         if j + 1 >= w {
             let i = j + 1 - w;
             out[i] = op(suffix[i], prefix);
@@ -68,7 +69,7 @@ const TOTALS: usize = 8;
 
 /// Buffer length (values) that a [`Streaming`] window of width `w` needs.
 pub(crate) const fn streaming_len(w: usize) -> usize {
-    if w <= 1 { 0 } else { 2 * w + TOTALS }
+    if w <= 1 { 0 } else { 2 * w }
 }
 
 /// `min` (`MAX = false`) or `max` (`MAX = true`), chosen at compile time so it inlines.
@@ -85,7 +86,7 @@ pub(crate) fn op<F: Real, const MAX: bool>(a: F, b: F) -> F {
 /// computed one per push while the *next* block arrives, and are first needed only after that,
 /// so no push ever does more than: one suffix step, one prefix step and at most five combines,
 /// with no division (ring positions are counters). The values live in a caller-given buffer of
-/// [`streaming_len`]`(w)`: `values (w) | suffixes (w) | block totals (8)`.
+/// [`streaming_len`]`(w)`: `values (w) | suffixes (w)`; the 8 block totals live inline.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Streaming<F> {
     w: usize,
@@ -102,6 +103,8 @@ pub(crate) struct Streaming<F> {
     /// The same for the oldest value of the next full window.
     start_j: usize,
     start_block: usize,
+    /// Aggregates of the newest complete blocks, by block number mod 8.
+    totals: [F; TOTALS],
 }
 
 impl<F: Real> Streaming<F> {
@@ -116,6 +119,7 @@ impl<F: Real> Streaming<F> {
             block: 0,
             start_j: 0,
             start_block: 0,
+            totals: [F::ZERO; TOTALS],
         }
     }
 
@@ -134,8 +138,8 @@ impl<F: Real> Streaming<F> {
         if w <= 1 {
             return Some(v);
         }
-        let (values, rest) = buf.split_at_mut(w);
-        let (suffix, totals) = rest.split_at_mut(w);
+        let (values, suffix) = buf[..2 * w].split_at_mut(w);
+        let totals = &mut self.totals;
         let (p, s, j, block) = (self.pos, self.s, self.j, self.block);
         values[p] = v;
         self.prefix = if j == 0 {

@@ -127,8 +127,8 @@ fn unbounded_error_names_operator_and_byte() {
 fn capacity_is_checked_before_the_first_sample() {
     let phi = parse("G[0,10000] x > 0", &CHANNELS).unwrap();
     let needed = Monitor::<f32, 128, 64>::required_len(&phi).unwrap();
-    // The window (values, suffixes, block totals); nodes that keep one value need no ring.
-    assert_eq!(needed, 2 * 10_001 + 8);
+    // The window (values and block suffixes); nodes that keep one value need no ring.
+    assert_eq!(needed, 2 * 10_001);
     assert_eq!(
         Monitor::<f32, 128, 64>::new(&phi).unwrap_err(),
         MonitorError::CapacityExceeded {

@@ -7,6 +7,9 @@
 //! Our monitor emits ρ(φ, t) for every t (delayed by hor(φ)) plus bounds on ρ(φ, 0); sentil's
 //! online monitor tracks ρ(φ, 0) only. Both take one `f64` sample per call.
 
+mod common;
+
+use common::walk;
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -38,25 +41,6 @@ fn cases() -> Vec<Case> {
     cases
 }
 
-/// A deterministic random walk in the 10 × 10 workspace (x, y row-major); x dips below 0.
-fn walk(n: usize) -> Vec<f64> {
-    let mut state = 0x2545_f491_4f6c_dd1d_u64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
-    let (mut x, mut y) = (5.0_f64, 5.0_f64);
-    let mut out = Vec::with_capacity(2 * n);
-    for _ in 0..n {
-        x = (x + next()).clamp(-1.0, 10.0);
-        y = (y + next()).clamp(0.0, 10.0);
-        out.extend([x, y]);
-    }
-    out
-}
-
 /// Best of `reps` runs of `f` over the whole signal, in ns per sample.
 fn mean_ns(reps: usize, mut f: impl FnMut()) -> f64 {
     (0..reps)
@@ -82,7 +66,7 @@ type Ours = Monitor<f64, 64, 32_768>;
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let reps = if quick { 2 } else { 7 };
-    let values = walk(SAMPLES);
+    let values: Vec<f64> = walk(SAMPLES);
     let samples: Vec<[f64; 2]> = values.chunks_exact(2).map(|s| [s[0], s[1]]).collect();
     println!("{SAMPLES} samples, best of {reps} runs; latency over one run, Instant per call\n");
     println!(

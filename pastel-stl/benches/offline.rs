@@ -7,6 +7,9 @@
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use pastel_stl::{Formula, Real, Trace, robustness};
+mod common;
+
+use common::walk;
 use std::hint::black_box;
 
 const SAMPLES: usize = 100_000;
@@ -14,26 +17,6 @@ const CHANNELS: [&str; 2] = ["x", "y"];
 const REACH_AVOID: &str = "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
                            let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
                            G[0,30] !O1 & F[0,15] G[0,10] R1";
-
-/// A deterministic random walk in the 10 × 10 workspace.
-fn walk<F: Real>(n: usize) -> Vec<F> {
-    let mut state = 0x2545_f491_4f6c_dd1d_u64;
-    let mut next = || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
-    let (mut x, mut y) = (5.0_f64, 5.0_f64);
-    let mut out = Vec::with_capacity(2 * n);
-    for _ in 0..n {
-        x = (x + next()).clamp(0.0, 10.0);
-        y = (y + next()).clamp(0.0, 10.0);
-        out.push(F::from_f64(x));
-        out.push(F::from_f64(y));
-    }
-    out
-}
 
 fn bench_formula<F: Real>(c: &mut Criterion, group: &str, id: BenchmarkId, spec: &str) {
     let phi: Formula = Formula::parse(spec, &CHANNELS).unwrap();

@@ -1,6 +1,6 @@
 //! The online monitor against `sentil` 0.3.1 (the fastest installable STL monitor), in one run
 //! on the same signal: mean ns/sample online and offline, and the worst single-sample latency
-//! (p99.99 and max) online.
+//! (p99.99 and max) online. Ratios are ours / sentil's: below 1 is faster.
 //!
 //! `cargo bench -p pastel-stl --bench monitor` (add `-- --quick` for a short run).
 //!
@@ -41,23 +41,42 @@ fn cases() -> Vec<Case> {
     cases
 }
 
-/// Best of `reps` runs of `f` over the whole signal, in ns per sample.
-fn mean_ns(reps: usize, mut f: impl FnMut()) -> f64 {
-    (0..reps)
-        .map(|_| {
-            let start = Instant::now();
-            f();
-            start.elapsed().as_nanos() as f64 / SAMPLES as f64
-        })
-        .fold(f64::INFINITY, f64::min)
+/// Best of `reps` runs of `ours` and of `theirs`, alternating so that both see the same
+/// machine, in ns per sample.
+fn side_by_side(reps: usize, mut ours: impl FnMut(), mut theirs: impl FnMut()) -> (f64, f64) {
+    let time = |f: &mut dyn FnMut()| {
+        let start = Instant::now();
+        f();
+        start.elapsed().as_nanos() as f64 / SAMPLES as f64
+    };
+    let (mut a, mut b) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..reps {
+        a = a.min(time(&mut ours));
+        b = b.min(time(&mut theirs));
+    }
+    (a, b)
 }
 
-/// p99.99 and max of single-call latencies, in ns.
-fn tail(mut ns: Vec<u64>) -> (u64, u64) {
-    ns.sort_unstable();
+/// Passes over the signal for the latency measurement.
+const LATENCY_PASSES: usize = 5;
+
+/// p99.99 and max single-call latency in ns. Each sample's latency is its minimum over
+/// [`LATENCY_PASSES`] identical passes (after `reset`), which removes interrupts and
+/// preemption that hit one pass but keeps any sample that is intrinsically slow.
+fn tail(mut pass: impl FnMut(&mut Vec<u64>)) -> (u64, u64) {
+    let mut best = vec![u64::MAX; SAMPLES];
+    let mut ns = Vec::with_capacity(SAMPLES);
+    for _ in 0..LATENCY_PASSES {
+        ns.clear();
+        pass(&mut ns);
+        for (b, &n) in best.iter_mut().zip(&ns) {
+            *b = (*b).min(n);
+        }
+    }
+    best.sort_unstable();
     (
-        ns[(ns.len() as f64 * 0.9999) as usize - 1],
-        *ns.last().unwrap(),
+        best[(best.len() as f64 * 0.9999) as usize - 1],
+        *best.last().unwrap(),
     )
 }
 
@@ -65,40 +84,21 @@ type Ours = Monitor<f64, 64, 32_768>;
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
-    let reps = if quick { 2 } else { 7 };
+    let reps = if quick { 3 } else { 21 };
     let values: Vec<f64> = walk(SAMPLES);
     let samples: Vec<[f64; 2]> = values.chunks_exact(2).map(|s| [s[0], s[1]]).collect();
-    println!("{SAMPLES} samples, best of {reps} runs; latency over one run, Instant per call\n");
+    println!(
+        "{SAMPLES} samples; means: best of {reps} alternating runs each; latency: Instant around each call, \
+         per-sample minimum over {LATENCY_PASSES} passes\n"
+    );
     println!(
         "| formula | online ns/sample: ours | sentil | ratio | offline ns/sample: ours | sentil | ratio | online p99.99 / max ns: ours | sentil |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     for case in cases() {
         let phi: Formula<64> = Formula::parse(&case.ours, &["x", "y"]).unwrap();
-
-        // Ours, online.
         let mut ours: Box<Ours> = Box::new(Ours::new(&phi).unwrap());
-        let ours_online = mean_ns(reps, || {
-            ours.reset();
-            for s in &samples {
-                black_box(ours.push(s).unwrap());
-            }
-        });
-        ours.reset();
-        let ours_tail = tail(
-            samples
-                .iter()
-                .map(|s| {
-                    let t = Instant::now();
-                    black_box(ours.push(s).unwrap());
-                    t.elapsed().as_nanos() as u64
-                })
-                .collect(),
-        );
-
-        // sentil, online.
-        let config = sentil::MonitorConfig::new();
-        let mut theirs = sentil::Monitor::new(&case.sentil, config).unwrap();
+        let mut theirs = sentil::Monitor::new(&case.sentil, sentil::MonitorConfig::new()).unwrap();
         let order: Vec<usize> = ["x", "y"]
             .iter()
             .filter_map(|n| theirs.symbol_index(n).unwrap())
@@ -113,31 +113,43 @@ fn main() {
                 p
             })
             .collect();
-        let sentil_online = mean_ns(reps, || {
-            theirs.reset();
-            for (t, p) in packed.iter().enumerate() {
-                black_box(theirs.update_packed(t as f64, p).unwrap());
+
+        // Online, one sample per call.
+        let (ours_online, sentil_online) = side_by_side(
+            reps,
+            || {
+                ours.reset();
+                for s in &samples {
+                    black_box(ours.push(s).unwrap());
+                }
+            },
+            || {
+                theirs.reset();
+                for (t, p) in packed.iter().enumerate() {
+                    black_box(theirs.update_packed(t as f64, p).unwrap());
+                }
+            },
+        );
+        let ours_tail = tail(|ns| {
+            ours.reset();
+            for s in &samples {
+                let t = Instant::now();
+                black_box(ours.push(s).unwrap());
+                ns.push(t.elapsed().as_nanos() as u64);
             }
         });
-        theirs.reset();
-        let sentil_tail = tail(
-            packed
-                .iter()
-                .enumerate()
-                .map(|(t, p)| {
-                    let start = Instant::now();
-                    black_box(theirs.update_packed(t as f64, p).unwrap());
-                    start.elapsed().as_nanos() as u64
-                })
-                .collect(),
-        );
+        let sentil_tail = tail(|ns| {
+            theirs.reset();
+            for (t, p) in packed.iter().enumerate() {
+                let start = Instant::now();
+                black_box(theirs.update_packed(t as f64, p).unwrap());
+                ns.push(start.elapsed().as_nanos() as u64);
+            }
+        });
 
         // Offline, every t.
         let trace = Trace::new(&values, 2).unwrap();
         let mut scratch = vec![0.0; robustness::scratch_len(&phi, SAMPLES)];
-        let ours_offline = mean_ns(reps, || {
-            black_box(robustness::evaluate(&phi, &trace, &mut scratch).unwrap()[0]);
-        });
         let formula = sentil::Formula::parse(&case.sentil).unwrap();
         let mut strace =
             sentil::Trace::new((0..SAMPLES).map(|t| t as f64).collect::<Vec<_>>()).unwrap();
@@ -147,9 +159,15 @@ fn main() {
         strace
             .add_signal("y", samples.iter().map(|s| s[1]).collect::<Vec<_>>())
             .unwrap();
-        let sentil_offline = mean_ns(reps, || {
-            black_box(formula.robustness_signal(&strace).unwrap());
-        });
+        let (ours_offline, sentil_offline) = side_by_side(
+            reps,
+            || {
+                black_box(robustness::evaluate(&phi, &trace, &mut scratch).unwrap()[0]);
+            },
+            || {
+                black_box(formula.robustness_signal(&strace).unwrap());
+            },
+        );
 
         println!(
             "| `{}` | {:.1} | {:.1} | {:.2}× | {:.1} | {:.1} | {:.2}× | {} / {} | {} / {} |",

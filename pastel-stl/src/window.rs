@@ -64,9 +64,6 @@ pub(crate) fn suffixes<F: Real, const MAX: bool>(x: &[F], out: &mut [F]) {
     }
 }
 
-/// Block totals kept by [`Streaming`] (a power of two): a window touches at most 5 blocks.
-const TOTALS: usize = 8;
-
 /// Buffer length (values) that a [`Streaming`] window of width `w` needs.
 pub(crate) const fn streaming_len(w: usize) -> usize {
     if w <= 1 { 0 } else { 2 * w }
@@ -80,31 +77,29 @@ pub(crate) fn op<F: Real, const MAX: bool>(a: F, b: F) -> F {
 
 /// A sliding min/max over the last `w` pushed values with **worst-case** O(1) work per push.
 ///
-/// van Herk–Gil-Werman de-amortised: blocks of `s = ⌊w/2⌋` values. A window of width `w >= 2s`
-/// is a suffix of an old block, at most a few whole blocks (their totals are kept), and a
-/// prefix of the current block (a running aggregate). The suffix aggregates of each block are
-/// computed one per push while the *next* block arrives, and are first needed only after that,
-/// so no push ever does more than: one suffix step, one prefix step and at most five combines,
-/// with no division (ring positions are counters). The values live in a caller-given buffer of
-/// [`streaming_len`]`(w)`: `values (w) | suffixes (w)`; the 8 block totals live inline.
+/// van Herk–Gil-Werman de-amortised: blocks of `s = ⌊w/2⌋` values, so `w` is `2s` or `2s + 1`
+/// and the window ending in block `b` always starts in block `b − 2` (or at the start of
+/// `b − 1`). It is then a suffix of block `b − 2`, the whole block `b − 1` and a prefix of
+/// block `b`: two kept block totals, one running prefix, one suffix aggregate. The suffix
+/// aggregates of each block are computed one per push while the *next* block arrives, and are
+/// first read after that. So every push does one suffix step, one prefix step and at most
+/// three min/max, with no loop and no division. The values live in a caller-given buffer of
+/// [`streaming_len`]`(w)`: `values (w) | suffixes (w)`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Streaming<F> {
     w: usize,
     s: usize,
     /// Values pushed, saturating at `w`.
     count: usize,
-    /// Aggregate of the current block so far.
-    prefix: F,
-    /// Ring position of the next value.
+    /// Ring position of the next value, and its position in its block.
     pos: usize,
-    /// Position in its block, and block number, of the next value.
     j: usize,
-    block: usize,
-    /// The same for the oldest value of the next full window.
-    start_j: usize,
-    start_block: usize,
-    /// Aggregates of the newest complete blocks, by block number mod 8.
-    totals: [F; TOTALS],
+    /// Whether a previous block exists (its suffixes are being computed).
+    after_first_block: bool,
+    /// Aggregate of the current block so far, and totals of the two blocks before it.
+    prefix: F,
+    previous: F,
+    before_previous: F,
 }
 
 impl<F: Real> Streaming<F> {
@@ -113,13 +108,12 @@ impl<F: Real> Streaming<F> {
             w,
             s: (w / 2).max(1),
             count: 0,
-            prefix: F::ZERO,
             pos: 0,
             j: 0,
-            block: 0,
-            start_j: 0,
-            start_block: 0,
-            totals: [F::ZERO; TOTALS],
+            after_first_block: false,
+            prefix: F::ZERO,
+            previous: F::ZERO,
+            before_previous: F::ZERO,
         }
     }
 
@@ -139,20 +133,16 @@ impl<F: Real> Streaming<F> {
             return Some(v);
         }
         let (values, suffix) = buf[..2 * w].split_at_mut(w);
-        let totals = &mut self.totals;
-        let (p, s, j, block) = (self.pos, self.s, self.j, self.block);
+        let (p, s, j) = (self.pos, self.s, self.j);
         values[p] = v;
         self.prefix = if j == 0 {
             v
         } else {
             op::<F, MAX>(self.prefix, v)
         };
-        if j + 1 == s {
-            totals[block % TOTALS] = self.prefix;
-        }
         // One step of the previous block's suffix aggregates, last element first: element
         // `block*s - 1 - j` sits at ring position `p - 1 - 2j` (2j <= w - 2, so one wrap).
-        if block >= 1 {
+        if self.after_first_block {
             let mut q = p + w - 1 - 2 * j;
             if q >= w {
                 q -= w;
@@ -164,37 +154,33 @@ impl<F: Real> Streaming<F> {
                 op::<F, MAX>(values[q], suffix[next])
             };
         }
-        self.pos = if p + 1 == w { 0 } else { p + 1 };
-        if j + 1 == s {
+        let next = if p + 1 == w { 0 } else { p + 1 };
+        self.pos = next;
+        let block_ends = j + 1 == s;
+        let full = self.count + 1 >= w;
+        let result = full.then(|| {
+            // The oldest value of the window is at ring position `next` (c + 1 − w ≡ c + 1).
+            // It starts at offset j (w odd) or j + 1 (w even) of block b − 2; offset 0 means
+            // that block is whole, s (w even, block end) means it starts at block b − 1.
+            let whole_previous = op::<F, MAX>(self.previous, self.prefix);
+            match (w % 2 == 1, j) {
+                (true, 0) => op::<F, MAX>(self.before_previous, whole_previous),
+                (false, _) if block_ends => whole_previous,
+                _ => op::<F, MAX>(suffix[next], whole_previous),
+            }
+        });
+        if !full {
+            self.count += 1;
+        }
+        if block_ends {
+            self.before_previous = self.previous;
+            self.previous = self.prefix;
+            self.after_first_block = true;
             self.j = 0;
-            self.block = block + 1;
         } else {
             self.j = j + 1;
         }
-        if self.count < w {
-            self.count += 1;
-            if self.count < w {
-                return None;
-            }
-        }
-        // Window [c+1-w, c]: its oldest value is at ring position `self.pos` (now c+1 mod w).
-        let (sj, first) = (self.start_j, self.start_block);
-        let head = if sj == 0 {
-            totals[first % TOTALS]
-        } else {
-            suffix[self.pos]
-        };
-        let mut acc = op::<F, MAX>(head, self.prefix);
-        for b in first + 1..block {
-            acc = op::<F, MAX>(acc, totals[b % TOTALS]);
-        }
-        if sj + 1 == s {
-            self.start_j = 0;
-            self.start_block = first + 1;
-        } else {
-            self.start_j = sj + 1;
-        }
-        Some(acc)
+        result
     }
 }
 

@@ -122,11 +122,11 @@ pub struct Verdict<F> {
     pub bounds: Bounds<F>,
 }
 
-/// A node's instruction, resolved once at construction (the hot loop reads only these).
+/// An operator node's instruction, resolved once at construction (the hot loop reads only
+/// these). Leaves are not in the program: predicates are evaluated in one pass over the
+/// compiled [`Linear`]s, and constants never change.
 #[derive(Clone, Copy, Debug)]
 enum Op {
-    Constant,
-    Predicate,
     Not(u16),
     And(u16, u16),
     Or(u16, u16),
@@ -140,6 +140,8 @@ enum Op {
 /// `hor(node) − hor(child)` for `&`, `|`, `->`; for `U` the lags of φ at t and of ψ at t + a.
 #[derive(Clone, Copy, Debug)]
 struct Step {
+    /// The node this instruction computes.
+    node: u16,
     op: Op,
     horizon: u32,
     lags: [u32; 2],
@@ -156,6 +158,8 @@ struct Linear<F> {
     constant: F,
     /// Further terms (beyond the first) in the formula's term pool: start, count.
     rest: (u16, u16),
+    /// Whether a parent reads this predicate's older values (it then keeps a ring).
+    ring: bool,
 }
 
 /// Everything `push` changes, apart from the program it runs (so the two borrow apart).
@@ -203,7 +207,9 @@ struct Slot<F> {
 #[derive(Clone, Debug)]
 pub struct Monitor<F: Real, const N: usize = DEFAULT_CAPACITY, const B: usize = DEFAULT_BUFFER> {
     formula: Formula<N>,
+    /// The operator nodes in post-order.
     program: [Step; N],
+    program_len: usize,
     state: State<F, N, B>,
     /// The predicates, compiled: coefficients already in `F`.
     predicates: [Linear<F>; N],
@@ -280,6 +286,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             coefficient: F::ZERO,
             constant: F::ZERO,
             rest: (0, 0),
+            ring: false,
         }; N];
         let mut predicate_count = 0;
         let slots = core::array::from_fn(|i| {
@@ -318,45 +325,46 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                             0 => (0, 0),
                             n => (p.first_term + 1, n - 1),
                         },
+                        ring: keep[i] > 1,
                     };
                     predicate_count += 1;
                 }
             }
             slot
         });
-        let program = core::array::from_fn(|i| match formula.entries.get(i) {
-            Some(entry) => {
-                let id = NodeId(i as u16);
-                let op = match entry.node {
-                    Node::True | Node::False => Op::Constant,
-                    Node::Predicate(_) => Op::Predicate,
-                    Node::Not(c) => Op::Not(c.0),
-                    Node::And(l, r) => Op::And(l.0, r.0),
-                    Node::Or(l, r) => Op::Or(l.0, r.0),
-                    Node::Implies(l, r) => Op::Implies(l.0, r.0),
-                    Node::Always(_, c) => Op::Always(c.0),
-                    Node::Eventually(_, c) => Op::Eventually(c.0),
-                    Node::Until(iv, l, r) => Op::Until {
-                        phi: l.0,
-                        psi: r.0,
-                        a: iv.lo,
-                        b: iv.hi.unwrap_or(iv.lo),
-                    },
-                };
-                Step {
-                    op,
-                    horizon: entry.horizon,
-                    lags: lags(formula, id, &entry.node),
-                    ring: keep[i] > 1,
-                }
-            }
-            None => Step {
-                op: Op::Constant,
-                horizon: 0,
-                lags: [0; 2],
-                ring: false,
-            },
-        });
+        let mut program = [Step {
+            node: 0,
+            op: Op::Not(0),
+            horizon: 0,
+            lags: [0; 2],
+            ring: false,
+        }; N];
+        let mut program_len = 0;
+        for (id, node) in formula.nodes() {
+            let op = match *node {
+                Node::True | Node::False | Node::Predicate(_) => continue,
+                Node::Not(c) => Op::Not(c.0),
+                Node::And(l, r) => Op::And(l.0, r.0),
+                Node::Or(l, r) => Op::Or(l.0, r.0),
+                Node::Implies(l, r) => Op::Implies(l.0, r.0),
+                Node::Always(_, c) => Op::Always(c.0),
+                Node::Eventually(_, c) => Op::Eventually(c.0),
+                Node::Until(iv, l, r) => Op::Until {
+                    phi: l.0,
+                    psi: r.0,
+                    a: iv.lo,
+                    b: iv.hi.unwrap_or(iv.lo),
+                },
+            };
+            program[program_len] = Step {
+                node: id.0,
+                op,
+                horizon: formula.horizon(id),
+                lags: lags(formula, id, node),
+                ring: keep[id.index()] > 1,
+            };
+            program_len += 1;
+        }
         let newest = core::array::from_fn(|i| match formula.entries.get(i).map(|e| e.node) {
             Some(Node::True) => F::INFINITY,
             Some(Node::False) => F::NEG_INFINITY,
@@ -365,6 +373,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         let mut monitor = Monitor {
             formula: formula.clone(),
             program,
+            program_len,
             state: State {
                 slots,
                 newest,
@@ -385,6 +394,17 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         for (slot, entry) in self.state.slots.iter_mut().zip(self.formula.entries.iter()) {
             // The first value goes to ring position 0.
             slot.pos = slot.keep - 1;
+            // Constants are not in the program: their value, and ring if read back, is fixed.
+            let constant = match entry.node {
+                Node::True => Some(F::INFINITY),
+                Node::False => Some(F::NEG_INFINITY),
+                _ => None,
+            };
+            if let Some(c) = constant {
+                if slot.keep > 1 {
+                    self.state.buffer[slot.history..slot.history + slot.keep].fill(c);
+                }
+            }
             slot.window.reset();
             slot.zero = Bounds::UNKNOWN;
             slot.zero_acc = match entry.node {
@@ -457,23 +477,27 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         let root = self.formula.root();
         let root_horizon = self.formula.horizon(root) as usize;
         let early = k <= root_horizon;
-        let (program, state) = (&self.program[..self.formula.len()], &mut self.state);
+        let state = &mut self.state;
+        for p in &self.predicates[..self.predicate_count] {
+            state.record(p.node as usize, p.ring, Some(self.scratch[p.node as usize]));
+        }
         let ctx = Context {
-            program: &self.program,
-            scratch: &self.scratch,
             formula: &self.formula,
         };
+        let program = &self.program[..self.program_len];
         if early {
-            for (i, step) in program.iter().enumerate() {
-                let value = state.step_node::<true>(&ctx, i, step, k);
-                state.record(i, step, value);
+            for step in program {
+                let value = state.step_node::<true>(&ctx, step, k);
+                state.record(step.node as usize, step.ring, value);
+            }
+            for i in 0..self.formula.len() {
                 state.slots[i].zero = state.zero_bounds(&ctx, i, k);
             }
         } else {
             // Steady state: every node is determined, no bounds left to track.
-            for (i, step) in program.iter().enumerate() {
-                let value = state.step_node::<false>(&ctx, i, step, k);
-                state.record(i, step, value);
+            for step in program {
+                let value = state.step_node::<false>(&ctx, step, k);
+                state.record(step.node as usize, step.ring, value);
             }
         }
         self.steps = k + 1;
@@ -487,19 +511,17 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
 }
 
 /// What the nodes read but never change during a push.
-struct Context<'a, F, const N: usize> {
-    program: &'a [Step; N],
-    scratch: &'a [F; N],
+struct Context<'a, const N: usize> {
     formula: &'a Formula<N>,
 }
 
 impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
     /// Stores node `i`'s value determined this step (if any).
     #[inline(always)]
-    fn record(&mut self, i: usize, step: &Step, value: Option<F>) {
+    fn record(&mut self, i: usize, ring: bool, value: Option<F>) {
         if let Some(v) = value {
             self.newest[i] = v;
-            if step.ring {
+            if ring {
                 let slot = &mut self.slots[i];
                 slot.pos = if slot.pos + 1 == slot.keep {
                     0
@@ -532,11 +554,11 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
     #[inline(always)]
     fn step_node<const EARLY: bool>(
         &mut self,
-        ctx: &Context<'_, F, N>,
-        i: usize,
+        ctx: &Context<'_, N>,
         step: &Step,
         k: usize,
     ) -> Option<F> {
+        let i = step.node as usize;
         let h = step.horizon as usize;
         let [la, lb] = step.lags;
         // Every node but the windows waits until it is determined; windows take every value.
@@ -544,7 +566,7 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
         match step.op {
             Op::Always(c) | Op::Eventually(c) => {
                 let tc = if EARLY {
-                    k.checked_sub(ctx.program[c as usize].horizon as usize)?
+                    k.checked_sub(ctx.formula.horizon(NodeId(c)) as usize)?
                 } else {
                     0
                 };
@@ -557,8 +579,6 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
                 aggregate.filter(|_| determined)
             }
             _ if !determined => None,
-            Op::Constant => Some(self.newest[i]),
-            Op::Predicate => Some(ctx.scratch[i]),
             Op::Not(c) => Some(-self.back(c, 0)),
             Op::And(l, r) => Some(self.back(l, la).min2(self.back(r, lb))),
             Op::Or(l, r) => Some(self.back(l, la).max2(self.back(r, lb))),
@@ -584,7 +604,7 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
     #[inline(always)]
     fn feed_window<const MAX: bool, const EARLY: bool>(
         &mut self,
-        ctx: &Context<'_, F, N>,
+        ctx: &Context<'_, N>,
         i: usize,
         c: u16,
         tc: usize,
@@ -605,8 +625,8 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
     }
 
     /// Bounds on ρ(node i, 0) after step k (runs only until the root's time 0 is determined).
-    fn zero_bounds(&self, ctx: &Context<'_, F, N>, i: usize, k: usize) -> Bounds<F> {
-        let h = ctx.program[i].horizon as usize;
+    fn zero_bounds(&self, ctx: &Context<'_, N>, i: usize, k: usize) -> Bounds<F> {
+        let h = ctx.formula.horizon(NodeId(i as u16)) as usize;
         if k >= h {
             // Time 0 was determined at step hor(node); at that step `newest` holds it.
             return if k == h {

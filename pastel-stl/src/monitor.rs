@@ -153,6 +153,8 @@ struct Step {
 #[derive(Clone, Copy, Debug)]
 struct Linear<F> {
     node: u16,
+    /// Whether there is a first term (`channel`, `coefficient`).
+    has_term: bool,
     channel: u16,
     coefficient: F,
     constant: F,
@@ -160,14 +162,36 @@ struct Linear<F> {
     rest: (u16, u16),
     /// Whether a parent reads this predicate's older values (it then keeps a ring).
     ring: bool,
+    /// Whether finite samples can make it NaN: with several terms (`inf − inf`), or with a
+    /// coefficient or constant that overflowed converting to `F`. A single finite term can't.
+    may_be_nan: bool,
+}
+
+impl<F: Real> Linear<F> {
+    #[inline(always)]
+    fn evaluate(&self, sample: &[F], terms: &[crate::Term]) -> F {
+        let mut acc = if self.has_term {
+            self.coefficient * sample[self.channel as usize]
+        } else {
+            F::ZERO
+        };
+        let (start, count) = (self.rest.0 as usize, self.rest.1 as usize);
+        if count > 0 {
+            for term in &terms[start..start + count] {
+                acc = acc + F::from_f64(term.coefficient) * sample[term.channel as usize];
+            }
+        }
+        acc - self.constant
+    }
 }
 
 /// Everything `push` changes, apart from the program it runs (so the two borrow apart).
 #[derive(Clone, Debug)]
+#[repr(C)]
 struct State<F, const N: usize, const B: usize> {
-    slots: [Slot<F>; N],
     /// Every node's newest determined value.
     newest: [F; N],
+    slots: [Slot<F>; N],
     /// Rings (nodes with keep > 1) and `G`/`F` windows.
     buffer: [F; B],
 }
@@ -204,20 +228,26 @@ struct Slot<F> {
 /// assert_eq!(v.robustness, Some((0, 1.0)));  // min(G: 1, F: 1)
 /// assert!(v.bounds.secured());
 /// ```
+// `repr(C)`: the fields `push` touches come first and stay together; the formula (read only
+// while the bounds are tracked) and the large buffer come last. Letting the compiler reorder
+// them made the reach-avoid benchmark swing by ±20 % from run to run.
 #[derive(Clone, Debug)]
+#[repr(C)]
 pub struct Monitor<F: Real, const N: usize = DEFAULT_CAPACITY, const B: usize = DEFAULT_BUFFER> {
-    formula: Formula<N>,
-    /// The operator nodes in post-order.
-    program: [Step; N],
-    program_len: usize,
-    state: State<F, N, B>,
-    /// The predicates, compiled: coefficients already in `F`.
-    predicates: [Linear<F>; N],
-    predicate_count: usize,
-    /// This sample's predicate values, checked before any state changes (scratch, not state).
-    scratch: [F; N],
     /// Samples pushed so far.
     steps: usize,
+    program_len: usize,
+    predicate_count: usize,
+    /// The first `checked_count` predicates may be NaN on finite input.
+    checked_count: usize,
+    /// The operator nodes in post-order.
+    program: [Step; N],
+    /// The predicates, compiled: coefficients already in `F`.
+    predicates: [Linear<F>; N],
+    /// This sample's predicate values, checked before any state changes (scratch, not state).
+    scratch: [F; N],
+    state: State<F, N, B>,
+    formula: Formula<N>,
 }
 
 impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
@@ -282,11 +312,13 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         let mut next = 0;
         let mut predicates = [Linear {
             node: 0,
+            has_term: false,
             channel: 0,
             coefficient: F::ZERO,
             constant: F::ZERO,
             rest: (0, 0),
             ring: false,
+            may_be_nan: false,
         }; N];
         let mut predicate_count = 0;
         let slots = core::array::from_fn(|i| {
@@ -316,11 +348,16 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                     let (channel, coefficient) = terms
                         .first()
                         .map_or((0, F::ZERO), |t| (t.channel, F::from_f64(t.coefficient)));
+                    let constant = F::from_f64(p.constant);
                     predicates[predicate_count] = Linear {
                         node: i as u16,
+                        has_term: !terms.is_empty(),
                         channel,
                         coefficient,
-                        constant: F::from_f64(p.constant),
+                        constant,
+                        may_be_nan: terms.len() > 1
+                            || !coefficient.is_finite()
+                            || !constant.is_finite(),
                         rest: match p.term_count {
                             0 => (0, 0),
                             n => (p.first_term + 1, n - 1),
@@ -332,6 +369,12 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             }
             slot
         });
+        // Those that may be NaN first: `push` checks them before it changes anything.
+        predicates[..predicate_count].sort_unstable_by_key(|p| !p.may_be_nan);
+        let checked_count = predicates[..predicate_count]
+            .iter()
+            .filter(|p| p.may_be_nan)
+            .count();
         let mut program = [Step {
             node: 0,
             op: Op::Not(0),
@@ -374,6 +417,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             formula: formula.clone(),
             program,
             program_len,
+            checked_count,
             state: State {
                 slots,
                 newest,
@@ -452,19 +496,10 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         if let Some(channel) = sample[..needed].iter().position(|v| !v.is_finite()) {
             return Err(MonitorError::NonFinite { channel });
         }
-        // Predicates first, into scratch, so that a NaN leaves no trace.
-        for p in &self.predicates[..self.predicate_count] {
-            // A predicate without terms reads channel 0 with coefficient 0 (no sample needed).
-            let mut acc = if needed == 0 {
-                F::ZERO
-            } else {
-                p.coefficient * sample[p.channel as usize]
-            };
-            let (start, count) = (p.rest.0 as usize, p.rest.1 as usize);
-            for term in &self.formula.terms[start..start + count] {
-                acc = acc + F::from_f64(term.coefficient) * sample[term.channel as usize];
-            }
-            let value = acc - p.constant;
+        // Predicates that can be NaN first, into scratch, so that a NaN leaves no trace.
+        let terms = &self.formula.terms[..];
+        for p in &self.predicates[..self.checked_count] {
+            let value = p.evaluate(sample, terms);
             if value.is_nan() {
                 return Err(MonitorError::NotANumber {
                     node: NodeId(p.node),
@@ -478,8 +513,14 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         let root_horizon = self.formula.horizon(root) as usize;
         let early = k <= root_horizon;
         let state = &mut self.state;
-        for p in &self.predicates[..self.predicate_count] {
-            state.record(p.node as usize, p.ring, Some(self.scratch[p.node as usize]));
+        let checked = self.checked_count;
+        for (n, p) in self.predicates[..self.predicate_count].iter().enumerate() {
+            let value = if n < checked {
+                self.scratch[p.node as usize]
+            } else {
+                p.evaluate(sample, terms)
+            };
+            state.record(p.node as usize, p.ring, Some(value));
         }
         let ctx = Context {
             formula: &self.formula,

@@ -155,3 +155,34 @@ fn bounds_detect_secured_and_lost_early() {
     let v = m.push(&[7.0, 0.0, 0.0]).unwrap();
     assert!(v.bounds.secured() && v.bounds.lo == 2.0, "{:?}", v.bounds); // F met at step 1
 }
+
+#[test]
+fn arithmetic_overflow_into_nan_is_rejected_and_changes_nothing() {
+    // f32: the coefficient 1e300 becomes ∞, and ∞ · 0 is NaN.
+    let phi = parse("G[0,2] (1e300 * x > 0 | y > 0)", &CHANNELS).unwrap();
+    let mut m = M32::new(&phi).unwrap();
+    let mut reference = M32::new(&phi).unwrap();
+    for s in [[1.0, 1.0, 0.0], [2.0, -1.0, 0.0]] {
+        assert_eq!(m.push(&s).unwrap(), reference.push(&s).unwrap());
+    }
+    assert!(matches!(
+        m.push(&[0.0, 1.0, 0.0]),
+        Err(MonitorError::NotANumber { .. })
+    ));
+    for s in [[1.0, 1.0, 0.0], [3.0, 2.0, 0.0]] {
+        assert_eq!(m.push(&s).unwrap(), reference.push(&s).unwrap());
+    }
+    // f64: two finite terms that overflow to +∞ and −∞.
+    let phi = parse("1e308 * x + 1e308 * y > 0", &CHANNELS).unwrap();
+    let mut m = M64::new(&phi).unwrap();
+    assert!(matches!(
+        m.push(&[10.0, -10.0, 0.0]),
+        Err(MonitorError::NotANumber { .. })
+    ));
+    assert_eq!(m.steps(), 0);
+    // 1e308 + 1e308 overflows to +∞: a legitimate (ordered) robustness.
+    assert_eq!(
+        m.push(&[1.0, 1.0, 0.0]).unwrap().robustness,
+        Some((0, f64::INFINITY))
+    );
+}

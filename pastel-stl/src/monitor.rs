@@ -444,10 +444,8 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                 Node::False => Some(F::NEG_INFINITY),
                 _ => None,
             };
-            if let Some(c) = constant {
-                if slot.keep > 1 {
-                    self.state.buffer[slot.history..slot.history + slot.keep].fill(c);
-                }
+            if let (Some(c), true) = (constant, slot.keep > 1) {
+                self.state.buffer[slot.history..slot.history + slot.keep].fill(c);
             }
             slot.window.reset();
             slot.zero = Bounds::UNKNOWN;

@@ -478,6 +478,75 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         self.state.slots[id.index()].zero
     }
 
+    /// Sound bounds on ρ(φ, k) for the newest sample's time k = steps − 1 (pending until
+    /// step k + hor(φ)), or `None` before the first sample.
+    ///
+    /// A query, not part of `push`: one pass over the nodes, O(nodes), no allocation. At time k
+    /// only time-k values are known, so `G[0,b]` is bounded above and `F[0,b]` below by their
+    /// operand at k, and an operator whose window starts later is unknown (±∞).
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_stl::{parse, Monitor};
+    /// let phi = parse("G[0,5] x > 1", &["x"]).unwrap();
+    /// let mut m: Monitor<f64> = Monitor::new(&phi).unwrap();
+    /// m.push(&[0.5]).unwrap();
+    /// let b = m.bounds_at_newest().unwrap();
+    /// assert_eq!((b.lo, b.hi), (f64::NEG_INFINITY, -0.5)); // ρ(φ, 0) <= x(0) − 1
+    /// ```
+    pub fn bounds_at_newest(&self) -> Option<Bounds<F>> {
+        self.steps.checked_sub(1)?;
+        let mut at = [Bounds::UNKNOWN; N];
+        for (id, node) in self.formula.nodes() {
+            let i = id.index();
+            let b = |c: NodeId| at[c.index()];
+            at[i] = if self.formula.horizon(id) == 0 {
+                // Determined at time k already.
+                let v = self.state.newest[i];
+                Bounds { lo: v, hi: v }
+            } else {
+                match *node {
+                    Node::True | Node::False | Node::Predicate(_) => Bounds::UNKNOWN,
+                    Node::Not(c) => Bounds {
+                        lo: -b(c).hi,
+                        hi: -b(c).lo,
+                    },
+                    Node::And(l, r) => Bounds {
+                        lo: b(l).lo.min2(b(r).lo),
+                        hi: b(l).hi.min2(b(r).hi),
+                    },
+                    Node::Or(l, r) => Bounds {
+                        lo: b(l).lo.max2(b(r).lo),
+                        hi: b(l).hi.max2(b(r).hi),
+                    },
+                    Node::Implies(l, r) => Bounds {
+                        lo: (-b(l).hi).max2(b(r).lo),
+                        hi: (-b(l).lo).max2(b(r).hi),
+                    },
+                    Node::Always(iv, c) if iv.lo == 0 => Bounds {
+                        lo: F::NEG_INFINITY,
+                        hi: b(c).hi,
+                    },
+                    Node::Eventually(iv, c) if iv.lo == 0 => Bounds {
+                        lo: b(c).lo,
+                        hi: F::INFINITY,
+                    },
+                    // Every term of the max is at most φ(k), and with a = 0 one term is ψ(k).
+                    Node::Until(iv, l, r) if iv.lo == 0 => Bounds {
+                        lo: b(r).lo,
+                        hi: b(r).hi.max2(b(l).hi),
+                    },
+                    Node::Until(_, l, _) => Bounds {
+                        lo: F::NEG_INFINITY,
+                        hi: b(l).hi,
+                    },
+                    Node::Always(..) | Node::Eventually(..) => Bounds::UNKNOWN,
+                }
+            };
+        }
+        Some(at[self.formula.root().index()])
+    }
+
     /// Takes the next sample (channels in the order the spec was parsed against).
     ///
     /// # Errors

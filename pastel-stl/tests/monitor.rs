@@ -30,6 +30,12 @@ proptest! {
         for (k, s) in signal.iter().enumerate() {
             let v = m.push(s).unwrap();
             prop_assert_eq!(v.step, k);
+            // Bounds on the newest pending time contain its final value.
+            let newest = m.bounds_at_newest().unwrap();
+            if let Some(&final_value) = expected.get(k) {
+                prop_assert!(newest.lo <= final_value && final_value <= newest.hi,
+                    "t = {}: {} not in {:?}\nformula: {}", k, final_value, newest, case.text);
+            }
             if let Some((t, r)) = v.robustness {
                 prop_assert_eq!(t + horizon, k);
                 online.push(r);

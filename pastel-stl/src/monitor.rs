@@ -109,6 +109,30 @@ impl<F: Real> Bounds<F> {
     pub fn lost(&self) -> bool {
         self.hi <= F::ZERO
     }
+
+    /// Interval arithmetic of a Boolean operator from its operands' bounds (`None` for other
+    /// nodes): `!` swaps and negates, `&` and `|` take min and max of each end.
+    fn of_boolean(node: &Node, of: impl Fn(NodeId) -> Bounds<F>) -> Option<Bounds<F>> {
+        Some(match *node {
+            Node::Not(c) => Bounds {
+                lo: -of(c).hi,
+                hi: -of(c).lo,
+            },
+            Node::And(l, r) => Bounds {
+                lo: of(l).lo.min2(of(r).lo),
+                hi: of(l).hi.min2(of(r).hi),
+            },
+            Node::Or(l, r) => Bounds {
+                lo: of(l).lo.max2(of(r).lo),
+                hi: of(l).hi.max2(of(r).hi),
+            },
+            Node::Implies(l, r) => Bounds {
+                lo: (-of(l).hi).max2(of(r).lo),
+                hi: (-of(l).lo).max2(of(r).hi),
+            },
+            _ => return None,
+        })
+    }
 }
 
 /// What one [`Monitor::push`] learned.
@@ -506,23 +530,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                 Bounds { lo: v, hi: v }
             } else {
                 match *node {
-                    Node::True | Node::False | Node::Predicate(_) => Bounds::UNKNOWN,
-                    Node::Not(c) => Bounds {
-                        lo: -b(c).hi,
-                        hi: -b(c).lo,
-                    },
-                    Node::And(l, r) => Bounds {
-                        lo: b(l).lo.min2(b(r).lo),
-                        hi: b(l).hi.min2(b(r).hi),
-                    },
-                    Node::Or(l, r) => Bounds {
-                        lo: b(l).lo.max2(b(r).lo),
-                        hi: b(l).hi.max2(b(r).hi),
-                    },
-                    Node::Implies(l, r) => Bounds {
-                        lo: (-b(l).hi).max2(b(r).lo),
-                        hi: (-b(l).lo).max2(b(r).hi),
-                    },
+                    _ if let Some(bounds) = Bounds::of_boolean(node, b) => bounds,
                     Node::Always(iv, c) if iv.lo == 0 => Bounds {
                         lo: F::NEG_INFINITY,
                         hi: b(c).hi,
@@ -540,7 +548,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                         lo: F::NEG_INFINITY,
                         hi: b(l).hi,
                     },
-                    Node::Always(..) | Node::Eventually(..) => Bounds::UNKNOWN,
+                    _ => Bounds::UNKNOWN,
                 }
             };
         }
@@ -749,23 +757,7 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
         let z = |c: NodeId| self.slots[c.index()].zero;
         let node = ctx.formula.entries[i].node;
         match node {
-            Node::True | Node::False | Node::Predicate(_) => Bounds::UNKNOWN,
-            Node::Not(c) => Bounds {
-                lo: -z(c).hi,
-                hi: -z(c).lo,
-            },
-            Node::And(l, r) => Bounds {
-                lo: z(l).lo.min2(z(r).lo),
-                hi: z(l).hi.min2(z(r).hi),
-            },
-            Node::Or(l, r) => Bounds {
-                lo: z(l).lo.max2(z(r).lo),
-                hi: z(l).hi.max2(z(r).hi),
-            },
-            Node::Implies(l, r) => Bounds {
-                lo: (-z(l).hi).max2(z(r).lo),
-                hi: (-z(l).lo).max2(z(r).hi),
-            },
+            _ if let Some(bounds) = Bounds::of_boolean(&node, z) => bounds,
             Node::Always(iv, c) | Node::Eventually(iv, c) => {
                 let acc = self.slots[i].zero_acc;
                 // With a = 0, the child's own time-0 bounds also constrain the window.
@@ -782,7 +774,8 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
                     }
                 }
             }
-            Node::Until(..) => Bounds::UNKNOWN,
+            // Leaves (before step 0), and until until it is determined.
+            _ => Bounds::UNKNOWN,
         }
     }
 }

@@ -2,7 +2,7 @@
 //!
 //! A [`Monitor`] runs every subformula as a stream: after sample k it knows ρ(ψ, k − hor(ψ))
 //! for each node ψ. A node whose parents read older values keeps a ring just long enough for
-//! them; `G`/`F` keep a [`Streaming`] window. All of it lives in one array of `B` scalars
+//! them; `G`/`F` keep a streaming window (`window::Streaming`). All of it lives in one array of `B` scalars
 //! inside the monitor, laid out once in [`Monitor::new`]: no heap, ever, and `Clone` gives an
 //! independent copy to look ahead on.
 //!

@@ -3,7 +3,7 @@
 //! Nodes are evaluated bottom-up in arena order, each into its own row of a caller-given
 //! scratch buffer: node `i` gets `n − hor(i)` values, one per t where it is defined.
 //! Every operator costs O(n), independent of interval widths:
-//! - `G`/`F` use the van Herk–Gil-Werman sliding window ([`crate::window`]);
+//! - `G`/`F` use the van Herk–Gil-Werman sliding window (`window.rs`);
 //! - `φ U[a,b] ψ` uses the decomposition (exact for min/max robustness, the quantitative
 //!   form of the identity in Donzé, Ferrère, Maler 2013)
 //!   `ρ(t) = min( min φ[t, t+a-1],  U∞(t+a),  max ψ[t+a, t+b] )`

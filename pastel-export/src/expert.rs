@@ -1,0 +1,131 @@
+//! Expert trajectories: solve the MICP, re-simulate, verify with `pastel-stl`.
+
+use std::time::Duration;
+
+use microlp::{SolveOptions, SolveOutcome};
+use pastel_stl::{Trace, robustness};
+
+use crate::Error;
+use crate::micp::{self, Encoding};
+use crate::scenario::{CHANNELS, Scenario, SpecFormula};
+
+/// A trajectory of `horizon + 1` samples.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trajectory {
+    /// (x, y, vx, vy) per sample.
+    pub states: Vec<[f64; 4]>,
+    /// (ux, uy) per sample (the last one moves nothing).
+    pub actions: Vec<[f64; 2]>,
+    /// ρ(φ, 0) of the re-simulated trajectory, checked by `pastel-stl`.
+    pub robustness: f64,
+}
+
+impl Trajectory {
+    /// Row-major samples in [`CHANNELS`] order.
+    pub fn signal(&self) -> Vec<f64> {
+        self.states
+            .iter()
+            .zip(&self.actions)
+            .flat_map(|(s, a)| [s[0], s[1], s[2], s[3], a[0], a[1]])
+            .collect()
+    }
+}
+
+/// Why no trajectory came back.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Failure {
+    /// The solver proved that no trajectory from this state satisfies the spec with the margin.
+    Infeasible,
+    /// The time cap passed before a solution was found.
+    TimedOut,
+    /// A solution came back but failed verification (counted, never written).
+    Rejected {
+        /// Its re-simulated robustness.
+        robustness: f64,
+    },
+}
+
+/// A solver of the compiled program: the seam where another MILP solver would plug in.
+pub trait Solver {
+    /// The actions (ux, uy) per sample of an optimal or near-optimal solution.
+    ///
+    /// # Errors
+    /// [`Failure::Infeasible`] or [`Failure::TimedOut`]; [`Error`] for solver faults.
+    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<[f64; 2]>, Failure>, Error>;
+}
+
+/// `microlp`'s branch and bound, to a relative gap and a time cap.
+#[derive(Clone, Copy, Debug)]
+pub struct Microlp {
+    /// Relative MIP gap at which to stop.
+    pub mip_gap: f64,
+    /// Wall-clock cap per solve.
+    pub time_limit: Duration,
+}
+
+impl Solver for Microlp {
+    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<[f64; 2]>, Failure>, Error> {
+        let mut options = SolveOptions::default();
+        options.time_limit = Some(self.time_limit);
+        options.mip_gap = self.mip_gap;
+        match encoding.problem.solve_with(options) {
+            Ok(SolveOutcome::Solution(solution)) => Ok(Ok(encoding
+                .actions
+                .iter()
+                .map(|[ux, uy]| [solution.var_value(*ux), solution.var_value(*uy)])
+                .collect())),
+            Ok(SolveOutcome::Interrupted(_)) => Ok(Err(Failure::TimedOut)),
+            Err(microlp::Error::Infeasible) => Ok(Err(Failure::Infeasible)),
+            Err(e) => Err(Error::Solver(e.to_string())),
+        }
+    }
+}
+
+/// Re-simulates `actions` from `initial` through the scenario's dynamics.
+pub fn simulate(scenario: &Scenario, initial: [f64; 4], actions: &[[f64; 2]]) -> Vec<[f64; 4]> {
+    let mut states = Vec::with_capacity(actions.len());
+    let mut state = initial;
+    for (t, &action) in actions.iter().enumerate() {
+        states.push(state);
+        if t + 1 < actions.len() {
+            state = scenario.dynamics.step(state, action);
+        }
+    }
+    states
+}
+
+/// One expert trajectory for `formula` from `initial`: compile, solve, re-simulate, verify that
+/// ρ(φ, 0) ≥ `min_robustness − 1e-6`.
+///
+/// # Errors
+/// [`Error`] for compile or solver faults; a [`Failure`] when there is no trajectory to keep.
+pub fn trajectory(
+    scenario: &Scenario,
+    formula: &SpecFormula,
+    initial: [f64; 4],
+    solver: &impl Solver,
+) -> Result<Result<Trajectory, Failure>, Error> {
+    let margin = scenario.expert.min_robustness;
+    let encoding = micp::encode(formula, &scenario.dynamics, initial, margin)?;
+    let actions = match solver.solve(&encoding)? {
+        Ok(actions) => actions,
+        Err(failure) => return Ok(Err(failure)),
+    };
+    let states = simulate(scenario, initial, &actions);
+    let mut trajectory = Trajectory {
+        states,
+        actions,
+        robustness: f64::NAN,
+    };
+    let signal = trajectory.signal();
+    let trace = Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Solver(e.to_string()))?;
+    let rho =
+        robustness::evaluate_vec(formula, &trace).map_err(|e| Error::Solver(e.to_string()))?;
+    let rho0 = rho.first().copied().unwrap_or(f64::NEG_INFINITY);
+    // NaN cannot pass: `is_nan` is checked explicitly.
+    if rho0.is_nan() || rho0 < margin - 1e-6 {
+        return Ok(Err(Failure::Rejected { robustness: rho0 }));
+    }
+    trajectory.robustness = rho0;
+    Ok(Ok(trajectory))
+}

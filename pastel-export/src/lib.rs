@@ -1,0 +1,65 @@
+//! PASTEL's companion crate (std): scenarios and the expert-trajectory generator.
+//!
+//! - [`scenario`]: the scenario file (`scenarios/paper.toml`), its specs and initial states.
+//! - [`micp`]: any spec of the STL dialect compiled to a mixed-integer program over the
+//!   trajectory, with binaries only at the leaves.
+//! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), re-simulate,
+//!   verify with `pastel-stl`.
+//!
+//! ```
+//! use pastel_export::{expert, scenario::Scenario};
+//! let scenario = Scenario::from_toml(include_str!("../../scenarios/paper.toml")).unwrap();
+//! let phi = scenario.formula("phi3").unwrap();
+//! let solver = expert::Microlp { mip_gap: 0.01, time_limit: std::time::Duration::from_secs(10) };
+//! let t = expert::trajectory(&scenario, &phi, [0.5, 0.5, 0.0, 0.0], &solver).unwrap().unwrap();
+//! assert!(t.robustness >= 0.25 - 1e-6);
+//! ```
+
+#![deny(missing_docs)]
+
+pub mod expert;
+pub mod micp;
+pub mod scenario;
+
+use std::fmt;
+use std::path::PathBuf;
+
+/// An error of the dataset pipeline.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum Error {
+    /// A file could not be read.
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A malformed or inconsistent scenario.
+    Scenario(String),
+    /// A spec that does not parse, rendered with a caret.
+    Spec {
+        /// The spec's name.
+        name: String,
+        /// The parse error against the spec's text.
+        rendered: String,
+    },
+    /// A formula the MICP compiler cannot encode.
+    Unsupported(String),
+    /// The solver failed (not infeasibility or a time-out, which are [`expert::Failure`]s).
+    Solver(String),
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::Io { path, source } => write!(f, "cannot read {}: {source}", path.display()),
+            Error::Scenario(m) => write!(f, "scenario: {m}"),
+            Error::Spec { name, rendered } => write!(f, "spec {name}: {rendered}"),
+            Error::Unsupported(m) => write!(f, "unsupported: {m}"),
+            Error::Solver(m) => write!(f, "solver: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for Error {}

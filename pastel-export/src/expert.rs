@@ -54,13 +54,26 @@ pub trait Solver {
     fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<[f64; 2]>, Failure>, Error>;
 }
 
-/// `microlp`'s branch and bound, to a relative gap and a time cap.
+/// `microlp`'s branch and bound, to a relative gap, with a node cap and a time cap.
 #[derive(Clone, Copy, Debug)]
 pub struct Microlp {
     /// Relative MIP gap at which to stop.
     pub mip_gap: f64,
+    /// Branch-and-bound node cap (deterministic).
+    pub node_limit: Option<u64>,
     /// Wall-clock cap per solve.
     pub time_limit: Duration,
+}
+
+impl Microlp {
+    /// The scenario's expert settings.
+    pub fn from_scenario(scenario: &Scenario) -> Self {
+        Microlp {
+            mip_gap: scenario.expert.mip_gap,
+            node_limit: scenario.expert.node_limit,
+            time_limit: Duration::from_secs_f64(scenario.expert.time_limit_s),
+        }
+    }
 }
 
 impl Solver for Microlp {
@@ -68,6 +81,7 @@ impl Solver for Microlp {
         let mut options = SolveOptions::default();
         options.time_limit = Some(self.time_limit);
         options.mip_gap = self.mip_gap;
+        options.node_limit = self.node_limit;
         match encoding.problem.solve_with(options) {
             Ok(SolveOutcome::Solution(solution)) => Ok(Ok(encoding
                 .actions

@@ -10,13 +10,14 @@
 //! use pastel_export::{expert, scenario::Scenario};
 //! let scenario = Scenario::from_toml(include_str!("../../scenarios/paper.toml")).unwrap();
 //! let phi = scenario.formula("phi3").unwrap();
-//! let solver = expert::Microlp { mip_gap: 0.01, time_limit: std::time::Duration::from_secs(10) };
+//! let solver = expert::Microlp::from_scenario(&scenario);
 //! let t = expert::trajectory(&scenario, &phi, [0.5, 0.5, 0.0, 0.0], &solver).unwrap().unwrap();
 //! assert!(t.robustness >= 0.25 - 1e-6);
 //! ```
 
 #![deny(missing_docs)]
 
+pub mod dataset;
 pub mod expert;
 pub mod micp;
 pub mod scenario;

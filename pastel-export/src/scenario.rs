@@ -103,6 +103,9 @@ pub struct Expert {
     pub min_robustness: f64,
     /// Relative MILP gap at which to stop.
     pub mip_gap: f64,
+    /// Branch-and-bound node cap per trajectory (deterministic, unlike the time cap).
+    #[serde(default)]
+    pub node_limit: Option<u64>,
     /// Time cap per trajectory, in seconds.
     pub time_limit_s: f64,
 }

@@ -60,6 +60,7 @@ fn paper_specs_give_verified_trajectories_from_seeded_states() {
     let s = scenario();
     let solver = Microlp {
         mip_gap: s.expert.mip_gap,
+        node_limit: None,
         time_limit: Duration::from_secs(20),
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
@@ -102,6 +103,7 @@ fn an_impossible_spec_is_proved_infeasible() {
     let phi = Formula::parse(&text, &CHANNELS).unwrap();
     let solver = Microlp {
         mip_gap: 0.01,
+        node_limit: None,
         time_limit: Duration::from_secs(20),
     };
     let got = expert::trajectory(&s, &phi, [0.5, 0.5, 0.0, 0.0], &solver).unwrap();

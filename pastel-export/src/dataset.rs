@@ -1,0 +1,426 @@
+//! The expert dataset: generated in shards (resumable), on all cores, written as safetensors.
+//!
+//! Trajectory `i` of spec `j` draws its initial state from its own generator, seeded by
+//! `(seed, j, i, attempt)`, so the file depends only on the seed and the shard layout, never
+//! on thread scheduling. (A time-cap hit depends on the machine; the node cap does not.) A
+//! state that the solver proves infeasible, or whose solve hits a cap, is redrawn and counted.
+//! Every trajectory is re-simulated and checked with `pastel-stl` before it is kept.
+//!
+//! File format (safetensors, little-endian):
+//!
+//! | tensor | dtype | shape |
+//! |---|---|---|
+//! | `states` | F64 | [N, H+1, 4] (x, y, vx, vy) |
+//! | `actions` | F64 | [N, H+1, 2] (ux, uy) |
+//! | `spec` | I64 | [N] index into the metadata's `spec_names` |
+//! | `robustness` | F64 | [N] ρ(φ, 0) checked by `pastel-stl` |
+//! | `index` | I64 | [N] trajectory number within its spec |
+//! | `attempt` | I64 | [N] initial-state draws before this one was kept |
+//!
+//! Metadata (strings): `format` (`pastel-dataset/1`), `scenario` (the TOML text),
+//! `spec_names` and `spec_texts` (JSON arrays, same order), `seed`, and the counts
+//! `infeasible`, `timed_out`, `rejected`.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+
+use crate::Error;
+use crate::expert::{self, Failure, Microlp, Trajectory};
+use crate::scenario::Scenario;
+
+/// Initial-state draws per trajectory before generation gives up with an error.
+pub const MAX_ATTEMPTS: u64 = 50;
+
+/// What to generate.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// Trajectories per spec.
+    pub per_spec: usize,
+    /// Seed of every draw.
+    pub seed: u64,
+    /// Trajectories per shard file (the unit of resumption).
+    pub shard_size: usize,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+/// One kept trajectory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Record {
+    /// Index of its spec in the scenario's spec order.
+    pub spec: usize,
+    /// Its number within the spec.
+    pub index: usize,
+    /// Draws of an initial state before this one.
+    pub attempt: u64,
+    /// The trajectory.
+    pub trajectory: Trajectory,
+}
+
+/// What generation discarded, by reason.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Discards {
+    /// Initial states the solver proved infeasible.
+    pub infeasible: u64,
+    /// Solves that hit the node or time cap.
+    pub timed_out: u64,
+    /// Solutions that failed verification (never written).
+    pub rejected: u64,
+}
+
+impl Discards {
+    fn add(&mut self, other: Discards) {
+        self.infeasible += other.infeasible;
+        self.timed_out += other.timed_out;
+        self.rejected += other.rejected;
+    }
+}
+
+/// A dataset read back from a file.
+#[derive(Clone, Debug)]
+pub struct Dataset {
+    /// The trajectories, spec-major.
+    pub records: Vec<Record>,
+    /// Spec names and full texts, in index order.
+    pub specs: Vec<(String, String)>,
+    /// The scenario TOML the data was generated from.
+    pub scenario: String,
+    /// The seed.
+    pub seed: u64,
+    /// Discard counts.
+    pub discards: Discards,
+}
+
+fn mix(seed: u64, spec: usize, index: usize, attempt: u64) -> u64 {
+    // SplitMix64 over the tuple: independent streams per trajectory and attempt.
+    let mut z = seed ^ (spec as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    for v in [index as u64, attempt] {
+        z = (z ^ v).wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    z
+}
+
+/// Generates one trajectory: redraws until a verified one comes back.
+fn one(
+    scenario: &Scenario,
+    formula: &crate::scenario::SpecFormula,
+    solver: &Microlp,
+    seed: u64,
+    spec: usize,
+    index: usize,
+) -> Result<(Record, Discards), Error> {
+    let mut discards = Discards::default();
+    for attempt in 0..MAX_ATTEMPTS {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, spec, index, attempt));
+        let initial = scenario.sample_initial(&mut rng);
+        match expert::trajectory(scenario, formula, initial, solver)? {
+            Ok(trajectory) => {
+                return Ok((
+                    Record {
+                        spec,
+                        index,
+                        attempt,
+                        trajectory,
+                    },
+                    discards,
+                ));
+            }
+            Err(Failure::Infeasible) => discards.infeasible += 1,
+            Err(Failure::TimedOut) => discards.timed_out += 1,
+            Err(Failure::Rejected { .. }) => discards.rejected += 1,
+        }
+    }
+    Err(Error::Solver(format!(
+        "spec {spec}, trajectory {index}: no verified trajectory in {MAX_ATTEMPTS} initial states"
+    )))
+}
+
+/// Generates the dataset into `out`, keeping shards in `out.shards/` so that an interrupted
+/// run resumes where it stopped. `progress(done, total)` is called after each trajectory.
+///
+/// # Errors
+/// [`Error::Io`] for file trouble, [`Error::Solver`] if a trajectory cannot be generated.
+pub fn generate(
+    scenario: &Scenario,
+    scenario_text: &str,
+    config: &Config,
+    out: &Path,
+    progress: impl Fn(usize, usize) + Sync,
+) -> Result<Discards, Error> {
+    let names: Vec<&String> = scenario.specs.keys().collect();
+    let formulas = names
+        .iter()
+        .map(|n| scenario.formula(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let solver = Microlp::from_scenario(scenario);
+    let total = names.len() * config.per_spec;
+    let shard_size = config.shard_size.max(1);
+    let shards = total.div_ceil(shard_size);
+    let dir = shard_dir(out);
+    std::fs::create_dir_all(&dir).map_err(|source| Error::Io {
+        path: dir.clone(),
+        source,
+    })?;
+
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failure: Mutex<Option<Error>> = Mutex::new(None);
+    std::thread::scope(|scope| {
+        for _ in 0..config.threads.max(1) {
+            scope.spawn(|| {
+                loop {
+                    let shard = next.fetch_add(1, Ordering::Relaxed);
+                    if shard >= shards || failure.lock().map_or(true, |f| f.is_some()) {
+                        return;
+                    }
+                    let path = dir.join(format!("shard-{shard:05}.safetensors"));
+                    let range = shard * shard_size..((shard + 1) * shard_size).min(total);
+                    if read_file(&path).is_ok() {
+                        done.fetch_add(range.len(), Ordering::Relaxed);
+                        progress(done.load(Ordering::Relaxed), total);
+                        continue;
+                    }
+                    let mut records = Vec::with_capacity(range.len());
+                    let mut discards = Discards::default();
+                    for job in range {
+                        let (spec, index) = (job / config.per_spec, job % config.per_spec);
+                        match one(scenario, &formulas[spec], &solver, config.seed, spec, index) {
+                            Ok((record, d)) => {
+                                records.push(record);
+                                discards.add(d);
+                            }
+                            Err(e) => {
+                                if let Ok(mut f) = failure.lock() {
+                                    f.get_or_insert(e);
+                                }
+                                return;
+                            }
+                        }
+                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+                    }
+                    let written = write_file(
+                        &path,
+                        &records,
+                        scenario,
+                        scenario_text,
+                        config.seed,
+                        discards,
+                    );
+                    if let Err(e) = written {
+                        if let Ok(mut f) = failure.lock() {
+                            f.get_or_insert(e);
+                        }
+                        return;
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().ok().flatten() {
+        return Err(e);
+    }
+    // Merge the shards, in order, into the output file.
+    let mut records = Vec::with_capacity(total);
+    let mut discards = Discards::default();
+    for shard in 0..shards {
+        let part = read_file(&dir.join(format!("shard-{shard:05}.safetensors")))?;
+        records.extend(part.records);
+        discards.add(part.discards);
+    }
+    write_file(
+        out,
+        &records,
+        scenario,
+        scenario_text,
+        config.seed,
+        discards,
+    )?;
+    std::fs::remove_dir_all(&dir).map_err(|source| Error::Io { path: dir, source })?;
+    Ok(discards)
+}
+
+fn shard_dir(out: &Path) -> PathBuf {
+    let mut name = out.as_os_str().to_owned();
+    name.push(".shards");
+    PathBuf::from(name)
+}
+
+fn bytes_f64(values: impl Iterator<Item = f64>) -> Vec<u8> {
+    values.flat_map(f64::to_le_bytes).collect()
+}
+
+fn bytes_i64(values: impl Iterator<Item = i64>) -> Vec<u8> {
+    values.flat_map(i64::to_le_bytes).collect()
+}
+
+fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> Result<TensorView<'_>, Error> {
+    TensorView::new(dtype, shape, data).map_err(|e| Error::Solver(format!("safetensors: {e}")))
+}
+
+fn write_file(
+    path: &Path,
+    records: &[Record],
+    scenario: &Scenario,
+    scenario_text: &str,
+    seed: u64,
+    discards: Discards,
+) -> Result<(), Error> {
+    let n = records.len();
+    let steps = scenario.dynamics.horizon as usize + 1;
+    let states = bytes_f64(
+        records
+            .iter()
+            .flat_map(|r| r.trajectory.states.iter().flatten().copied()),
+    );
+    let actions = bytes_f64(
+        records
+            .iter()
+            .flat_map(|r| r.trajectory.actions.iter().flatten().copied()),
+    );
+    let spec = bytes_i64(records.iter().map(|r| r.spec as i64));
+    let rho = bytes_f64(records.iter().map(|r| r.trajectory.robustness));
+    let index = bytes_i64(records.iter().map(|r| r.index as i64));
+    let attempt = bytes_i64(records.iter().map(|r| r.attempt as i64));
+    let tensors = vec![
+        ("states", view(Dtype::F64, vec![n, steps, 4], &states)?),
+        ("actions", view(Dtype::F64, vec![n, steps, 2], &actions)?),
+        ("spec", view(Dtype::I64, vec![n], &spec)?),
+        ("robustness", view(Dtype::F64, vec![n], &rho)?),
+        ("index", view(Dtype::I64, vec![n], &index)?),
+        ("attempt", view(Dtype::I64, vec![n], &attempt)?),
+    ];
+    let names: Vec<&String> = scenario.specs.keys().collect();
+    let texts = names
+        .iter()
+        .map(|n| scenario.spec_text(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let metadata = HashMap::from([
+        ("format".to_owned(), "pastel-dataset/1".to_owned()),
+        ("scenario".to_owned(), scenario_text.to_owned()),
+        (
+            "spec_names".to_owned(),
+            serde_json::to_string(&names).unwrap_or_default(),
+        ),
+        (
+            "spec_texts".to_owned(),
+            serde_json::to_string(&texts).unwrap_or_default(),
+        ),
+        ("seed".to_owned(), seed.to_string()),
+        ("infeasible".to_owned(), discards.infeasible.to_string()),
+        ("timed_out".to_owned(), discards.timed_out.to_string()),
+        ("rejected".to_owned(), discards.rejected.to_string()),
+    ]);
+    let bytes = safetensors::serialize(tensors, Some(metadata))
+        .map_err(|e| Error::Solver(format!("safetensors: {e}")))?;
+    // Write then rename, so that a killed run never leaves a half-written shard behind.
+    let partial = path.with_extension("partial");
+    std::fs::write(&partial, bytes).map_err(|source| Error::Io {
+        path: partial.clone(),
+        source,
+    })?;
+    std::fs::rename(&partial, path).map_err(|source| Error::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// Reads a dataset (or shard) file written by [`generate`].
+///
+/// # Errors
+/// [`Error::Io`] if unreadable, [`Error::Scenario`] if it is not a `pastel-dataset/1` file.
+pub fn read_file(path: &Path) -> Result<Dataset, Error> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let bad = |m: &str| Error::Scenario(format!("{}: {m}", path.display()));
+    let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(&e.to_string()))?;
+    let meta = meta.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some("pastel-dataset/1") {
+        return Err(bad("not a pastel-dataset/1 file"));
+    }
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(&e.to_string()))?;
+    let tensor = |name: &str, dtype: Dtype| {
+        let t = st.tensor(name).map_err(|e| bad(&e.to_string()))?;
+        if t.dtype() != dtype {
+            return Err(bad(&format!("{name} is {:?}", t.dtype())));
+        }
+        Ok((t.shape().to_vec(), t.data().to_vec()))
+    };
+    let f64s = |d: &[u8]| {
+        d.chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect::<Vec<_>>()
+    };
+    let i64s = |d: &[u8]| {
+        d.chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect::<Vec<_>>()
+    };
+    let (shape, states) = tensor("states", Dtype::F64)?;
+    let (_, actions) = tensor("actions", Dtype::F64)?;
+    let (n, steps) = match shape.as_slice() {
+        [n, steps, 4] => (*n, *steps),
+        _ => return Err(bad("states is not [N, T, 4]")),
+    };
+    let (states, actions) = (f64s(&states), f64s(&actions));
+    let spec = i64s(&tensor("spec", Dtype::I64)?.1);
+    let rho = f64s(&tensor("robustness", Dtype::F64)?.1);
+    let index = i64s(&tensor("index", Dtype::I64)?.1);
+    let attempt = i64s(&tensor("attempt", Dtype::I64)?.1);
+    let lengths = [
+        states.len(),
+        actions.len(),
+        spec.len(),
+        rho.len(),
+        index.len(),
+        attempt.len(),
+    ];
+    if lengths != [n * steps * 4, n * steps * 2, n, n, n, n] {
+        return Err(bad("tensor lengths disagree"));
+    }
+    let records = (0..n)
+        .map(|r| Record {
+            spec: spec[r] as usize,
+            index: index[r] as usize,
+            attempt: attempt[r] as u64,
+            trajectory: Trajectory {
+                states: (0..steps)
+                    .map(|t| std::array::from_fn(|c| states[(r * steps + t) * 4 + c]))
+                    .collect(),
+                actions: (0..steps)
+                    .map(|t| std::array::from_fn(|c| actions[(r * steps + t) * 2 + c]))
+                    .collect(),
+                robustness: rho[r],
+            },
+        })
+        .collect();
+    let json = |key: &str| -> Result<Vec<String>, Error> {
+        serde_json::from_str(meta.get(key).map_or("[]", String::as_str))
+            .map_err(|e| bad(&e.to_string()))
+    };
+    let count = |key: &str| meta.get(key).and_then(|v| v.parse().ok()).unwrap_or(0);
+    Ok(Dataset {
+        records,
+        specs: json("spec_names")?
+            .into_iter()
+            .zip(json("spec_texts")?)
+            .collect(),
+        scenario: meta.get("scenario").cloned().unwrap_or_default(),
+        seed: count("seed"),
+        discards: Discards {
+            infeasible: count("infeasible"),
+            timed_out: count("timed_out"),
+            rejected: count("rejected"),
+        },
+    })
+}

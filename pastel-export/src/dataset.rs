@@ -18,7 +18,7 @@
 //! | `attempt` | I64 | [N] initial-state draws before this one was kept |
 //!
 //! Metadata (strings): `format` (`pastel-dataset/1`), `scenario` (the TOML text),
-//! `spec_names` and `spec_texts` (JSON arrays, same order), `seed`, and the counts
+//! `spec_names` and `spec_texts` (JSON arrays, same order), `seed`, `layout`, and the counts
 //! `infeasible`, `timed_out`, `rejected`.
 
 use std::collections::HashMap;
@@ -93,6 +93,8 @@ pub struct Dataset {
     pub scenario: String,
     /// The seed.
     pub seed: u64,
+    /// The shard layout it was generated with (`per_spec=… shard_size=…`).
+    pub layout: String,
     /// Discard counts.
     pub discards: Discards,
 }
@@ -184,10 +186,19 @@ pub fn generate(
                     }
                     let path = dir.join(format!("shard-{shard:05}.safetensors"));
                     let range = shard * shard_size..((shard + 1) * shard_size).min(total);
-                    if read_file(&path).is_ok() {
-                        done.fetch_add(range.len(), Ordering::Relaxed);
-                        progress(done.load(Ordering::Relaxed), total);
-                        continue;
+                    match reusable(&path, scenario_text, config, range.len()) {
+                        Ok(true) => {
+                            done.fetch_add(range.len(), Ordering::Relaxed);
+                            progress(done.load(Ordering::Relaxed), total);
+                            continue;
+                        }
+                        Ok(false) => {}
+                        Err(e) => {
+                            if let Ok(mut f) = failure.lock() {
+                                f.get_or_insert(e);
+                            }
+                            return;
+                        }
                     }
                     let mut records = Vec::with_capacity(range.len());
                     let mut discards = Discards::default();
@@ -213,6 +224,7 @@ pub fn generate(
                         scenario,
                         scenario_text,
                         config.seed,
+                        &layout(config),
                         discards,
                     );
                     if let Err(e) = written {
@@ -242,10 +254,31 @@ pub fn generate(
         scenario,
         scenario_text,
         config.seed,
+        &layout(config),
         discards,
     )?;
     std::fs::remove_dir_all(&dir).map_err(|source| Error::Io { path: dir, source })?;
     Ok(discards)
+}
+
+/// Whether a finished shard can be reused: absent or unreadable (a run killed mid-write
+/// leaves only a `.partial`) means no; made with another scenario, seed or layout is an
+/// error, so that stale shards never mix into a new dataset.
+fn reusable(path: &Path, scenario_text: &str, config: &Config, len: usize) -> Result<bool, Error> {
+    let Ok(shard) = read_file(path) else {
+        return Ok(false);
+    };
+    if shard.scenario != scenario_text
+        || shard.seed != config.seed
+        || shard.layout != layout(config)
+        || shard.records.len() != len
+    {
+        return Err(Error::Scenario(format!(
+            "{} was made with another scenario, seed or shard layout; remove its folder to start afresh",
+            path.display()
+        )));
+    }
+    Ok(true)
 }
 
 fn shard_dir(out: &Path) -> PathBuf {
@@ -266,12 +299,22 @@ fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> Result<TensorView<'_>, 
     TensorView::new(dtype, shape, data).map_err(|e| Error::Solver(format!("safetensors: {e}")))
 }
 
+/// What a shard must agree on to be reused by a resumed run.
+fn layout(config: &Config) -> String {
+    format!(
+        "per_spec={} shard_size={}",
+        config.per_spec,
+        config.shard_size.max(1)
+    )
+}
+
 fn write_file(
     path: &Path,
     records: &[Record],
     scenario: &Scenario,
     scenario_text: &str,
     seed: u64,
+    layout: &str,
     discards: Discards,
 ) -> Result<(), Error> {
     let n = records.len();
@@ -315,6 +358,7 @@ fn write_file(
             serde_json::to_string(&texts).unwrap_or_default(),
         ),
         ("seed".to_owned(), seed.to_string()),
+        ("layout".to_owned(), layout.to_owned()),
         ("infeasible".to_owned(), discards.infeasible.to_string()),
         ("timed_out".to_owned(), discards.timed_out.to_string()),
         ("rejected".to_owned(), discards.rejected.to_string()),
@@ -417,6 +461,7 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
             .collect(),
         scenario: meta.get("scenario").cloned().unwrap_or_default(),
         seed: count("seed"),
+        layout: meta.get("layout").cloned().unwrap_or_default(),
         discards: Discards {
             infeasible: count("infeasible"),
             timed_out: count("timed_out"),

@@ -78,11 +78,23 @@ impl Microlp {
 
 impl Solver for Microlp {
     fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<[f64; 2]>, Failure>, Error> {
-        let mut options = SolveOptions::default();
-        options.time_limit = Some(self.time_limit);
-        options.mip_gap = self.mip_gap;
-        options.node_limit = self.node_limit;
-        match encoding.problem.solve_with(options) {
+        let options = |warm_start| {
+            let mut o = SolveOptions::default();
+            o.time_limit = Some(self.time_limit);
+            o.mip_gap = self.mip_gap;
+            o.node_limit = self.node_limit;
+            o.warm_start = warm_start;
+            o
+        };
+        // First any feasible point (much cheaper to find), then the L1 optimum from there:
+        // the branch and bound starts with an incumbent instead of searching for one.
+        let warm = match encoding.feasibility.solve_with(options(None)) {
+            Ok(SolveOutcome::Solution(feasible)) => feasible.iter().collect(),
+            Ok(SolveOutcome::Interrupted(_)) => return Ok(Err(Failure::TimedOut)),
+            Err(microlp::Error::Infeasible) => return Ok(Err(Failure::Infeasible)),
+            Err(e) => return Err(Error::Solver(e.to_string())),
+        };
+        match encoding.problem.solve_with(options(Some(warm))) {
             Ok(SolveOutcome::Solution(solution)) => Ok(Ok(encoding
                 .actions
                 .iter()

@@ -28,6 +28,9 @@ enum Lit {
 pub struct Encoding {
     /// The MILP: minimise the L1 control effort Σ |u|.
     pub problem: Problem,
+    /// The same program with a zero objective: any feasible point (a warm start for
+    /// `problem`; its variables are the same, in the same order).
+    pub feasibility: Problem,
     /// (x, y, vx, vy) at t = 0..=H.
     pub states: Vec<[Variable; 4]>,
     /// (ux, uy) at t = 0..=H.
@@ -57,6 +60,20 @@ pub fn encode(
     dynamics: &Dynamics,
     initial: [f64; 4],
     min_robustness: f64,
+) -> Result<Encoding, Error> {
+    let feasibility = build(formula, dynamics, initial, min_robustness, 0.0)?.problem;
+    let mut encoding = build(formula, dynamics, initial, min_robustness, 1.0)?;
+    encoding.feasibility = feasibility;
+    Ok(encoding)
+}
+
+/// The program with `effort` × Σ|u| as its objective.
+fn build(
+    formula: &SpecFormula,
+    dynamics: &Dynamics,
+    initial: [f64; 4],
+    min_robustness: f64,
+    effort: f64,
 ) -> Result<Encoding, Error> {
     let mut problem = Problem::new(OptimizationDirection::Minimize);
     let bounds = dynamics.channel_bounds();
@@ -97,7 +114,7 @@ pub fn encode(
     // L1 effort: e >= |u|, minimise Σ e.
     for s in &signal {
         for u in [s[4], s[5]] {
-            let e = problem.add_var(1.0, (0.0, f64::INFINITY));
+            let e = problem.add_var(effort, (0.0, f64::INFINITY));
             problem.add_constraint([(e, 1.0), (u, -1.0)], ComparisonOp::Ge, 0.0);
             problem.add_constraint([(e, 1.0), (u, 1.0)], ComparisonOp::Ge, 0.0);
         }
@@ -125,6 +142,7 @@ pub fn encode(
     let actions = c.signal.iter().map(|s| [s[4], s[5]]).collect();
     Ok(Encoding {
         problem: c.problem,
+        feasibility: Problem::new(OptimizationDirection::Minimize),
         states,
         actions,
         binaries: c.binaries,

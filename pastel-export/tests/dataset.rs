@@ -91,6 +91,29 @@ fn generated_file_is_valid_deterministic_and_resumable() {
 }
 
 #[test]
+fn stale_shards_from_another_run_are_refused() {
+    let text = scenario_text();
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("d.safetensors");
+    let interrupted = std::panic::catch_unwind(AssertUnwindSafe(|| {
+        // Shard 0 (trajectories 0 and 1) is finished when the third one stops the run.
+        dataset::generate(&s, &text, &config(1), &out, |done, _| {
+            assert!(done < 3, "stop")
+        })
+    }));
+    assert!(interrupted.is_err());
+    let mut other = config(1);
+    other.seed = 12;
+    let err = dataset::generate(&s, &text, &other, &out, |_, _| {}).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("another scenario, seed or shard layout"),
+        "{err}"
+    );
+}
+
+#[test]
 fn a_file_that_is_not_a_dataset_is_rejected() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("junk.safetensors");

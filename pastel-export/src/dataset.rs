@@ -16,6 +16,7 @@
 //! | `robustness` | F64 | [N] ρ(φ, 0) checked by `pastel-stl` |
 //! | `index` | I64 | [N] trajectory number within its spec |
 //! | `attempt` | I64 | [N] initial-state draws before this one was kept |
+//! | `smoothed` | I64 | [N] 1 if the QP stage produced it, 0 for the MILP's own |
 //!
 //! Metadata (strings): `format` (`pastel-dataset/1`), `scenario` (the TOML text),
 //! `spec_names` and `spec_texts` (JSON arrays, same order), `seed`, `layout`, and the counts
@@ -333,6 +334,7 @@ fn write_file(
     let rho = bytes_f64(records.iter().map(|r| r.trajectory.robustness));
     let index = bytes_i64(records.iter().map(|r| r.index as i64));
     let attempt = bytes_i64(records.iter().map(|r| r.attempt as i64));
+    let smoothed = bytes_i64(records.iter().map(|r| i64::from(r.trajectory.smoothed)));
     let tensors = vec![
         ("states", view(Dtype::F64, vec![n, steps, 4], &states)?),
         ("actions", view(Dtype::F64, vec![n, steps, 2], &actions)?),
@@ -340,6 +342,7 @@ fn write_file(
         ("robustness", view(Dtype::F64, vec![n], &rho)?),
         ("index", view(Dtype::I64, vec![n], &index)?),
         ("attempt", view(Dtype::I64, vec![n], &attempt)?),
+        ("smoothed", view(Dtype::I64, vec![n], &smoothed)?),
     ];
     let names: Vec<&String> = scenario.specs.keys().collect();
     let texts = names
@@ -421,6 +424,7 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let rho = f64s(&tensor("robustness", Dtype::F64)?.1);
     let index = i64s(&tensor("index", Dtype::I64)?.1);
     let attempt = i64s(&tensor("attempt", Dtype::I64)?.1);
+    let smoothed = i64s(&tensor("smoothed", Dtype::I64)?.1);
     let lengths = [
         states.len(),
         actions.len(),
@@ -428,8 +432,9 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
         rho.len(),
         index.len(),
         attempt.len(),
+        smoothed.len(),
     ];
-    if lengths != [n * steps * 4, n * steps * 2, n, n, n, n] {
+    if lengths != [n * steps * 4, n * steps * 2, n, n, n, n, n] {
         return Err(bad("tensor lengths disagree"));
     }
     let records = (0..n)
@@ -445,6 +450,7 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
                     .map(|t| std::array::from_fn(|c| actions[(r * steps + t) * 2 + c]))
                     .collect(),
                 robustness: rho[r],
+                smoothed: smoothed[r] != 0,
             },
         })
         .collect();

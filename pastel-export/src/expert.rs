@@ -7,6 +7,7 @@ use pastel_stl::{Trace, robustness};
 
 use crate::Error;
 use crate::micp::{self, Encoding};
+use crate::qp;
 use crate::scenario::{CHANNELS, Scenario, SpecFormula};
 
 /// A trajectory of `horizon + 1` samples.
@@ -18,6 +19,8 @@ pub struct Trajectory {
     pub actions: Vec<[f64; 2]>,
     /// ρ(φ, 0) of the re-simulated trajectory, checked by `pastel-stl`.
     pub robustness: f64,
+    /// Whether the QP stage produced it (else it is the MILP's solution).
+    pub smoothed: bool,
 }
 
 impl Trajectory {
@@ -47,11 +50,11 @@ pub enum Failure {
 
 /// A solver of the compiled program: the seam where another MILP solver would plug in.
 pub trait Solver {
-    /// The actions (ux, uy) per sample of an optimal or near-optimal solution.
+    /// The value of every variable (by `Variable::idx`) of an optimal or near-optimal solution.
     ///
     /// # Errors
     /// [`Failure::Infeasible`] or [`Failure::TimedOut`]; [`Error`] for solver faults.
-    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<[f64; 2]>, Failure>, Error>;
+    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<f64>, Failure>, Error>;
 }
 
 /// `microlp`'s branch and bound, to a relative gap, with a node cap and a time cap.
@@ -77,7 +80,7 @@ impl Microlp {
 }
 
 impl Solver for Microlp {
-    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<[f64; 2]>, Failure>, Error> {
+    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<f64>, Failure>, Error> {
         let options = |warm_start| {
             let mut o = SolveOptions::default();
             o.time_limit = Some(self.time_limit);
@@ -95,11 +98,9 @@ impl Solver for Microlp {
             Err(e) => return Err(Error::Solver(e.to_string())),
         };
         match encoding.problem.solve_with(options(Some(warm))) {
-            Ok(SolveOutcome::Solution(solution)) => Ok(Ok(encoding
-                .actions
-                .iter()
-                .map(|[ux, uy]| [solution.var_value(*ux), solution.var_value(*uy)])
-                .collect())),
+            Ok(SolveOutcome::Solution(solution)) => {
+                Ok(Ok(solution.iter().map(|(_, v)| v).collect()))
+            }
             Ok(SolveOutcome::Interrupted(_)) => Ok(Err(Failure::TimedOut)),
             Err(microlp::Error::Infeasible) => Ok(Err(Failure::Infeasible)),
             Err(e) => Err(Error::Solver(e.to_string())),
@@ -120,8 +121,10 @@ pub fn simulate(scenario: &Scenario, initial: [f64; 4], actions: &[[f64; 2]]) ->
     states
 }
 
-/// One expert trajectory for `formula` from `initial`: compile, solve, re-simulate, verify that
-/// ρ(φ, 0) ≥ `min_robustness − 1e-6`.
+/// One expert trajectory for `formula` from `initial`: compile, solve the MILP, smooth it
+/// with the QP stage (when the scenario asks), re-simulate, and verify that
+/// ρ(φ, 0) ≥ `min_robustness − 1e-6`. A smoothed trajectory that fails verification falls back
+/// to the MILP's own.
 ///
 /// # Errors
 /// [`Error`] for compile or solver faults; a [`Failure`] when there is no trajectory to keep.
@@ -133,15 +136,46 @@ pub fn trajectory(
 ) -> Result<Result<Trajectory, Failure>, Error> {
     let margin = scenario.expert.min_robustness;
     let encoding = micp::encode(formula, &scenario.dynamics, initial, margin)?;
-    let actions = match solver.solve(&encoding)? {
-        Ok(actions) => actions,
+    let values = match solver.solve(&encoding)? {
+        Ok(values) => values,
         Err(failure) => return Ok(Err(failure)),
     };
+    let value = |v: microlp::Variable| values.get(v.idx()).copied().unwrap_or(f64::NAN);
+    if scenario.expert.smooth {
+        let on: Vec<&micp::Leaf> = encoding
+            .leaves
+            .iter()
+            .filter(|l| value(l.binary) > 0.5)
+            .collect();
+        if let Some(actions) = qp::smooth(&scenario.dynamics, initial, &on)
+            && let Ok(t) = verified(scenario, formula, initial, actions, true)?
+        {
+            return Ok(Ok(t));
+        }
+    }
+    let actions = encoding
+        .actions
+        .iter()
+        .map(|&[ux, uy]| [value(ux), value(uy)])
+        .collect();
+    verified(scenario, formula, initial, actions, false)
+}
+
+/// Re-simulates `actions` and keeps the trajectory if `pastel-stl` finds the margin.
+fn verified(
+    scenario: &Scenario,
+    formula: &SpecFormula,
+    initial: [f64; 4],
+    actions: Vec<[f64; 2]>,
+    smoothed: bool,
+) -> Result<Result<Trajectory, Failure>, Error> {
+    let margin = scenario.expert.min_robustness;
     let states = simulate(scenario, initial, &actions);
     let mut trajectory = Trajectory {
         states,
         actions,
         robustness: f64::NAN,
+        smoothed,
     };
     let signal = trajectory.signal();
     let trace = Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Solver(e.to_string()))?;

@@ -3,8 +3,8 @@
 //! - [`scenario`]: the scenario file (`scenarios/paper.toml`), its specs and initial states.
 //! - [`micp`]: any spec of the STL dialect compiled to a mixed-integer program over the
 //!   trajectory, with binaries only at the leaves.
-//! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), re-simulate,
-//!   verify with `pastel-stl`.
+//! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), smooth with
+//!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`.
 //!
 //! ```
 //! use pastel_export::{expert, scenario::Scenario};
@@ -20,6 +20,7 @@
 pub mod dataset;
 pub mod expert;
 pub mod micp;
+pub mod qp;
 pub mod scenario;
 
 use std::fmt;

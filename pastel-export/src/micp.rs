@@ -37,6 +37,20 @@ pub struct Encoding {
     pub actions: Vec<[Variable; 2]>,
     /// Binary variables created.
     pub binaries: usize,
+    /// Every leaf inequality and the binary that switches it on: with the binaries fixed, the
+    /// ones switched on are all a trajectory needs to satisfy φ (the smoothing QP uses them).
+    pub leaves: Vec<Leaf>,
+}
+
+/// `Σ coefficient · s(t)[channel] >= bound` whenever `binary` is 1.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Leaf {
+    /// The binary that activates it.
+    pub binary: Variable,
+    /// `(t, channel, coefficient)`.
+    pub terms: Vec<(usize, usize, f64)>,
+    /// The right-hand side when active (ρ_min plus the predicate's constant).
+    pub bound: f64,
 }
 
 struct Compiler<'a> {
@@ -49,6 +63,7 @@ struct Compiler<'a> {
     last: usize,
     memo: HashMap<(NodeId, bool, usize), Lit>,
     binaries: usize,
+    leaves: Vec<Leaf>,
 }
 
 /// Compiles `formula` for the trajectory starting at `initial` (x, y, vx, vy).
@@ -128,6 +143,7 @@ fn build(
         last: n - 1,
         memo: HashMap::new(),
         binaries: 0,
+        leaves: Vec::new(),
     };
     match c.node(formula.root(), true, 0)? {
         Lit::True => {}
@@ -146,6 +162,7 @@ fn build(
         states,
         actions,
         binaries: c.binaries,
+        leaves: c.leaves,
     })
 }
 
@@ -251,6 +268,14 @@ impl Compiler<'_> {
         expr.push((z, -m));
         self.problem
             .add_constraint(expr, ComparisonOp::Ge, self.rho - m + sign * p.constant);
+        self.leaves.push(Leaf {
+            binary: z,
+            terms: terms
+                .iter()
+                .map(|term| (t, term.channel as usize, sign * term.coefficient))
+                .collect(),
+            bound: self.rho + sign * p.constant,
+        });
         Lit::Var(z)
     }
 

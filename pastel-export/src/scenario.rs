@@ -108,6 +108,13 @@ pub struct Expert {
     pub node_limit: Option<u64>,
     /// Time cap per trajectory, in seconds.
     pub time_limit_s: f64,
+    /// Smooth each MILP solution with the QP stage (binaries fixed, quadratic cost).
+    #[serde(default = "yes")]
+    pub smooth: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// A scenario: read it with [`Scenario::load`] or [`Scenario::from_toml`].

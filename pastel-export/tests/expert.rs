@@ -109,3 +109,37 @@ fn an_impossible_spec_is_proved_infeasible() {
     let got = expert::trajectory(&s, &phi, [0.5, 0.5, 0.0, 0.0], &solver).unwrap();
     assert_eq!(got, Err(Failure::Infeasible));
 }
+
+/// The QP stage keeps the margin and lowers stlpy's quadratic cost below the MILP's own
+/// (L1-optimal, bang-bang) trajectory from the same state.
+#[test]
+fn smoothing_keeps_the_margin_and_lowers_the_quadratic_cost() {
+    let cost = |t: &expert::Trajectory| -> f64 {
+        let v: f64 = t.states.iter().map(|s| s[2] * s[2] + s[3] * s[3]).sum();
+        let u: f64 = t.actions.iter().map(|a| a[0] * a[0] + a[1] * a[1]).sum();
+        0.1 * v + u
+    };
+    let smooth = scenario();
+    let mut rough = scenario();
+    rough.expert.smooth = false;
+    let solver = Microlp::from_scenario(&smooth);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+    for name in ["phi2", "phi3"] {
+        let phi = smooth.formula(name).unwrap();
+        let x0 = smooth.sample_initial(&mut rng);
+        let a = expert::trajectory(&smooth, &phi, x0, &solver)
+            .unwrap()
+            .unwrap();
+        let b = expert::trajectory(&rough, &phi, x0, &solver)
+            .unwrap()
+            .unwrap();
+        assert!(a.smoothed && !b.smoothed);
+        check_independently(&smooth, name, &a);
+        assert!(
+            cost(&a) < cost(&b),
+            "{name}: smoothed {} vs MILP {}",
+            cost(&a),
+            cost(&b)
+        );
+    }
+}

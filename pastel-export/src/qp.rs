@@ -1,0 +1,101 @@
+//! The smoothing stage: with the MILP's binaries fixed, a convex QP in `clarabel`.
+//!
+//! The MILP finds *which* leaves to satisfy when (which boxes to be in, which obstacle faces to
+//! stay beyond), with an L1 cost that makes bang-bang controls. With those choices fixed the
+//! rest is convex: the leaves switched on become plain linear constraints (still with margin
+//! ρ_min, so the spec still holds), and the trajectory minimises stlpy's quadratic cost
+//! Σ 0.1‖v‖² + ‖u‖², which gives smooth controls a learner can imitate.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
+};
+
+use crate::micp::Leaf;
+use crate::scenario::Dynamics;
+
+/// Weight of ‖v‖² in the cost (‖u‖² has weight 1), as in stlpy.
+pub const VELOCITY_WEIGHT: f64 = 0.1;
+
+/// Actions (ux, uy) per sample of the smoothed trajectory, or `None` if the QP is not solved
+/// to full accuracy (the caller keeps the MILP trajectory then).
+pub fn smooth(dynamics: &Dynamics, initial: [f64; 4], leaves: &[&Leaf]) -> Option<Vec<[f64; 2]>> {
+    let steps = dynamics.horizon as usize + 1;
+    let n = steps * 6;
+    let var = |t: usize, c: usize| t * 6 + c;
+    // Rows of A x + s = b: equalities (s = 0) first, then inequalities (s >= 0: A x <= b).
+    let (mut rows, mut cols, mut vals, mut b) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut row = |entries: &[(usize, f64)], rhs: f64, b: &mut Vec<f64>| {
+        let r = b.len();
+        for &(c, v) in entries {
+            rows.push(r);
+            cols.push(c);
+            vals.push(v);
+        }
+        b.push(rhs);
+    };
+    for (c, &x) in initial.iter().enumerate() {
+        row(&[(var(0, c), 1.0)], x, &mut b);
+    }
+    for t in 0..steps - 1 {
+        for axis in 0..2 {
+            let (p, v, u) = (axis, axis + 2, axis + 4);
+            row(
+                &[(var(t + 1, p), 1.0), (var(t, p), -1.0), (var(t, v), -1.0)],
+                0.0,
+                &mut b,
+            );
+            row(
+                &[(var(t + 1, v), 1.0), (var(t, v), -1.0), (var(t, u), -1.0)],
+                0.0,
+                &mut b,
+            );
+        }
+    }
+    let equalities = b.len();
+    let bounds = dynamics.channel_bounds();
+    for t in 0..steps {
+        for (c, &(lo, hi)) in bounds.iter().enumerate() {
+            row(&[(var(t, c), 1.0)], hi, &mut b);
+            row(&[(var(t, c), -1.0)], -lo, &mut b);
+        }
+    }
+    for leaf in leaves {
+        // Σ a s >= bound  ⇔  −Σ a s <= −bound.
+        let entries: Vec<(usize, f64)> = leaf
+            .terms
+            .iter()
+            .map(|&(t, c, a)| (var(t, c), -a))
+            .collect();
+        row(&entries, -leaf.bound, &mut b);
+    }
+    let m = b.len();
+    let a = CscMatrix::new_from_triplets(m, n, rows, cols, vals);
+    // ½ xᵀ P x with P diagonal: 2·0.1 on velocities, 2 on actions.
+    let (mut pi, mut pv) = (Vec::new(), Vec::new());
+    for t in 0..steps {
+        for (c, w) in [
+            (2, VELOCITY_WEIGHT),
+            (3, VELOCITY_WEIGHT),
+            (4, 1.0),
+            (5, 1.0),
+        ] {
+            pi.push(var(t, c));
+            pv.push(2.0 * w);
+        }
+    }
+    let p = CscMatrix::new_from_triplets(n, n, pi.clone(), pi, pv);
+    let q = vec![0.0; n];
+    let cones = [ZeroConeT(equalities), NonnegativeConeT(m - equalities)];
+    let settings = DefaultSettings {
+        verbose: false,
+        ..DefaultSettings::default()
+    };
+    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).ok()?;
+    solver.solve();
+    if solver.solution.status != SolverStatus::Solved {
+        return None;
+    }
+    let x = &solver.solution.x;
+    Some((0..steps).map(|t| [x[var(t, 4)], x[var(t, 5)]]).collect())
+}

@@ -17,9 +17,12 @@
 //! | `index` | I64 | [N] trajectory number within its spec |
 //! | `attempt` | I64 | [N] initial-state draws before this one was kept |
 //! | `smoothed` | I64 | [N] 1 if the QP stage produced it, 0 for the MILP's own |
+//! | `regions` | F64 | [N, R, 4] each trajectory's boxes `[x0, x1, y0, y1]` |
 //!
 //! Metadata (strings): `format` (`pastel-dataset/1`), `scenario` (the TOML text),
-//! `spec_names` and `spec_texts` (JSON arrays, same order), `seed`, `layout`, and the counts
+//! `spec_names`, `spec_texts` and `spec_formulas` (JSON arrays, same order; a text is a `let`
+//! per region then the formula), `region_names` (JSON, the order of `regions`), `seed`, `layout`,
+//! and the counts
 //! `infeasible`, `timed_out`, `rejected`.
 
 use std::collections::HashMap;
@@ -33,7 +36,7 @@ use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
 use crate::Error;
 use crate::expert::{self, Failure, Microlp, Trajectory};
-use crate::scenario::Scenario;
+use crate::scenario::{Layout, Region, Scenario, SpecFormula};
 
 /// Initial-state draws per trajectory before generation gives up with an error.
 pub const MAX_ATTEMPTS: u64 = 50;
@@ -60,6 +63,9 @@ pub struct Record {
     pub index: usize,
     /// Draws of an initial state before this one.
     pub attempt: u64,
+    /// Its region boxes, in the order of [`Dataset::region_names`] (the scenario's own unless
+    /// layouts are randomised).
+    pub regions: Vec<Region>,
     /// The trajectory.
     pub trajectory: Trajectory,
 }
@@ -88,8 +94,12 @@ impl Discards {
 pub struct Dataset {
     /// The trajectories, spec-major.
     pub records: Vec<Record>,
-    /// Spec names and full texts, in index order.
+    /// Spec names and full texts (with the scenario's own boxes), in index order.
     pub specs: Vec<(String, String)>,
+    /// The spec formulas without their `let`s, in index order.
+    pub formulas: Vec<String>,
+    /// Region names, in the order of [`Record::regions`].
+    pub region_names: Vec<String>,
     /// The scenario TOML the data was generated from.
     pub scenario: String,
     /// The seed.
@@ -98,6 +108,19 @@ pub struct Dataset {
     pub layout: String,
     /// Discard counts.
     pub discards: Discards,
+}
+
+impl Dataset {
+    /// The full spec text of `record`, with its own boxes: a `let` per region, then the formula
+    /// (exactly what the generator checked it against).
+    pub fn spec_text(&self, record: &Record) -> String {
+        let mut text = String::new();
+        for (name, r) in self.region_names.iter().zip(&record.regions) {
+            text.push_str(&format!("let {name} = {};\n", r.formula()));
+        }
+        text.push_str(self.formulas.get(record.spec).map_or("", String::as_str));
+        text
+    }
 }
 
 fn mix(seed: u64, spec: usize, index: usize, attempt: u64) -> u64 {
@@ -112,10 +135,12 @@ fn mix(seed: u64, spec: usize, index: usize, attempt: u64) -> u64 {
     z
 }
 
-/// Generates one trajectory: redraws until a verified one comes back.
+/// Generates one trajectory: draws a layout (when randomised) and an initial state, and redraws
+/// until a verified trajectory comes back.
 fn one(
     scenario: &Scenario,
-    formula: &crate::scenario::SpecFormula,
+    name: &str,
+    fixed: &SpecFormula,
     solver: &Microlp,
     seed: u64,
     spec: usize,
@@ -124,7 +149,15 @@ fn one(
     let mut discards = Discards::default();
     for attempt in 0..MAX_ATTEMPTS {
         let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, spec, index, attempt));
-        let initial = scenario.sample_initial(&mut rng);
+        let layout: Layout = scenario.draw_layout(&mut rng)?;
+        let own;
+        let formula = if scenario.random_layout() {
+            own = scenario.formula_in(name, &layout)?;
+            &own
+        } else {
+            fixed
+        };
+        let initial = scenario.sample_initial_in(&layout, &mut rng);
         match expert::trajectory(scenario, formula, initial, solver)? {
             Ok(trajectory) => {
                 return Ok((
@@ -132,6 +165,7 @@ fn one(
                         spec,
                         index,
                         attempt,
+                        regions: layout.into_values().collect(),
                         trajectory,
                     },
                     discards,
@@ -205,7 +239,15 @@ pub fn generate(
                     let mut discards = Discards::default();
                     for job in range {
                         let (spec, index) = (job / config.per_spec, job % config.per_spec);
-                        match one(scenario, &formulas[spec], &solver, config.seed, spec, index) {
+                        match one(
+                            scenario,
+                            names[spec],
+                            &formulas[spec],
+                            &solver,
+                            config.seed,
+                            spec,
+                            index,
+                        ) {
                             Ok((record, d)) => {
                                 records.push(record);
                                 discards.add(d);
@@ -335,6 +377,12 @@ fn write_file(
     let index = bytes_i64(records.iter().map(|r| r.index as i64));
     let attempt = bytes_i64(records.iter().map(|r| r.attempt as i64));
     let smoothed = bytes_i64(records.iter().map(|r| i64::from(r.trajectory.smoothed)));
+    let region_count = scenario.regions.len();
+    let regions = bytes_f64(
+        records
+            .iter()
+            .flat_map(|r| r.regions.iter().flat_map(|b| [b.x0, b.x1, b.y0, b.y1])),
+    );
     let tensors = vec![
         ("states", view(Dtype::F64, vec![n, steps, 4], &states)?),
         ("actions", view(Dtype::F64, vec![n, steps, 2], &actions)?),
@@ -343,6 +391,10 @@ fn write_file(
         ("index", view(Dtype::I64, vec![n], &index)?),
         ("attempt", view(Dtype::I64, vec![n], &attempt)?),
         ("smoothed", view(Dtype::I64, vec![n], &smoothed)?),
+        (
+            "regions",
+            view(Dtype::F64, vec![n, region_count, 4], &regions)?,
+        ),
     ];
     let names: Vec<&String> = scenario.specs.keys().collect();
     let texts = names
@@ -359,6 +411,14 @@ fn write_file(
         (
             "spec_texts".to_owned(),
             serde_json::to_string(&texts).unwrap_or_default(),
+        ),
+        (
+            "spec_formulas".to_owned(),
+            serde_json::to_string(&scenario.specs.values().collect::<Vec<_>>()).unwrap_or_default(),
+        ),
+        (
+            "region_names".to_owned(),
+            serde_json::to_string(&scenario.regions.keys().collect::<Vec<_>>()).unwrap_or_default(),
         ),
         ("seed".to_owned(), seed.to_string()),
         ("layout".to_owned(), layout.to_owned()),
@@ -425,6 +485,12 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let index = i64s(&tensor("index", Dtype::I64)?.1);
     let attempt = i64s(&tensor("attempt", Dtype::I64)?.1);
     let smoothed = i64s(&tensor("smoothed", Dtype::I64)?.1);
+    let (region_shape, regions) = tensor("regions", Dtype::F64)?;
+    let regions = f64s(&regions);
+    let region_count = match region_shape.as_slice() {
+        [rows, count, 4] if *rows == n => *count,
+        _ => return Err(bad("regions is not [N, R, 4]")),
+    };
     let lengths = [
         states.len(),
         actions.len(),
@@ -442,6 +508,17 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
             spec: spec[r] as usize,
             index: index[r] as usize,
             attempt: attempt[r] as u64,
+            regions: (0..region_count)
+                .map(|k| {
+                    let at = (r * region_count + k) * 4;
+                    Region::from([
+                        regions[at],
+                        regions[at + 1],
+                        regions[at + 2],
+                        regions[at + 3],
+                    ])
+                })
+                .collect(),
             trajectory: Trajectory {
                 states: (0..steps)
                     .map(|t| std::array::from_fn(|c| states[(r * steps + t) * 4 + c]))
@@ -465,6 +542,8 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
             .into_iter()
             .zip(json("spec_texts")?)
             .collect(),
+        formulas: json("spec_formulas")?,
+        region_names: json("region_names")?,
         scenario: meta.get("scenario").cloned().unwrap_or_default(),
         seed: count("seed"),
         layout: meta.get("layout").cloned().unwrap_or_default(),

@@ -117,6 +117,23 @@ fn yes() -> bool {
     true
 }
 
+/// Region boxes by name, in name order: the scenario's own, or one drawn per trajectory.
+pub type Layout = BTreeMap<String, Region>;
+
+/// Randomised layouts: every trajectory draws its own boxes.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+pub struct LayoutConfig {
+    /// Draw boxes per trajectory (else the `[regions]` boxes are used).
+    pub random: bool,
+    /// Range of each box side length, `[min, max]`.
+    pub side: [f64; 2],
+    /// Least distance between two boxes (and from a box to the workspace edge is not needed).
+    pub gap: f64,
+}
+
+/// Draws of a whole layout before [`Scenario::draw_layout`] gives up.
+const LAYOUT_TRIES: usize = 1000;
+
 /// A scenario: read it with [`Scenario::load`] or [`Scenario::from_toml`].
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 pub struct Scenario {
@@ -130,6 +147,9 @@ pub struct Scenario {
     pub initial: Initial,
     /// Expert settings.
     pub expert: Expert,
+    /// Optional randomised layouts.
+    #[serde(default)]
+    pub layout: Option<LayoutConfig>,
 }
 
 impl Scenario {
@@ -175,6 +195,14 @@ impl Scenario {
                 return bad(format!("region {name} leaves the workspace"));
             }
         }
+        if let Some(l) = &self.layout {
+            let [lo, hi] = l.side;
+            if !(lo > 0.0 && lo <= hi && hi < (w.x1 - w.x0).min(w.y1 - w.y0) && l.gap >= 0.0) {
+                return bad(
+                    "layout: need 0 < side[0] <= side[1] < workspace size and gap >= 0".into(),
+                );
+            }
+        }
         if !(self.expert.min_robustness >= 0.0 && self.expert.time_limit_s > 0.0) {
             return bad("expert.min_robustness must be >= 0 and time_limit_s > 0".into());
         }
@@ -188,17 +216,25 @@ impl Scenario {
         Ok(())
     }
 
-    /// The full text of spec `name`: a `let` per region, then the formula.
+    /// The full text of spec `name`: a `let` per region of the scenario, then the formula.
     ///
     /// # Errors
     /// [`Error::Scenario`] for an unknown name.
     pub fn spec_text(&self, name: &str) -> Result<String, Error> {
+        self.spec_text_in(name, &self.regions)
+    }
+
+    /// The text of spec `name` with the boxes of `layout`.
+    ///
+    /// # Errors
+    /// [`Error::Scenario`] for an unknown name.
+    pub fn spec_text_in(&self, name: &str, layout: &Layout) -> Result<String, Error> {
         let formula = self
             .specs
             .get(name)
             .ok_or_else(|| Error::Scenario(format!("no spec named {name}")))?;
         let mut text = String::new();
-        for (region, r) in &self.regions {
+        for (region, r) in layout {
             // Infallible: writing to a String.
             let _ = writeln!(text, "let {region} = {};", r.formula());
         }
@@ -211,21 +247,80 @@ impl Scenario {
     /// # Errors
     /// As [`Scenario::spec_text`], and [`Error::Spec`] if it does not parse.
     pub fn formula(&self, name: &str) -> Result<SpecFormula, Error> {
-        let text = self.spec_text(name)?;
+        self.formula_in(name, &self.regions)
+    }
+
+    /// Spec `name` with the boxes of `layout`, parsed against [`CHANNELS`].
+    ///
+    /// # Errors
+    /// As [`Scenario::formula`].
+    pub fn formula_in(&self, name: &str, layout: &Layout) -> Result<SpecFormula, Error> {
+        let text = self.spec_text_in(name, layout)?;
         Formula::parse(&text, &CHANNELS).map_err(|error| Error::Spec {
             name: name.to_owned(),
             rendered: error.with_source(&text).to_string(),
         })
     }
 
+    /// Whether layouts are drawn per trajectory.
+    pub fn random_layout(&self) -> bool {
+        self.layout.as_ref().is_some_and(|l| l.random)
+    }
+
+    /// The layout of one trajectory: the scenario's boxes, or (with `[layout] random = true`)
+    /// boxes with sides in `side`, inside the workspace, at least `gap` apart. The fixed
+    /// layout draws nothing from `rng`.
+    ///
+    /// # Errors
+    /// [`Error::Scenario`] if no layout fits after many tries (boxes too big for the space).
+    pub fn draw_layout(&self, rng: &mut impl Rng) -> Result<Layout, Error> {
+        let Some(config) = self.layout.as_ref().filter(|l| l.random) else {
+            return Ok(self.regions.clone());
+        };
+        let w = self.dynamics.workspace;
+        let [lo, hi] = config.side;
+        'layout: for _ in 0..LAYOUT_TRIES {
+            let mut placed: Vec<Region> = Vec::with_capacity(self.regions.len());
+            for _ in self.regions.keys() {
+                let (sx, sy) = (rng.random_range(lo..=hi), rng.random_range(lo..=hi));
+                let x0 = rng.random_range(w.x0..=w.x1 - sx);
+                let y0 = rng.random_range(w.y0..=w.y1 - sy);
+                let r = Region {
+                    x0,
+                    x1: x0 + sx,
+                    y0,
+                    y1: y0 + sy,
+                };
+                let g = config.gap;
+                if placed.iter().any(|p| {
+                    r.x0 < p.x1 + g && p.x0 < r.x1 + g && r.y0 < p.y1 + g && p.y0 < r.y1 + g
+                }) {
+                    continue 'layout;
+                }
+                placed.push(r);
+            }
+            return Ok(self.regions.keys().cloned().zip(placed).collect());
+        }
+        Err(Error::Scenario(format!(
+            "no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in {LAYOUT_TRIES} tries",
+            self.regions.len(),
+            config.gap
+        )))
+    }
+
     /// Draws an initial state: position uniform in the workspace outside every region,
     /// velocity from [`Initial::velocity`].
     pub fn sample_initial(&self, rng: &mut impl Rng) -> [f64; 4] {
+        self.sample_initial_in(&self.regions, rng)
+    }
+
+    /// As [`Scenario::sample_initial`], outside the boxes of `layout`.
+    pub fn sample_initial_in(&self, layout: &Layout, rng: &mut impl Rng) -> [f64; 4] {
         let w = self.dynamics.workspace;
         loop {
             let x = rng.random_range(w.x0..=w.x1);
             let y = rng.random_range(w.y0..=w.y1);
-            if !self.regions.values().any(|r| r.contains(x, y)) {
+            if !layout.values().any(|r| r.contains(x, y)) {
                 let [vx, vy] = self.initial.velocity;
                 return [x, y, vx, vy];
             }
@@ -284,6 +379,53 @@ mod tests {
             let err = Scenario::from_toml(&text).unwrap_err().to_string();
             assert!(err.contains(needle), "{to}: {err}");
         }
+    }
+
+    #[test]
+    fn random_layouts_are_seeded_disjoint_and_inside_the_workspace() {
+        use rand::SeedableRng;
+        let text = include_str!("../../scenarios/paper.toml").to_owned()
+            + "\n[layout]\nrandom = true\nside = [1.5, 2.5]\ngap = 0.5\n";
+        let s = Scenario::from_toml(&text).unwrap();
+        let draw = |seed| {
+            s.draw_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+                .unwrap()
+        };
+        assert_eq!(draw(1), draw(1));
+        assert_ne!(draw(1), draw(2));
+        for seed in 0..200 {
+            let l = draw(seed);
+            assert_eq!(
+                l.keys().collect::<Vec<_>>(),
+                s.regions.keys().collect::<Vec<_>>()
+            );
+            let boxes: Vec<&Region> = l.values().collect();
+            for (i, a) in boxes.iter().enumerate() {
+                assert!(
+                    s.dynamics.workspace.contains(a.x0, a.y0)
+                        && s.dynamics.workspace.contains(a.x1, a.y1)
+                );
+                assert!(
+                    (1.5..=2.5).contains(&(a.x1 - a.x0)) && (1.5..=2.5).contains(&(a.y1 - a.y0))
+                );
+                for b in &boxes[i + 1..] {
+                    let apart = a.x1 + 0.5 <= b.x0
+                        || b.x1 + 0.5 <= a.x0
+                        || a.y1 + 0.5 <= b.y0
+                        || b.y1 + 0.5 <= a.y0;
+                    assert!(apart, "seed {seed}: {a:?} and {b:?} overlap");
+                }
+            }
+            // The spec text carries this layout's numbers.
+            let phi2 = s.spec_text_in("phi2", &l).unwrap();
+            assert!(phi2.contains(&format!("x >= {}", l["R1"].x0)));
+        }
+        let too_big = text.replace("side = [1.5, 2.5]", "side = [4.9, 4.9]");
+        let s = Scenario::from_toml(&too_big).unwrap();
+        assert!(
+            s.draw_layout(&mut rand_chacha::ChaCha8Rng::seed_from_u64(0))
+                .is_err()
+        );
     }
 
     #[test]

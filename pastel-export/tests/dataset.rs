@@ -51,8 +51,12 @@ fn verify_file(path: &Path, text: &str, seed: u64, per_spec: usize) {
             let [ux, uy] = t.actions[step];
             assert_eq!(t.states[step + 1], [x + vx, y + vy, vx + ux, vy + uy]);
         }
-        // The spec text from the file's own metadata, parsed afresh.
-        let phi: Formula<256> = Formula::parse(&data.specs[r.spec].1, &CHANNELS).unwrap();
+        // The record's spec text, rebuilt from the file's own metadata and boxes, parsed afresh.
+        let own_text = data.spec_text(r);
+        if !s.random_layout() {
+            assert_eq!(own_text, data.specs[r.spec].1);
+        }
+        let phi: Formula<256> = Formula::parse(&own_text, &CHANNELS).unwrap();
         let signal = t.signal();
         let rho = robustness::evaluate_vec(&phi, &Trace::new(&signal, 6).unwrap()).unwrap();
         assert!(
@@ -62,7 +66,7 @@ fn verify_file(path: &Path, text: &str, seed: u64, per_spec: usize) {
         );
         assert_eq!(rho[0], t.robustness);
         let [x0, y0, vx0, vy0] = t.states[0];
-        assert!(!s.regions.values().any(|b| b.contains(x0, y0)) && (vx0, vy0) == (0.0, 0.0));
+        assert!(!r.regions.iter().any(|b| b.contains(x0, y0)) && (vx0, vy0) == (0.0, 0.0));
     }
 }
 
@@ -112,6 +116,25 @@ fn committed_dataset_is_valid() {
     ));
     let text = include_str!("../../scenarios/paper.toml");
     verify_file(path, text, 0, 100);
+}
+
+/// With `[layout] random = true` each trajectory has its own boxes, and satisfies the spec
+/// written with them.
+#[test]
+fn random_layouts_give_each_trajectory_its_own_verified_spec() {
+    let text = scenario_text() + "\n[layout]\nrandom = true\nside = [1.5, 2.5]\ngap = 0.5\n";
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("random.safetensors");
+    dataset::generate(&s, &text, &config(2), &out, |_, _| {}).unwrap();
+    verify_file(&out, &text, 11, 2);
+    let data = dataset::read_file(&out).unwrap();
+    let first = &data.records[0].regions;
+    assert!(
+        data.records.iter().skip(1).all(|r| &r.regions != first),
+        "layouts repeat"
+    );
+    assert_ne!(*first, s.regions.values().copied().collect::<Vec<_>>());
 }
 
 #[test]

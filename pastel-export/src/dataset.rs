@@ -211,71 +211,56 @@ pub fn generate(
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let failure: Mutex<Option<Error>> = Mutex::new(None);
+    let failed = || failure.lock().map_or(true, |f| f.is_some());
+    // One worker: takes shards until none are left (or another worker failed).
+    let work = || -> Result<(), Error> {
+        loop {
+            let shard = next.fetch_add(1, Ordering::Relaxed);
+            if shard >= shards || failed() {
+                return Ok(());
+            }
+            let path = dir.join(format!("shard-{shard:05}.safetensors"));
+            let range = shard * shard_size..((shard + 1) * shard_size).min(total);
+            if reusable(&path, scenario_text, config, range.len())? {
+                let now = done.fetch_add(range.len(), Ordering::Relaxed) + range.len();
+                progress(now, total);
+                continue;
+            }
+            let mut records = Vec::with_capacity(range.len());
+            let mut discards = Discards::default();
+            for job in range {
+                let (spec, index) = (job / config.per_spec, job % config.per_spec);
+                let (record, d) = one(
+                    scenario,
+                    names[spec],
+                    &formulas[spec],
+                    &solver,
+                    config.seed,
+                    spec,
+                    index,
+                )?;
+                records.push(record);
+                discards.add(d);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+            }
+            write_file(
+                &path,
+                &records,
+                scenario,
+                scenario_text,
+                config.seed,
+                &layout(config),
+                discards,
+            )?;
+        }
+    };
     std::thread::scope(|scope| {
         for _ in 0..config.threads.max(1) {
             scope.spawn(|| {
-                loop {
-                    let shard = next.fetch_add(1, Ordering::Relaxed);
-                    if shard >= shards || failure.lock().map_or(true, |f| f.is_some()) {
-                        return;
-                    }
-                    let path = dir.join(format!("shard-{shard:05}.safetensors"));
-                    let range = shard * shard_size..((shard + 1) * shard_size).min(total);
-                    match reusable(&path, scenario_text, config, range.len()) {
-                        Ok(true) => {
-                            done.fetch_add(range.len(), Ordering::Relaxed);
-                            progress(done.load(Ordering::Relaxed), total);
-                            continue;
-                        }
-                        Ok(false) => {}
-                        Err(e) => {
-                            if let Ok(mut f) = failure.lock() {
-                                f.get_or_insert(e);
-                            }
-                            return;
-                        }
-                    }
-                    let mut records = Vec::with_capacity(range.len());
-                    let mut discards = Discards::default();
-                    for job in range {
-                        let (spec, index) = (job / config.per_spec, job % config.per_spec);
-                        match one(
-                            scenario,
-                            names[spec],
-                            &formulas[spec],
-                            &solver,
-                            config.seed,
-                            spec,
-                            index,
-                        ) {
-                            Ok((record, d)) => {
-                                records.push(record);
-                                discards.add(d);
-                            }
-                            Err(e) => {
-                                if let Ok(mut f) = failure.lock() {
-                                    f.get_or_insert(e);
-                                }
-                                return;
-                            }
-                        }
-                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-                    }
-                    let written = write_file(
-                        &path,
-                        &records,
-                        scenario,
-                        scenario_text,
-                        config.seed,
-                        &layout(config),
-                        discards,
-                    );
-                    if let Err(e) = written {
-                        if let Ok(mut f) = failure.lock() {
-                            f.get_or_insert(e);
-                        }
-                        return;
-                    }
+                if let Err(e) = work()
+                    && let Ok(mut f) = failure.lock()
+                {
+                    f.get_or_insert(e);
                 }
             });
         }

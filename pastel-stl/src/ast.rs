@@ -4,6 +4,10 @@
 //! the root is the last node. Identical subformulas are stored once (the parser hash-conses),
 //! so the arena is a DAG and a `let` that is used twice costs nothing extra. Storage is a pair of
 //! `heapless::Vec`s sized by the const parameter `N`; parsing allocates nothing.
+//!
+//! Chains of `&` (or of `|`) are stored as balanced binary trees (see `parse.rs`), so a flat
+//! conjunction of a thousand predicates is ten levels deep, not a thousand: no walk of the
+//! formula recurses deeper than its height, which [`crate::MAX_NESTING`] bounds.
 
 use heapless::Vec;
 
@@ -136,6 +140,44 @@ pub(crate) struct Entry {
     pub(crate) height: u8,
     /// Byte offset of the operator (or the predicate's first token) in the source text.
     pub(crate) offset: u32,
+    /// How many parent edges point here, saturating at 2 (0 for the root). Derived once the
+    /// formula is complete ([`Formula::derive`]); the printer names shared subformulas.
+    pub(crate) uses: u8,
+    /// For `&` and `|`: the node is exactly the tree the parser builds for its chain of
+    /// operands, so the printer may write it as a flat chain.
+    pub(crate) flat: bool,
+    /// For `&` and `|`: operands of its chain (children of the same operator used once are
+    /// part of the chain). 1 for every other node.
+    pub(crate) chain: u16,
+    /// Nodes the printer writes for this subformula, counting a named (`let`) child as one;
+    /// saturating. Bounds the text of every subformula printed in place.
+    pub(crate) print_size: u16,
+}
+
+impl Entry {
+    pub(crate) const fn new(node: Node, horizon: u32, height: u8, offset: u32) -> Self {
+        Entry {
+            node,
+            horizon,
+            height,
+            offset,
+            uses: 0,
+            flat: false,
+            chain: 1,
+            print_size: 1,
+        }
+    }
+}
+
+/// Largest subformula (in printed nodes) that the printer repeats where it is shared; larger
+/// shared subformulas are printed once, as a `let`. Keeps printing linear in the arena size.
+pub(crate) const INLINE_PRINT_SIZE: u16 = 8;
+
+/// Operands in the first half of the balanced tree of a chain of `n >= 2` operands: the
+/// largest power of two below `n` (the parser's merge order, see `parse.rs`).
+#[inline]
+pub(crate) const fn chain_split(n: usize) -> usize {
+    1 << (usize::BITS - 1 - (n - 1).leading_zeros())
 }
 
 /// The default node capacity of a [`Formula`]: the paper's specifications need under 60.
@@ -159,7 +201,19 @@ impl<const N: usize> Formula<N> {
         "Formula capacity must be in 1..=65535"
     );
 
-    pub(crate) const fn empty() -> Self {
+    /// A formula with no nodes, to be filled in place by [`Formula::load`] (heapless-style: it
+    /// can initialise a `static`, so firmware need not build the formula on its stack).
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_stl::Formula;
+    /// static mut SPEC: Formula<32> = Formula::empty();
+    /// let mut phi: Formula<32> = Formula::empty();
+    /// assert!(phi.is_empty());
+    /// phi.load("G[0,5] x > 0", &["x"]).unwrap();
+    /// assert_eq!(phi.len(), 2);
+    /// ```
+    pub const fn empty() -> Self {
         #[allow(clippy::let_unit_value)]
         let () = Self::CAPACITY_OK;
         Formula {
@@ -182,7 +236,8 @@ impl<const N: usize> Formula<N> {
         self.entries.len()
     }
 
-    /// Always false for a parsed formula; provided for completeness.
+    /// True only for [`Formula::empty`] (or after a failed [`Formula::load`]): a parsed
+    /// formula has at least one node.
     #[inline]
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
@@ -225,6 +280,83 @@ impl<const N: usize> Formula<N> {
     #[inline]
     pub fn channels_read(&self) -> usize {
         self.channels_read as usize
+    }
+
+    /// Whether the node at `id` has more than one parent edge (a shared subformula).
+    #[inline]
+    pub fn is_shared(&self, id: NodeId) -> bool {
+        self.entries[id.index()].uses > 1
+    }
+
+    /// Fills in the derived fields of every entry (uses, chain shape, printed size) once the
+    /// arena is complete: one pass to count parent edges, one in post-order for the rest.
+    pub(crate) fn derive(&mut self) {
+        let len = self.entries.len();
+        for i in 0..len {
+            let node = self.entries[i].node;
+            for c in node.children() {
+                let uses = &mut self.entries[c.index()].uses;
+                *uses = uses.saturating_add(1).min(2);
+            }
+        }
+        for i in 0..len {
+            let node = self.entries[i].node;
+            let mut print_size: u16 = match node {
+                Node::Predicate(p) => 1u16.saturating_add(p.term_count),
+                _ => 1,
+            };
+            for c in node.children() {
+                print_size = print_size.saturating_add(self.printed_size_as_child(c));
+            }
+            let (flat, chain) = match node {
+                Node::And(l, r) | Node::Or(l, r) => {
+                    let (cl, fl) = self.chain_part(&node, l);
+                    let (cr, fr) = self.chain_part(&node, r);
+                    let n = cl + cr;
+                    (fl && fr && cl == chain_split(n), n)
+                }
+                _ => (false, 1),
+            };
+            let e = &mut self.entries[i];
+            e.print_size = print_size;
+            e.flat = flat;
+            // At most one operand per distinct node below: fits the u16 node index.
+            e.chain = chain.min(u16::MAX as usize) as u16;
+        }
+    }
+
+    /// Whether the printer writes `id` as a `let` (a shared subformula too large to repeat).
+    #[inline]
+    pub(crate) fn is_named(&self, id: NodeId) -> bool {
+        let e = &self.entries[id.index()];
+        e.uses > 1 && e.print_size > INLINE_PRINT_SIZE
+    }
+
+    /// Nodes printed for child `c` where it is used: 1 for a name, else its own size.
+    fn printed_size_as_child(&self, c: NodeId) -> u16 {
+        if self.is_named(c) {
+            1
+        } else {
+            self.entries[c.index()].print_size
+        }
+    }
+
+    /// Whether child `c` of chain operator `parent` continues the chain (same operator, used
+    /// only here), so that the printer writes its operands in the parent's chain.
+    #[inline]
+    pub(crate) fn continues_chain(&self, parent: &Node, c: NodeId) -> bool {
+        let e = &self.entries[c.index()];
+        e.uses == 1 && core::mem::discriminant(&e.node) == core::mem::discriminant(parent)
+    }
+
+    /// (operands, shaped as the parser builds them) that child `c` adds to `parent`'s chain.
+    fn chain_part(&self, parent: &Node, c: NodeId) -> (usize, bool) {
+        if self.continues_chain(parent, c) {
+            let e = &self.entries[c.index()];
+            (e.chain as usize, e.flat)
+        } else {
+            (1, true)
+        }
     }
 
     /// Appends `node`, or returns the id of an identical node already present (hash-consing).

@@ -59,6 +59,11 @@ pub enum ParseErrorKind {
     TooManyChannels,
     /// Text after a complete formula.
     TrailingInput,
+    /// Chains of `&`/`|` nested inside each other's operands hold more unfinished subtrees
+    /// than the parser keeps (64 in all; a chain of n operands holds at most ⌈log₂ n⌉ + 1).
+    TooManyOpenChains,
+    /// A source text longer than `u32::MAX` bytes (offsets are stored in 32 bits).
+    SourceTooLong,
 }
 
 impl fmt::Display for ParseErrorKind {
@@ -111,6 +116,12 @@ impl fmt::Display for ParseErrorKind {
                 write!(f, "more than {} channels", u16::MAX)
             }
             ParseErrorKind::TrailingInput => f.write_str("unexpected text after the formula"),
+            ParseErrorKind::TooManyOpenChains => f.write_str(
+                "too many `&`/`|` chains open inside each other's operands (at most 64 pending subtrees)",
+            ),
+            ParseErrorKind::SourceTooLong => {
+                write!(f, "spec text longer than {} bytes", u32::MAX)
+            }
         }
     }
 }

@@ -4,6 +4,13 @@
 //! checked where they stand and expanded where they are used (the arena hash-conses, so an
 //! expansion used twice is stored once); definitions that are never used leave nothing behind.
 //! Recursion is bounded by [`MAX_NESTING`], so no input can overflow the stack.
+//!
+//! A chain `φ1 & φ2 & … & φn` (likewise `|`) is read in a loop and stored as a balanced binary
+//! tree, built as a binary counter builds its carries: each new operand is merged with the
+//! previous subtree of the same size, and the leftover subtrees are joined right to left at
+//! the end. The first half of a chain of n is then the largest power of two below n, the tree
+//! is ⌈log₂ n⌉ deep, and min/max being associative, every value is exactly the left fold's.
+//! Chains do not count towards the nesting limit.
 
 use heapless::Vec;
 
@@ -13,11 +20,16 @@ use crate::lex::{Keyword, Spanned, Token, next_token};
 
 /// Deepest nesting accepted: of parentheses, prefix operators and `let` expansions while
 /// parsing, and of the resulting tree. Deep enough for any hand-written spec, shallow enough
-/// that the parser's stack stays within a few tens of KiB.
+/// that the parser's stack stays small (measured in the README). Chains of `&` and `|` are
+/// balanced and do not count: a conjunction of 65,535 operands is 17 levels deep.
 pub const MAX_NESTING: usize = 64;
 
 /// Most `let` definitions in one spec.
-pub const MAX_LETS: usize = 32;
+pub const MAX_LETS: usize = 64;
+
+/// Pending subtrees of the chains being read, all nesting levels together. A chain of n
+/// operands holds at most ⌈log₂ n⌉ + 1 of them while it is read.
+const MAX_PENDING: usize = 64;
 
 /// Parses `source` against the channel names `channels` into a formula of default capacity.
 ///
@@ -37,44 +49,95 @@ pub fn parse(source: &str, channels: &[&str]) -> Result<Formula, ParseError> {
 impl<const N: usize> Formula<N> {
     /// Parses `source` against the channel names `channels`, into storage for `N` nodes.
     ///
+    /// This builds the formula on the caller's stack; firmware with little stack can
+    /// [`Formula::load`] into a `static` instead.
+    ///
     /// # Errors
     /// See [`parse`].
     pub fn parse(source: &str, channels: &[&str]) -> Result<Self, ParseError> {
+        let mut formula = Formula::empty();
+        formula.load(source, channels)?;
+        Ok(formula)
+    }
+
+    /// Parses `source` into this formula's own storage, replacing what it held: no second
+    /// formula is built, so the only stack used is the parser's own (measured in the README).
+    ///
+    /// # Errors
+    /// See [`parse`]. On error the formula is left empty.
+    pub fn load(&mut self, source: &str, channels: &[&str]) -> Result<(), ParseError> {
+        self.entries.clear();
+        self.terms.clear();
+        self.channels_read = 0;
         if channels.len() > u16::MAX as usize {
             return Err(ParseError::new(0, 0, Kind::TooManyChannels));
         }
-        let mut parser = Parser {
-            src: source,
-            channels,
-            current: next_token(source, 0)?,
-            lets: Vec::new(),
-            visible_lets: 0,
-            depth: 0,
-            out: Formula::empty(),
+        if source.len() > u32::MAX as usize {
+            return Err(ParseError::new(0, 0, Kind::SourceTooLong));
+        }
+        let result = match next_token(source, 0) {
+            Ok(current) => {
+                let mut parser = Parser {
+                    src: source,
+                    channels,
+                    current,
+                    lets: Vec::new(),
+                    visible_lets: 0,
+                    depth: 0,
+                    pending: Vec::new(),
+                    out: self,
+                };
+                parser.spec()
+            }
+            Err(e) => Err(e),
         };
-        parser.spec()?;
-        Ok(parser.out)
+        match result {
+            Ok(()) => {
+                self.derive();
+                Ok(())
+            }
+            Err(e) => {
+                self.entries.clear();
+                self.terms.clear();
+                self.channels_read = 0;
+                Err(e)
+            }
+        }
     }
 }
 
-struct LetDef<'s> {
-    name: &'s str,
+/// A `let` definition, in 16 bytes whatever the target (the parser holds [`MAX_LETS`]).
+struct LetDef {
+    /// Byte offset and length of the name in the source.
+    name_at: u32,
+    name_len: u32,
     /// Offset of the first token of the body.
-    body: usize,
+    body: u32,
     /// The body's node once built: it does not depend on where it is used, so later uses
     /// cost O(1) instead of a re-parse (which would be exponential in chains of `let`s).
     built: Option<NodeId>,
 }
 
-struct Parser<'s, 'c, const N: usize> {
+/// A subtree of a chain being read: `operands` operands, whose first one followed the
+/// operator at byte `operator` (the node joining it to the subtree on its left gets it).
+#[derive(Clone, Copy)]
+struct Pending {
+    id: NodeId,
+    operands: usize,
+    operator: usize,
+}
+
+struct Parser<'s, 'c, 'f, const N: usize> {
     src: &'s str,
     channels: &'c [&'c str],
     current: Spanned<'s>,
-    lets: Vec<LetDef<'s>, MAX_LETS>,
+    lets: Vec<LetDef, MAX_LETS>,
     /// How many of `lets` the text being parsed may refer to.
     visible_lets: usize,
     depth: usize,
-    out: Formula<N>,
+    /// The open chains' subtrees, innermost chain on top.
+    pending: Vec<Pending, MAX_PENDING>,
+    out: &'f mut Formula<N>,
 }
 
 /// Binding strength, lowest first; the printer uses the same table.
@@ -86,7 +149,7 @@ pub(crate) mod prec {
     pub const UNARY: u8 = 5;
 }
 
-impl<'s, const N: usize> Parser<'s, '_, N> {
+impl<'s, const N: usize> Parser<'s, '_, '_, N> {
     // ---- tokens ----
 
     fn advance(&mut self) -> Result<(), ParseError> {
@@ -137,12 +200,7 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         if height as usize > MAX_NESTING {
             return Err(ParseError::new(offset, 0, Kind::TooDeep));
         }
-        let entry = Entry {
-            node,
-            horizon,
-            height,
-            offset: offset as u32,
-        };
+        let entry = Entry::new(node, horizon, height, offset as u32);
         self.out
             .intern(entry)
             .map_err(|_| ParseError::new(offset, 0, Kind::CapacityExceeded { capacity: N }))
@@ -198,10 +256,11 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
                 expected: "a name after `let`",
             }));
         };
+        let name_at = self.current.start;
         if self.channels.contains(&name) {
             return Err(self.error_here(Kind::LetShadowsChannel));
         }
-        if self.lets.iter().any(|d| d.name == name) {
+        if self.lets.iter().any(|d| self.let_name(d) == name) {
             return Err(self.error_here(Kind::DuplicateLet));
         }
         if self.lets.is_full() {
@@ -209,7 +268,7 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         }
         self.advance()?;
         self.expect(Token::Equals, "`=`")?;
-        let body = self.current.start;
+        let body = self.current.start as u32;
         // Check the body now; it is built again wherever it is used.
         let (nodes, terms, read) = (
             self.out.entries.len(),
@@ -226,8 +285,10 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         }
         self.expect(Token::Semicolon, "`;` after the `let` definition")?;
         // Cannot fail: checked `is_full` above.
+        // Offsets fit: the lexer works on `u32` offsets (`Entry::offset`).
         let _ = self.lets.push(LetDef {
-            name,
+            name_at: name_at as u32,
+            name_len: name.len() as u32,
             body,
             built: None,
         });
@@ -251,29 +312,92 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
 
     /// `or := and (('|' | '||' | 'or') and)*`
     fn or(&mut self) -> Result<NodeId, ParseError> {
-        let mut lhs = self.and()?;
-        while matches!(self.current.token, Token::Or | Token::Keyword(Keyword::Or)) {
-            let at = self.current.start;
-            self.advance()?;
-            let rhs = self.and()?;
-            lhs = self.binary(Node::Or, lhs, rhs, at)?;
-        }
-        Ok(lhs)
+        self.chain(Node::Or, Self::and, |t| {
+            matches!(t, Token::Or | Token::Keyword(Keyword::Or))
+        })
     }
 
     /// `and := until (('&' | '&&' | 'and') until)*`
     fn and(&mut self) -> Result<NodeId, ParseError> {
-        let mut lhs = self.until()?;
-        while matches!(
-            self.current.token,
-            Token::And | Token::Keyword(Keyword::And)
-        ) {
-            let at = self.current.start;
-            self.advance()?;
-            let rhs = self.until()?;
-            lhs = self.binary(Node::And, lhs, rhs, at)?;
+        self.chain(Node::And, Self::until, |t| {
+            matches!(t, Token::And | Token::Keyword(Keyword::And))
+        })
+    }
+
+    /// A chain of `operand`s joined by the operator `is_operator` recognises, as a balanced
+    /// tree of `make` nodes (see the module docs). Reads it in a loop: no recursion per operand.
+    fn chain(
+        &mut self,
+        make: fn(NodeId, NodeId) -> Node,
+        operand: fn(&mut Self) -> Result<NodeId, ParseError>,
+        is_operator: fn(&Token<'_>) -> bool,
+    ) -> Result<NodeId, ParseError> {
+        let first = operand(self)?;
+        if !is_operator(&self.current.token) {
+            return Ok(first);
         }
-        Ok(lhs)
+        let base = self.pending.len();
+        let result = self.chain_rest(make, operand, is_operator, first, base);
+        self.pending.truncate(base);
+        result
+    }
+
+    fn chain_rest(
+        &mut self,
+        make: fn(NodeId, NodeId) -> Node,
+        operand: fn(&mut Self) -> Result<NodeId, ParseError>,
+        is_operator: fn(&Token<'_>) -> bool,
+        first: NodeId,
+        base: usize,
+    ) -> Result<NodeId, ParseError> {
+        self.push_pending(first, 0)?;
+        while is_operator(&self.current.token) {
+            let operator = self.current.start;
+            self.advance()?;
+            let next = operand(self)?;
+            self.push_pending(next, operator)?;
+            // Carry: merge the two newest subtrees while they have the same size.
+            while self.pending.len() >= base + 2 {
+                let (top, below) = (self.pending_at(0), self.pending_at(1));
+                if top.operands != below.operands {
+                    break;
+                }
+                self.join_top(make)?;
+            }
+        }
+        while self.pending.len() >= base + 2 {
+            self.join_top(make)?;
+        }
+        Ok(self.pending_at(0).id)
+    }
+
+    /// The pending subtree `from_top` places below the newest.
+    fn pending_at(&self, from_top: usize) -> Pending {
+        self.pending[self.pending.len() - 1 - from_top]
+    }
+
+    fn push_pending(&mut self, id: NodeId, operator: usize) -> Result<(), ParseError> {
+        self.pending
+            .push(Pending {
+                id,
+                operands: 1,
+                operator,
+            })
+            .map_err(|_| ParseError::new(operator, 1, Kind::TooManyOpenChains))
+    }
+
+    /// Replaces the two newest pending subtrees by the `make` node joining them.
+    fn join_top(&mut self, make: fn(NodeId, NodeId) -> Node) -> Result<(), ParseError> {
+        let (right, left) = (self.pending_at(0), self.pending_at(1));
+        let id = self.binary(make, left.id, right.id, right.operator)?;
+        self.pending.truncate(self.pending.len() - 2);
+        // Cannot fail: two entries were just removed.
+        let _ = self.pending.push(Pending {
+            id,
+            operands: left.operands + right.operands,
+            operator: left.operator,
+        });
+        Ok(())
     }
 
     /// `until := unary (('U' | 'until') interval? unary)?`
@@ -390,10 +514,17 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         }
     }
 
+    fn let_name(&self, d: &LetDef) -> &'s str {
+        let start = d.name_at as usize;
+        self.src
+            .get(start..start + d.name_len as usize)
+            .unwrap_or_default()
+    }
+
     fn find_let(&self, name: &str) -> Option<usize> {
         self.lets[..self.visible_lets]
             .iter()
-            .position(|d| d.name == name)
+            .position(|d| self.let_name(d) == name)
     }
 
     /// Parses the body of `let` number `index` in place of the name under the cursor.
@@ -404,7 +535,7 @@ impl<'s, const N: usize> Parser<'s, '_, N> {
         }
         let use_site = self.current;
         let visible = self.visible_lets;
-        let body = self.lets[index].body;
+        let body = self.lets[index].body as usize;
         let id = self.nested(|p| {
             p.visible_lets = index;
             p.current = next_token(p.src, body)?;

@@ -37,8 +37,9 @@ pub fn scratch_len<const N: usize>(formula: &Formula<N>, n: usize) -> usize {
 
 /// ρ(φ, t) for t = 0 .. n − hor(φ), written into `scratch` and returned as a slice of it.
 ///
-/// Uses no heap: `scratch` must hold [`scratch_len`] values. Only the channels the formula
-/// reads are checked for finiteness.
+/// Uses no heap: `scratch` must hold [`scratch_len`] values. Every channel of the trace is
+/// checked for finiteness, read by the formula or not (STL.md: non-finite values are rejected
+/// at the input boundary).
 ///
 /// # Errors
 /// [`EvalError::MissingChannel`] if the trace is narrower than the formula's channels,
@@ -69,7 +70,7 @@ pub fn evaluate<'s, F: Real, const N: usize>(
             width: trace.width(),
         });
     }
-    trace.check_finite(needed)?;
+    trace.check_finite()?;
     let total = scratch_len(formula, n);
     if scratch.len() < total {
         return Err(EvalError::ScratchTooSmall {
@@ -172,25 +173,34 @@ fn eval_node<'r, F: Real, const N: usize>(
         Node::True => out.fill(F::INFINITY),
         Node::False => out.fill(F::NEG_INFINITY),
         Node::Predicate(ref p) => {
+            // Term by term, each coefficient converted to `F` once (not once per sample: on an
+            // FPU without doubles that would be a soft-float call per sample). The sum is
+            // still c0·s0 + c1·s1 + … − c, in that order, as the monitor computes it.
             let terms = formula.terms(p);
+            match terms.split_first() {
+                Some((first, rest)) => {
+                    let (a, ch) = (F::from_f64(first.coefficient), first.channel as usize);
+                    for (t, o) in out.iter_mut().enumerate() {
+                        *o = a * trace.sample(t)[ch];
+                    }
+                    for term in rest {
+                        let (a, ch) = (F::from_f64(term.coefficient), term.channel as usize);
+                        for (t, o) in out.iter_mut().enumerate() {
+                            *o = *o + a * trace.sample(t)[ch];
+                        }
+                    }
+                }
+                None => out.fill(F::ZERO),
+            }
             let c = F::from_f64(p.constant);
             for (t, o) in out.iter_mut().enumerate() {
-                let s = trace.sample(t);
-                let mut acc = match terms.split_first() {
-                    Some((first, _)) => F::from_f64(first.coefficient) * s[first.channel as usize],
-                    None => F::ZERO,
-                };
-                for term in terms.iter().skip(1) {
-                    acc = acc + F::from_f64(term.coefficient) * s[term.channel as usize];
-                }
-                let value = acc - c;
-                if value.is_nan() {
+                *o = *o - c;
+                if o.is_nan() {
                     return Err(EvalError::NotANumber {
                         node: id,
                         sample: t,
                     });
                 }
-                *o = value;
             }
         }
         Node::Not(c) => {

@@ -49,16 +49,14 @@ impl<'a, F: Real> Trace<'a, F> {
         &self.values[t * self.width..(t + 1) * self.width]
     }
 
-    /// The first non-finite value of the first `channels` channels, as an error.
-    pub(crate) fn check_finite(&self, channels: usize) -> Result<(), EvalError> {
-        for t in 0..self.len() {
-            if let Some(channel) = self.sample(t)[..channels]
-                .iter()
-                .position(|v| !v.is_finite())
-            {
-                return Err(EvalError::NonFinite { sample: t, channel });
-            }
+    /// The first non-finite value, as an error naming its sample and channel.
+    pub(crate) fn check_finite(&self) -> Result<(), EvalError> {
+        match self.values.iter().position(|v| !v.is_finite()) {
+            Some(i) => Err(EvalError::NonFinite {
+                sample: i / self.width,
+                channel: i % self.width,
+            }),
+            None => Ok(()),
         }
-        Ok(())
     }
 }

@@ -88,25 +88,16 @@ fn nesting_past_the_limit_is_an_error_not_a_stack_overflow() {
     }
     let implies = "x > 0 -> ".repeat(100_000) + "x > 0";
     assert_eq!(parse(&implies, &CHANNELS).unwrap_err().kind, K::TooDeep);
-    // Long flat chains are not deep, but they are big.
+    // Long flat chains are not deep: they are stored balanced (see tests/chains.rs).
     let chain = (0..200)
         .map(|i| format!("x > {i}"))
         .collect::<Vec<_>>()
         .join(" & ");
-    let err = Formula::<1024>::parse(&chain, &CHANNELS).unwrap_err();
+    assert!(Formula::<1024>::parse(&chain, &CHANNELS).is_ok());
+    // But 65 nested parentheses around a chain still are.
+    let nested = format!("{}{chain}{}", "(".repeat(65), ")".repeat(65));
+    let err = Formula::<1024>::parse(&nested, &CHANNELS).unwrap_err();
     assert_eq!(err.kind, K::TooDeep);
-    assert!(
-        Formula::<1024>::parse(
-            &chain
-                .replace(" & ", " | ")
-                .split(" | ")
-                .take(60)
-                .collect::<Vec<_>>()
-                .join(" | "),
-            &CHANNELS
-        )
-        .is_ok()
-    );
 }
 
 #[test]
@@ -140,4 +131,21 @@ fn let_expansion_depth_is_bounded() {
     }
     deep.push_str("d31");
     assert_eq!(parse(&deep, &CHANNELS).unwrap_err().kind, K::TooDeep);
+}
+
+#[test]
+fn non_finite_values_in_unread_channels_are_rejected_offline() {
+    use pastel_stl::{EvalError, Trace, robustness};
+    let phi = parse("G[0,1] x > 0", &CHANNELS).unwrap();
+    // `vx` (channel 2) is never read, and still may not be NaN (STL.md).
+    let samples = [1.0, 0.0, 0.0, 2.0, 0.0, f64::NAN];
+    let trace = Trace::new(&samples, 3).unwrap();
+    let mut scratch = [0.0; 64];
+    assert_eq!(
+        robustness::evaluate(&phi, &trace, &mut scratch),
+        Err(EvalError::NonFinite {
+            sample: 1,
+            channel: 2
+        })
+    );
 }

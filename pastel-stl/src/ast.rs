@@ -42,6 +42,16 @@ impl Interval {
         self.hi.is_some()
     }
 
+    /// Samples in a bounded window, `hi − lo + 1` (saturating at `usize::MAX` on a 32-bit
+    /// target, where `[0, 4294967295]` has one more than `usize` counts), or `None` for `inf`.
+    #[inline]
+    pub const fn width(&self) -> Option<usize> {
+        match self.hi {
+            Some(hi) => Some(((hi - self.lo) as usize).saturating_add(1)),
+            None => None,
+        }
+    }
+
     /// What the interval adds to the horizon: `hi`, or `lo` for `[lo, inf]` (STL.md).
     #[inline]
     pub const fn horizon(&self) -> u32 {

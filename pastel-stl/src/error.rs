@@ -289,6 +289,11 @@ pub enum EvalError {
         /// Sample index.
         sample: usize,
     },
+    /// [`crate::robustness::evaluate_vec`] could not allocate its scratch buffer.
+    OutOfMemory {
+        /// Values it needed.
+        needed: usize,
+    },
     /// Robustness at `t` needs samples up to `t + horizon`, past the trace's end.
     Undefined {
         /// The time asked for.
@@ -320,6 +325,9 @@ impl fmt::Display for EvalError {
             }
             EvalError::ScratchTooSmall { needed, got } => {
                 write!(f, "scratch buffer holds {got} values, needs {needed}")
+            }
+            EvalError::OutOfMemory { needed } => {
+                write!(f, "cannot allocate {needed} scratch values for evaluation")
             }
             EvalError::NotANumber { node, sample } => write!(
                 f,

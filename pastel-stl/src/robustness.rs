@@ -26,13 +26,15 @@ pub fn defined_len(horizon: u32, n: usize) -> usize {
 }
 
 /// Length of the scratch buffer that [`evaluate`] needs for `formula` on `n` samples.
+///
+/// Saturates at `usize::MAX` (no buffer is that long, so [`evaluate`] then reports
+/// [`EvalError::ScratchTooSmall`]) rather than wrapping on a 32-bit target.
 pub fn scratch_len<const N: usize>(formula: &Formula<N>, n: usize) -> usize {
     formula
         .entries
         .iter()
         .map(|e| defined_len(e.horizon, n))
-        .sum::<usize>()
-        + TEMP_ROWS * n
+        .fold(TEMP_ROWS.saturating_mul(n), usize::saturating_add)
 }
 
 /// ρ(φ, t) for t = 0 .. n − hor(φ), written into `scratch` and returned as a slice of it.
@@ -137,15 +139,21 @@ pub fn satisfied<F: Real, const N: usize>(
 /// [`evaluate`] into a freshly allocated buffer.
 ///
 /// # Errors
-/// As [`evaluate`].
+/// As [`evaluate`], and [`EvalError::OutOfMemory`] if the scratch buffer cannot be allocated
+/// (an error, not an abort).
 #[cfg(feature = "alloc")]
 pub fn evaluate_vec<F: Real, const N: usize>(
     formula: &Formula<N>,
     trace: &Trace<'_, F>,
 ) -> Result<alloc::vec::Vec<F>, EvalError> {
-    let mut scratch = alloc::vec![F::ZERO; scratch_len(formula, trace.len())];
+    let needed = scratch_len(formula, trace.len());
+    let mut scratch = alloc::vec::Vec::new();
+    scratch
+        .try_reserve_exact(needed)
+        .map_err(|_| EvalError::OutOfMemory { needed })?;
+    scratch.resize(needed, F::ZERO);
     let len = evaluate(formula, trace, &mut scratch)?.len();
-    let root_start = scratch_len(formula, trace.len()) - TEMP_ROWS * trace.len() - len;
+    let root_start = needed - TEMP_ROWS * trace.len() - len;
     scratch.truncate(root_start + len);
     scratch.drain(..root_start);
     Ok(scratch)
@@ -214,13 +222,9 @@ fn eval_node<'r, F: Real, const N: usize>(
         Node::Always(i, c) | Node::Eventually(i, c) => {
             let child = &row(c)[(i.lo as usize).min(row(c).len())..];
             let always = matches!(node, Node::Always(..));
-            match (i.hi, always) {
-                (Some(hi), true) => {
-                    sliding::<F, false>(child, (hi - i.lo) as usize + 1, out, temps.block)
-                }
-                (Some(hi), false) => {
-                    sliding::<F, true>(child, (hi - i.lo) as usize + 1, out, temps.block)
-                }
+            match (i.width(), always) {
+                (Some(w), true) => sliding::<F, false>(child, w, out, temps.block),
+                (Some(w), false) => sliding::<F, true>(child, w, out, temps.block),
                 (None, true) => suffixes::<F, false>(child, out),
                 (None, false) => suffixes::<F, true>(child, out),
             }
@@ -244,10 +248,10 @@ fn eval_node<'r, F: Real, const N: usize>(
             } else {
                 sliding::<F, false>(phi, a, out, temps.block);
             }
-            match i.hi {
-                Some(hi) => {
+            match i.width() {
+                Some(w) => {
                     let window = &mut temps.window[..out.len()];
-                    sliding::<F, true>(&psi[a..], (hi - i.lo) as usize + 1, window, temps.block);
+                    sliding::<F, true>(&psi[a..], w, window, temps.block);
                     for (t, o) in out.iter_mut().enumerate() {
                         *o = o.min2(until[t + a].min2(window[t]));
                     }

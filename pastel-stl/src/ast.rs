@@ -156,8 +156,8 @@ pub(crate) struct Entry {
     /// For `&` and `|`: the node is exactly the tree the parser builds for its chain of
     /// operands, so the printer may write it as a flat chain.
     pub(crate) flat: bool,
-    /// For `&` and `|`: operands of its chain (children of the same operator used once are
-    /// part of the chain). 1 for every other node.
+    /// For `&` and `|`: operands of its chain (children of the same operator that are not
+    /// printed by name are part of the chain). 1 for every other node.
     pub(crate) chain: u16,
     /// Nodes the printer writes for this subformula, counting a named (`let`) child as one;
     /// saturating. Bounds the text of every subformula printed in place.
@@ -330,7 +330,7 @@ impl<const N: usize> Formula<N> {
             let e = &mut self.entries[i];
             e.print_size = print_size;
             e.flat = flat;
-            // At most one operand per distinct node below: fits the u16 node index.
+            // Saturates only past 65,535 operands, where a shared unnamed chain repeats.
             e.chain = chain.min(u16::MAX as usize) as u16;
         }
     }
@@ -351,12 +351,13 @@ impl<const N: usize> Formula<N> {
         }
     }
 
-    /// Whether child `c` of chain operator `parent` continues the chain (same operator, used
-    /// only here), so that the printer writes its operands in the parent's chain.
+    /// Whether child `c` of chain operator `parent` continues the chain (same operator, and
+    /// not printed by name), so that the printer writes its operands in the parent's chain.
+    /// A small shared chain (`x >= 7 & x <= 9`, common to two boxes) is written out in each.
     #[inline]
     pub(crate) fn continues_chain(&self, parent: &Node, c: NodeId) -> bool {
         let e = &self.entries[c.index()];
-        e.uses == 1 && core::mem::discriminant(&e.node) == core::mem::discriminant(parent)
+        !self.is_named(c) && core::mem::discriminant(&e.node) == core::mem::discriminant(parent)
     }
 
     /// (operands, shaped as the parser builds them) that child `c` adds to `parent`'s chain.

@@ -50,6 +50,7 @@ mod parse;
 mod print;
 mod real;
 pub mod robustness;
+pub mod tokens;
 mod trace;
 mod window;
 

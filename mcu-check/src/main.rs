@@ -1,0 +1,272 @@
+//! `pastel-stl` on a Cortex-M3 (the LM3S6965 in QEMU): parse the paper's specs, run the online
+//! monitor and the offline evaluator in `f32` on fixed trajectories, measure the stack of each
+//! call, and print it all over semihosting for `tests/mcu.rs` to compare with the host.
+//!
+//! Output, one item per line: `size TYPE BYTES`, `stack CALL BYTES`, `nest ...`, `push ...`,
+//! `offline ...` (formats in `cases.rs`), then `done`. The exit status is 0 unless a call
+//! failed (`error ...`) or the firmware panicked (`panic ...`).
+
+#![no_std]
+#![no_main]
+
+use core::mem::size_of;
+use core::panic::PanicInfo;
+use core::ptr::{read_volatile, write_volatile};
+use core::sync::atomic::{Ordering, compiler_fence};
+
+use cortex_m_rt::{ExceptionFrame, entry, exception};
+use cortex_m_semihosting::{debug, hprintln};
+use pastel_stl::{
+    Bounds, EvalError, Formula, Monitor, MonitorError, ParseError, Trace, Verdict, robustness,
+};
+
+mod cases;
+
+use cases::{CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, SPECS, TRAJECTORIES, WIDTH};
+
+/// Node capacity and monitor buffer: small enough that everything, built by value on the
+/// stack, fits the 64 KiB of RAM (the README's "On a microcontroller").
+#[cfg(not(feature = "default-capacities"))]
+mod capacity {
+    pub const NODES: usize = 32;
+    pub const BUFFER: usize = 256;
+}
+
+/// The library's defaults (`Formula`, `Monitor<f32>`).
+#[cfg(feature = "default-capacities")]
+mod capacity {
+    pub const NODES: usize = pastel_stl::DEFAULT_CAPACITY;
+    pub const BUFFER: usize = pastel_stl::monitor::DEFAULT_BUFFER;
+}
+
+type Phi = Formula<{ capacity::NODES }>;
+type Mon = Monitor<f32, { capacity::NODES }, { capacity::BUFFER }>;
+/// The deep-nesting inputs: 63 operators and a predicate are 64 nodes.
+type Deep = Formula<64>;
+
+/// Scratch for the offline evaluator: a row per node (the paper's specs have at most 32) and
+/// three more, over the longest trajectory.
+const SCRATCH: usize = (32 + 3) * MAX_LEN;
+
+/// A call that returned an error, with the spec's name.
+enum Failure {
+    Parse(&'static str, ParseError),
+    Monitor(&'static str, MonitorError),
+    Eval(&'static str, EvalError),
+}
+
+impl core::fmt::Display for Failure {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Failure::Parse(spec, e) => write!(f, "{spec}: parse: {e}"),
+            Failure::Monitor(spec, e) => write!(f, "{spec}: monitor: {e}"),
+            Failure::Eval(spec, e) => write!(f, "{spec}: evaluate: {e}"),
+        }
+    }
+}
+
+#[entry]
+fn main() -> ! {
+    // cortex-m-rt turns this into a `&'static mut`. Everything else lives in the frames of
+    // `check_spec`, which are gone when the deep-nesting parses need the stack.
+    static mut TEXT: [u8; NESTING_TEXT] = [0; NESTING_TEXT];
+
+    hprintln!("size Formula<{}> {}", capacity::NODES, size_of::<Phi>());
+    hprintln!(
+        "size Monitor<f32,{},{}> {}",
+        capacity::NODES,
+        capacity::BUFFER,
+        size_of::<Mon>()
+    );
+    hprintln!("size Formula<64> {}", size_of::<Deep>());
+    hprintln!("size Formula<128> {}", size_of::<Formula>());
+    hprintln!("size Monitor<f32,128,512> {}", size_of::<Monitor<f32>>());
+    hprintln!("stack available {}", stack_available());
+
+    let mut result = Ok(());
+    for s in 0..SPECS.len() {
+        result = check_spec(s);
+        if result.is_err() {
+            break;
+        }
+    }
+    if result.is_ok() {
+        nestings(TEXT);
+    }
+    let code = match result {
+        Ok(()) => debug::EXIT_SUCCESS,
+        Err(e) => {
+            hprintln!("error {}", e);
+            debug::EXIT_FAILURE
+        }
+    };
+    hprintln!("done");
+    debug::exit(code);
+    loop {}
+}
+
+/// Deep nesting: the deepest accepted, one more, far more: an error, never a crash.
+#[inline(never)]
+fn nestings(text: &mut [u8]) {
+    for (i, (name, _, _)) in NESTINGS.iter().enumerate() {
+        for depth in cases::depths(i) {
+            let src = cases::nesting(text, i, depth);
+            let (parsed, used) = measure(|| Deep::parse(src, &CHANNELS));
+            hprintln!("stack parse-{}-{} {}", name, depth, used);
+            let line = cases::NestLine {
+                nesting: i,
+                depth,
+                outcome: parsed.as_ref().map(|f| f.len()),
+            };
+            hprintln!("{}", line);
+        }
+    }
+}
+
+/// Spec `s` on every trajectory, online and offline. Prints the deepest stack of each call.
+#[inline(never)]
+fn check_spec(s: usize) -> Result<(), Failure> {
+    let (name, spec) = SPECS[s];
+    let mut samples = [0.0_f32; MAX_LEN * WIDTH];
+    let mut verdicts = [Verdict {
+        step: 0,
+        robustness: None,
+        bounds: Bounds { lo: 0.0, hi: 0.0 },
+    }; MAX_LEN];
+    let mut scratch = [0.0_f32; SCRATCH];
+    // The formula, by value (`parse` returns it): see "On a microcontroller" in the README.
+    let (phi, used) = measure(|| Phi::parse(spec, &CHANNELS));
+    let phi = phi.as_ref().map_err(|e| Failure::Parse(name, *e))?;
+    hprintln!("stack parse-{} {}", name, used);
+    let mut deepest = [0; 3];
+    for k in 0..TRAJECTORIES {
+        let used = check_trajectory(s, k, phi, &mut samples, &mut verdicts, &mut scratch)?;
+        for (d, u) in deepest.iter_mut().zip(used) {
+            *d = (*d).max(u);
+        }
+    }
+    hprintln!("stack new-{} {}", name, deepest[0]);
+    hprintln!("stack push-{} {}", name, deepest[1]);
+    hprintln!("stack evaluate-{} {}", name, deepest[2]);
+    Ok(())
+}
+
+/// Spec `s` on trajectory `k`: prints every verdict and offline value, returns the stack used
+/// by `Monitor::new`, by the deepest `push` and by `evaluate`.
+#[inline(never)]
+fn check_trajectory(
+    s: usize,
+    k: usize,
+    phi: &Phi,
+    samples: &mut [f32; MAX_LEN * WIDTH],
+    verdicts: &mut [Verdict<f32>; MAX_LEN],
+    scratch: &mut [f32],
+) -> Result<[usize; 3], Failure> {
+    let name = SPECS[s].0;
+    let n = cases::trajectory(k, samples);
+    let samples = &samples[..n * WIDTH];
+
+    // The monitor, by value (`new` returns it): see "On a microcontroller" in the README.
+    let (mut monitor, new) = measure(|| Mon::new(phi));
+    let monitor = monitor.as_mut().map_err(|e| Failure::Monitor(name, *e))?;
+    // Every push of the trajectory under one painting: the deepest of them.
+    let (pushed, push) = measure(|| {
+        for (v, sample) in verdicts.iter_mut().zip(samples.chunks_exact(WIDTH)) {
+            *v = monitor.push(sample)?;
+        }
+        Ok(())
+    });
+    pushed.map_err(|e| Failure::Monitor(name, e))?;
+    for &verdict in &verdicts[..n] {
+        let line = cases::PushLine {
+            spec: s,
+            trajectory: k,
+            verdict,
+        };
+        hprintln!("{}", line);
+    }
+
+    let trace = Trace::new(samples, WIDTH).map_err(|e| Failure::Eval(name, e))?;
+    let (rho, evaluate) = measure(|| robustness::evaluate(phi, &trace, scratch));
+    let rho = rho.map_err(|e| Failure::Eval(name, e))?;
+    for (t, &rho) in rho.iter().enumerate() {
+        let line = cases::OfflineLine {
+            spec: s,
+            trajectory: k,
+            t,
+            rho,
+        };
+        hprintln!("{}", line);
+    }
+    Ok([new, push, evaluate])
+}
+
+/// The word painted below the stack pointer before a measured call.
+const PAINT: u32 = 0xA5A5_A5A5;
+
+// The bottom of the stack (the end of the statics), from cortex-m-rt's `link.x`.
+unsafe extern "C" {
+    static _stack_end: u32;
+}
+
+/// The lowest address the stack may reach.
+fn stack_floor() -> usize {
+    // Only the symbol's address is taken (safe); it is never read.
+    &raw const _stack_end as usize
+}
+
+/// Bytes between the stack floor and the stack pointer here.
+fn stack_available() -> usize {
+    cortex_m::register::msp::read() as usize - stack_floor()
+}
+
+/// Runs `f` and returns its result with the bytes of stack it used below this frame (which
+/// holds the result): paints the free stack, runs `f`, finds the deepest overwritten word.
+#[inline(never)]
+fn measure<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let floor = stack_floor();
+    let top = cortex_m::register::msp::read() as usize & !3;
+    let mut at = floor;
+    while at < top {
+        // SAFETY: [floor, top) lies between the end of the statics and the stack pointer: no
+        // object lives there and no interrupt is enabled to push onto it. Volatile, so the
+        // writes happen even though nothing in the program reads them back.
+        unsafe { write_volatile(at as *mut u32, PAINT) };
+        at += 4;
+    }
+    compiler_fence(Ordering::SeqCst);
+    let result = opaque(f);
+    compiler_fence(Ordering::SeqCst);
+    let mut deepest = floor;
+    // SAFETY: as above; the words below the stack pointer are plain RAM, read volatile.
+    while deepest < top && unsafe { read_volatile(deepest as *const u32) } == PAINT {
+        deepest += 4;
+    }
+    if deepest == floor {
+        hprintln!("stack overflow: a call used all {} bytes", top - floor);
+    }
+    (result, top - deepest)
+}
+
+/// Calls `f` in a frame of its own, below the caller's stack pointer.
+#[inline(never)]
+fn opaque<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
+#[panic_handler]
+fn panic(info: &PanicInfo) -> ! {
+    hprintln!("panic {}", info);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}
+
+#[exception]
+unsafe fn HardFault(frame: &ExceptionFrame) -> ! {
+    // Reached only while the stack can still take the exception frame. A stack overflow past
+    // the RAM cannot: the core locks up (QEMU aborts with "Lockup: can't escalate 3 to
+    // HardFault"; a real chip spins), which is why the host bounds every run with a timeout.
+    hprintln!("hardfault pc={:#010x}", frame.pc());
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}

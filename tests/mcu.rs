@@ -1,0 +1,290 @@
+//! `pastel-stl` on a real 32-bit microcontroller: builds `mcu-check/` for the LM3S6965
+//! (Cortex-M3, 64 KiB RAM, no FPU) with Debian's Rust toolchain, runs it in QEMU under a
+//! timeout, and compares everything it prints with the same computation here: every monitor
+//! verdict (bounds and robustness), every offline value, f32 bit for bit, and the outcome of
+//! the deep-nesting parses. It also checks the stack the firmware measured for each call.
+//!
+//! Needs `rustc-web rust-web-src cargo-web lld qemu-system-arm` (Debian); `.ci/run` installs
+//! them. Without them this test fails and says what to install.
+
+#[path = "../mcu-check/src/cases.rs"]
+mod cases;
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use cases::{CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, SPECS, TRAJECTORIES, WIDTH};
+use pastel_stl::{Formula, Monitor, ParseErrorKind, Trace, robustness};
+
+const INSTALL: &str = "apt-get update && apt-get install -y rustc-web rust-web-src cargo-web \
+                       lld qemu-system-arm";
+/// Debian's toolchain: `rustc` and `cargo` with the standard library's source, which
+/// `-Zbuild-std=core` compiles for `thumbv7m-none-eabi` (rustup has no such target here).
+const CARGO: &str = "/usr/bin/cargo";
+const RUSTC: &str = "/usr/bin/rustc";
+const QEMU: &str = "/usr/bin/qemu-system-arm";
+/// A hang guard, not a performance bound: a run takes under a second, but a firmware stuck in
+/// a loop (a fault handler's, or a core locked up on real hardware) never exits.
+const TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Stack budget per call, in bytes, for what the firmware measured. Today's numbers are in the
+/// comments and the README ("On a microcontroller").
+fn budget(call: &str) -> usize {
+    match call.split_once('-').expect("`CALL-WHAT`") {
+        // The paper's specs into `Formula<32>`: 4,888–5,416.
+        ("parse", what) if what.starts_with("phi") => 8 * 1024,
+        // Nesting to the parser's limit, into `Formula<64>`: 40,128 at 64 parentheses (536 per
+        // level), more than a 16 KiB stack; 17,920 at 63 `!` or `G`.
+        ("parse", _) => 48 * 1024,
+        // `Monitor::<f32, 32, 256>::new`: 16,268, at the limit of a 16 KiB stack.
+        ("new", _) => 16 * 1024,
+        // `push`: 176; offline `evaluate` (the scratch is the caller's): 392.
+        ("push", _) => 1024,
+        ("evaluate", _) => 2 * 1024,
+        _ => panic!("unknown call in the firmware's stack report: {call}"),
+    }
+}
+
+#[test]
+fn the_board_computes_exactly_what_the_host_computes() {
+    preflight();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-check");
+    let started = Instant::now();
+    let firmware = build(&dir);
+    let built = started.elapsed();
+    let output = run_in_qemu(&firmware);
+    println!(
+        "mcu-check: built in {:.1} s, ran in {:.2} s",
+        built.as_secs_f64(),
+        (started.elapsed() - built).as_secs_f64()
+    );
+
+    // What the board measured: sizes (32-bit) and stack per call.
+    let mut stacks = BTreeMap::new();
+    for line in output.lines() {
+        if line.starts_with("size ") || line.starts_with("stack ") {
+            println!("mcu-check: {line}");
+        }
+        if let Some(rest) = line.strip_prefix("stack ") {
+            let (call, bytes) = rest.split_once(' ').expect("`stack CALL BYTES`");
+            let bytes: usize = bytes.parse().expect("a byte count");
+            stacks.insert(call.to_string(), bytes);
+        }
+    }
+    assert!(
+        !output.contains("overflow"),
+        "the firmware's stack overflowed:\n{output}"
+    );
+    stacks
+        .remove("available")
+        .expect("the free stack is reported");
+    let over: Vec<_> = stacks
+        .iter()
+        .filter(|&(call, &bytes)| bytes > budget(call))
+        .collect();
+    assert!(
+        over.is_empty(),
+        "stack over budget (bytes used; see `budget` in tests/mcu.rs): {over:?}"
+    );
+
+    // Values: the board's lines, in order, against the host's.
+    let board: Vec<&str> = output
+        .lines()
+        .filter(|l| l.starts_with("nest ") || l.starts_with("push ") || l.starts_with("offline "))
+        .collect();
+    let host = host_lines();
+    for (i, (b, h)) in board.iter().zip(&host).enumerate() {
+        assert_eq!(
+            b, h,
+            "line {i} of the results differs (board, then host); f32 are bit patterns"
+        );
+    }
+    assert_eq!(
+        board.len(),
+        host.len(),
+        "the board printed {} result lines, the host computed {}",
+        board.len(),
+        host.len()
+    );
+    // Every spec, monitor and evaluator ran: 3 specs × (31 + 31 + 3 × 48) verdicts.
+    assert_eq!(
+        stacks.keys().filter(|k| k.starts_with("new-")).count(),
+        SPECS.len()
+    );
+    assert_eq!(
+        host.iter().filter(|l| l.starts_with("push ")).count(),
+        3 * 206
+    );
+}
+
+/// Fails, saying what to install, unless Debian's toolchain and QEMU are here.
+fn preflight() {
+    let mut missing = Vec::new();
+    for (path, package) in [
+        (CARGO, "cargo-web"),
+        (RUSTC, "rustc-web"),
+        (
+            "/usr/lib/rustlib/src/rust/library/core/Cargo.toml",
+            "rust-web-src",
+        ),
+        ("/usr/bin/ld.lld", "lld"),
+        (QEMU, "qemu-system-arm"),
+    ] {
+        if !Path::new(path).exists() {
+            missing.push(format!("{path} ({package})"));
+        }
+    }
+    assert!(
+        missing.is_empty(),
+        "the microcontroller check needs Debian's Rust toolchain, lld and QEMU; missing: {}.\n\
+         Install them (as root): {INSTALL}\n\
+         or run `.ci/run`, which does.",
+        missing.join(", ")
+    );
+}
+
+/// Builds the firmware with Debian's cargo and returns the ELF.
+fn build(dir: &Path) -> PathBuf {
+    let build = Command::new(CARGO)
+        .args(["build", "--release", "--quiet"])
+        .current_dir(dir)
+        // Its own target folder, target and rustflags (from its `.cargo/config.toml`), and
+        // Debian's compiler rather than the rustup toolchain running this test.
+        .env_remove("CARGO_TARGET_DIR")
+        .env_remove("CARGO_BUILD_TARGET")
+        .env_remove("RUSTFLAGS")
+        .env_remove("CARGO_ENCODED_RUSTFLAGS")
+        .env_remove("RUSTC_WRAPPER")
+        .env_remove("RUSTC_WORKSPACE_WRAPPER")
+        .env_remove("RUSTUP_TOOLCHAIN")
+        .env("RUSTC", RUSTC)
+        // `-Zbuild-std` (in its config) on a stable toolchain.
+        .env("RUSTC_BOOTSTRAP", "1")
+        .output()
+        .expect("Debian's cargo runs");
+    assert!(
+        build.status.success(),
+        "the firmware's build failed:\n{}",
+        String::from_utf8_lossy(&build.stderr)
+    );
+    dir.join("target/thumbv7m-none-eabi/release/pastel-mcu-check")
+}
+
+/// Runs the firmware on the emulated LM3S6965 and returns what it printed over semihosting;
+/// fails on a non-zero exit or after [`TIMEOUT`].
+fn run_in_qemu(firmware: &Path) -> String {
+    let out = tempfile::NamedTempFile::new().expect("a temporary file");
+    let err = tempfile::NamedTempFile::new().expect("a temporary file");
+    let mut child = Command::new(QEMU)
+        .args(["-cpu", "cortex-m3", "-machine", "lm3s6965evb", "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
+        .arg(firmware)
+        .stdin(Stdio::null())
+        .stdout(File::create(out.path()).expect("stdout file"))
+        .stderr(File::create(err.path()).expect("stderr file"))
+        .spawn()
+        .expect("qemu-system-arm starts");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("qemu can be waited for") {
+            break Some(status);
+        }
+        if started.elapsed() > TIMEOUT {
+            // The child is ours: kill it by its handle, then reap it.
+            child.kill().expect("qemu can be killed");
+            child.wait().expect("qemu is reaped");
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let stdout = std::fs::read_to_string(out.path()).expect("qemu's output");
+    let stderr = std::fs::read_to_string(err.path()).expect("qemu's errors");
+    let tail: Vec<&str> = stdout.lines().rev().take(20).collect();
+    let tail: Vec<&str> = tail.into_iter().rev().collect();
+    match status {
+        None => panic!(
+            "the firmware did not exit within {TIMEOUT:?} (a fault loop or a lockup?); its \
+             last lines:\n{}\nqemu: {stderr}",
+            tail.join("\n")
+        ),
+        Some(status) => assert!(
+            status.success() && stdout.ends_with("done\n"),
+            "the firmware failed ({status}); its last lines:\n{}\nqemu: {stderr}",
+            tail.join("\n")
+        ),
+    }
+    stdout
+}
+
+/// The lines the firmware prints for its results, computed here (x86-64, the same `f32`).
+fn host_lines() -> Vec<String> {
+    let mut lines = Vec::new();
+    let mut samples = [0.0_f32; MAX_LEN * WIDTH];
+    let mut scratch = vec![0.0_f32; 64 * MAX_LEN];
+    for (s, (name, spec)) in SPECS.iter().enumerate() {
+        let phi: Formula<32> = Formula::parse(spec, &CHANNELS).expect("the paper's spec parses");
+        for k in 0..TRAJECTORIES {
+            let n = cases::trajectory(k, &mut samples);
+            let samples = &samples[..n * WIDTH];
+            let mut monitor: Monitor<f32, 32, 256> = Monitor::new(&phi).expect("fits");
+            for sample in samples.chunks_exact(WIDTH) {
+                let verdict = monitor.push(sample).expect("finite samples");
+                lines.push(
+                    cases::PushLine {
+                        spec: s,
+                        trajectory: k,
+                        verdict,
+                    }
+                    .to_string(),
+                );
+            }
+            let trace = Trace::new(samples, WIDTH).unwrap();
+            let rho = robustness::evaluate(&phi, &trace, &mut scratch).expect("evaluates");
+            // The tour through R1, R2 and R3 satisfies all three specs; the shipped example, φ2.
+            if k == 1 || (k == 0 && *name == "phi2") {
+                assert!(rho[0] > 0.0, "{name} on trajectory {k}: {}", rho[0]);
+            }
+            for (t, &rho) in rho.iter().enumerate() {
+                lines.push(
+                    cases::OfflineLine {
+                        spec: s,
+                        trajectory: k,
+                        t,
+                        rho,
+                    }
+                    .to_string(),
+                );
+            }
+        }
+    }
+
+    let mut text = vec![0u8; NESTING_TEXT];
+    for (i, (name, _, _)) in NESTINGS.iter().enumerate() {
+        let depths = cases::depths(i);
+        for depth in depths {
+            let src = cases::nesting(&mut text, i, depth);
+            let parsed = Formula::<64>::parse(src, &CHANNELS);
+            // The deepest accepted parses; one more and far more are errors, not crashes.
+            match &parsed {
+                Ok(_) => assert!(depth <= depths[1], "{name} at {depth} parsed"),
+                Err(e) => assert!(
+                    depth > depths[1] && e.kind == ParseErrorKind::TooDeep,
+                    "{name} at {depth}: {e}"
+                ),
+            }
+            let outcome = parsed.as_ref().map(|f| f.len());
+            lines.push(
+                cases::NestLine {
+                    nesting: i,
+                    depth,
+                    outcome,
+                }
+                .to_string(),
+            );
+        }
+    }
+    lines
+}

@@ -36,9 +36,10 @@ fn budget(call: &str) -> usize {
     match call.split_once('-').expect("`CALL-WHAT`") {
         // The paper's specs into `Formula<32>`: 4,888–5,416.
         ("parse", what) if what.starts_with("phi") => 8 * 1024,
-        // Nesting to the parser's limit, into `Formula<64>`: 40,128 at 64 parentheses (536 per
-        // level), more than a 16 KiB stack; 17,920 at 63 `!` or `G`.
-        ("parse", _) => 48 * 1024,
+        // Nesting to the parser's limit, into `Formula<64>`: 20,744 at 64 parentheses (about
+        // 215 per level; 40,128 before the parser climbed precedence in one function), 13,576
+        // at 63 `!` or `G`, 14,088 at 63 `->`.
+        ("parse", _) => 24 * 1024,
         // `Monitor::<f32, 32, 256>::new`: 16,268, at the limit of a 16 KiB stack.
         ("new", _) => 16 * 1024,
         // `push`: 176; offline `evaluate` (the scratch is the caller's): 392.

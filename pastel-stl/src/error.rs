@@ -44,7 +44,8 @@ pub enum ParseErrorKind {
     LetShadowsChannel,
     /// More than [`crate::MAX_LETS`] definitions.
     TooManyLets,
-    /// Nesting deeper than [`crate::MAX_NESTING`].
+    /// Nesting deeper than [`crate::MAX_NESTING`] (or the lower limit given to
+    /// [`crate::Formula::load_with_depth`]).
     TooDeep,
     /// More nodes or predicate terms than the formula's capacity.
     CapacityExceeded {
@@ -103,7 +104,11 @@ impl fmt::Display for ParseErrorKind {
                 write!(f, "more than {} `let` definitions", crate::MAX_LETS)
             }
             ParseErrorKind::TooDeep => {
-                write!(f, "formula nests deeper than {} levels", crate::MAX_NESTING)
+                write!(
+                    f,
+                    "formula nests too deeply (the limit is {} levels, or lower if set)",
+                    crate::MAX_NESTING
+                )
             }
             ParseErrorKind::CapacityExceeded { capacity } => {
                 write!(f, "formula needs more than {capacity} nodes or terms")

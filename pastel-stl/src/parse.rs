@@ -19,9 +19,13 @@ use crate::error::{ParseError, ParseErrorKind as Kind};
 use crate::lex::{Keyword, Spanned, Token, next_token};
 
 /// Deepest nesting accepted: of parentheses, prefix operators and `let` expansions while
-/// parsing, and of the resulting tree. Deep enough for any hand-written spec, shallow enough
-/// that the parser's stack stays small (measured in the README). Chains of `&` and `|` are
-/// balanced and do not count: a conjunction of 65,535 operands is 17 levels deep.
+/// parsing, and of the resulting tree. Deep enough for any hand-written spec. Chains of `&`
+/// and `|` are balanced and do not count: a conjunction of 65,535 operands is 17 levels deep.
+///
+/// The parser's stack grows with nesting. Measured on a Cortex-M3 (`tests/mcu.rs`, rustc
+/// 1.96, opt-level 3), each level costs about 215 bytes of parentheses, 110 of prefix
+/// operators or 115 of right-nested `->`, on top of about 3.5 KiB: some 21 KiB at this limit.
+/// Firmware with a smaller stack parses with [`Formula::load_with_depth`] and a lower limit.
 pub const MAX_NESTING: usize = 64;
 
 /// Most `let` definitions in one spec.
@@ -66,6 +70,30 @@ impl<const N: usize> Formula<N> {
     /// # Errors
     /// See [`parse`]. On error the formula is left empty.
     pub fn load(&mut self, source: &str, channels: &[&str]) -> Result<(), ParseError> {
+        self.load_with_depth(source, channels, MAX_NESTING)
+    }
+
+    /// [`Formula::load`] with nesting limited to `max_depth` levels instead of
+    /// [`MAX_NESTING`] (the smaller of the two applies), so that a firmware with a small stack
+    /// bounds what parsing can use: see [`MAX_NESTING`] for the cost per level.
+    ///
+    /// # Errors
+    /// As [`Formula::load`]; `TooDeep` past `max_depth`.
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_stl::{Formula, ParseErrorKind};
+    /// let mut phi: Formula<32> = Formula::empty();
+    /// phi.load_with_depth("!(!(x > 0))", &["x"], 4).unwrap();
+    /// let err = phi.load_with_depth("!(!(!(x > 0)))", &["x"], 4).unwrap_err();
+    /// assert_eq!(err.kind, ParseErrorKind::TooDeep);
+    /// ```
+    pub fn load_with_depth(
+        &mut self,
+        source: &str,
+        channels: &[&str],
+        max_depth: usize,
+    ) -> Result<(), ParseError> {
         self.entries.clear();
         self.terms.clear();
         self.channels_read = 0;
@@ -84,6 +112,7 @@ impl<const N: usize> Formula<N> {
                     lets: Vec::new(),
                     visible_lets: 0,
                     depth: 0,
+                    max_depth: max_depth.min(MAX_NESTING),
                     pending: Vec::new(),
                     out: self,
                 };
@@ -135,9 +164,35 @@ struct Parser<'s, 'c, 'f, const N: usize> {
     /// How many of `lets` the text being parsed may refer to.
     visible_lets: usize,
     depth: usize,
+    /// The nesting limit: [`MAX_NESTING`] or lower.
+    max_depth: usize,
     /// The open chains' subtrees, innermost chain on top.
     pending: Vec<Pending, MAX_PENDING>,
     out: &'f mut Formula<N>,
+}
+
+/// The associative operators read as chains.
+#[derive(Clone, Copy)]
+enum Chain {
+    And,
+    Or,
+}
+
+impl Chain {
+    fn is_operator(self, token: &Token<'_>) -> bool {
+        match self {
+            Chain::And => matches!(token, Token::And | Token::Keyword(Keyword::And)),
+            Chain::Or => matches!(token, Token::Or | Token::Keyword(Keyword::Or)),
+        }
+    }
+
+    /// Operands bind tighter than the chain's operator: `until`s in `&`, `&`-chains in `|`.
+    fn operand_precedence(self) -> u8 {
+        match self {
+            Chain::And => prec::AND + 1,
+            Chain::Or => prec::OR + 1,
+        }
+    }
 }
 
 /// Binding strength, lowest first; the printer uses the same table.
@@ -152,11 +207,13 @@ pub(crate) mod prec {
 impl<'s, const N: usize> Parser<'s, '_, '_, N> {
     // ---- tokens ----
 
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn advance(&mut self) -> Result<(), ParseError> {
         self.current = next_token(self.src, self.current.end)?;
         Ok(())
     }
 
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn error_here(&self, kind: Kind) -> ParseError {
         ParseError::new(
             self.current.start,
@@ -165,6 +222,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
         )
     }
 
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn expect(&mut self, token: Token<'_>, expected: &'static str) -> Result<usize, ParseError> {
         if self.current.token != token {
             return Err(self.error_here(Kind::UnexpectedToken { expected }));
@@ -179,7 +237,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
         &mut self,
         f: impl FnOnce(&mut Self) -> Result<T, ParseError>,
     ) -> Result<T, ParseError> {
-        if self.depth >= MAX_NESTING {
+        if self.depth >= self.max_depth {
             return Err(self.error_here(Kind::TooDeep));
         }
         self.depth += 1;
@@ -190,6 +248,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
 
     // ---- storage ----
 
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn push(&mut self, node: Node, horizon: u32, offset: usize) -> Result<NodeId, ParseError> {
         let height = node
             .children()
@@ -197,7 +256,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
             .max()
             .unwrap_or(0)
             + 1;
-        if height as usize > MAX_NESTING {
+        if height as usize > self.max_depth {
             return Err(ParseError::new(offset, 0, Kind::TooDeep));
         }
         let entry = Entry::new(node, horizon, height, offset as u32);
@@ -210,6 +269,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
         self.out.entries[id.index()].horizon
     }
 
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn binary(
         &mut self,
         make: fn(NodeId, NodeId) -> Node,
@@ -295,66 +355,70 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
         Ok(())
     }
 
-    /// `formula := implies`; `implies := or ('->' implies)?`
+    /// `formula := implies`, the whole grammar of binary operators.
     fn formula(&mut self) -> Result<NodeId, ParseError> {
-        let lhs = self.or()?;
-        if matches!(
-            self.current.token,
-            Token::Arrow | Token::Keyword(Keyword::Implies)
-        ) {
+        self.expr(prec::IMPLIES)
+    }
+
+    /// The binary operators of the grammar by precedence climbing:
+    /// `implies := or ('->' implies)?` (right-associative), `or := and ('|' and)*`,
+    /// `and := until ('&' until)*`, `until := unary ('U' interval? unary)?`, taking only the
+    /// operators that bind at least as tightly as `min`. One function for every level keeps
+    /// the parser's stack to a few frames per parenthesis (measured on a Cortex-M3 in the
+    /// README), where a function per grammar rule took ten.
+    fn expr(&mut self, min: u8) -> Result<NodeId, ParseError> {
+        let mut lhs = self.unary()?;
+        // `U` takes a unary operand on each side: `a U b U c` is not a formula.
+        let mut lhs_is_unary = true;
+        loop {
             let at = self.current.start;
-            self.advance()?;
-            let rhs = self.nested(Self::formula)?;
-            return self.binary(Node::Implies, lhs, rhs, at);
+            lhs = match self.current.token {
+                Token::Keyword(Keyword::Until) if lhs_is_unary && min <= prec::UNTIL => {
+                    self.advance()?;
+                    let interval = self.interval()?;
+                    let rhs = self.unary()?;
+                    let child = self.horizon(lhs).max(self.horizon(rhs));
+                    let horizon = self.temporal_horizon(interval, child, at)?;
+                    self.push(Node::Until(interval, lhs, rhs), horizon, at)?
+                }
+                Token::And | Token::Keyword(Keyword::And) if min <= prec::AND => {
+                    self.chain(Chain::And, lhs)?
+                }
+                Token::Or | Token::Keyword(Keyword::Or) if min <= prec::OR => {
+                    self.chain(Chain::Or, lhs)?
+                }
+                Token::Arrow | Token::Keyword(Keyword::Implies) if min <= prec::IMPLIES => {
+                    self.advance()?;
+                    let rhs = self.nested(|p| p.expr(prec::IMPLIES))?;
+                    self.binary(Node::Implies, lhs, rhs, at)?
+                }
+                _ => return Ok(lhs),
+            };
+            lhs_is_unary = false;
         }
-        Ok(lhs)
     }
 
-    /// `or := and (('|' | '||' | 'or') and)*`
-    fn or(&mut self) -> Result<NodeId, ParseError> {
-        self.chain(Node::Or, Self::and, |t| {
-            matches!(t, Token::Or | Token::Keyword(Keyword::Or))
-        })
-    }
-
-    /// `and := until (('&' | '&&' | 'and') until)*`
-    fn and(&mut self) -> Result<NodeId, ParseError> {
-        self.chain(Node::And, Self::until, |t| {
-            matches!(t, Token::And | Token::Keyword(Keyword::And))
-        })
-    }
-
-    /// A chain of `operand`s joined by the operator `is_operator` recognises, as a balanced
-    /// tree of `make` nodes (see the module docs). Reads it in a loop: no recursion per operand.
-    fn chain(
-        &mut self,
-        make: fn(NodeId, NodeId) -> Node,
-        operand: fn(&mut Self) -> Result<NodeId, ParseError>,
-        is_operator: fn(&Token<'_>) -> bool,
-    ) -> Result<NodeId, ParseError> {
-        let first = operand(self)?;
-        if !is_operator(&self.current.token) {
-            return Ok(first);
-        }
+    /// The rest of a chain `first op φ2 op … op φn` (the cursor is on the first `op`), as a
+    /// balanced tree (see the module docs). Reads it in a loop: no recursion per operand.
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
+    fn chain(&mut self, chain: Chain, first: NodeId) -> Result<NodeId, ParseError> {
         let base = self.pending.len();
-        let result = self.chain_rest(make, operand, is_operator, first, base);
+        let result = self.chain_operands(chain, first, base);
         self.pending.truncate(base);
         result
     }
 
-    fn chain_rest(
+    fn chain_operands(
         &mut self,
-        make: fn(NodeId, NodeId) -> Node,
-        operand: fn(&mut Self) -> Result<NodeId, ParseError>,
-        is_operator: fn(&Token<'_>) -> bool,
+        chain: Chain,
         first: NodeId,
         base: usize,
     ) -> Result<NodeId, ParseError> {
         self.push_pending(first, 0)?;
-        while is_operator(&self.current.token) {
+        while chain.is_operator(&self.current.token) {
             let operator = self.current.start;
             self.advance()?;
-            let next = operand(self)?;
+            let next = self.expr(chain.operand_precedence())?;
             self.push_pending(next, operator)?;
             // Carry: merge the two newest subtrees while they have the same size.
             while self.pending.len() >= base + 2 {
@@ -362,11 +426,11 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
                 if top.operands != below.operands {
                     break;
                 }
-                self.join_top(make)?;
+                self.join_top(chain)?;
             }
         }
         while self.pending.len() >= base + 2 {
-            self.join_top(make)?;
+            self.join_top(chain)?;
         }
         Ok(self.pending_at(0).id)
     }
@@ -386,9 +450,13 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
             .map_err(|_| ParseError::new(operator, 1, Kind::TooManyOpenChains))
     }
 
-    /// Replaces the two newest pending subtrees by the `make` node joining them.
-    fn join_top(&mut self, make: fn(NodeId, NodeId) -> Node) -> Result<(), ParseError> {
+    /// Replaces the two newest pending subtrees by the node joining them.
+    fn join_top(&mut self, chain: Chain) -> Result<(), ParseError> {
         let (right, left) = (self.pending_at(0), self.pending_at(1));
+        let make = match chain {
+            Chain::And => Node::And,
+            Chain::Or => Node::Or,
+        };
         let id = self.binary(make, left.id, right.id, right.operator)?;
         self.pending.truncate(self.pending.len() - 2);
         // Cannot fail: two entries were just removed.
@@ -398,21 +466,6 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
             operator: left.operator,
         });
         Ok(())
-    }
-
-    /// `until := unary (('U' | 'until') interval? unary)?`
-    fn until(&mut self) -> Result<NodeId, ParseError> {
-        let lhs = self.unary()?;
-        if self.current.token != Token::Keyword(Keyword::Until) {
-            return Ok(lhs);
-        }
-        let at = self.current.start;
-        self.advance()?;
-        let interval = self.interval()?;
-        let rhs = self.unary()?;
-        let child = self.horizon(lhs).max(self.horizon(rhs));
-        let horizon = self.temporal_horizon(interval, child, at)?;
-        self.push(Node::Until(interval, lhs, rhs), horizon, at)
     }
 
     /// `unary := ('!'|'not') unary | ('G'|...) interval? unary | ('F'|...) interval? unary | primary`
@@ -442,6 +495,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
     }
 
     /// `interval := '[' INT ',' (INT | 'inf') ']'`, optional.
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn interval(&mut self) -> Result<Interval, ParseError> {
         if self.current.token != Token::LBracket {
             return Ok(Interval::UNBOUNDED);
@@ -528,6 +582,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
     }
 
     /// Parses the body of `let` number `index` in place of the name under the cursor.
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn expand(&mut self, index: usize) -> Result<NodeId, ParseError> {
         if let Some(id) = self.lets[index].built {
             self.advance()?;
@@ -550,6 +605,7 @@ impl<'s, const N: usize> Parser<'s, '_, '_, N> {
     }
 
     /// `predicate := linexpr ('<' | '<=' | '>' | '>=') linexpr`, normalised to `a·s - c ~ 0`.
+    #[inline(never)] // Keeps its locals out of the recursive frames (see MAX_NESTING).
     fn predicate(&mut self) -> Result<NodeId, ParseError> {
         let at = self.current.start;
         let first_term = self.out.terms.len();

@@ -135,7 +135,12 @@ impl<F: Real> Streaming<F> {
         let (values, suffix) = buf[..2 * w].split_at_mut(w);
         let (p, s, j) = (self.pos, self.s, self.j);
         values[p] = v;
-        self.prefix = if j == 0 {
+        // The aggregates are read once and written once, at the end: storing `prefix` and then
+        // reading it back beside `previous` made LLVM load the pair as one 16-byte value right
+        // after the 8-byte store, a failed store-to-load forward (12.7 → 20 ns per push for
+        // `G[0,10]` on x86-64 when the pair straddled a cache line).
+        let (previous, before_previous) = (self.previous, self.before_previous);
+        let prefix = if j == 0 {
             v
         } else {
             op::<F, MAX>(self.prefix, v)
@@ -162,9 +167,9 @@ impl<F: Real> Streaming<F> {
             // The oldest value of the window is at ring position `next` (c + 1 − w ≡ c + 1).
             // It starts at offset j (w odd) or j + 1 (w even) of block b − 2; offset 0 means
             // that block is whole, s (w even, block end) means it starts at block b − 1.
-            let whole_previous = op::<F, MAX>(self.previous, self.prefix);
+            let whole_previous = op::<F, MAX>(previous, prefix);
             match (w % 2 == 1, j) {
-                (true, 0) => op::<F, MAX>(self.before_previous, whole_previous),
+                (true, 0) => op::<F, MAX>(before_previous, whole_previous),
                 (false, _) if block_ends => whole_previous,
                 _ => op::<F, MAX>(suffix[next], whole_previous),
             }
@@ -172,9 +177,10 @@ impl<F: Real> Streaming<F> {
         if !full {
             self.count += 1;
         }
+        self.prefix = prefix;
         if block_ends {
-            self.before_previous = self.previous;
-            self.previous = self.prefix;
+            self.before_previous = previous;
+            self.previous = prefix;
             self.after_first_block = true;
             self.j = 0;
         } else {

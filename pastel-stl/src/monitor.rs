@@ -2,9 +2,37 @@
 //!
 //! A [`Monitor`] runs every subformula as a stream: after sample k it knows ρ(ψ, k − hor(ψ))
 //! for each node ψ. A node whose parents read older values keeps a ring just long enough for
-//! them; `G`/`F` keep a streaming window (`window::Streaming`). All of it lives in one array of `B` scalars
-//! inside the monitor, laid out once in [`Monitor::new`]: no heap, ever, and `Clone` gives an
-//! independent copy to look ahead on.
+//! them; `G`/`F` keep a streaming window (`window::Streaming`). All of it lives in one array of
+//! `B` scalars inside the monitor, laid out once in [`Monitor::load`]: no heap, ever, and
+//! `Clone` gives an independent copy to look ahead on.
+//!
+//! The monitor is self-contained: `load` compiles the formula into the monitor's own arrays
+//! (one instruction per node, every predicate coefficient already converted to `F`), so the
+//! [`Formula`] can be dropped, or reused for the next parse, once it returns. Node ids
+//! ([`NodeId`]) stay the formula's.
+//!
+//! # Memory
+//! `Monitor<F, N, B>` is one value with no pointers. Per node of capacity `N` it holds a
+//! 32-byte instruction (40 for `f64`), its place in the program (2 bytes), a predicate term (8;
+//! 16), the newest value and a scratch value (4 each; 8), a 40-byte ring and window slot (56),
+//! and the bounds at time 0 (12; 24): 102 bytes per node for `f32`, 154 for `f64`. Then `B`
+//! scalars of rings and windows, and 20 bytes (24) of counts. With the defaults
+//! (`N` = 128, `B` = 512), from `size_of`:
+//!
+//! | | 32-bit target (thumbv7m) | 64-bit host | before (32-bit, with a copy of the `Formula`) |
+//! |---|---|---|---|
+//! | `Monitor<f32>` | 15,124 bytes | 15,128 bytes | 25,128 bytes |
+//! | `Monitor<f64>` | 23,832 bytes | 23,832 bytes | 32,808 bytes |
+//! | `Monitor<f32, 32, 256>` | 4,308 bytes | 4,312 bytes | |
+//!
+//! On a microcontroller put the monitor in a `static` and load the formula into it in place:
+//! [`Monitor::empty`] is a `const fn` whose value is all zero bytes, so a mutable static (behind
+//! a mutex or a cell) lands in `.bss` and costs no flash. Stack frames on thumbv7m (release, saved registers included):
+//! [`Monitor::load`] 168 bytes (208 for `f64`): it writes straight into the monitor and holds
+//! no array on the stack; [`Monitor::push`] 136 bytes; [`Monitor::bounds_at_newest`] 1,088
+//! (`N` bounds); [`Monitor::required_len`] 576 (`N` ring lengths). [`Monitor::new`] returns the
+//! monitor by value, so it needs one monitor's size of stack (15.2 KB for `Monitor<f32>`) on
+//! top of wherever the caller puts it: fine on a host, not on a 64 KiB board.
 //!
 //! # Work per sample (worst case, not amortised)
 //! - predicates: one pass over their terms; `!`, `&`, `|`, `->`: O(1);
@@ -20,7 +48,7 @@
 //! from the prefix seen so far: values not yet known count as ±∞, so `G` can only fall and `F`
 //! only rise. `lo > 0` means the mission is already secured; `hi <= 0` that it is already lost.
 
-use crate::ast::{Formula, Node, NodeId};
+use crate::ast::{Formula, Node, NodeId, Predicate};
 use crate::window::{Streaming, op, streaming_len};
 use crate::{DEFAULT_CAPACITY, Real};
 
@@ -62,6 +90,9 @@ pub enum MonitorError {
         /// The predicate node.
         node: NodeId,
     },
+    /// A sample pushed into a monitor with no formula ([`Monitor::empty`], or a failed
+    /// [`Monitor::load`]); the monitor is unchanged.
+    Empty,
 }
 
 impl core::fmt::Display for MonitorError {
@@ -83,6 +114,7 @@ impl core::fmt::Display for MonitorError {
             MonitorError::NotANumber { node } => {
                 write!(f, "predicate node {} evaluates to NaN", node.index())
             }
+            MonitorError::Empty => write!(f, "the monitor has no formula: load one first"),
         }
     }
 }
@@ -116,21 +148,21 @@ impl<F: Real> Bounds<F> {
 
     /// Interval arithmetic of a Boolean operator from its operands' bounds (`None` for other
     /// nodes): `!` swaps and negates, `&` and `|` take min and max of each end.
-    fn of_boolean(node: &Node, of: impl Fn(NodeId) -> Bounds<F>) -> Option<Bounds<F>> {
-        Some(match *node {
-            Node::Not(c) => Bounds {
+    fn of_boolean(op: &Op<F>, of: impl Fn(u16) -> Bounds<F>) -> Option<Bounds<F>> {
+        Some(match *op {
+            Op::Not(c) => Bounds {
                 lo: -of(c).hi,
                 hi: -of(c).lo,
             },
-            Node::And(l, r) => Bounds {
+            Op::And(l, r) => Bounds {
                 lo: of(l).lo.min2(of(r).lo),
                 hi: of(l).hi.min2(of(r).hi),
             },
-            Node::Or(l, r) => Bounds {
+            Op::Or(l, r) => Bounds {
                 lo: of(l).lo.max2(of(r).lo),
                 hi: of(l).hi.max2(of(r).hi),
             },
-            Node::Implies(l, r) => Bounds {
+            Op::Implies(l, r) => Bounds {
                 lo: (-of(l).hi).max2(of(r).lo),
                 hi: (-of(l).lo).max2(of(r).hi),
             },
@@ -150,98 +182,172 @@ pub struct Verdict<F> {
     pub bounds: Bounds<F>,
 }
 
-/// An operator node's instruction, resolved once at construction (the hot loop reads only
-/// these). Leaves are not in the program: predicates are evaluated in one pass over the
-/// compiled [`Linear`]s, and constants never change.
+/// What a node computes, resolved once in [`Monitor::load`]; children are node indices.
+///
+/// 16 bytes for `f32` (24 for `f64`): the predicate's fields sit directly in its variant, not in
+/// a nested struct, so that they pack around the tag.
 #[derive(Clone, Copy, Debug)]
-enum Op {
+enum Op<F> {
+    /// `true` (the first variant, so that an empty monitor is all zero bytes).
+    True,
+    /// `false`.
+    False,
+    /// `coefficient·s[channel] + Σ rest − constant`, evaluated in that order (as offline).
+    Predicate {
+        /// Number of terms, the first one included (0: the constant alone).
+        terms: u16,
+        /// The first term.
+        channel: u16,
+        coefficient: F,
+        /// Start of the other `terms − 1` in the monitor's term pool.
+        rest: u16,
+        constant: F,
+    },
     Not(u16),
     And(u16, u16),
     Or(u16, u16),
     Implies(u16, u16),
-    Always(u16),
-    Eventually(u16),
-    Until { phi: u16, psi: u16, a: u32, b: u32 },
+    /// `G[lo,hi]`: the window width is `hi − lo + 1`; `lo` and `hi` track the bounds at time 0.
+    Always {
+        child: u16,
+        lo: u32,
+        hi: u32,
+    },
+    /// `F[lo,hi]`.
+    Eventually {
+        child: u16,
+        lo: u32,
+        hi: u32,
+    },
+    Until {
+        phi: u16,
+        psi: u16,
+        a: u32,
+        b: u32,
+    },
 }
 
-/// One instruction: the op, hor(node), and how far back (in samples) it reads each child:
-/// `hor(node) − hor(child)` for `&`, `|`, `->`; for `U` the lags of φ at t and of ψ at t + a.
+/// One node of the compiled formula (32 bytes for `f32`, 40 for `f64`): the node, its op,
+/// hor(node), and how far back (in samples) it reads each child: `hor(node) − hor(child)` for
+/// `&`, `|`, `->`; for `U` the lags of φ at t and of ψ at t + a.
 #[derive(Clone, Copy, Debug)]
-struct Step {
-    /// The node this instruction computes.
-    node: u16,
-    op: Op,
+struct Instr<F> {
+    op: Op<F>,
     horizon: u32,
     lags: [u32; 2],
+    /// The node this computes (its `NodeId`: the index of its value and slot).
+    node: u16,
     /// Whether a parent reads this node's older values (it then keeps a ring).
     ring: bool,
 }
 
-/// A predicate `c0·s[ch0] + Σ rest − constant`, with its coefficients converted once.
+impl<F: Real> Instr<F> {
+    /// All zero bytes: what an empty monitor holds.
+    const EMPTY: Self = Instr {
+        op: Op::True,
+        horizon: 0,
+        lags: [0; 2],
+        node: 0,
+        ring: false,
+    };
+}
+
+/// A predicate term after the first, its coefficient converted to `F` once.
 #[derive(Clone, Copy, Debug)]
-struct Linear<F> {
-    node: u16,
-    /// Whether there is a first term (`channel`, `coefficient`).
-    has_term: bool,
-    channel: u16,
+struct LinearTerm<F> {
     coefficient: F,
-    constant: F,
-    /// Further terms (beyond the first) in the formula's term pool: start, count.
-    rest: (u16, u16),
-    /// Whether a parent reads this predicate's older values (it then keeps a ring).
-    ring: bool,
-    /// Whether finite samples can make it NaN: with several terms (`inf − inf`), or with a
-    /// coefficient or constant that overflowed converting to `F`. A single finite term can't.
-    may_be_nan: bool,
+    channel: u16,
 }
 
-impl<F: Real> Linear<F> {
-    #[inline(always)]
-    fn evaluate(&self, sample: &[F], terms: &[crate::Term]) -> F {
-        let mut acc = if self.has_term {
-            self.coefficient * sample[self.channel as usize]
-        } else {
-            F::ZERO
-        };
-        let (start, count) = (self.rest.0 as usize, self.rest.1 as usize);
-        if count > 0 {
-            for term in &terms[start..start + count] {
-                acc = acc + F::from_f64(term.coefficient) * sample[term.channel as usize];
-            }
-        }
-        acc - self.constant
-    }
+/// Everything fixed once the formula is loaded: what `push` runs and the queries read.
+///
+/// The program holds one instruction per node in the order `push` runs them: the constants,
+/// the predicates (those that may be NaN first), then the operators in post-order (children
+/// first). Two tight runs of predicates and operators, rather than one loop over the nodes in
+/// id order, measured 61 → 55 ns per sample on the reach-avoid benchmark (`f64`, x86-64).
+#[derive(Clone, Debug)]
+#[repr(C)]
+struct Plan<F, const N: usize> {
+    /// Nodes in the formula (0: empty).
+    len: u16,
+    root: u16,
+    /// A sample needs at least this many channels.
+    channels_read: u16,
+    /// Program ranges: constants `[0, constants)`, predicates that may be NaN
+    /// `[constants, checked)`, the other predicates `[checked, predicates)`, operators after.
+    constants: u16,
+    checked: u16,
+    predicates: u16,
+    /// hor(root).
+    horizon: u32,
+    program: [Instr<F>; N],
+    /// Position in `program` of each node, by `NodeId`.
+    index: [u16; N],
+    /// The predicates' terms after their first, in `F`.
+    terms: [LinearTerm<F>; N],
 }
 
-/// Everything `push` changes, apart from the program it runs (so the two borrow apart).
+/// Everything `push` changes, apart from the plan it runs (so the two borrow apart).
 #[derive(Clone, Debug)]
 #[repr(C)]
 struct State<F, const N: usize, const B: usize> {
     /// Every node's newest determined value.
     newest: [F; N],
     slots: [Slot<F>; N],
+    /// Every node's bounds at time 0 (read and written only in the first hor(φ) + 1 steps).
+    zero: [Zero<F>; N],
     /// Rings (nodes with keep > 1) and `G`/`F` windows.
     buffer: [F; B],
 }
 
-/// Per-node storage and the state behind the bounds.
+/// A node's ring and window (40 bytes for `f32`, 56 for `f64`), what `push` reads and writes
+/// every step; the bounds at time 0, needed only in the first hor(φ) + 1 steps, are apart
+/// in [`Zero`].
 #[derive(Clone, Copy, Debug)]
 struct Slot<F> {
-    /// Ring of the newest `keep` values in the buffer (only when a parent reads back, keep > 1).
-    history: usize,
-    keep: usize,
+    /// Start of this node's storage in the buffer: its ring (`keep` values), then its window.
+    at: u32,
+    /// Ring length: 0 without a ring (only the newest value is read), else at least 2.
+    keep: u32,
     /// Ring position of the newest value.
-    pos: usize,
-    /// Start of the `G`/`F` window buffer.
-    window_at: usize,
+    pos: u32,
     window: Streaming<F>,
+}
+
+/// What the bounds at time 0 need of a node (12 bytes for `f32`).
+#[derive(Clone, Copy, Debug)]
+struct Zero<F> {
     /// Bounds on this node's ρ at time 0.
-    zero: Bounds<F>,
-    /// Aggregate of the exact child values seen inside `[a, b]`, for `zero`.
-    zero_acc: F,
+    bounds: Bounds<F>,
+    /// Aggregate of the exact child values seen inside `[a, b]` (`G`, `F`).
+    acc: F,
+}
+
+impl<F: Real> Slot<F> {
+    /// All zero bytes: what an empty monitor holds ([`Monitor::load`] lays it out).
+    const EMPTY: Self = Slot {
+        at: 0,
+        keep: 0,
+        pos: 0,
+        window: Streaming::new(0),
+    };
+}
+
+impl<F: Real> Zero<F> {
+    /// All zero bytes: what an empty monitor holds ([`Monitor::reset`] sets the bounds).
+    const EMPTY: Self = Zero {
+        bounds: Bounds {
+            lo: F::ZERO,
+            hi: F::ZERO,
+        },
+        acc: F::ZERO,
+    };
 }
 
 /// An online STL monitor with storage for `N` formula nodes and `B` buffered scalars.
+///
+/// Self-contained once loaded (it keeps no reference to, and no copy of, the [`Formula`]);
+/// see the [module docs](self) for its size.
 ///
 /// # Examples
 /// ```
@@ -256,237 +362,323 @@ struct Slot<F> {
 /// assert_eq!(v.robustness, Some((0, 1.0)));  // min(G: 1, F: 1)
 /// assert!(v.bounds.secured());
 /// ```
-// `repr(C)`: the fields `push` touches come first and stay together; the formula (read only
-// while the bounds are tracked) and the large buffer come last. Letting the compiler reorder
-// them made the reach-avoid benchmark swing by ±20 % from run to run.
+///
+/// In place, in a `static` (here behind a `std` mutex; on a microcontroller a critical-section
+/// mutex, or a `static mut` taken once at start-up):
+/// ```
+/// use pastel_stl::{parse, Monitor};
+/// use std::sync::Mutex;
+/// static MONITOR: Mutex<Monitor<f32>> = Mutex::new(Monitor::empty());
+///
+/// let phi = parse("F[0,1] x > 5", &["x"]).unwrap();
+/// let mut m = MONITOR.lock().unwrap();
+/// m.load(&phi).unwrap();                     // compiled in place: nothing big on the stack
+/// drop(phi);                                 // the monitor needs the formula no more
+/// m.push(&[1.0]).unwrap();
+/// assert_eq!(m.push(&[7.0]).unwrap().robustness, Some((0, 2.0)));
+/// ```
+// `repr(C)`: the fields `push` touches come first and stay together, the large buffer last.
+// Letting the compiler reorder them made the reach-avoid benchmark swing by ±20 % from run to run.
 #[derive(Clone, Debug)]
 #[repr(C)]
 pub struct Monitor<F: Real, const N: usize = DEFAULT_CAPACITY, const B: usize = DEFAULT_BUFFER> {
     /// Samples pushed so far.
     steps: usize,
-    program_len: usize,
-    predicate_count: usize,
-    /// The first `checked_count` predicates may be NaN on finite input.
-    checked_count: usize,
-    /// The operator nodes in post-order.
-    program: [Step; N],
-    /// The predicates, compiled: coefficients already in `F`.
-    predicates: [Linear<F>; N],
-    /// This sample's predicate values, checked before any state changes (scratch, not state).
+    plan: Plan<F, N>,
+    /// This sample's values of the predicates that may be NaN (by position in the program),
+    /// checked before any state changes (scratch, not state).
     scratch: [F; N],
     state: State<F, N, B>,
-    formula: Formula<N>,
+}
+
+impl<F: Real, const N: usize, const B: usize> Default for Monitor<F, N, B> {
+    /// [`Monitor::empty`].
+    fn default() -> Self {
+        Self::empty()
+    }
 }
 
 impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
+    const CAPACITY_OK: () = assert!(
+        N > 0 && N <= u16::MAX as usize && B < u32::MAX as usize,
+        "Monitor capacities: N in 1..=65535 (as Formula), B below u32::MAX"
+    );
+
+    /// A monitor with no formula, every byte zero: a `const fn`, so it can initialise a
+    /// `static` (a mutable one, behind a mutex or a cell, then lands in `.bss` and costs no
+    /// flash). [`Monitor::load`] gives it a formula; until then [`Monitor::push`] returns
+    /// [`MonitorError::Empty`] and the queries see no nodes.
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_stl::Monitor;
+    /// static IDLE: Monitor<f32> = Monitor::empty();
+    /// assert!(IDLE.is_empty() && IDLE.root().is_none());
+    /// ```
+    pub const fn empty() -> Self {
+        #[allow(clippy::let_unit_value)]
+        let () = Self::CAPACITY_OK;
+        Monitor {
+            steps: 0,
+            plan: Plan {
+                len: 0,
+                root: 0,
+                channels_read: 0,
+                constants: 0,
+                checked: 0,
+                predicates: 0,
+                horizon: 0,
+                program: [Instr::EMPTY; N],
+                index: [0; N],
+                terms: [LinearTerm {
+                    coefficient: F::ZERO,
+                    channel: 0,
+                }; N],
+            },
+            scratch: [F::ZERO; N],
+            state: State {
+                newest: [F::ZERO; N],
+                slots: [Slot::EMPTY; N],
+                zero: [Zero::EMPTY; N],
+                buffer: [F::ZERO; B],
+            },
+        }
+    }
+
     /// Buffer scalars the formula needs: compare with `B` before building.
+    ///
+    /// Uses `N` `u32`s of stack (the ring length of each node).
     ///
     /// # Errors
     /// [`MonitorError::Unbounded`] for an operator with an `inf` interval.
     pub fn required_len(formula: &Formula<N>) -> Result<usize, MonitorError> {
-        let (keep, windows) = Self::plan(formula)?;
-        Ok(keep[..formula.len()]
-            .iter()
-            .filter(|&&k| k > 1)
-            .sum::<usize>()
-            + windows)
-    }
-
-    /// Ring length of each node (1: only the newest value is read) and total window storage.
-    fn plan(formula: &Formula<N>) -> Result<([usize; N], usize), MonitorError> {
-        let mut keep = [1usize; N];
-        let mut windows = 0;
+        let mut keep = [1u32; N];
+        let mut windows = 0usize;
         for (id, node) in formula.nodes() {
-            let lags = lags(formula, id, node);
-            for (child, lag) in node.children().zip(lags) {
-                if !matches!(node, Node::Always(..) | Node::Eventually(..)) {
-                    keep[child.index()] = keep[child.index()].max(lag as usize + 1);
-                }
+            bounded(formula, id, node)?;
+            for (child, lag) in ring_reads(formula, id, node) {
+                keep[child] = keep[child].max(lag.saturating_add(1));
             }
-            if let Some(i) = node.interval() {
-                let operator = match node {
-                    Node::Always(..) => "G",
-                    Node::Eventually(..) => "F",
-                    _ => "U",
-                };
-                let Some(hi) = i.hi else {
-                    return Err(MonitorError::Unbounded {
-                        operator,
-                        offset: formula.offset(id),
-                    });
-                };
-                if !matches!(node, Node::Until(..)) {
-                    windows += streaming_len((hi - i.lo) as usize + 1);
-                }
-            }
+            windows = windows.saturating_add(window_len(node));
         }
-        Ok((keep, windows))
+        Ok(ring_len(&keep[..formula.len()]).saturating_add(windows))
     }
 
-    /// Builds a monitor for `formula`, laying out all its storage now.
+    /// Builds a monitor for `formula`, laying out all its storage now: [`Monitor::empty`] then
+    /// [`Monitor::load`]. The monitor is returned by value; on a small stack, `load` one in
+    /// place instead.
+    ///
+    /// # Errors
+    /// As [`Monitor::load`].
+    pub fn new(formula: &Formula<N>) -> Result<Self, MonitorError> {
+        // `const`: a zero fill, not a second monitor built at run time and copied (25 KB of
+        // stack for `Monitor<f32>` on thumbv7m without it, 15 KB with).
+        let mut monitor = const { Self::empty() };
+        monitor.load(formula)?;
+        Ok(monitor)
+    }
+
+    /// Compiles `formula` into this monitor in place, replacing what it monitored before, and
+    /// resets it. Afterwards the monitor no longer needs `formula`.
+    ///
+    /// Its stack frame holds a few scalars and one node's instruction at a time (168 bytes for
+    /// `Monitor<f32>` on thumbv7m): everything else is written straight into the monitor's own
+    /// arrays. Work: O(nodes + terms), plus filling the rings of constants.
     ///
     /// # Errors
     /// [`MonitorError::Unbounded`] (with the operator's byte offset) for an `inf` interval,
-    /// [`MonitorError::CapacityExceeded`] if [`Monitor::required_len`] exceeds `B`.
-    pub fn new(formula: &Formula<N>) -> Result<Self, MonitorError> {
-        let (keep, _) = Self::plan(formula)?;
-        let needed = Self::required_len(formula)?;
+    /// [`MonitorError::CapacityExceeded`] if [`Monitor::required_len`] exceeds `B`. The
+    /// monitor is then empty (as [`Monitor::empty`]: `push` returns [`MonitorError::Empty`]),
+    /// whatever it held before.
+    pub fn load(&mut self, formula: &Formula<N>) -> Result<(), MonitorError> {
+        // Empty until the end: an error below leaves it so.
+        self.plan.len = 0;
+        self.steps = 0;
+        let (plan, state) = (&mut self.plan, &mut self.state);
+        let len = formula.len();
+
+        // Pass 1: check, count each part of the program, and find the ring length each child
+        // needs (a child comes before its parents, so its `keep` is 1 before they read it).
+        let (mut constants, mut checked, mut predicates) = (0u16, 0u16, 0u16);
+        let mut windows = 0usize;
+        for (id, node) in formula.nodes() {
+            bounded(formula, id, node)?;
+            match *node {
+                Node::True | Node::False => constants += 1,
+                Node::Predicate(ref p) => {
+                    predicates += 1;
+                    if may_be_nan::<F, N>(formula, p) {
+                        checked += 1;
+                    }
+                }
+                _ => {}
+            }
+            state.slots[id.index()].keep = 1;
+            for (child, lag) in ring_reads(formula, id, node) {
+                let keep = &mut state.slots[child].keep;
+                *keep = (*keep).max(lag.saturating_add(1));
+            }
+            windows = windows.saturating_add(window_len(node));
+        }
+        let slots = &mut state.slots[..len];
+        let needed = slots
+            .iter()
+            .filter(|s| s.keep > 1)
+            .fold(windows, |n, s| n.saturating_add(s.keep as usize));
         if needed > B {
             return Err(MonitorError::CapacityExceeded {
                 needed,
                 capacity: B,
             });
         }
-        let mut next = 0;
-        let mut predicates = [Linear {
-            node: 0,
-            has_term: false,
-            channel: 0,
-            coefficient: F::ZERO,
-            constant: F::ZERO,
-            rest: (0, 0),
-            ring: false,
-            may_be_nan: false,
-        }; N];
-        let mut predicate_count = 0;
-        let slots = core::array::from_fn(|i| {
-            let mut slot = Slot {
-                history: 0,
-                keep: 1,
-                pos: 0,
-                window_at: 0,
-                window: Streaming::new(1),
-                zero: Bounds::UNKNOWN,
-                zero_acc: F::ZERO,
-            };
-            if let Some(entry) = formula.entries.get(i) {
-                slot.keep = keep[i];
-                if keep[i] > 1 {
-                    slot.history = next;
-                    next += keep[i];
-                }
-                if let Node::Always(iv, _) | Node::Eventually(iv, _) = entry.node {
-                    let w = (iv.hi.unwrap_or(iv.lo) - iv.lo) as usize + 1;
-                    slot.window = Streaming::new(w);
-                    slot.window_at = next;
-                    next += streaming_len(w);
-                }
-                if let Node::Predicate(ref p) = entry.node {
+
+        // Pass 2: each node's instruction, at the next place of its part of the program.
+        // Nothing can fail from here on; sizes fit in u16 (N) and u32 (B) now.
+        let mut next = [0, constants, constants + checked, constants + predicates];
+        let mut pool = 0;
+        for (id, node) in formula.nodes() {
+            let (op, part) = match *node {
+                Node::True => (Op::True, 0),
+                Node::False => (Op::False, 0),
+                Node::Predicate(ref p) => {
                     let terms = formula.terms(p);
                     let (channel, coefficient) = terms
                         .first()
                         .map_or((0, F::ZERO), |t| (t.channel, F::from_f64(t.coefficient)));
-                    let constant = F::from_f64(p.constant);
-                    predicates[predicate_count] = Linear {
-                        node: i as u16,
-                        has_term: !terms.is_empty(),
+                    // A Formula<N> holds at most N terms in all, so the pool has room.
+                    let rest = pool;
+                    for t in terms.iter().skip(1) {
+                        plan.terms[pool] = LinearTerm {
+                            coefficient: F::from_f64(t.coefficient),
+                            channel: t.channel,
+                        };
+                        pool += 1;
+                    }
+                    let op = Op::Predicate {
+                        terms: terms.len() as u16,
                         channel,
                         coefficient,
-                        constant,
-                        may_be_nan: terms.len() > 1
-                            || !coefficient.is_finite()
-                            || !constant.is_finite(),
-                        rest: match p.term_count {
-                            0 => (0, 0),
-                            n => (p.first_term + 1, n - 1),
-                        },
-                        ring: keep[i] > 1,
+                        rest: rest as u16,
+                        constant: F::from_f64(p.constant),
                     };
-                    predicate_count += 1;
+                    // Those that may be NaN run first: `push` checks them before it changes
+                    // anything.
+                    (op, if may_be_nan::<F, N>(formula, p) { 1 } else { 2 })
                 }
-            }
-            slot
-        });
-        // Those that may be NaN first: `push` checks them before it changes anything.
-        predicates[..predicate_count].sort_unstable_by_key(|p| !p.may_be_nan);
-        let checked_count = predicates[..predicate_count]
-            .iter()
-            .filter(|p| p.may_be_nan)
-            .count();
-        let mut program = [Step {
-            node: 0,
-            op: Op::Not(0),
-            horizon: 0,
-            lags: [0; 2],
-            ring: false,
-        }; N];
-        let mut program_len = 0;
-        for (id, node) in formula.nodes() {
-            let op = match *node {
-                Node::True | Node::False | Node::Predicate(_) => continue,
-                Node::Not(c) => Op::Not(c.0),
-                Node::And(l, r) => Op::And(l.0, r.0),
-                Node::Or(l, r) => Op::Or(l.0, r.0),
-                Node::Implies(l, r) => Op::Implies(l.0, r.0),
-                Node::Always(_, c) => Op::Always(c.0),
-                Node::Eventually(_, c) => Op::Eventually(c.0),
-                Node::Until(iv, l, r) => Op::Until {
-                    phi: l.0,
-                    psi: r.0,
-                    a: iv.lo,
-                    b: iv.hi.unwrap_or(iv.lo),
-                },
+                Node::Not(c) => (Op::Not(c.0), 3),
+                Node::And(l, r) => (Op::And(l.0, r.0), 3),
+                Node::Or(l, r) => (Op::Or(l.0, r.0), 3),
+                Node::Implies(l, r) => (Op::Implies(l.0, r.0), 3),
+                Node::Always(iv, c) => {
+                    let (lo, hi) = (iv.lo, iv.horizon());
+                    (Op::Always { child: c.0, lo, hi }, 3)
+                }
+                Node::Eventually(iv, c) => {
+                    let (lo, hi) = (iv.lo, iv.horizon());
+                    (Op::Eventually { child: c.0, lo, hi }, 3)
+                }
+                Node::Until(iv, l, r) => {
+                    let (a, b) = (iv.lo, iv.horizon());
+                    (
+                        Op::Until {
+                            phi: l.0,
+                            psi: r.0,
+                            a,
+                            b,
+                        },
+                        3,
+                    )
+                }
             };
-            program[program_len] = Step {
-                node: id.0,
+            let at = next[part];
+            next[part] += 1;
+            plan.index[id.index()] = at;
+            plan.program[at as usize] = Instr {
                 op,
                 horizon: formula.horizon(id),
                 lags: lags(formula, id, node),
-                ring: keep[id.index()] > 1,
+                node: id.0,
+                ring: state.slots[id.index()].keep > 1,
             };
-            program_len += 1;
         }
-        let newest = core::array::from_fn(|i| match formula.entries.get(i).map(|e| e.node) {
-            Some(Node::True) => F::INFINITY,
-            Some(Node::False) => F::NEG_INFINITY,
-            _ => F::ZERO,
-        });
-        let mut monitor = Monitor {
-            formula: formula.clone(),
-            program,
-            program_len,
-            checked_count,
-            state: State {
-                slots,
-                newest,
-                buffer: [F::ZERO; B],
-            },
-            predicates,
-            predicate_count,
-            scratch: [F::ZERO; N],
-            steps: 0,
-        };
-        monitor.reset();
-        Ok(monitor)
+
+        // Pass 3: lay out the buffer, node by node: ring, then window.
+        let mut next = 0u32;
+        for (i, slot) in state.slots[..len].iter_mut().enumerate() {
+            let instr = &plan.program[plan.index[i] as usize];
+            slot.at = next;
+            if !instr.ring {
+                slot.keep = 0;
+            }
+            next += slot.keep;
+            let width = match instr.op {
+                Op::Always { lo, hi, .. } | Op::Eventually { lo, hi, .. } => hi - lo + 1,
+                _ => 1,
+            };
+            slot.window = Streaming::new(width);
+            next += streaming_len(width as usize) as u32;
+            // Constants are not stepped: their value, and ring if read back, is fixed now.
+            let value = match instr.op {
+                Op::True => F::INFINITY,
+                Op::False => F::NEG_INFINITY,
+                _ => F::ZERO,
+            };
+            state.newest[i] = value;
+            if matches!(instr.op, Op::True | Op::False) {
+                let at = slot.at as usize;
+                state.buffer[at..at + slot.keep as usize].fill(value);
+            }
+        }
+
+        plan.constants = constants;
+        plan.checked = constants + checked;
+        plan.predicates = constants + predicates;
+        plan.root = formula.root().0;
+        plan.horizon = formula.horizon(formula.root());
+        plan.channels_read = formula.channels_read() as u16;
+        plan.len = len as u16;
+        self.reset();
+        Ok(())
     }
 
-    /// Forgets every sample: the monitor is as new.
+    /// Whether the monitor has no formula ([`Monitor::empty`], or after a failed
+    /// [`Monitor::load`]).
+    pub const fn is_empty(&self) -> bool {
+        self.plan.len == 0
+    }
+
+    /// The root node (the whole formula), `None` when empty. Node ids are the formula's.
+    pub const fn root(&self) -> Option<NodeId> {
+        if self.is_empty() {
+            None
+        } else {
+            Some(NodeId(self.plan.root))
+        }
+    }
+
+    /// hor(ψ) of subformula `id`: its value at t is determined at step t + hor(ψ).
+    ///
+    /// Panics if `id` is not a node of the loaded formula.
+    pub fn horizon(&self, id: NodeId) -> u32 {
+        self.plan.instr(id.0).horizon
+    }
+
+    /// Forgets every sample: the monitor is as just loaded.
     pub fn reset(&mut self) {
         self.steps = 0;
-        for (slot, entry) in self.state.slots.iter_mut().zip(self.formula.entries.iter()) {
+        for node in self.plan.program() {
+            let slot = &mut self.state.slots[node.node as usize];
             // The first value goes to ring position 0.
-            slot.pos = slot.keep - 1;
-            // Constants are not in the program: their value, and ring if read back, is fixed.
-            let constant = match entry.node {
-                Node::True => Some(F::INFINITY),
-                Node::False => Some(F::NEG_INFINITY),
-                _ => None,
-            };
-            if let (Some(c), true) = (constant, slot.keep > 1) {
-                self.state.buffer[slot.history..slot.history + slot.keep].fill(c);
-            }
+            slot.pos = slot.keep.saturating_sub(1);
             slot.window.reset();
-            slot.zero = Bounds::UNKNOWN;
-            slot.zero_acc = match entry.node {
-                Node::Always(..) => F::INFINITY,
-                _ => F::NEG_INFINITY,
+            self.state.zero[node.node as usize] = Zero {
+                bounds: Bounds::UNKNOWN,
+                acc: match node.op {
+                    Op::Always { .. } => F::INFINITY,
+                    _ => F::NEG_INFINITY,
+                },
             };
         }
-    }
-
-    /// The formula being monitored.
-    pub fn formula(&self) -> &Formula<N> {
-        &self.formula
     }
 
     /// Samples pushed since construction or [`Monitor::reset`].
@@ -495,23 +687,28 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
     }
 
     /// The newest determined value `(t, ρ(ψ, t))` of subformula `id`, if any.
+    ///
+    /// Panics if `id` is not a node of the loaded formula.
     pub fn value(&self, id: NodeId) -> Option<(usize, F)> {
-        let h = self.formula.horizon(id) as usize;
+        let h = self.horizon(id) as usize;
         let t = self.steps.checked_sub(h + 1)?;
         Some((t, self.state.newest[id.index()]))
     }
 
     /// Bounds on ρ(ψ, 0) for subformula `id` given the samples so far.
+    ///
+    /// Panics if `id` is not a node of the loaded formula.
     pub fn bounds_at_zero(&self, id: NodeId) -> Bounds<F> {
-        self.state.slots[id.index()].zero
+        self.state.zero[..self.plan.len as usize][id.index()].bounds
     }
 
     /// Sound bounds on ρ(φ, k) for the newest sample's time k = steps − 1 (pending until
     /// step k + hor(φ)), or `None` before the first sample.
     ///
-    /// A query, not part of `push`: one pass over the nodes, O(nodes), no allocation. At time k
-    /// only time-k values are known, so `G[0,b]` is bounded above and `F[0,b]` below by their
-    /// operand at k, and an operator whose window starts later is unknown (±∞).
+    /// A query, not part of `push`: one pass over the nodes, O(nodes), no allocation (it uses
+    /// `N` bounds of stack). At time k only time-k values are known, so `G[0,b]` is bounded
+    /// above and `F[0,b]` below by their operand at k, and an operator whose window starts
+    /// later is unknown (±∞).
     ///
     /// # Examples
     /// ```
@@ -525,47 +722,52 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
     pub fn bounds_at_newest(&self) -> Option<Bounds<F>> {
         self.steps.checked_sub(1)?;
         let mut at = [Bounds::UNKNOWN; N];
-        for (id, node) in self.formula.nodes() {
-            let i = id.index();
-            let b = |c: NodeId| at[c.index()];
-            at[i] = if self.formula.horizon(id) == 0 {
+        for node in self.plan.program() {
+            let i = node.node as usize;
+            let b = |c: u16| at[c as usize];
+            at[i] = if node.horizon == 0 {
                 // Determined at time k already.
                 let v = self.state.newest[i];
                 Bounds { lo: v, hi: v }
             } else {
-                match *node {
-                    _ if let Some(bounds) = Bounds::of_boolean(node, b) => bounds,
-                    Node::Always(iv, c) if iv.lo == 0 => Bounds {
+                match node.op {
+                    _ if let Some(bounds) = Bounds::of_boolean(&node.op, b) => bounds,
+                    Op::Always { child, lo: 0, .. } => Bounds {
                         lo: F::NEG_INFINITY,
-                        hi: b(c).hi,
+                        hi: b(child).hi,
                     },
-                    Node::Eventually(iv, c) if iv.lo == 0 => Bounds {
-                        lo: b(c).lo,
+                    Op::Eventually { child, lo: 0, .. } => Bounds {
+                        lo: b(child).lo,
                         hi: F::INFINITY,
                     },
                     // Every term of the max is at most φ(k), and with a = 0 one term is ψ(k).
-                    Node::Until(iv, l, r) if iv.lo == 0 => Bounds {
-                        lo: b(r).lo,
-                        hi: b(r).hi.max2(b(l).hi),
+                    Op::Until { phi, psi, a: 0, .. } => Bounds {
+                        lo: b(psi).lo,
+                        hi: b(psi).hi.max2(b(phi).hi),
                     },
-                    Node::Until(_, l, _) => Bounds {
+                    Op::Until { phi, .. } => Bounds {
                         lo: F::NEG_INFINITY,
-                        hi: b(l).hi,
+                        hi: b(phi).hi,
                     },
                     _ => Bounds::UNKNOWN,
                 }
             };
         }
-        Some(at[self.formula.root().index()])
+        Some(at[self.plan.root as usize])
     }
 
     /// Takes the next sample (channels in the order the spec was parsed against).
     ///
     /// # Errors
-    /// [`MonitorError::SampleWidth`], [`MonitorError::NonFinite`] or
-    /// [`MonitorError::NotANumber`]; the monitor is then exactly as before the call.
+    /// [`MonitorError::SampleWidth`], [`MonitorError::NonFinite`],
+    /// [`MonitorError::NotANumber`], or [`MonitorError::Empty`] before a formula is loaded;
+    /// the monitor is then exactly as before the call.
     pub fn push(&mut self, sample: &[F]) -> Result<Verdict<F>, MonitorError> {
-        let needed = self.formula.channels_read();
+        let plan = &self.plan;
+        if plan.len == 0 {
+            return Err(MonitorError::Empty);
+        }
+        let needed = plan.channels_read as usize;
         if sample.len() < needed {
             return Err(MonitorError::SampleWidth {
                 needed,
@@ -576,66 +778,119 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             return Err(MonitorError::NonFinite { channel });
         }
         // Predicates that can be NaN first, into scratch, so that a NaN leaves no trace.
-        let terms = &self.formula.terms[..];
-        for p in &self.predicates[..self.checked_count] {
-            let value = p.evaluate(sample, terms);
+        let checked = &plan.program[plan.constants as usize..plan.checked as usize];
+        for (n, p) in checked.iter().enumerate() {
+            let value = p.op.predicate(sample, &plan.terms);
             if value.is_nan() {
                 return Err(MonitorError::NotANumber {
                     node: NodeId(p.node),
                 });
             }
-            self.scratch[p.node as usize] = value;
+            self.scratch[n] = value;
         }
 
         let k = self.steps;
-        let root = self.formula.root();
-        let root_horizon = self.formula.horizon(root) as usize;
-        let early = k <= root_horizon;
-        let state = &mut self.state;
-        let checked = self.checked_count;
-        for (n, p) in self.predicates[..self.predicate_count].iter().enumerate() {
-            let value = if n < checked {
-                self.scratch[p.node as usize]
-            } else {
-                p.evaluate(sample, terms)
-            };
-            state.record(p.node as usize, p.ring, Some(value));
-        }
-        let ctx = Context {
-            formula: &self.formula,
-        };
-        let program = &self.program[..self.program_len];
-        if early {
-            for step in program {
-                let value = state.step_node::<true>(&ctx, step, k);
-                state.record(step.node as usize, step.ring, value);
-            }
-            for i in 0..self.formula.len() {
-                state.slots[i].zero = state.zero_bounds(&ctx, i, k);
-            }
+        let root_horizon = plan.horizon as usize;
+        if k <= root_horizon {
+            self.state.run::<true>(plan, &self.scratch, sample, k);
         } else {
             // Steady state: every node is determined, no bounds left to track.
-            for step in program {
-                let value = state.step_node::<false>(&ctx, step, k);
-                state.record(step.node as usize, step.ring, value);
-            }
+            self.state.run::<false>(plan, &self.scratch, sample, k);
         }
         self.steps = k + 1;
+        let root = plan.root as usize;
         Ok(Verdict {
             step: k,
-            robustness: (k >= root_horizon)
-                .then(|| (k - root_horizon, self.state.newest[root.index()])),
-            bounds: self.state.slots[root.index()].zero,
+            robustness: (k >= root_horizon).then(|| (k - root_horizon, self.state.newest[root])),
+            bounds: self.state.zero[root].bounds,
         })
     }
 }
 
-/// What the nodes read but never change during a push.
-struct Context<'a, const N: usize> {
-    formula: &'a Formula<N>,
+impl<F: Real, const N: usize> Plan<F, N> {
+    /// The loaded program, in the order `push` runs it.
+    fn program(&self) -> &[Instr<F>] {
+        &self.program[..self.len as usize]
+    }
+
+    /// The instruction of node `id`; panics if it is not a node of the loaded formula.
+    fn instr(&self, id: u16) -> &Instr<F> {
+        &self.program[self.index[..self.len as usize][id as usize] as usize]
+    }
+}
+
+impl<F: Real> Op<F> {
+    /// A predicate's value on `sample` (0 for any other op, which `push` never asks).
+    #[inline(always)]
+    fn predicate(&self, sample: &[F], pool: &[LinearTerm<F>]) -> F {
+        let Op::Predicate {
+            terms,
+            channel,
+            coefficient,
+            rest,
+            constant,
+            ..
+        } = *self
+        else {
+            return F::ZERO;
+        };
+        let mut acc = if terms > 0 {
+            coefficient * sample[channel as usize]
+        } else {
+            F::ZERO
+        };
+        if terms > 1 {
+            let start = rest as usize;
+            for t in &pool[start..start + terms as usize - 1] {
+                acc = acc + t.coefficient * sample[t.channel as usize];
+            }
+        }
+        acc - constant
+    }
 }
 
 impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
+    /// One sample through every node, children first. `EARLY`: the first hor(φ) + 1 steps,
+    /// when nodes may be undetermined and the bounds at time 0 are tracked.
+    #[inline(always)]
+    fn run<const EARLY: bool>(
+        &mut self,
+        plan: &Plan<F, N>,
+        scratch: &[F; N],
+        sample: &[F],
+        k: usize,
+    ) {
+        let program = plan.program();
+        let (constants, rest) = program.split_at(plan.constants as usize);
+        let (predicates, operators) = rest.split_at((plan.predicates - plan.constants) as usize);
+        if EARLY {
+            // Constants were set when loaded; only their bounds at time 0 change (at step 0).
+            for c in constants {
+                self.zero[c.node as usize].bounds = self.zero_bounds(c, k);
+            }
+        }
+        let checked = (plan.checked - plan.constants) as usize;
+        for (n, p) in predicates.iter().enumerate() {
+            let value = if n < checked {
+                scratch[n]
+            } else {
+                p.op.predicate(sample, &plan.terms)
+            };
+            self.record(p.node as usize, p.ring, Some(value));
+            if EARLY {
+                self.zero[p.node as usize].bounds = self.zero_bounds(p, k);
+            }
+        }
+        for node in operators {
+            let value = self.step_node::<EARLY>(plan, node, k);
+            self.record(node.node as usize, node.ring, value);
+            if EARLY {
+                // After the node's own value, and its children's bounds, of this step.
+                self.zero[node.node as usize].bounds = self.zero_bounds(node, k);
+            }
+        }
+    }
+
     /// Stores node `i`'s value determined this step (if any).
     #[inline(always)]
     fn record(&mut self, i: usize, ring: bool, value: Option<F>) {
@@ -648,7 +903,7 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
                 } else {
                     slot.pos + 1
                 };
-                self.buffer[slot.history + slot.pos] = v;
+                self.buffer[(slot.at + slot.pos) as usize] = v;
             }
         }
     }
@@ -660,40 +915,38 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
             return self.newest[c as usize];
         }
         let slot = &self.slots[c as usize];
-        let lag = lag as usize;
         let i = if slot.pos >= lag {
             slot.pos - lag
         } else {
             slot.pos + slot.keep - lag
         };
-        self.buffer[slot.history + i]
+        self.buffer[(slot.at + i) as usize]
     }
 
     /// ρ(node i, k − hor) if it is determined at step k. Children were stepped already.
-    /// `EARLY`: the first hor(φ) + 1 steps, when nodes may be undetermined and bounds tracked.
     #[inline(always)]
     fn step_node<const EARLY: bool>(
         &mut self,
-        ctx: &Context<'_, N>,
-        step: &Step,
+        plan: &Plan<F, N>,
+        node: &Instr<F>,
         k: usize,
     ) -> Option<F> {
-        let i = step.node as usize;
-        let h = step.horizon as usize;
-        let [la, lb] = step.lags;
+        let i = node.node as usize;
+        let h = node.horizon as usize;
+        let [la, lb] = node.lags;
         // Every node but the windows waits until it is determined; windows take every value.
         let determined = !EARLY || k >= h;
-        match step.op {
-            Op::Always(c) | Op::Eventually(c) => {
+        match node.op {
+            Op::Always { child, lo, hi } | Op::Eventually { child, lo, hi } => {
                 let tc = if EARLY {
-                    k.checked_sub(ctx.formula.horizon(NodeId(c)) as usize)?
+                    k.checked_sub(plan.instr(child).horizon as usize)?
                 } else {
                     0
                 };
-                let aggregate = if matches!(step.op, Op::Always(_)) {
-                    self.feed_window::<false, EARLY>(ctx, i, c, tc)
+                let aggregate = if matches!(node.op, Op::Always { .. }) {
+                    self.feed_window::<false, EARLY>(i, child, tc, lo, hi)
                 } else {
-                    self.feed_window::<true, EARLY>(ctx, i, c, tc)
+                    self.feed_window::<true, EARLY>(i, child, tc, lo, hi)
                 };
                 // Full from k = b − a + hor(c) on, but ρ(t) needs t = k − h >= 0.
                 aggregate.filter(|_| determined)
@@ -717,36 +970,39 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
                 }
                 Some(best)
             }
+            // Leaves are not stepped.
+            Op::True | Op::False | Op::Predicate { .. } => None,
         }
     }
 
-    /// Pushes child `c`'s value at time `tc` into node `i`'s `G` (`MAX = false`) or `F` window.
+    /// Pushes child `c`'s value at time `tc` into node `i`'s `G[lo,hi]` (`MAX = false`) or
+    /// `F[lo,hi]` window.
     #[inline(always)]
     fn feed_window<const MAX: bool, const EARLY: bool>(
         &mut self,
-        ctx: &Context<'_, N>,
         i: usize,
         c: u16,
         tc: usize,
+        lo: u32,
+        hi: u32,
     ) -> Option<F> {
         let v = self.newest[c as usize];
-        let slot = &mut self.slots[i];
-        if EARLY {
-            // Track the time-0 window [a, b] for the bounds.
-            if let Some(iv) = ctx.formula.entries[i].node.interval()
-                && (iv.lo as usize..=iv.hi.unwrap_or(iv.lo) as usize).contains(&tc)
-            {
-                slot.zero_acc = op::<F, MAX>(slot.zero_acc, v);
-            }
+        // Track the time-0 window [lo, hi] for the bounds.
+        if EARLY && (lo as usize..=hi as usize).contains(&tc) {
+            let acc = &mut self.zero[i].acc;
+            *acc = op::<F, MAX>(*acc, v);
         }
-        let buffer =
-            &mut self.buffer[slot.window_at..slot.window_at + streaming_len(slot.window.width())];
+        let slot = &mut self.slots[i];
+        // The window follows the node's ring (`keep` is 0 without one).
+        let at = (slot.at + slot.keep) as usize;
+        let buffer = &mut self.buffer[at..at + streaming_len(slot.window.width())];
         slot.window.push::<MAX>(buffer, v)
     }
 
     /// Bounds on ρ(node i, 0) after step k (runs only until the root's time 0 is determined).
-    fn zero_bounds(&self, ctx: &Context<'_, N>, i: usize, k: usize) -> Bounds<F> {
-        let h = ctx.formula.horizon(NodeId(i as u16)) as usize;
+    fn zero_bounds(&self, node: &Instr<F>, k: usize) -> Bounds<F> {
+        let i = node.node as usize;
+        let h = node.horizon as usize;
         if k >= h {
             // Time 0 was determined at step hor(node); at that step `newest` holds it.
             return if k == h {
@@ -755,18 +1011,17 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
                     hi: self.newest[i],
                 }
             } else {
-                self.slots[i].zero
+                self.zero[i].bounds
             };
         }
-        let z = |c: NodeId| self.slots[c.index()].zero;
-        let node = ctx.formula.entries[i].node;
-        match node {
-            _ if let Some(bounds) = Bounds::of_boolean(&node, z) => bounds,
-            Node::Always(iv, c) | Node::Eventually(iv, c) => {
-                let acc = self.slots[i].zero_acc;
+        let z = |c: u16| self.zero[c as usize].bounds;
+        match node.op {
+            _ if let Some(bounds) = Bounds::of_boolean(&node.op, z) => bounds,
+            Op::Always { child, lo, .. } | Op::Eventually { child, lo, .. } => {
+                let acc = self.zero[i].acc;
                 // With a = 0, the child's own time-0 bounds also constrain the window.
-                let child = if iv.lo == 0 { z(c) } else { Bounds::UNKNOWN };
-                if matches!(node, Node::Always(..)) {
+                let child = if lo == 0 { z(child) } else { Bounds::UNKNOWN };
+                if matches!(node.op, Op::Always { .. }) {
                     Bounds {
                         lo: F::NEG_INFINITY,
                         hi: acc.min2(child.hi),
@@ -784,7 +1039,26 @@ impl<F: Real, const N: usize, const B: usize> State<F, N, B> {
     }
 }
 
-/// How far back node `id` reads each child (see [`Step::lags`]).
+/// [`MonitorError::Unbounded`] if `node` is a temporal operator with an `inf` interval.
+fn bounded<const N: usize>(
+    formula: &Formula<N>,
+    id: NodeId,
+    node: &Node,
+) -> Result<(), MonitorError> {
+    match node.interval() {
+        Some(i) if !i.is_bounded() => Err(MonitorError::Unbounded {
+            operator: match node {
+                Node::Always(..) => "G",
+                Node::Eventually(..) => "F",
+                _ => "U",
+            },
+            offset: formula.offset(id),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// How far back node `id` reads each child (see [`Instr::lags`]).
 fn lags<const N: usize>(formula: &Formula<N>, id: NodeId, node: &Node) -> [u32; 2] {
     let h = formula.horizon(id);
     match *node {
@@ -794,4 +1068,48 @@ fn lags<const N: usize>(formula: &Formula<N>, id: NodeId, node: &Node) -> [u32; 
         Node::Until(iv, l, r) => [h - formula.horizon(l), h - iv.lo - formula.horizon(r)],
         _ => [0, 0],
     }
+}
+
+/// The children node `id` reads from a ring, with how far back: all but those of `G`/`F`
+/// (whose windows take each newest value).
+fn ring_reads<const N: usize>(
+    formula: &Formula<N>,
+    id: NodeId,
+    node: &Node,
+) -> impl Iterator<Item = (usize, u32)> {
+    let windowed = matches!(node, Node::Always(..) | Node::Eventually(..));
+    let lags = lags(formula, id, node);
+    node.children()
+        .zip(lags)
+        .filter(move |_| !windowed)
+        .map(|(c, lag)| (c.index(), lag))
+}
+
+/// Whether finite samples can make predicate `p` NaN in `F`: with several terms (`inf − inf`),
+/// or with a coefficient or constant that overflows converting to `F`. A single finite term
+/// can't.
+fn may_be_nan<F: Real, const N: usize>(formula: &Formula<N>, p: &Predicate) -> bool {
+    let terms = formula.terms(p);
+    terms.len() > 1
+        || terms
+            .first()
+            .is_some_and(|t| !F::from_f64(t.coefficient).is_finite())
+        || !F::from_f64(p.constant).is_finite()
+}
+
+/// Buffer scalars of a `G`/`F` window (0 for other nodes and for width 1).
+fn window_len(node: &Node) -> usize {
+    match *node {
+        Node::Always(iv, _) | Node::Eventually(iv, _) => {
+            streaming_len(((iv.horizon() - iv.lo) as usize).saturating_add(1))
+        }
+        _ => 0,
+    }
+}
+
+/// Buffer scalars of the rings: nodes that keep more than their newest value.
+fn ring_len(keep: &[u32]) -> usize {
+    keep.iter()
+        .filter(|&&k| k > 1)
+        .fold(0, |n, &k| n.saturating_add(k as usize))
 }

@@ -64,9 +64,10 @@ pub(crate) fn suffixes<F: Real, const MAX: bool>(x: &[F], out: &mut [F]) {
     }
 }
 
-/// Buffer length (values) that a [`Streaming`] window of width `w` needs.
+/// Buffer length (values) that a [`Streaming`] window of width `w` needs (saturating, so that
+/// an absurd width reads as "too large" rather than wrapping).
 pub(crate) const fn streaming_len(w: usize) -> usize {
-    if w <= 1 { 0 } else { 2 * w }
+    if w <= 1 { 0 } else { w.saturating_mul(2) }
 }
 
 /// `min` (`MAX = false`) or `max` (`MAX = true`), chosen at compile time so it inlines.
@@ -85,17 +86,17 @@ pub(crate) fn op<F: Real, const MAX: bool>(a: F, b: F) -> F {
 /// first read after that. So every push does one suffix step, one prefix step and at most
 /// three min/max, with no loop and no division. The values live in a caller-given buffer of
 /// [`streaming_len`]`(w)`: `values (w) | suffixes (w)`.
+///
+/// The state is four `u32` and three scalars (28 bytes for `f32`, on any target): the block
+/// length `s = w / 2` and "a previous block exists" (`count >= s`) are derived, not stored.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Streaming<F> {
-    w: usize,
-    s: usize,
-    /// Values pushed, saturating at `w`.
-    count: usize,
+    w: u32,
+    /// Values pushed, saturating at `w − 1` (the push that fills the window does not count).
+    count: u32,
     /// Ring position of the next value, and its position in its block.
-    pos: usize,
-    j: usize,
-    /// Whether a previous block exists (its suffixes are being computed).
-    after_first_block: bool,
+    pos: u32,
+    j: u32,
     /// Aggregate of the current block so far, and totals of the two blocks before it.
     prefix: F,
     previous: F,
@@ -103,14 +104,13 @@ pub(crate) struct Streaming<F> {
 }
 
 impl<F: Real> Streaming<F> {
-    pub(crate) fn new(w: usize) -> Self {
+    /// A window over the last `w` values (`w <= 1`: every value is its own aggregate).
+    pub(crate) const fn new(w: u32) -> Self {
         Streaming {
             w,
-            s: (w / 2).max(1),
             count: 0,
             pos: 0,
             j: 0,
-            after_first_block: false,
             prefix: F::ZERO,
             previous: F::ZERO,
             before_previous: F::ZERO,
@@ -122,18 +122,22 @@ impl<F: Real> Streaming<F> {
     }
 
     pub(crate) fn width(&self) -> usize {
-        self.w
+        self.w as usize
     }
 
     /// Pushes `v`; once `w` values have arrived, returns min (or max) over the newest `w`.
     #[inline(always)]
     pub(crate) fn push<const MAX: bool>(&mut self, buf: &mut [F], v: F) -> Option<F> {
-        let w = self.w;
+        let w = self.w as usize;
         if w <= 1 {
             return Some(v);
         }
         let (values, suffix) = buf[..2 * w].split_at_mut(w);
-        let (p, s, j) = (self.pos, self.s, self.j);
+        // Blocks of s values (a shift, not a division); the first block has ended once s
+        // values have been counted.
+        let s = w / 2;
+        let (p, j) = (self.pos as usize, self.j as usize);
+        let after_first_block = self.count as usize >= s;
         values[p] = v;
         // The aggregates are read once and written once, at the end: storing `prefix` and then
         // reading it back beside `previous` made LLVM load the pair as one 16-byte value right
@@ -147,7 +151,7 @@ impl<F: Real> Streaming<F> {
         };
         // One step of the previous block's suffix aggregates, last element first: element
         // `block*s - 1 - j` sits at ring position `p - 1 - 2j` (2j <= w - 2, so one wrap).
-        if self.after_first_block {
+        if after_first_block {
             let mut q = p + w - 1 - 2 * j;
             if q >= w {
                 q -= w;
@@ -160,9 +164,9 @@ impl<F: Real> Streaming<F> {
             };
         }
         let next = if p + 1 == w { 0 } else { p + 1 };
-        self.pos = next;
+        self.pos = next as u32;
         let block_ends = j + 1 == s;
-        let full = self.count + 1 >= w;
+        let full = self.count as usize + 1 >= w;
         let result = full.then(|| {
             // The oldest value of the window is at ring position `next` (c + 1 − w ≡ c + 1).
             // It starts at offset j (w odd) or j + 1 (w even) of block b − 2; offset 0 means
@@ -181,10 +185,9 @@ impl<F: Real> Streaming<F> {
         if block_ends {
             self.before_previous = previous;
             self.previous = prefix;
-            self.after_first_block = true;
             self.j = 0;
         } else {
-            self.j = j + 1;
+            self.j = j as u32 + 1;
         }
         result
     }
@@ -226,7 +229,7 @@ mod tests {
         for w in 1..=64 {
             for max in [false, true] {
                 let op = if max { f64::max } else { f64::min };
-                let mut win = Streaming::new(w);
+                let mut win = Streaming::new(w as u32);
                 for (c, &v) in x.iter().enumerate() {
                     let got = if max {
                         win.push::<true>(&mut buf, v)

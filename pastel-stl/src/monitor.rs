@@ -80,7 +80,8 @@ pub enum MonitorError {
         /// Channels in the sample.
         got: usize,
     },
-    /// A NaN or infinite channel value; the monitor is unchanged.
+    /// A NaN or infinite channel value (in any channel of the sample, read by the formula or
+    /// not); the monitor is unchanged.
     NonFinite {
         /// Index of the channel in the list the spec was parsed against.
         channel: usize,
@@ -758,6 +759,8 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
 
     /// Takes the next sample (channels in the order the spec was parsed against).
     ///
+    /// Every channel of `sample` must be finite, also those the formula does not read.
+    ///
     /// # Errors
     /// [`MonitorError::SampleWidth`], [`MonitorError::NonFinite`],
     /// [`MonitorError::NotANumber`], or [`MonitorError::Empty`] before a formula is loaded;
@@ -774,7 +777,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                 got: sample.len(),
             });
         }
-        if let Some(channel) = sample[..needed].iter().position(|v| !v.is_finite()) {
+        if let Some(channel) = sample.iter().position(|v| !v.is_finite()) {
             return Err(MonitorError::NonFinite { channel });
         }
         // Predicates that can be NaN first, into scratch, so that a NaN leaves no trace.

@@ -72,16 +72,8 @@ proptest! {
             if k == bad {
                 let mut poisoned = *s;
                 poisoned[channel] = if k % 2 == 0 { f64::NAN } else { f64::INFINITY };
-                let needed = phi.channels_read();
-                match m.push(&poisoned) {
-                    Err(MonitorError::NonFinite { channel: c }) => prop_assert_eq!(c, channel),
-                    Ok(_) => prop_assert!(channel >= needed, "accepted a non-finite read channel"),
-                    Err(e) => prop_assert!(false, "{e}"),
-                }
-                if channel >= needed {
-                    // An unread channel is accepted: keep both monitors in step.
-                    reference.push(&poisoned).unwrap();
-                }
+                // Rejected whether the formula reads the channel or not (STL.md).
+                prop_assert_eq!(m.push(&poisoned), Err(MonitorError::NonFinite { channel }));
                 prop_assert_eq!(m.push(&[1.0, 2.0][..]).err(), (phi.channels_read() > 2).then_some(
                     MonitorError::SampleWidth { needed: phi.channels_read(), got: 2 }));
                 if phi.channels_read() <= 2 {
@@ -190,5 +182,35 @@ fn arithmetic_overflow_into_nan_is_rejected_and_changes_nothing() {
     assert_eq!(
         m.push(&[1.0, 1.0, 0.0]).unwrap().robustness,
         Some((0, f64::INFINITY))
+    );
+}
+
+#[test]
+fn a_non_finite_unread_channel_is_rejected_and_changes_nothing() {
+    // The formula reads x only; y and vx are in the sample but unread.
+    let phi = parse("F[0,2] x > 1", &CHANNELS).unwrap();
+    assert_eq!(phi.channels_read(), 1);
+    let mut m = M32::new(&phi).unwrap();
+    let mut reference = M32::new(&phi).unwrap();
+    let good = [
+        [0.0, 0.0, 0.0],
+        [2.0, 5.0, 0.0],
+        [1.5, 0.0, 3.0],
+        [0.5, 1.0, 1.0],
+    ];
+    assert_eq!(m.push(&good[0]).unwrap(), reference.push(&good[0]).unwrap());
+    for (channel, bad) in [(1, f32::NAN), (2, f32::INFINITY), (1, f32::NEG_INFINITY)] {
+        let mut sample = good[1];
+        sample[channel] = bad;
+        assert_eq!(m.push(&sample), Err(MonitorError::NonFinite { channel }));
+        assert_eq!(m.steps(), 1);
+    }
+    for s in &good[1..] {
+        assert_eq!(m.push(s).unwrap(), reference.push(s).unwrap());
+    }
+    // A wider sample than the formula reads is checked whole too.
+    assert_eq!(
+        m.push(&[1.0, 1.0, 1.0, f32::NAN]),
+        Err(MonitorError::NonFinite { channel: 3 })
     );
 }

@@ -17,7 +17,7 @@
 //! 16), the newest value and a scratch value (4 each; 8), a 40-byte ring and window slot (56),
 //! and the bounds at time 0 (12; 24): 102 bytes per node for `f32`, 154 for `f64`. Then `B`
 //! scalars of rings and windows, and 20 bytes (24) of counts. With the defaults
-//! (`N` = 128, `B` = 512), from `size_of`:
+//! (`N` = 128, `B` = 512), from `size_of` (checked by a unit test on the host):
 //!
 //! | | 32-bit target (thumbv7m) | 64-bit host | before (32-bit, with a copy of the `Formula`) |
 //! |---|---|---|---|
@@ -1115,4 +1115,55 @@ fn ring_len(keep: &[u32]) -> usize {
     keep.iter()
         .filter(|&&k| k > 1)
         .fold(0, |n, &k| n.saturating_add(k as usize))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::size_of;
+
+    /// The sizes the module docs state, exactly on this host; a regression that bloats the
+    /// monitor fails here. On a 32-bit target only the 4-byte `steps` differs (see the docs).
+    #[test]
+    fn sizes_are_as_documented() {
+        std::println!(
+            "Monitor<f32>: {} bytes, Monitor<f64>: {} bytes, Monitor<f32, 32, 256>: {} bytes",
+            size_of::<Monitor<f32>>(),
+            size_of::<Monitor<f64>>(),
+            size_of::<Monitor<f32, 32, 256>>()
+        );
+        // Per node.
+        assert_eq!(size_of::<Instr<f32>>(), 32);
+        assert_eq!(size_of::<Instr<f64>>(), 40);
+        assert_eq!(size_of::<LinearTerm<f32>>(), 8);
+        assert_eq!(size_of::<Slot<f32>>(), 40);
+        assert_eq!(size_of::<Zero<f32>>(), 12);
+        // Whole monitors at the defaults: 7.2 KB of formula and 25 KB of monitor before.
+        let (m32, m64) = (size_of::<Monitor<f32>>(), size_of::<Monitor<f64>>());
+        if cfg!(target_pointer_width = "64") {
+            assert_eq!((m32, m64), (15_128, 23_832));
+        }
+        assert!(m32 <= 15_128 && m64 <= 23_832, "{m32} / {m64}");
+        assert_eq!(
+            size_of::<Monitor<f32, 32, 256>>(),
+            size_of::<usize>() + 16 + 102 * 32 + 4 * 256
+        );
+    }
+
+    #[test]
+    fn an_empty_monitor_is_all_zero_bytes_and_refuses_samples() {
+        static IDLE: Monitor<f32> = Monitor::empty();
+        let mut m = IDLE.clone();
+        assert!(m.is_empty() && m.root().is_none());
+        assert_eq!(m.push(&[1.0]), Err(MonitorError::Empty));
+        assert_eq!(m.push(&[]), Err(MonitorError::Empty));
+        assert_eq!(m.steps(), 0);
+        assert_eq!(m.bounds_at_newest(), None);
+        m.reset();
+        assert!(m.is_empty());
+        // The constants behind `empty()` are zero bits, so a `static` of it needs no flash image.
+        assert!(IDLE.scratch.iter().all(|v| v.to_bits() == 0));
+        assert!(IDLE.state.buffer.iter().all(|v| v.to_bits() == 0));
+        assert!(IDLE.state.zero.iter().all(|z| z.bounds.lo.to_bits() == 0));
+    }
 }

@@ -2,12 +2,18 @@
 
 mod support;
 
+use std::sync::Mutex;
+
 use pastel_stl::{Monitor, MonitorError, Trace, parse, robustness};
 use proptest::prelude::*;
 use support::{CHANNELS, bounded_case, case, flatten, oracle, signal};
 
 type M64 = Monitor<f64, 128, 4096>;
 type M32 = Monitor<f32, 128, 4096>;
+
+/// One monitor in a `static`, built by `const fn` and loaded in place, case after case: each
+/// `load` replaces the previous case's formula.
+static IN_PLACE: Mutex<M64> = Mutex::new(Monitor::empty());
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(10_000))]
@@ -87,6 +93,35 @@ proptest! {
         reference.reset();
         for (s, _) in signal.iter().zip(&replay) {
             prop_assert_eq!(reference.push(s).unwrap(), fresh.push(s).unwrap());
+        }
+    }
+
+    /// A monitor loaded in place (a `static`, reused for formula after formula) gives the same
+    /// verdicts as a fresh `new`, and answers the same queries.
+    #[test]
+    fn load_in_place_equals_new(case in bounded_case(), signal in signal(40)) {
+        let phi = parse(&case.text, &CHANNELS).unwrap();
+        let mut fresh = M64::new(&phi).unwrap();
+        let mut reused = IN_PLACE.lock().unwrap();
+        // Whatever it held before (the previous case, half-way through its signal).
+        reused.load(&phi).unwrap();
+        prop_assert_eq!(reused.root(), Some(phi.root()));
+        for (id, _) in phi.nodes() {
+            prop_assert_eq!(reused.horizon(id), phi.horizon(id));
+        }
+        for (k, s) in signal.iter().enumerate() {
+            prop_assert_eq!(reused.push(s).unwrap(), fresh.push(s).unwrap(), "formula: {}", case.text);
+            prop_assert_eq!(reused.bounds_at_newest(), fresh.bounds_at_newest());
+            if k == signal.len() / 2 {
+                for (id, _) in phi.nodes() {
+                    prop_assert_eq!(reused.value(id), fresh.value(id));
+                    prop_assert_eq!(reused.bounds_at_zero(id), fresh.bounds_at_zero(id));
+                }
+                // Leave it mid-signal for the next case's `load`.
+                if case.text.len() % 2 == 0 {
+                    break;
+                }
+            }
         }
     }
 
@@ -213,4 +248,60 @@ fn a_non_finite_unread_channel_is_rejected_and_changes_nothing() {
         m.push(&[1.0, 1.0, 1.0, f32::NAN]),
         Err(MonitorError::NonFinite { channel: 3 })
     );
+}
+
+#[test]
+fn an_empty_monitor_refuses_samples_until_loaded() {
+    static IDLE: Monitor<f32> = Monitor::empty();
+    assert!(IDLE.is_empty());
+
+    let mut m = M64::empty();
+    assert_eq!(m.push(&[1.0, 2.0, 3.0]), Err(MonitorError::Empty));
+    assert_eq!((m.steps(), m.root(), m.bounds_at_newest()), (0, None, None));
+    assert!(MonitorError::Empty.to_string().contains("load"));
+
+    let phi = parse("G[0,1] x > 0", &CHANNELS).unwrap();
+    m.load(&phi).unwrap();
+    assert!(!m.is_empty());
+    m.push(&[1.0, 0.0, 0.0]).unwrap();
+    assert_eq!(m.push(&[2.0, 0.0, 0.0]).unwrap().robustness, Some((0, 1.0)));
+
+    // A failed load leaves it empty, whatever it held.
+    let unbounded = parse("F[0,inf] x > 0", &CHANNELS).unwrap();
+    assert!(matches!(
+        m.load(&unbounded),
+        Err(MonitorError::Unbounded { .. })
+    ));
+    assert!(m.is_empty());
+    assert_eq!(m.push(&[1.0, 0.0, 0.0]), Err(MonitorError::Empty));
+    let wide = parse("G[0,10000] x > 0", &CHANNELS).unwrap();
+    assert!(matches!(
+        m.load(&wide),
+        Err(MonitorError::CapacityExceeded { .. })
+    ));
+    assert_eq!(m.push(&[1.0, 0.0, 0.0]), Err(MonitorError::Empty));
+    // And loads again.
+    m.load(&phi).unwrap();
+    assert_eq!(m.push(&[3.0, 0.0, 0.0]).unwrap().step, 0);
+}
+
+#[test]
+fn the_formula_can_go_once_loaded() {
+    let samples: [[f64; 3]; 3] = [[1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [0.5, 2.0, 0.0]];
+    let spec = "x > 0 U[1,2] y > 0";
+    let mut m = M32::empty();
+    {
+        let phi = parse(spec, &CHANNELS).unwrap();
+        m.load(&phi).unwrap();
+    } // `phi` dropped: the monitor holds all it needs.
+    let verdicts: Vec<_> = samples
+        .iter()
+        .map(|s| m.push(&s.map(|v| v as f32)).unwrap().robustness)
+        .collect();
+    // ρ(0) = max over t' in [1, 2] of min(y(t'), min x[0, t'-1]) = max(min(-1, 1), min(2, 1)).
+    assert_eq!(verdicts, [None, None, Some((0, 1.0))]);
+    let values = flatten::<f32>(&samples);
+    let phi = parse(spec, &CHANNELS).unwrap();
+    let offline = robustness::evaluate_vec(&phi, &Trace::new(&values, 3).unwrap()).unwrap();
+    assert_eq!(offline, [1.0]);
 }

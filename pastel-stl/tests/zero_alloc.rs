@@ -1,8 +1,10 @@
-//! A counting global allocator proves that parsing, building a monitor, pushing samples,
-//! evaluating offline into a caller buffer, and a rejected sample allocate nothing.
+//! A counting global allocator proves that parsing, building a monitor (by value or in place
+//! in a `static`), pushing samples, evaluating offline into a caller buffer, and a rejected
+//! sample allocate nothing.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+use std::sync::Mutex;
 
 use pastel_stl::{Formula, Monitor, Trace, robustness};
 
@@ -42,6 +44,8 @@ const SPEC: &str = "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
                     let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
                     G[0,30] !O1 & F[0,15] G[0,10] R1 & (x > 0 U[0,5] y > 1)";
 
+static IN_PLACE: Mutex<Monitor<f64, 64, 512>> = Mutex::new(Monitor::empty());
+
 #[test]
 fn parse_build_push_and_offline_allocate_nothing() {
     // Everything the test itself needs is made before counting starts.
@@ -61,8 +65,22 @@ fn parse_build_push_and_offline_allocate_nothing() {
         }
     }
     assert!(monitor.push(&[f64::NAN, 0.0]).is_err());
+    assert!(monitor.push(&[0.0, f64::INFINITY]).is_err());
     let copy = monitor.clone();
     monitor.reset();
+    // In place: a `static` built at compile time, loaded, pushed, and loaded again.
+    let mut in_place = IN_PLACE.lock().unwrap();
+    in_place.load(&phi).unwrap();
+    let same_in_place = samples.iter().all(|s| {
+        in_place
+            .push(s)
+            .unwrap()
+            .robustness
+            .map(|(t, r)| r == results[t])
+            != Some(false)
+    });
+    in_place.load(&phi).unwrap();
+    drop(in_place);
     let trace = Trace::new(&flat, 2).unwrap();
     let offline = robustness::evaluate(&phi, &trace, &mut scratch).unwrap();
     let same = offline.len() == count && offline.iter().zip(&results).all(|(a, b)| a == b);
@@ -71,9 +89,10 @@ fn parse_build_push_and_offline_allocate_nothing() {
     assert_eq!(
         after - before,
         0,
-        "allocations in parse / new / push / evaluate"
+        "allocations in parse / new / load / push / evaluate"
     );
     assert!(same, "online and offline disagree");
+    assert!(same_in_place, "a monitor loaded in place disagrees");
     assert_eq!(copy.steps(), samples.len());
 }
 

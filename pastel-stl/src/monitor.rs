@@ -40,8 +40,10 @@
 //!   min/max, no loop, no division;
 //! - `φ U[a,b] ψ`: O(b) (a direct scan of the window; the offline evaluator is linear).
 //!
-//! Measured against `sentil` 0.3.1 (`benches/monitor.rs`): 0.41–0.45× its time per sample on
-//! the reach-avoid formula and on `G[0,b]` for b up to 10,000.
+//! Measured against `sentil` 0.3.1 (`benches/monitor.rs`, x86-64): 0.42–0.45× its time per
+//! sample on the reach-avoid formula (about 55 ns) and on `G[0,b]` for b up to 10,000 (about
+//! 13.5 ns). Timings of this loop move by up to 2× with where the monitor sits in memory (see
+//! `window::Streaming::push`): compare builds side by side, on several placements.
 //!
 //! # Predictive bounds
 //! Alongside the exact delayed value, each [`Verdict`] carries sound bounds `lo <= ρ(φ, 0) <= hi`

@@ -22,6 +22,13 @@ pub use pastel_stl as stl;
 
 use signal::Signal;
 
+/// Node capacity of the formulas the std-side tools parse: specs of several thousand nodes
+/// (a conjunction of 4,000 predicates), where the `no_std` default is 128.
+pub const TOOL_CAPACITY: usize = 8192;
+
+/// A formula of [`TOOL_CAPACITY`] nodes (about 450 KiB: keep it boxed).
+pub type ToolFormula = stl::Formula<TOOL_CAPACITY>;
+
 /// Parses `spec` against the signal's channels and returns ρ(φ, t) for every t where it is
 /// defined (t = 0 .. n − hor(φ)).
 ///
@@ -44,11 +51,13 @@ pub const ONLINE_BUFFER: usize = 1 << 16;
 /// As [`offline_robustness`], and [`Error::Monitor`] for an unbounded operator or a spec
 /// needing more than [`ONLINE_BUFFER`] values.
 pub fn online_robustness(spec: &str, signal: &Signal) -> Result<Vec<f64>, Error> {
-    type Online = stl::Monitor<f64, { stl::DEFAULT_CAPACITY }, ONLINE_BUFFER>;
+    type Online = stl::Monitor<f64, TOOL_CAPACITY, ONLINE_BUFFER>;
     let formula = signal.parse_spec(spec)?;
     let monitor_error = |error| Error::monitor(error, spec);
-    // 512 KiB of state: build it on the heap (the std-side convenience; the core never does).
-    let mut monitor = Box::new(Online::new(&formula).map_err(monitor_error)?);
+    // About 1.4 MiB of state: built in place on the heap (the std-side convenience; the core
+    // never allocates). `empty()` is a constant, so no monitor is built on the stack.
+    let mut monitor = Box::new(Online::empty());
+    monitor.load(&formula).map_err(monitor_error)?;
     let trace = signal.trace();
     let mut out = Vec::with_capacity(signal.len());
     for t in 0..trace.len() {

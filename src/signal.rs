@@ -4,6 +4,8 @@ use std::path::Path;
 
 use pastel_stl::{Formula, Trace};
 
+use crate::ToolFormula;
+
 use crate::Error;
 
 /// A signal held in memory: channel names and row-major `f64` samples, all finite.
@@ -136,12 +138,14 @@ impl Signal {
     ///
     /// # Errors
     /// [`Error::Spec`], rendered with a caret under the offending text.
-    pub fn parse_spec(&self, spec: &str) -> Result<Formula, Error> {
+    pub fn parse_spec(&self, spec: &str) -> Result<Box<ToolFormula>, Error> {
         let names: Vec<&str> = self.channels.iter().map(String::as_str).collect();
-        Formula::parse(spec, &names).map_err(|error| Error::Spec {
+        let mut formula = Box::new(Formula::empty());
+        formula.load(spec, &names).map_err(|error| Error::Spec {
             error,
             rendered: error.with_source(spec).to_string(),
-        })
+        })?;
+        Ok(formula)
     }
 }
 

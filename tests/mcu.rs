@@ -34,17 +34,17 @@ const TIMEOUT: Duration = Duration::from_secs(60);
 /// comments and the README ("On a microcontroller").
 fn budget(call: &str) -> usize {
     match call.split_once('-').expect("`CALL-WHAT`") {
-        // The paper's specs into `Formula<32>`: 4,888–5,416.
-        ("parse", what) if what.starts_with("phi") => 8 * 1024,
-        // Nesting to the parser's limit, into `Formula<64>`: 20,744 at 64 parentheses (about
-        // 215 per level; 40,128 before the parser climbed precedence in one function), 13,576
-        // at 63 `!` or `G`, 14,088 at 63 `->`.
-        ("parse", _) => 24 * 1024,
-        // `Monitor::<f32, 32, 256>::new`: 16,268, at the limit of a 16 KiB stack.
-        ("new", _) => 16 * 1024,
-        // `push`: 176; offline `evaluate` (the scratch is the caller's): 392.
-        ("push", _) => 1024,
-        ("evaluate", _) => 2 * 1024,
+        // The paper's specs into a static `Formula` (128 nodes): 4,344–4,576.
+        ("parse", what) if what.starts_with("phi") => 6 * 1024,
+        // Nesting to the parser's limit, into a static `Formula<64>`: 17,632 at 64 parentheses
+        // (about 225 per level; 40,128 before the parser climbed precedence in one function),
+        // 9,952 at 64 `!` or `G`, 10,976 at 64 `->`.
+        ("parse", _) => 20 * 1024,
+        // `Monitor::<f32>::load` into a static: 136 (`new` by value took 60,180).
+        ("load", _) => 512,
+        // `push`: 200; offline `evaluate` (the scratch is the caller's): 784.
+        ("push", _) => 512,
+        ("evaluate", _) => 1024,
         _ => panic!("unknown call in the firmware's stack report: {call}"),
     }
 }
@@ -112,7 +112,7 @@ fn the_board_computes_exactly_what_the_host_computes() {
     );
     // Every spec, monitor and evaluator ran: 3 specs × (31 + 31 + 3 × 48) verdicts.
     assert_eq!(
-        stacks.keys().filter(|k| k.starts_with("new-")).count(),
+        stacks.keys().filter(|k| k.starts_with("load-")).count(),
         SPECS.len()
     );
     assert_eq!(

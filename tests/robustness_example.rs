@@ -155,3 +155,31 @@ fn short_signal_prints_only_the_header() {
     assert!(out.status.success());
     assert_eq!(table(&out), Vec::<f64>::new());
 }
+
+/// A spec of more than 4,096 nodes (a conjunction of 2,200 distinct predicates inside `G`)
+/// gives the same values offline and online as the fold it means.
+#[test]
+fn specs_of_more_than_4096_nodes_run_offline_and_online() {
+    let conjunction = (0..1100)
+        .map(|i| format!("x > {} & y < {}", i as f64 / 8.0, i as f64 / 8.0))
+        .collect::<Vec<_>>()
+        .join(" & ");
+    let spec = format!("G[0,2] ({conjunction})");
+    let signal = [
+        [300.0, -1.0, 0.0],
+        [140.0, 0.5, 0.0],
+        [200.0, -2.0, 0.0],
+        [150.0, 1.0, 0.0],
+    ];
+    // min over the window of min(x − 137.375, −y).
+    let expected = "t,robustness\n0,-0.5\n1,-1\n";
+    for mode in [&[][..], &["--online"][..]] {
+        let out = run_mode(&spec, &csv(&signal), mode);
+        assert!(
+            out.status.success(),
+            "{mode:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(String::from_utf8_lossy(&out.stdout), expected, "{mode:?}");
+    }
+}

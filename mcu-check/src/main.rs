@@ -24,23 +24,10 @@ mod cases;
 
 use cases::{CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, SPECS, TRAJECTORIES, WIDTH};
 
-/// Node capacity and monitor buffer: small enough that everything, built by value on the
-/// stack, fits the 64 KiB of RAM (the README's "On a microcontroller").
-#[cfg(not(feature = "default-capacities"))]
-mod capacity {
-    pub const NODES: usize = 32;
-    pub const BUFFER: usize = 256;
-}
-
-/// The library's defaults (`Formula`, `Monitor<f32>`).
-#[cfg(feature = "default-capacities")]
-mod capacity {
-    pub const NODES: usize = pastel_stl::DEFAULT_CAPACITY;
-    pub const BUFFER: usize = pastel_stl::monitor::DEFAULT_BUFFER;
-}
-
-type Phi = Formula<{ capacity::NODES }>;
-type Mon = Monitor<f32, { capacity::NODES }, { capacity::BUFFER }>;
+/// The library's defaults: `Formula` (128 nodes) and `Monitor<f32>` (128 nodes, 512 scalars),
+/// both in statics, filled in place by `load` (nothing large is built on the stack).
+type Phi = Formula;
+type Mon = Monitor<f32>;
 /// The deep-nesting inputs: 63 operators and a predicate are 64 nodes.
 type Deep = Formula<64>;
 
@@ -67,17 +54,13 @@ impl core::fmt::Display for Failure {
 
 #[entry]
 fn main() -> ! {
-    // cortex-m-rt turns this into a `&'static mut`. Everything else lives in the frames of
-    // `check_spec`, which are gone when the deep-nesting parses need the stack.
+    // cortex-m-rt turns these into `&'static mut`s, in .bss: the formula and the monitor are
+    // filled in place, so the stack holds only the calls' own frames.
     static mut TEXT: [u8; NESTING_TEXT] = [0; NESTING_TEXT];
+    static mut PHI: Phi = Formula::empty();
+    static mut MONITOR: Mon = Monitor::empty();
+    static mut DEEP: Deep = Formula::empty();
 
-    hprintln!("size Formula<{}> {}", capacity::NODES, size_of::<Phi>());
-    hprintln!(
-        "size Monitor<f32,{},{}> {}",
-        capacity::NODES,
-        capacity::BUFFER,
-        size_of::<Mon>()
-    );
     hprintln!("size Formula<64> {}", size_of::<Deep>());
     hprintln!("size Formula<128> {}", size_of::<Formula>());
     hprintln!("size Monitor<f32,128,512> {}", size_of::<Monitor<f32>>());
@@ -85,13 +68,13 @@ fn main() -> ! {
 
     let mut result = Ok(());
     for s in 0..SPECS.len() {
-        result = check_spec(s);
+        result = check_spec(s, PHI, MONITOR);
         if result.is_err() {
             break;
         }
     }
     if result.is_ok() {
-        nestings(TEXT);
+        nestings(TEXT, DEEP);
     }
     let code = match result {
         Ok(()) => debug::EXIT_SUCCESS,
@@ -107,16 +90,16 @@ fn main() -> ! {
 
 /// Deep nesting: the deepest accepted, one more, far more: an error, never a crash.
 #[inline(never)]
-fn nestings(text: &mut [u8]) {
+fn nestings(text: &mut [u8], deep: &mut Deep) {
     for (i, (name, _, _)) in NESTINGS.iter().enumerate() {
         for depth in cases::depths(i) {
             let src = cases::nesting(text, i, depth);
-            let (parsed, used) = measure(|| Deep::parse(src, &CHANNELS));
+            let (parsed, used) = measure(|| deep.load(src, &CHANNELS));
             hprintln!("stack parse-{}-{} {}", name, depth, used);
             let line = cases::NestLine {
                 nesting: i,
                 depth,
-                outcome: parsed.as_ref().map(|f| f.len()),
+                outcome: parsed.as_ref().map(|()| deep.len()),
             };
             hprintln!("{}", line);
         }
@@ -125,7 +108,7 @@ fn nestings(text: &mut [u8]) {
 
 /// Spec `s` on every trajectory, online and offline. Prints the deepest stack of each call.
 #[inline(never)]
-fn check_spec(s: usize) -> Result<(), Failure> {
+fn check_spec(s: usize, phi: &mut Phi, monitor: &mut Mon) -> Result<(), Failure> {
     let (name, spec) = SPECS[s];
     let mut samples = [0.0_f32; MAX_LEN * WIDTH];
     let mut verdicts = [Verdict {
@@ -134,30 +117,40 @@ fn check_spec(s: usize) -> Result<(), Failure> {
         bounds: Bounds { lo: 0.0, hi: 0.0 },
     }; MAX_LEN];
     let mut scratch = [0.0_f32; SCRATCH];
-    // The formula, by value (`parse` returns it): see "On a microcontroller" in the README.
-    let (phi, used) = measure(|| Phi::parse(spec, &CHANNELS));
-    let phi = phi.as_ref().map_err(|e| Failure::Parse(name, *e))?;
+    // Parsed in place, into the static.
+    let (parsed, used) = measure(|| phi.load(spec, &CHANNELS));
+    parsed.map_err(|e| Failure::Parse(name, e))?;
+    let phi = &*phi;
     hprintln!("stack parse-{} {}", name, used);
     let mut deepest = [0; 3];
     for k in 0..TRAJECTORIES {
-        let used = check_trajectory(s, k, phi, &mut samples, &mut verdicts, &mut scratch)?;
+        let used = check_trajectory(
+            s,
+            k,
+            phi,
+            monitor,
+            &mut samples,
+            &mut verdicts,
+            &mut scratch,
+        )?;
         for (d, u) in deepest.iter_mut().zip(used) {
             *d = (*d).max(u);
         }
     }
-    hprintln!("stack new-{} {}", name, deepest[0]);
+    hprintln!("stack load-{} {}", name, deepest[0]);
     hprintln!("stack push-{} {}", name, deepest[1]);
     hprintln!("stack evaluate-{} {}", name, deepest[2]);
     Ok(())
 }
 
 /// Spec `s` on trajectory `k`: prints every verdict and offline value, returns the stack used
-/// by `Monitor::new`, by the deepest `push` and by `evaluate`.
+/// by `Monitor::load`, by the deepest `push` and by `evaluate`.
 #[inline(never)]
 fn check_trajectory(
     s: usize,
     k: usize,
     phi: &Phi,
+    monitor: &mut Mon,
     samples: &mut [f32; MAX_LEN * WIDTH],
     verdicts: &mut [Verdict<f32>; MAX_LEN],
     scratch: &mut [f32],
@@ -166,9 +159,9 @@ fn check_trajectory(
     let n = cases::trajectory(k, samples);
     let samples = &samples[..n * WIDTH];
 
-    // The monitor, by value (`new` returns it): see "On a microcontroller" in the README.
-    let (mut monitor, new) = measure(|| Mon::new(phi));
-    let monitor = monitor.as_mut().map_err(|e| Failure::Monitor(name, *e))?;
+    // Loaded in place, into the static.
+    let (loaded, new) = measure(|| monitor.load(phi));
+    loaded.map_err(|e| Failure::Monitor(name, e))?;
     // Every push of the trajectory under one painting: the deepest of them.
     let (pushed, push) = measure(|| {
         for (v, sample) in verdicts.iter_mut().zip(samples.chunks_exact(WIDTH)) {

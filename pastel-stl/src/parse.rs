@@ -23,8 +23,9 @@ use crate::lex::{Keyword, Spanned, Token, next_token};
 /// and `|` are balanced and do not count: a conjunction of 65,535 operands is 17 levels deep.
 ///
 /// The parser's stack grows with nesting. Measured on a Cortex-M3 (`tests/mcu.rs`, rustc
-/// 1.96, opt-level 3), each level costs about 215 bytes of parentheses, 110 of prefix
-/// operators or 115 of right-nested `->`, on top of about 3.5 KiB: some 21 KiB at this limit.
+/// 1.96, opt-level 3, the formula in a `static`): about 225 bytes per level of parentheses,
+/// 105 per prefix operator and 120 per right-nested `->`, on top of 3.4 KiB; 17.2 KiB at this
+/// limit, 4.5 KiB for the paper's specifications.
 /// Firmware with a smaller stack parses with [`Formula::load_with_depth`] and a lower limit.
 pub const MAX_NESTING: usize = 64;
 

@@ -85,6 +85,8 @@ pub enum MonitorError {
     /// A NaN or infinite channel value (in any channel of the sample, read by the formula or
     /// not); the monitor is unchanged.
     NonFinite {
+        /// Index of the rejected sample: [`Monitor::steps`] when it was pushed.
+        sample: usize,
         /// Index of the channel in the list the spec was parsed against.
         channel: usize,
     },
@@ -111,8 +113,8 @@ impl core::fmt::Display for MonitorError {
             MonitorError::SampleWidth { needed, got } => {
                 write!(f, "sample has {got} channels, the formula reads {needed}")
             }
-            MonitorError::NonFinite { channel } => {
-                write!(f, "non-finite value in channel {channel}")
+            MonitorError::NonFinite { sample, channel } => {
+                write!(f, "non-finite value at sample {sample}, channel {channel}")
             }
             MonitorError::NotANumber { node } => {
                 write!(f, "predicate node {} evaluates to NaN", node.index())
@@ -780,7 +782,10 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
             });
         }
         if let Some(channel) = sample.iter().position(|v| !v.is_finite()) {
-            return Err(MonitorError::NonFinite { channel });
+            return Err(MonitorError::NonFinite {
+                sample: self.steps,
+                channel,
+            });
         }
         // Predicates that can be NaN first, into scratch, so that a NaN leaves no trace.
         let checked = &plan.program[plan.constants as usize..plan.checked as usize];

@@ -79,7 +79,7 @@ proptest! {
                 let mut poisoned = *s;
                 poisoned[channel] = if k % 2 == 0 { f64::NAN } else { f64::INFINITY };
                 // Rejected whether the formula reads the channel or not (STL.md).
-                prop_assert_eq!(m.push(&poisoned), Err(MonitorError::NonFinite { channel }));
+                prop_assert_eq!(m.push(&poisoned), Err(MonitorError::NonFinite { sample: k, channel }));
                 prop_assert_eq!(m.push(&[1.0, 2.0][..]).err(), (phi.channels_read() > 2).then_some(
                     MonitorError::SampleWidth { needed: phi.channels_read(), got: 2 }));
                 if phi.channels_read() <= 2 {
@@ -237,7 +237,10 @@ fn a_non_finite_unread_channel_is_rejected_and_changes_nothing() {
     for (channel, bad) in [(1, f32::NAN), (2, f32::INFINITY), (1, f32::NEG_INFINITY)] {
         let mut sample = good[1];
         sample[channel] = bad;
-        assert_eq!(m.push(&sample), Err(MonitorError::NonFinite { channel }));
+        assert_eq!(
+            m.push(&sample),
+            Err(MonitorError::NonFinite { sample: 1, channel })
+        );
         assert_eq!(m.steps(), 1);
     }
     for s in &good[1..] {
@@ -246,7 +249,10 @@ fn a_non_finite_unread_channel_is_rejected_and_changes_nothing() {
     // A wider sample than the formula reads is checked whole too.
     assert_eq!(
         m.push(&[1.0, 1.0, 1.0, f32::NAN]),
-        Err(MonitorError::NonFinite { channel: 3 })
+        Err(MonitorError::NonFinite {
+            sample: 4,
+            channel: 3
+        })
     );
 }
 

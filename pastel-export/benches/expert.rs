@@ -15,7 +15,7 @@ fn main() {
         .find_map(|a| a.parse().ok())
         .unwrap_or(40);
     let scenario = Scenario::from_toml(include_str!("../../scenarios/paper.toml")).unwrap();
-    let solver = Microlp::from_scenario(&scenario);
+    let solver = Microlp::from_scenario(&scenario).unwrap();
     println!("| spec | binaries | kept | redrawn | s / trajectory | trajectories / min / core |");
     println!("|---|---|---|---|---|---|");
     for name in scenario.specs.keys() {
@@ -24,7 +24,7 @@ fn main() {
         let (mut kept, mut redrawn, mut binaries) = (0, 0, 0);
         let started = Instant::now();
         while kept < n {
-            let x0 = scenario.sample_initial(&mut rng);
+            let x0 = scenario.sample_initial(&mut rng).unwrap();
             let enc = pastel_export::micp::encode(
                 &phi,
                 &scenario.dynamics,

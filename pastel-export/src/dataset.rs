@@ -26,12 +26,13 @@
 //! `infeasible`, `timed_out`, `rejected`.
 
 use std::collections::HashMap;
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
 use crate::Error;
@@ -41,17 +42,78 @@ use crate::scenario::{Layout, Region, Scenario, SpecFormula};
 /// Initial-state draws per trajectory before generation gives up with an error.
 pub const MAX_ATTEMPTS: u64 = 50;
 
+/// Largest [`Config::per_spec`].
+pub const MAX_PER_SPEC: usize = 1_000_000;
+
+/// Largest [`Config::shard_size`].
+pub const MAX_SHARD_SIZE: usize = 1_000_000;
+
+/// Largest [`Config::threads`].
+pub const MAX_THREADS: usize = 1024;
+
+/// Largest dataset file [`generate`] writes: 1 GiB, or an eighth of the address space on a
+/// 32-bit target (the merge holds the records, their bytes and the file at once).
+pub const MAX_DATASET_BYTES: u64 = {
+    let eighth = (usize::MAX / 8) as u64;
+    if eighth < 1 << 30 { eighth } else { 1 << 30 }
+};
+
 /// What to generate.
 #[derive(Clone, Debug)]
 pub struct Config {
-    /// Trajectories per spec.
+    /// Trajectories per spec (1..=[`MAX_PER_SPEC`]).
     pub per_spec: usize,
     /// Seed of every draw.
     pub seed: u64,
-    /// Trajectories per shard file (the unit of resumption).
+    /// Trajectories per shard file, the unit of resumption (1..=[`MAX_SHARD_SIZE`]; the last
+    /// shard, or the only one, holds what is left).
     pub shard_size: usize,
-    /// Worker threads.
+    /// Worker threads (1..=[`MAX_THREADS`]).
     pub threads: usize,
+}
+
+impl Config {
+    /// Checks each field's range, and that the dataset of `scenario` fits in
+    /// [`MAX_DATASET_BYTES`].
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the field and its range.
+    pub fn validate(&self, scenario: &Scenario) -> Result<(), Error> {
+        let range = |name: &str, value: usize, max: usize| {
+            if (1..=max).contains(&value) {
+                Ok(())
+            } else {
+                Err(Error::Config(format!(
+                    "{name} = {value}: must be in 1..={max}"
+                )))
+            }
+        };
+        range("per_spec", self.per_spec, MAX_PER_SPEC)?;
+        range("shard_size", self.shard_size, MAX_SHARD_SIZE)?;
+        range("threads", self.threads, MAX_THREADS)?;
+        let bytes = file_bytes(scenario, self.per_spec);
+        if bytes > MAX_DATASET_BYTES {
+            return Err(Error::Config(format!(
+                "per_spec = {}: {} specs × {} trajectories of {} samples make a file of about \
+                 {bytes} bytes, more than {MAX_DATASET_BYTES}",
+                self.per_spec,
+                scenario.specs.len(),
+                self.per_spec,
+                u64::from(scenario.dynamics.horizon) + 1
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The size of the tensors of a dataset of `per_spec` trajectories per spec, computed in
+/// `u64` with saturation (so it cannot overflow, even on a 32-bit target).
+fn file_bytes(scenario: &Scenario, per_spec: usize) -> u64 {
+    let n = (scenario.specs.len() as u64).saturating_mul(per_spec as u64);
+    let steps = u64::from(scenario.dynamics.horizon) + 1;
+    // states 4 + actions 2 per step; 5 scalars; 4 per region; all 8 bytes.
+    let per_record = steps * 6 * 8 + 5 * 8 + scenario.regions.len() as u64 * 4 * 8;
+    n.saturating_mul(per_record)
 }
 
 /// One kept trajectory.
@@ -157,7 +219,7 @@ fn one(
         } else {
             fixed
         };
-        let initial = scenario.sample_initial_in(&layout, &mut rng);
+        let initial = scenario.sample_initial_in(&layout, &mut rng)?;
         match expert::trajectory(scenario, formula, initial, solver)? {
             Ok(trajectory) => {
                 return Ok((
@@ -177,15 +239,22 @@ fn one(
         }
     }
     Err(Error::Solver(format!(
-        "spec {spec}, trajectory {index}: no verified trajectory in {MAX_ATTEMPTS} initial states"
+        "spec {name}, trajectory {index}: no verified trajectory from {MAX_ATTEMPTS} initial \
+         states ({} proved infeasible, {} hit the node or time cap, {} failed verification): \
+         the spec may be unsatisfiable from most states with expert.min_robustness, or need a \
+         larger expert.node_limit or time_limit_s",
+        discards.infeasible, discards.timed_out, discards.rejected
     )))
 }
 
 /// Generates the dataset into `out`, keeping shards in `out.shards/` so that an interrupted
 /// run resumes where it stopped. `progress(done, total)` is called after each trajectory.
+/// An existing `out` is replaced only if it is a dataset file itself.
 ///
 /// # Errors
-/// [`Error::Io`] for file trouble, [`Error::Solver`] if a trajectory cannot be generated.
+/// [`Error::Config`] for settings out of range or an `out` that is not a dataset,
+/// [`Error::Io`] for file trouble, [`Error::Solver`] if a trajectory cannot be generated, and
+/// the errors of [`Scenario::validate`] (checked again: the fields are public).
 pub fn generate(
     scenario: &Scenario,
     scenario_text: &str,
@@ -193,14 +262,18 @@ pub fn generate(
     out: &Path,
     progress: impl Fn(usize, usize) + Sync,
 ) -> Result<Discards, Error> {
+    scenario.validate()?;
+    config.validate(scenario)?;
+    check_output(out)?;
     let names: Vec<&String> = scenario.specs.keys().collect();
     let formulas = names
         .iter()
         .map(|n| scenario.formula(n))
         .collect::<Result<Vec<_>, _>>()?;
-    let solver = Microlp::from_scenario(scenario);
+    let solver = Microlp::from_scenario(scenario)?;
+    // Both factors are bounded (MAX_SPECS, MAX_PER_SPEC): no overflow on 32 bits either.
     let total = names.len() * config.per_spec;
-    let shard_size = config.shard_size.max(1);
+    let shard_size = config.shard_size;
     let shards = total.div_ceil(shard_size);
     let dir = shard_dir(out);
     std::fs::create_dir_all(&dir).map_err(|source| Error::Io {
@@ -208,71 +281,58 @@ pub fn generate(
         source,
     })?;
 
-    let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let failure: Mutex<Option<Error>> = Mutex::new(None);
-    let failed = || failure.lock().map_or(true, |f| f.is_some());
-    // One worker: takes shards until none are left (or another worker failed).
-    let work = || -> Result<(), Error> {
-        loop {
-            let shard = next.fetch_add(1, Ordering::Relaxed);
-            if shard >= shards || failed() {
-                return Ok(());
-            }
-            let path = dir.join(format!("shard-{shard:05}.safetensors"));
-            let range = shard * shard_size..((shard + 1) * shard_size).min(total);
-            if reusable(&path, scenario_text, config, range.len())? {
-                let now = done.fetch_add(range.len(), Ordering::Relaxed) + range.len();
-                progress(now, total);
-                continue;
-            }
-            let mut records = Vec::with_capacity(range.len());
-            let mut discards = Discards::default();
-            for job in range {
-                let (spec, index) = (job / config.per_spec, job % config.per_spec);
-                let (record, d) = one(
-                    scenario,
-                    names[spec],
-                    &formulas[spec],
-                    &solver,
-                    config.seed,
-                    spec,
-                    index,
-                )?;
-                records.push(record);
-                discards.add(d);
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
-            }
-            write_file(
-                &path,
-                &records,
+    // One shard: reused if a previous run finished it, else generated and written.
+    let shard_job = |shard: usize| -> Result<(), Error> {
+        let path = dir.join(format!("shard-{shard:05}.safetensors"));
+        let start = shard * shard_size;
+        let range = start..(start + shard_size).min(total);
+        if reusable(&path, scenario_text, config, range.len())? {
+            let now = done.fetch_add(range.len(), Ordering::Relaxed) + range.len();
+            progress(now, total);
+            return Ok(());
+        }
+        let mut records = Vec::with_capacity(range.len());
+        let mut discards = Discards::default();
+        for job in range {
+            let (spec, index) = (job / config.per_spec, job % config.per_spec);
+            let (record, d) = one(
                 scenario,
-                scenario_text,
+                names[spec],
+                &formulas[spec],
+                &solver,
                 config.seed,
-                &layout(config),
-                discards,
+                spec,
+                index,
             )?;
+            records.push(record);
+            discards.add(d);
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
         }
+        write_file(
+            &path,
+            &records,
+            scenario,
+            scenario_text,
+            config.seed,
+            &layout(config),
+            discards,
+        )
     };
-    std::thread::scope(|scope| {
-        for _ in 0..config.threads.max(1) {
-            scope.spawn(|| {
-                if let Err(e) = work()
-                    && let Ok(mut f) = failure.lock()
-                {
-                    f.get_or_insert(e);
-                }
-            });
-        }
-    });
-    if let Some(e) = failure.into_inner().ok().flatten() {
-        return Err(e);
-    }
+    // Shards in any order on the pool; the first error stops the handing out of new ones.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(config.threads)
+        .build()
+        .map_err(|e| Error::Config(format!("threads = {}: {e}", config.threads)))?
+        .install(|| (0..shards).into_par_iter().try_for_each(shard_job))?;
     // Merge the shards, in order, into the output file.
     let mut records = Vec::with_capacity(total);
     let mut discards = Discards::default();
-    for shard in 0..shards {
-        let part = read_file(&dir.join(format!("shard-{shard:05}.safetensors")))?;
+    let paths: Vec<PathBuf> = (0..shards)
+        .map(|shard| dir.join(format!("shard-{shard:05}.safetensors")))
+        .collect();
+    for path in &paths {
+        let part = read_file(path)?;
         records.extend(part.records);
         discards.add(part.discards);
     }
@@ -285,8 +345,57 @@ pub fn generate(
         &layout(config),
         discards,
     )?;
-    std::fs::remove_dir_all(&dir).map_err(|source| Error::Io { path: dir, source })?;
+    // Remove our shards, then the folder unless something else was put in it.
+    for path in &paths {
+        std::fs::remove_file(path).map_err(|source| Error::Io {
+            path: path.clone(),
+            source,
+        })?;
+    }
+    let _ = std::fs::remove_dir(&dir);
     Ok(discards)
+}
+
+/// An existing `out` is overwritten only if it is a dataset file (its safetensors header says
+/// `pastel-dataset/1`), so that a slip of `--out` cannot destroy another file.
+fn check_output(out: &Path) -> Result<(), Error> {
+    if out.as_os_str().is_empty() {
+        return Err(Error::Config("out: the path is empty".into()));
+    }
+    match std::fs::metadata(out) {
+        Err(_) => Ok(()),
+        Ok(m) if m.is_file() && is_dataset(out) => Ok(()),
+        Ok(_) => Err(Error::Config(format!(
+            "out = {}: exists and is not a pastel-dataset/1 file; refusing to overwrite it",
+            out.display()
+        ))),
+    }
+}
+
+/// Whether `path` starts with a safetensors header whose metadata says `pastel-dataset/1`
+/// (reads the header only).
+fn is_dataset(path: &Path) -> bool {
+    let Ok(mut file) = std::fs::File::open(path) else {
+        return false;
+    };
+    let mut len = [0u8; 8];
+    if file.read_exact(&mut len).is_err() {
+        return false;
+    }
+    let len = u64::from_le_bytes(len);
+    if len > 100 << 20 {
+        return false;
+    }
+    let mut header = Vec::new();
+    if file.take(len).read_to_end(&mut header).is_err() {
+        return false;
+    }
+    serde_json::from_slice::<serde_json::Value>(&header).is_ok_and(|h| {
+        h.get("__metadata__")
+            .and_then(|m| m.get("format"))
+            .and_then(|f| f.as_str())
+            == Some("pastel-dataset/1")
+    })
 }
 
 /// Whether a finished shard can be reused: absent or unreadable (a run killed mid-write
@@ -331,8 +440,7 @@ fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> Result<TensorView<'_>, 
 fn layout(config: &Config) -> String {
     format!(
         "per_spec={} shard_size={}",
-        config.per_spec,
-        config.shard_size.max(1)
+        config.per_spec, config.shard_size
     )
 }
 
@@ -450,12 +558,12 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     };
     let f64s = |d: &[u8]| {
         d.chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
             .collect::<Vec<_>>()
     };
     let i64s = |d: &[u8]| {
         d.chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
             .collect::<Vec<_>>()
     };
     let (shape, states) = tensor("states", Dtype::F64)?;
@@ -476,6 +584,18 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
         [rows, count, 4] if *rows == n => *count,
         _ => return Err(bad("regions is not [N, R, 4]")),
     };
+    // The shapes come from the file: products are checked, never wrapped.
+    let product = |dims: &[usize]| dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+    let expected = [
+        product(&[n, steps, 4]),
+        product(&[n, steps, 2]),
+        Some(n),
+        Some(n),
+        Some(n),
+        Some(n),
+        Some(n),
+        product(&[n, region_count, 4]),
+    ];
     let lengths = [
         states.len(),
         actions.len(),
@@ -484,32 +604,36 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
         index.len(),
         attempt.len(),
         smoothed.len(),
+        regions.len(),
     ];
-    if lengths != [n * steps * 4, n * steps * 2, n, n, n, n, n] {
+    if expected.iter().zip(&lengths).any(|(e, l)| *e != Some(*l)) {
         return Err(bad("tensor lengths disagree"));
     }
+    let unsigned = |name: &str, values: &[i64]| -> Result<Vec<usize>, Error> {
+        values
+            .iter()
+            .map(|&v| usize::try_from(v).map_err(|_| bad(&format!("{name} holds {v}"))))
+            .collect()
+    };
+    let (spec, index) = (unsigned("spec", &spec)?, unsigned("index", &index)?);
+    let attempt = unsigned("attempt", &attempt)?;
     let records = (0..n)
         .map(|r| Record {
-            spec: spec[r] as usize,
-            index: index[r] as usize,
+            spec: spec[r],
+            index: index[r],
             attempt: attempt[r] as u64,
-            regions: (0..region_count)
-                .map(|k| {
-                    let at = (r * region_count + k) * 4;
-                    Region::from([
-                        regions[at],
-                        regions[at + 1],
-                        regions[at + 2],
-                        regions[at + 3],
-                    ])
-                })
+            regions: regions[r * region_count * 4..(r + 1) * region_count * 4]
+                .chunks_exact(4)
+                .map(|b| Region::from([b[0], b[1], b[2], b[3]]))
                 .collect(),
             trajectory: Trajectory {
-                states: (0..steps)
-                    .map(|t| std::array::from_fn(|c| states[(r * steps + t) * 4 + c]))
+                states: states[r * steps * 4..(r + 1) * steps * 4]
+                    .chunks_exact(4)
+                    .map(|s| [s[0], s[1], s[2], s[3]])
                     .collect(),
-                actions: (0..steps)
-                    .map(|t| std::array::from_fn(|c| actions[(r * steps + t) * 2 + c]))
+                actions: actions[r * steps * 2..(r + 1) * steps * 2]
+                    .chunks_exact(2)
+                    .map(|a| [a[0], a[1]])
                     .collect(),
                 robustness: rho[r],
                 smoothed: smoothed[r] != 0,
@@ -520,7 +644,12 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
         serde_json::from_str(meta.get(key).map_or("[]", String::as_str))
             .map_err(|e| bad(&e.to_string()))
     };
-    let count = |key: &str| meta.get(key).and_then(|v| v.parse().ok()).unwrap_or(0);
+    let count = |key: &str| -> Result<u64, Error> {
+        let value = meta.get(key).map_or("", String::as_str);
+        value
+            .parse()
+            .map_err(|_| bad(&format!("metadata {key} = {value:?} is not a count")))
+    };
     Ok(Dataset {
         records,
         specs: json("spec_names")?
@@ -530,12 +659,12 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
         formulas: json("spec_formulas")?,
         region_names: json("region_names")?,
         scenario: meta.get("scenario").cloned().unwrap_or_default(),
-        seed: count("seed"),
+        seed: count("seed")?,
         layout: meta.get("layout").cloned().unwrap_or_default(),
         discards: Discards {
-            infeasible: count("infeasible"),
-            timed_out: count("timed_out"),
-            rejected: count("rejected"),
+            infeasible: count("infeasible")?,
+            timed_out: count("timed_out")?,
+            rejected: count("rejected")?,
         },
     })
 }

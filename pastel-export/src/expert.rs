@@ -1,6 +1,6 @@
 //! Expert trajectories: solve the MICP, re-simulate, verify with `pastel-stl`.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use microlp::{SolveOptions, SolveOutcome};
 use pastel_stl::{Trace, robustness};
@@ -8,7 +8,7 @@ use pastel_stl::{Trace, robustness};
 use crate::Error;
 use crate::micp::{self, Encoding};
 use crate::qp;
-use crate::scenario::{CHANNELS, Scenario, SpecFormula};
+use crate::scenario::{CHANNELS, MAX_TIME_LIMIT_S, Scenario, SpecFormula};
 
 /// A trajectory of `horizon + 1` samples.
 #[derive(Clone, Debug, PartialEq)]
@@ -70,17 +70,58 @@ pub struct Microlp {
 
 impl Microlp {
     /// The scenario's expert settings.
-    pub fn from_scenario(scenario: &Scenario) -> Self {
-        Microlp {
-            mip_gap: scenario.expert.mip_gap,
-            node_limit: scenario.expert.node_limit,
-            time_limit: Duration::from_secs_f64(scenario.expert.time_limit_s),
+    ///
+    /// # Errors
+    /// [`Error::Scenario`] if they break the rules of [`Scenario::validate`] (the fields are
+    /// public, so they may have changed since loading).
+    pub fn from_scenario(scenario: &Scenario) -> Result<Self, Error> {
+        let e = &scenario.expert;
+        let seconds = e.time_limit_s;
+        let time_limit = Duration::try_from_secs_f64(seconds)
+            .ok()
+            .filter(|_| seconds > 0.0 && seconds <= MAX_TIME_LIMIT_S)
+            .ok_or_else(|| {
+                Error::Scenario(format!(
+                    "expert.time_limit_s = {seconds:?}: must be finite, positive and at most \
+                     {MAX_TIME_LIMIT_S}"
+                ))
+            })?;
+        let solver = Microlp {
+            mip_gap: e.mip_gap,
+            node_limit: e.node_limit,
+            time_limit,
+        };
+        solver.check()?;
+        Ok(solver)
+    }
+
+    /// The settings `microlp` would refuse or panic on, as errors.
+    fn check(&self) -> Result<(), Error> {
+        if !(self.mip_gap.is_finite() && (0.0..=1.0).contains(&self.mip_gap)) {
+            return Err(Error::Scenario(format!(
+                "expert.mip_gap = {:?}: must be a relative gap in [0, 1]",
+                self.mip_gap
+            )));
         }
+        if self.node_limit == Some(0) {
+            return Err(Error::Scenario(
+                "expert.node_limit = 0: must be at least 1".into(),
+            ));
+        }
+        // The solver adds the limit to `Instant::now()`, which panics on overflow.
+        if Instant::now().checked_add(self.time_limit).is_none() {
+            return Err(Error::Scenario(format!(
+                "time limit {:?} is past what the clock can represent",
+                self.time_limit
+            )));
+        }
+        Ok(())
     }
 }
 
 impl Solver for Microlp {
     fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<f64>, Failure>, Error> {
+        self.check()?;
         let options = |warm_start| {
             let mut o = SolveOptions::default();
             o.time_limit = Some(self.time_limit);
@@ -127,7 +168,8 @@ pub fn simulate(scenario: &Scenario, initial: [f64; 4], actions: &[[f64; 2]]) ->
 /// to the MILP's own.
 ///
 /// # Errors
-/// [`Error`] for compile or solver faults; a [`Failure`] when there is no trajectory to keep.
+/// [`Error`] for compile or solver faults (an initial state outside the bounds included); a
+/// [`Failure`] when there is no trajectory to keep.
 pub fn trajectory(
     scenario: &Scenario,
     formula: &SpecFormula,
@@ -136,6 +178,10 @@ pub fn trajectory(
 ) -> Result<Result<Trajectory, Failure>, Error> {
     let margin = scenario.expert.min_robustness;
     let encoding = micp::encode(formula, &scenario.dynamics, initial, margin)?;
+    if encoding.constant == Some(false) {
+        // The bounds alone rule every trajectory out: nothing to solve.
+        return Ok(Err(Failure::Infeasible));
+    }
     let values = match solver.solve(&encoding)? {
         Ok(values) => values,
         Err(failure) => return Ok(Err(failure)),

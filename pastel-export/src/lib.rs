@@ -1,8 +1,8 @@
 //! PASTEL's companion crate (std): scenarios and the expert-trajectory generator.
 //!
 //! - [`scenario`]: the scenario file (`scenarios/paper.toml`), its specs and initial states.
-//! - [`micp`]: any spec of the STL dialect compiled to a mixed-integer program over the
-//!   trajectory, with binaries only at the leaves.
+//! - [`micp`]: any spec of the STL dialect with a bounded horizon compiled to a mixed-integer
+//!   program over the trajectory, with binaries only at the leaves.
 //! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), smooth with
 //!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`.
 //!
@@ -10,7 +10,7 @@
 //! use pastel_export::{expert, scenario::Scenario};
 //! let scenario = Scenario::from_toml(include_str!("../../scenarios/paper.toml")).unwrap();
 //! let phi = scenario.formula("phi3").unwrap();
-//! let solver = expert::Microlp::from_scenario(&scenario);
+//! let solver = expert::Microlp::from_scenario(&scenario).unwrap();
 //! let t = expert::trajectory(&scenario, &phi, [0.5, 0.5, 0.0, 0.0], &solver).unwrap().unwrap();
 //! assert!(t.robustness >= 0.25 - 1e-6);
 //! ```
@@ -37,8 +37,10 @@ pub enum Error {
         /// Why.
         source: std::io::Error,
     },
-    /// A malformed or inconsistent scenario.
+    /// A malformed or inconsistent scenario: the message names the field and the rule.
     Scenario(String),
+    /// Run settings (trajectories per spec, threads, shard size, output file) out of range.
+    Config(String),
     /// A spec that does not parse, rendered with a caret.
     Spec {
         /// The spec's name.
@@ -46,8 +48,11 @@ pub enum Error {
         /// The parse error against the spec's text.
         rendered: String,
     },
-    /// A formula the MICP compiler cannot encode.
+    /// A formula the MICP compiler cannot encode: the message names the construct and why.
     Unsupported(String),
+    /// A program past the compiler's size limits ([`micp::MAX_VARIABLES`],
+    /// [`micp::MAX_NONZEROS`]).
+    TooLarge(String),
     /// The solver failed (not infeasibility or a time-out, which are [`expert::Failure`]s).
     Solver(String),
 }
@@ -57,8 +62,10 @@ impl fmt::Display for Error {
         match self {
             Error::Io { path, source } => write!(f, "cannot read {}: {source}", path.display()),
             Error::Scenario(m) => write!(f, "scenario: {m}"),
+            Error::Config(m) => write!(f, "{m}"),
             Error::Spec { name, rendered } => write!(f, "spec {name}: {rendered}"),
             Error::Unsupported(m) => write!(f, "unsupported: {m}"),
+            Error::TooLarge(m) => write!(f, "too large: {m}"),
             Error::Solver(m) => write!(f, "solver: {m}"),
         }
     }

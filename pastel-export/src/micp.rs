@@ -7,14 +7,41 @@
 //! disjunction. So `z > 0` implies the subformula holds, and fixing the root to 1 makes the
 //! program feasible exactly for trajectories that satisfy φ with robustness ≥ `ρ_min`.
 //! Big-M constants are computed per predicate from the scenario's channel bounds.
+//!
+//! Every construct of the dialect is encoded, in both polarities:
+//! - `φ -> ψ` as `¬φ ∨ ψ` (and its negation as `φ ∧ ¬ψ`), whatever φ and ψ are;
+//! - `φ U[a,b] ψ` at t as `∨_{t' ∈ [t+a, t+b]} (ψ(t') ∧ P(t'))`, where `P(t')` is φ on
+//!   `[t, t'-1]` (true when empty), built as a chain `P(t'+1) = P(t') ∧ φ(t')`, so the cost is
+//!   linear in the window. Its negation is the dual ("release") on the same z variables:
+//!   `∧_{t'} (¬ψ(t') ∨ Q(t'))` with `Q(t')` = ¬φ somewhere on `[t, t'-1]` (false when empty);
+//!   no release operator is needed in the surface syntax;
+//! - unbounded windows `[a, inf]` run to the last sample where the operand is defined, as in
+//!   `shared/STL.md` (the trajectory is finite, so every spec whose horizon fits is encoded);
+//! - repeated operands (`R2 | R2`, which the parser stores as one node used twice) and
+//!   repeated terms of a predicate are merged: every constraint row holds each variable once.
+//!
+//! Two things are refused, with an error that names them: a program past [`MAX_VARIABLES`] or
+//! [`MAX_NONZEROS`] ([`Error::TooLarge`]), and a predicate whose big-M over the channel bounds
+//! is not finite or exceeds [`MAX_BIG_M`] ([`Error::Unsupported`]: the solver's tolerances
+//! could not tell its two sides apart).
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use microlp::{ComparisonOp, OptimizationDirection, Problem, Variable};
-use pastel_stl::{Node, NodeId, Predicate};
+use pastel_stl::{Caret, Interval, Node, NodeId, Predicate};
 
 use crate::Error;
-use crate::scenario::{Dynamics, SpecFormula};
+use crate::scenario::{CHANNELS, Dynamics, SpecFormula};
+
+/// Most variables one program may have (the two programs of an [`Encoding`] count apart).
+pub const MAX_VARIABLES: usize = 1_000_000;
+
+/// Most nonzero constraint coefficients one program may have (about 16 bytes each in the
+/// solver, plus its factorisation).
+pub const MAX_NONZEROS: usize = 2_000_000;
+
+/// Largest big-M a predicate may need: `ρ_min − min(a·s − c)` over the channel bounds.
+pub const MAX_BIG_M: f64 = 1e9;
 
 /// A truth value in the program: a constant, or a variable in [0, 1].
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -22,6 +49,17 @@ enum Lit {
     True,
     False,
     Var(Variable),
+}
+
+/// Size of a compiled program.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Size {
+    /// Variables (continuous and binary).
+    pub variables: usize,
+    /// Constraint rows.
+    pub constraints: usize,
+    /// Nonzero coefficients over all rows.
+    pub nonzeros: usize,
 }
 
 /// The compiled program and the variables a solution is read from.
@@ -40,6 +78,12 @@ pub struct Encoding {
     /// Every leaf inequality and the binary that switches it on: with the binaries fixed, the
     /// ones switched on are all a trajectory needs to satisfy φ (the smoothing QP uses them).
     pub leaves: Vec<Leaf>,
+    /// `Some(value)` when the channel bounds alone decide φ with the margin: `Some(false)`
+    /// means that no trajectory within the bounds satisfies it (the program is infeasible by
+    /// construction), `Some(true)` that every one does.
+    pub constant: Option<bool>,
+    /// Size of `problem`.
+    pub size: Size,
 }
 
 /// `Σ coefficient · s(t)[channel] >= bound` whenever `binary` is 1.
@@ -47,14 +91,28 @@ pub struct Encoding {
 pub struct Leaf {
     /// The binary that activates it.
     pub binary: Variable,
-    /// `(t, channel, coefficient)`.
+    /// `(t, channel, coefficient)`, one per channel read (repeated channels merged).
     pub terms: Vec<(usize, usize, f64)>,
     /// The right-hand side when active (ρ_min plus the predicate's constant).
     pub bound: f64,
 }
 
+/// A predicate in one polarity, against the channel bounds.
+enum Row {
+    /// The bounds decide it.
+    Constant(bool),
+    /// `Σ coefficients · s ≥ bound` when active; `big_m` relaxes it when not.
+    Open {
+        coefficients: [f64; 6],
+        bound: f64,
+        big_m: f64,
+    },
+}
+
 struct Compiler<'a> {
     formula: &'a SpecFormula,
+    /// The spec's text, for carets in errors (absent: byte offsets only).
+    source: Option<&'a str>,
     problem: Problem,
     /// Channel variables at each time, in [`crate::scenario::CHANNELS`] order.
     signal: Vec<[Variable; 6]>,
@@ -62,60 +120,125 @@ struct Compiler<'a> {
     rho: f64,
     last: usize,
     memo: HashMap<(NodeId, bool, usize), Lit>,
+    boxes: HashMap<NodeId, bool>,
     binaries: usize,
     leaves: Vec<Leaf>,
+    size: Size,
 }
 
 /// Compiles `formula` for the trajectory starting at `initial` (x, y, vx, vy).
 ///
 /// # Errors
-/// [`Error::Unsupported`] for a negated until (not in negation normal form).
+/// [`Error::Scenario`] if `dynamics` is invalid, the formula's horizon exceeds it, or
+/// `initial` is not finite and within the bounds; [`Error::Unsupported`] for a predicate with
+/// no usable big-M; [`Error::TooLarge`] past the size limits.
 pub fn encode(
     formula: &SpecFormula,
     dynamics: &Dynamics,
     initial: [f64; 4],
     min_robustness: f64,
 ) -> Result<Encoding, Error> {
-    let feasibility = build(formula, dynamics, initial, min_robustness, 0.0)?.problem;
-    let mut encoding = build(formula, dynamics, initial, min_robustness, 1.0)?;
+    encode_in(formula, None, dynamics, initial, min_robustness)
+}
+
+/// As [`encode`], with the spec's text for carets in errors.
+pub(crate) fn encode_in(
+    formula: &SpecFormula,
+    source: Option<&str>,
+    dynamics: &Dynamics,
+    initial: [f64; 4],
+    min_robustness: f64,
+) -> Result<Encoding, Error> {
+    let feasibility = build(formula, source, dynamics, initial, min_robustness, 0.0)?.problem;
+    let mut encoding = build(formula, source, dynamics, initial, min_robustness, 1.0)?;
     encoding.feasibility = feasibility;
     Ok(encoding)
+}
+
+/// Checks what the compiler assumes of its inputs, so that nothing below can panic or
+/// produce a non-finite coefficient.
+fn check_inputs(
+    formula: &SpecFormula,
+    dynamics: &Dynamics,
+    initial: [f64; 4],
+    min_robustness: f64,
+) -> Result<(), Error> {
+    dynamics.validate()?;
+    let h = formula.horizon(formula.root());
+    if h > dynamics.horizon {
+        return Err(Error::Scenario(format!(
+            "the formula has horizon {h} > dynamics.horizon = {}",
+            dynamics.horizon
+        )));
+    }
+    let bounds = dynamics.channel_bounds();
+    for (c, &v) in initial.iter().enumerate() {
+        let (lo, hi) = bounds[c];
+        if !(v.is_finite() && lo <= v && v <= hi) {
+            return Err(Error::Scenario(format!(
+                "initial {} = {v:?} is not finite and within [{lo:?}, {hi:?}]",
+                CHANNELS[c]
+            )));
+        }
+    }
+    if !min_robustness.is_finite() {
+        return Err(Error::Scenario(format!(
+            "min_robustness = {min_robustness:?} is not finite"
+        )));
+    }
+    Ok(())
 }
 
 /// The program with `effort` × Σ|u| as its objective.
 fn build(
     formula: &SpecFormula,
+    source: Option<&str>,
     dynamics: &Dynamics,
     initial: [f64; 4],
     min_robustness: f64,
     effort: f64,
 ) -> Result<Encoding, Error> {
-    let mut problem = Problem::new(OptimizationDirection::Minimize);
-    let bounds = dynamics.channel_bounds();
+    check_inputs(formula, dynamics, initial, min_robustness)?;
+    // At most MAX_HORIZON + 1 (validated above): no overflow, even with a 32-bit usize.
     let n = dynamics.horizon as usize + 1;
-    let mut signal = Vec::with_capacity(n);
+    let bounds = dynamics.channel_bounds();
+    let mut c = Compiler {
+        formula,
+        source,
+        problem: Problem::new(OptimizationDirection::Minimize),
+        signal: Vec::with_capacity(n),
+        bounds,
+        rho: min_robustness,
+        last: n - 1,
+        memo: HashMap::new(),
+        boxes: HashMap::new(),
+        binaries: 0,
+        leaves: Vec::new(),
+        size: Size::default(),
+    };
     for t in 0..n {
-        let var = |p: &mut Problem, c: usize| {
-            if t == 0 && c < 4 {
-                p.add_var(0.0, (initial[c], initial[c]))
+        let mut s = Vec::with_capacity(6);
+        for (ch, &range) in bounds.iter().enumerate() {
+            let range = if t == 0 && ch < 4 {
+                (initial[ch], initial[ch])
             } else {
-                p.add_var(0.0, bounds[c])
-            }
-        };
-        let s: [Variable; 6] = std::array::from_fn(|c| var(&mut problem, c));
-        signal.push(s);
+                range
+            };
+            s.push(c.var(0.0, range)?);
+        }
+        c.signal.push([s[0], s[1], s[2], s[3], s[4], s[5]]);
     }
     // Dynamics: p(t+1) = p(t) + v(t), v(t+1) = v(t) + u(t).
     for t in 0..n - 1 {
-        let (now, next) = (signal[t], signal[t + 1]);
+        let (now, next) = (c.signal[t], c.signal[t + 1]);
         for axis in 0..2 {
             let eq = ComparisonOp::Eq;
-            problem.add_constraint(
+            c.row(
                 [(next[axis], 1.0), (now[axis], -1.0), (now[axis + 2], -1.0)],
                 eq,
                 0.0,
-            );
-            problem.add_constraint(
+            )?;
+            c.row(
                 [
                     (next[axis + 2], 1.0),
                     (now[axis + 2], -1.0),
@@ -123,37 +246,32 @@ fn build(
                 ],
                 eq,
                 0.0,
-            );
+            )?;
         }
     }
     // L1 effort: e >= |u|, minimise Σ e.
-    for s in &signal {
+    for t in 0..n {
+        let s = c.signal[t];
         for u in [s[4], s[5]] {
-            let e = problem.add_var(effort, (0.0, f64::INFINITY));
-            problem.add_constraint([(e, 1.0), (u, -1.0)], ComparisonOp::Ge, 0.0);
-            problem.add_constraint([(e, 1.0), (u, 1.0)], ComparisonOp::Ge, 0.0);
+            let e = c.var(effort, (0.0, f64::INFINITY))?;
+            c.row([(e, 1.0), (u, -1.0)], ComparisonOp::Ge, 0.0)?;
+            c.row([(e, 1.0), (u, 1.0)], ComparisonOp::Ge, 0.0)?;
         }
     }
-    let mut c = Compiler {
-        formula,
-        problem,
-        signal,
-        bounds,
-        rho: min_robustness,
-        last: n - 1,
-        memo: HashMap::new(),
-        binaries: 0,
-        leaves: Vec::new(),
-    };
-    match c.node(formula.root(), true, 0)? {
-        Lit::True => {}
+    let constant = match c.node(formula.root(), true, 0)? {
+        Lit::True => Some(true),
         Lit::False => {
-            // Unsatisfiable on this horizon whatever the trajectory: 0 = 1.
-            c.problem
-                .add_constraint(std::iter::empty::<(Variable, f64)>(), ComparisonOp::Eq, 1.0);
+            // Unsatisfiable within the bounds whatever the trajectory: a variable fixed to 0
+            // that must be 1.
+            let never = c.var(0.0, (0.0, 0.0))?;
+            c.row([(never, 1.0)], ComparisonOp::Eq, 1.0)?;
+            Some(false)
         }
-        Lit::Var(z) => c.problem.add_constraint([(z, 1.0)], ComparisonOp::Eq, 1.0),
-    }
+        Lit::Var(z) => {
+            c.row([(z, 1.0)], ComparisonOp::Eq, 1.0)?;
+            None
+        }
+    };
     let states = c.signal.iter().map(|s| [s[0], s[1], s[2], s[3]]).collect();
     let actions = c.signal.iter().map(|s| [s[4], s[5]]).collect();
     Ok(Encoding {
@@ -163,11 +281,16 @@ fn build(
         actions,
         binaries: c.binaries,
         leaves: c.leaves,
+        constant,
+        size: c.size,
     })
 }
 
 impl Compiler<'_> {
     /// The literal of subformula `id` (negated unless `positive`) at time `t`.
+    ///
+    /// Recursion follows the formula's nesting, which the parser bounds
+    /// ([`pastel_stl::MAX_NESTING`]); time windows are loops.
     fn node(&mut self, id: NodeId, positive: bool, t: usize) -> Result<Lit, Error> {
         if let Some(&lit) = self.memo.get(&(id, positive, t)) {
             return Ok(lit);
@@ -176,177 +299,371 @@ impl Compiler<'_> {
             Node::True => constant(positive),
             Node::False => constant(!positive),
             Node::Not(c) => self.node(c, !positive, t)?,
-            Node::Predicate(ref p) => self.predicate(p, positive, t, None),
-            Node::And(..) if positive && self.is_box(id) => self.boxed(id, t),
-            Node::And(l, r) | Node::Or(l, r) => {
-                let conjunction = matches!(self.formula.node(id), Node::And(..)) == positive;
-                let lits = [self.node(l, positive, t)?, self.node(r, positive, t)?];
-                self.combine(conjunction, &lits)
-            }
+            Node::Predicate(ref p) => match self.row_of(id, p, positive)? {
+                Row::Constant(value) => constant(value),
+                open => {
+                    let z = self.binary()?;
+                    self.activate(&open, t, z)?;
+                    Lit::Var(z)
+                }
+            },
+            Node::And(..) | Node::Or(..) => self.junction(id, positive, t)?,
             Node::Implies(l, r) => {
                 // a -> b = !a | b;  !(a -> b) = a & !b.
                 let lits = [self.node(l, !positive, t)?, self.node(r, positive, t)?];
-                self.combine(!positive, &lits)
+                self.combine(!positive, &lits)?
             }
             Node::Always(iv, c) | Node::Eventually(iv, c) => {
                 let conjunction = matches!(self.formula.node(id), Node::Always(..)) == positive;
-                let (lo, hi) = self.window(iv.lo, iv.hi, c, t);
-                let mut lits = Vec::with_capacity(hi.saturating_sub(lo) + 1);
+                let (lo, hi) = self.window(iv, self.formula.horizon(c), t)?;
+                let absorbing = constant(!conjunction);
+                let mut lits = Vec::with_capacity(hi - lo + 1);
                 for t1 in lo..=hi {
-                    lits.push(self.node(c, positive, t1)?);
-                }
-                self.combine(conjunction, &lits)
-            }
-            Node::Until(iv, l, r) => {
-                if !positive {
-                    return Err(Error::Unsupported(
-                        "a negated until has no negation normal form in this dialect".into(),
-                    ));
-                }
-                let horizon = self.formula.horizon(l).max(self.formula.horizon(r));
-                let lo = t + iv.lo as usize;
-                let hi = match iv.hi {
-                    Some(b) => t + b as usize,
-                    None => self.last - horizon as usize,
-                };
-                let mut options = Vec::new();
-                for t1 in lo..=hi {
-                    let mut lits = vec![self.node(r, true, t1)?];
-                    for t2 in t..t1 {
-                        lits.push(self.node(l, true, t2)?);
+                    let lit = self.node(c, positive, t1)?;
+                    if lit == absorbing {
+                        lits.clear();
+                        lits.push(lit);
+                        break;
                     }
-                    options.push(self.combine(true, &lits));
+                    lits.push(lit);
                 }
-                self.combine(false, &options)
+                self.combine(conjunction, &lits)?
             }
+            Node::Until(iv, l, r) => self.until(iv, l, r, positive, t)?,
         };
         self.memo.insert((id, positive, t), lit);
         Ok(lit)
     }
 
-    /// Times `[t + a, t + b]`; an unbounded window runs to the last time the child is defined.
-    fn window(&self, a: u32, b: Option<u32>, child: NodeId, t: usize) -> (usize, usize) {
-        let hi = match b {
-            Some(b) => t + b as usize,
-            None => self.last - self.formula.horizon(child) as usize,
+    /// Whether `id` is a conjunction (`Some(true)`) or a disjunction (`Some(false)`) and its
+    /// operands. The one place that knows how `And` and `Or` hold their children.
+    fn operands(&self, id: NodeId) -> Option<(bool, Vec<NodeId>)> {
+        match *self.formula.node(id) {
+            Node::And(l, r) => Some((true, vec![l, r])),
+            Node::Or(l, r) => Some((false, vec![l, r])),
+            _ => None,
+        }
+    }
+
+    /// An n-ary conjunction or disjunction in polarity `positive` at `t`; a positive
+    /// conjunction of predicates only is a box with one binary.
+    fn junction(&mut self, id: NodeId, positive: bool, t: usize) -> Result<Lit, Error> {
+        let Some((and, operands)) = self.operands(id) else {
+            return Err(Error::Unsupported(format!(
+                "node {:?} is not a conjunction or disjunction",
+                self.formula.node(id)
+            )));
         };
-        (t + a as usize, hi)
+        if and && positive && self.is_box(id) {
+            return self.boxed(id, t);
+        }
+        let conjunction = and == positive;
+        let absorbing = constant(!conjunction);
+        let mut lits = Vec::with_capacity(operands.len());
+        for c in operands {
+            let lit = self.node(c, positive, t)?;
+            if lit == absorbing {
+                return Ok(lit);
+            }
+            lits.push(lit);
+        }
+        self.combine(conjunction, &lits)
     }
 
-    fn binary(&mut self) -> Variable {
+    /// `φ U[a,b] ψ` (or its negation) at `t`, with the prefix chain of the module docs.
+    fn until(
+        &mut self,
+        iv: Interval,
+        l: NodeId,
+        r: NodeId,
+        positive: bool,
+        t: usize,
+    ) -> Result<Lit, Error> {
+        let child = self.formula.horizon(l).max(self.formula.horizon(r));
+        let (lo, hi) = self.window(iv, child, t)?;
+        // Positive: prefix = φ on [t, next - 1] (∧, true when empty); options are ∨-ed.
+        // Negative: prefix = ¬φ somewhere on [t, next - 1] (∨, false when empty); clauses ∧-ed.
+        let mut prefix = constant(positive);
+        let mut next = t;
+        let mut parts = Vec::with_capacity(hi - lo + 1);
+        for t1 in lo..=hi {
+            while next < t1 {
+                let phi = self.node(l, positive, next)?;
+                prefix = self.combine(positive, &[prefix, phi])?;
+                next += 1;
+            }
+            if prefix == constant(!positive) {
+                // Every later option is false (positive) or clause true (negative).
+                break;
+            }
+            let psi = self.node(r, positive, t1)?;
+            parts.push(self.combine(positive, &[psi, prefix])?);
+        }
+        self.combine(!positive, &parts)
+    }
+
+    /// Times `[t + a, t + b]`; an unbounded window runs to the last time the operand (of
+    /// horizon `child`) is defined.
+    fn window(&self, iv: Interval, child: u32, t: usize) -> Result<(usize, usize), Error> {
+        let lo = t.checked_add(iv.lo as usize);
+        let hi = match iv.hi {
+            Some(b) => t.checked_add(b as usize),
+            None => self.last.checked_sub(child as usize),
+        };
+        match (lo, hi) {
+            (Some(lo), Some(hi)) if lo <= hi && hi <= self.last => Ok((lo, hi)),
+            _ => Err(Error::Scenario(format!(
+                "a window of the formula at t = {t} leaves the trajectory of {} samples",
+                self.last + 1
+            ))),
+        }
+    }
+
+    fn var(&mut self, cost: f64, range: (f64, f64)) -> Result<Variable, Error> {
+        self.size.variables += 1;
+        if self.size.variables > MAX_VARIABLES {
+            return Err(Error::TooLarge(format!(
+                "the program needs more than {MAX_VARIABLES} variables over {} samples: \
+                 shorten the horizon or the spec's windows",
+                self.last + 1
+            )));
+        }
+        Ok(self.problem.add_var(cost, range))
+    }
+
+    fn binary(&mut self) -> Result<Variable, Error> {
+        self.size.variables += 1;
+        if self.size.variables > MAX_VARIABLES {
+            return Err(Error::TooLarge(format!(
+                "the program needs more than {MAX_VARIABLES} variables"
+            )));
+        }
         self.binaries += 1;
-        self.problem.add_binary_var(0.0)
+        Ok(self.problem.add_binary_var(0.0))
     }
 
-    /// `z = 1 ⇒ ±(a·s(t) − c) ≥ ρ`, with the tightest big-M over the channel bounds. `z` is a
-    /// binary shared with other leaves (a box), or a new one. A predicate that the bounds
-    /// already decide is a constant and costs no variable.
-    fn predicate(&mut self, p: &Predicate, positive: bool, t: usize, z: Option<Variable>) -> Lit {
+    /// Adds `Σ a·v op rhs`, each variable once (repeated ones are merged by summing their
+    /// coefficients; `microlp` refuses a row with a repeated variable).
+    fn row(
+        &mut self,
+        terms: impl IntoIterator<Item = (Variable, f64)>,
+        op: ComparisonOp,
+        rhs: f64,
+    ) -> Result<(), Error> {
+        let mut terms: Vec<(Variable, f64)> = terms.into_iter().collect();
+        // The solver sorts each row by variable anyway: sorting here costs nothing in meaning.
+        terms.sort_by_key(|&(v, _)| v.idx());
+        let mut merged: Vec<(Variable, f64)> = Vec::with_capacity(terms.len());
+        for (v, a) in terms {
+            match merged.last_mut() {
+                Some((w, b)) if *w == v => *b += a,
+                _ => merged.push((v, a)),
+            }
+        }
+        merged.retain(|&(_, a)| a != 0.0);
+        if !rhs.is_finite() || merged.iter().any(|&(_, a)| !a.is_finite()) {
+            return Err(Error::Unsupported(format!(
+                "a constraint with a non-finite coefficient or bound ({merged:?} vs {rhs})"
+            )));
+        }
+        self.size.constraints += 1;
+        self.size.nonzeros += merged.len();
+        if self.size.nonzeros > MAX_NONZEROS {
+            return Err(Error::TooLarge(format!(
+                "the program needs more than {MAX_NONZEROS} constraint coefficients over {} \
+                 samples: shorten the horizon or the spec's windows",
+                self.last + 1
+            )));
+        }
+        self.problem.add_constraint(merged, op, rhs);
+        Ok(())
+    }
+
+    /// Where predicate `id` was written, for errors.
+    fn at(&self, id: NodeId) -> String {
+        let offset = self.formula.offset(id);
+        match self.source {
+            Some(text) => format!("at byte {offset} {}", Caret::new(text, offset, 1)),
+            None => format!("at byte {offset}"),
+        }
+    }
+
+    /// Predicate `p` (node `id`) in polarity `positive`: decided by the bounds, or the row
+    /// `±(a·s − c) ≥ ρ` with the tightest big-M over the channel bounds. Terms on the same
+    /// channel are merged first.
+    fn row_of(&self, id: NodeId, p: &Predicate, positive: bool) -> Result<Row, Error> {
         let sign = if positive { 1.0 } else { -1.0 };
-        let terms = self.formula.terms(p);
-        let (mut lowest, mut highest) = (-sign * p.constant, -sign * p.constant);
-        for term in terms {
-            let a = sign * term.coefficient;
-            let (lo, hi) = self.bounds[term.channel as usize];
-            lowest += (a * lo).min(a * hi);
-            highest += (a * lo).max(a * hi);
+        let mut coefficients = [0.0f64; 6];
+        for term in self.formula.terms(p) {
+            let Some(slot) = coefficients.get_mut(term.channel as usize) else {
+                return Err(Error::Unsupported(format!(
+                    "the predicate {} reads channel {}, not one of {CHANNELS:?}",
+                    self.at(id),
+                    term.channel
+                )));
+            };
+            *slot += sign * term.coefficient;
+        }
+        let c = sign * p.constant;
+        let (mut lowest, mut highest) = (-c, -c);
+        for (channel, &a) in coefficients.iter().enumerate() {
+            if a != 0.0 {
+                let (lo, hi) = self.bounds[channel];
+                lowest += (a * lo).min(a * hi);
+                highest += (a * lo).max(a * hi);
+            }
+        }
+        if !(lowest.is_finite()
+            && highest.is_finite()
+            && coefficients.iter().all(|a| a.is_finite()))
+        {
+            return Err(Error::Unsupported(format!(
+                "the predicate {} ranges over [{lowest:e}, {highest:e}] on the channel bounds: \
+                 not finite, so it has no big-M",
+                self.at(id)
+            )));
         }
         if lowest >= self.rho {
-            return Lit::True;
+            return Ok(Row::Constant(true));
         }
         if highest < self.rho {
-            return Lit::False;
+            return Ok(Row::Constant(false));
         }
-        let z = z.unwrap_or_else(|| self.binary());
         // Σ a·s − c ≥ ρ − M(1 − z)  ⇔  Σ a·s − M z ≥ ρ − M + c,  M = ρ − lowest.
-        let m = self.rho - lowest;
+        let big_m = self.rho - lowest;
+        if big_m.is_nan() || big_m > MAX_BIG_M {
+            return Err(Error::Unsupported(format!(
+                "the predicate {} needs a big-M of {big_m:e} over the channel bounds, above \
+                 {MAX_BIG_M:e}: the solver's tolerances could not tell its two sides apart",
+                self.at(id)
+            )));
+        }
+        Ok(Row::Open {
+            coefficients,
+            bound: self.rho + c,
+            big_m,
+        })
+    }
+
+    /// `z = 1 ⇒ row(t)`; records the leaf for the smoothing stage.
+    fn activate(&mut self, row: &Row, t: usize, z: Variable) -> Result<(), Error> {
+        let Row::Open {
+            coefficients,
+            bound,
+            big_m,
+        } = *row
+        else {
+            return Ok(());
+        };
         let s = self.signal[t];
-        let mut expr: Vec<(Variable, f64)> = terms
-            .iter()
-            .map(|term| (s[term.channel as usize], sign * term.coefficient))
+        let read = || {
+            coefficients
+                .iter()
+                .enumerate()
+                .filter(|&(_, &a)| a != 0.0)
+                .map(|(channel, &a)| (channel, a))
+        };
+        let expr: Vec<(Variable, f64)> = read()
+            .map(|(channel, a)| (s[channel], a))
+            .chain([(z, -big_m)])
             .collect();
-        expr.push((z, -m));
-        self.problem
-            .add_constraint(expr, ComparisonOp::Ge, self.rho - m + sign * p.constant);
+        self.row(expr, ComparisonOp::Ge, bound - big_m)?;
         self.leaves.push(Leaf {
             binary: z,
-            terms: terms
-                .iter()
-                .map(|term| (t, term.channel as usize, sign * term.coefficient))
-                .collect(),
-            bound: self.rho + sign * p.constant,
+            terms: read().map(|(channel, a)| (t, channel, a)).collect(),
+            bound,
         });
-        Lit::Var(z)
+        Ok(())
     }
 
     /// A conjunction of predicates only (a box): true when every leaf is a predicate.
-    fn is_box(&self, id: NodeId) -> bool {
-        match *self.formula.node(id) {
-            Node::Predicate(_) => true,
-            Node::And(l, r) => self.is_box(l) && self.is_box(r),
+    fn is_box(&mut self, id: NodeId) -> bool {
+        if let Some(&known) = self.boxes.get(&id) {
+            return known;
+        }
+        let answer = match self.operands(id) {
+            Some((true, operands)) => operands
+                .into_iter()
+                .all(|c| matches!(self.formula.node(c), Node::Predicate(_)) || self.is_box(c)),
             _ => false,
-        }
+        };
+        self.boxes.insert(id, answer);
+        answer
     }
 
-    /// One binary for the whole box at time `t`.
-    fn boxed(&mut self, id: NodeId, t: usize) -> Lit {
-        let mut leaves = Vec::new();
-        self.leaves(id, &mut leaves);
-        let mut z = None;
-        for p in leaves {
-            match self.predicate(&p, true, t, z) {
-                Lit::False => return Lit::False,
-                Lit::True => {}
-                Lit::Var(v) => z = Some(v),
+    /// The predicates of a box, each once, in the order written.
+    fn box_leaves(&self, id: NodeId, seen: &mut HashSet<NodeId>, out: &mut Vec<NodeId>) {
+        if matches!(self.formula.node(id), Node::Predicate(_)) {
+            if seen.insert(id) {
+                out.push(id);
+            }
+        } else if let Some((true, operands)) = self.operands(id) {
+            for c in operands {
+                self.box_leaves(c, seen, out);
             }
         }
-        z.map_or(Lit::True, Lit::Var)
     }
 
-    fn leaves(&self, id: NodeId, out: &mut Vec<Predicate>) {
-        match *self.formula.node(id) {
-            Node::Predicate(p) => out.push(p),
-            Node::And(l, r) => {
-                self.leaves(l, out);
-                self.leaves(r, out);
+    /// One binary for the whole box at time `t` (none if the bounds decide it).
+    fn boxed(&mut self, id: NodeId, t: usize) -> Result<Lit, Error> {
+        let mut ids = Vec::new();
+        self.box_leaves(id, &mut HashSet::new(), &mut ids);
+        let mut open = Vec::with_capacity(ids.len());
+        for leaf in ids {
+            if let Node::Predicate(p) = *self.formula.node(leaf) {
+                match self.row_of(leaf, &p, true)? {
+                    Row::Constant(false) => return Ok(Lit::False),
+                    Row::Constant(true) => {}
+                    row => open.push(row),
+                }
             }
-            _ => {}
         }
+        if open.is_empty() {
+            return Ok(Lit::True);
+        }
+        let z = self.binary()?;
+        for row in &open {
+            self.activate(row, t, z)?;
+        }
+        Ok(Lit::Var(z))
     }
 
-    /// A conjunction (`z ≤ each`) or disjunction (`z ≤ Σ`) of literals, folded where constant.
-    fn combine(&mut self, conjunction: bool, lits: &[Lit]) -> Lit {
+    /// A conjunction (`z ≤ each`) or disjunction (`z ≤ Σ`) of literals, folded where constant;
+    /// a literal repeated among them counts once.
+    fn combine(&mut self, conjunction: bool, lits: &[Lit]) -> Result<Lit, Error> {
         let (absorbing, neutral) = if conjunction {
             (Lit::False, Lit::True)
         } else {
             (Lit::True, Lit::False)
         };
         if lits.contains(&absorbing) {
-            return absorbing;
+            return Ok(absorbing);
         }
+        let mut seen = HashSet::new();
         let vars: Vec<Variable> = lits
             .iter()
             .filter_map(|l| match l {
                 Lit::Var(v) => Some(*v),
                 _ => None,
             })
+            .filter(|v| seen.insert(v.idx()))
             .collect();
         match vars.as_slice() {
-            [] => neutral,
-            [v] => Lit::Var(*v),
+            [] => Ok(neutral),
+            [v] => Ok(Lit::Var(*v)),
             _ => {
-                let z = self.problem.add_var(0.0, (0.0, 1.0));
+                let z = self.var(0.0, (0.0, 1.0))?;
                 if conjunction {
                     for &v in &vars {
-                        self.problem
-                            .add_constraint([(z, 1.0), (v, -1.0)], ComparisonOp::Le, 0.0);
+                        self.row([(z, 1.0), (v, -1.0)], ComparisonOp::Le, 0.0)?;
                     }
                 } else {
-                    let mut expr = vec![(z, 1.0)];
-                    expr.extend(vars.iter().map(|&v| (v, -1.0)));
-                    self.problem.add_constraint(expr, ComparisonOp::Le, 0.0);
+                    let expr: Vec<(Variable, f64)> = std::iter::once((z, 1.0))
+                        .chain(vars.iter().map(|&v| (v, -1.0)))
+                        .collect();
+                    self.row(expr, ComparisonOp::Le, 0.0)?;
                 }
-                Lit::Var(z)
+                Ok(Lit::Var(z))
             }
         }
     }

@@ -1,7 +1,14 @@
 //! The scenario file (`scenarios/paper.toml`): dynamics, bounds, regions, specs, expert settings.
+//!
+//! [`Scenario::from_toml`] checks every field when the file is read, and the error names the
+//! field and the rule it breaks: unknown keys, non-finite numbers, bounds that are not
+//! positive or not ordered, boxes outside the workspace, regions that leave no room for an
+//! initial state, sizes past the limits below, specs that do not parse, do not fit the
+//! horizon, cannot be compiled, or that no trajectory within the bounds can satisfy.
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
+use std::fmt::{self, Write as _};
+use std::io::Read as _;
 use std::path::Path;
 
 use pastel_stl::Formula;
@@ -18,6 +25,34 @@ pub const FORMULA_CAPACITY: usize = 256;
 
 /// A formula parsed against [`CHANNELS`].
 pub type SpecFormula = Formula<FORMULA_CAPACITY>;
+
+/// Largest `dynamics.horizon`: trajectories of at most 1,001 samples (far past what the MILP
+/// solver can handle; it keeps every size computed from it small, even with a 32-bit `usize`).
+pub const MAX_HORIZON: u32 = 1000;
+
+/// Largest magnitude of a coordinate, speed, acceleration, gap or margin. Big-M constants are
+/// computed from these bounds; beyond this they would swamp the solver's tolerances.
+pub const MAX_MAGNITUDE: f64 = 1e6;
+
+/// Most regions: each becomes a `let` of every spec, and the parser allows
+/// [`pastel_stl::MAX_LETS`].
+pub const MAX_REGIONS: usize = pastel_stl::MAX_LETS;
+
+/// Most specs in one scenario.
+pub const MAX_SPECS: usize = 64;
+
+/// Largest `expert.time_limit_s`: one day per trajectory.
+pub const MAX_TIME_LIMIT_S: f64 = 86_400.0;
+
+/// Largest scenario file [`Scenario::read_text`] reads.
+pub const MAX_SCENARIO_BYTES: usize = 1 << 20;
+
+/// Uniform draws of an initial position before [`Scenario::sample_initial_in`] gives up.
+pub const INITIAL_TRIES: usize = 100_000;
+
+/// Least fraction of the workspace that must lie outside every region (so that initial
+/// positions exist, and [`INITIAL_TRIES`] draws miss them with probability below e⁻¹⁰⁰).
+pub const MIN_FREE_FRACTION: f64 = 1e-3;
 
 /// An axis-aligned box `[x0, x1] × [y0, y1]`.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -39,6 +74,16 @@ impl From<[f64; 4]> for Region {
     }
 }
 
+impl fmt::Display for Region {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "[{:?}, {:?}, {:?}, {:?}]",
+            self.x0, self.x1, self.y0, self.y1
+        )
+    }
+}
+
 impl Region {
     /// Whether `(x, y)` lies in the closed box.
     pub fn contains(&self, x: f64, y: f64) -> bool {
@@ -52,16 +97,40 @@ impl Region {
             self.x0, self.x1, self.y0, self.y1
         )
     }
+
+    /// `field = [..]`: every edge finite and at most [`MAX_MAGNITUDE`], `x0 < x1`, `y0 < y1`.
+    fn validate(&self, field: &str) -> Result<(), Error> {
+        let edges = [self.x0, self.x1, self.y0, self.y1];
+        if !edges
+            .iter()
+            .all(|e| e.is_finite() && e.abs() <= MAX_MAGNITUDE)
+        {
+            return Err(Error::Scenario(format!(
+                "{field} = {self}: every edge must be finite and within ±{MAX_MAGNITUDE:e}"
+            )));
+        }
+        if !(self.x0 < self.x1 && self.y0 < self.y1) {
+            return Err(Error::Scenario(format!(
+                "{field} = {self} is empty: need x0 < x1 and y0 < y1 ([x0, x1, y0, y1])"
+            )));
+        }
+        Ok(())
+    }
+
+    fn area(&self) -> f64 {
+        (self.x1 - self.x0) * (self.y1 - self.y0)
+    }
 }
 
 /// The planar double integrator and its bounds.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Dynamics {
-    /// Last time step: trajectories have `horizon + 1` samples.
+    /// Last time step: trajectories have `horizon + 1` samples (1..=[`MAX_HORIZON`]).
     pub horizon: u32,
-    /// Bound on |vx| and |vy|.
+    /// Bound on |vx| and |vy| (positive, at most [`MAX_MAGNITUDE`]).
     pub max_speed: f64,
-    /// Bound on |ux| and |uy|.
+    /// Bound on |ux| and |uy| (positive, at most [`MAX_MAGNITUDE`]).
     pub max_accel: f64,
     /// The workspace box.
     pub workspace: Region,
@@ -87,26 +156,50 @@ impl Dynamics {
         let [x, y, vx, vy] = state;
         [x + vx, y + vy, vx + action[0], vy + action[1]]
     }
+
+    /// Checks the rules of each field (see the field docs).
+    ///
+    /// # Errors
+    /// [`Error::Scenario`] naming the first field that breaks its rule.
+    pub fn validate(&self) -> Result<(), Error> {
+        if !(1..=MAX_HORIZON).contains(&self.horizon) {
+            return Err(Error::Scenario(format!(
+                "dynamics.horizon = {}: must be in 1..={MAX_HORIZON}",
+                self.horizon
+            )));
+        }
+        for (field, value) in [("max_speed", self.max_speed), ("max_accel", self.max_accel)] {
+            if !(value.is_finite() && value > 0.0 && value <= MAX_MAGNITUDE) {
+                return Err(Error::Scenario(format!(
+                    "dynamics.{field} = {value:?}: must be finite, positive and at most \
+                     {MAX_MAGNITUDE:e}"
+                )));
+            }
+        }
+        self.workspace.validate("dynamics.workspace")
+    }
 }
 
 /// How initial states are drawn.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Initial {
-    /// Initial (vx, vy).
+    /// Initial (vx, vy): finite, within ±`max_speed`.
     pub velocity: [f64; 2],
 }
 
 /// Settings of the expert (the MICP solver).
 #[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Expert {
-    /// Every expert trajectory has ρ(φ, 0) at least this.
+    /// Every expert trajectory has ρ(φ, 0) at least this (finite, in [0, [`MAX_MAGNITUDE`]]).
     pub min_robustness: f64,
-    /// Relative MILP gap at which to stop.
+    /// Relative MILP gap at which to stop (in [0, 1]).
     pub mip_gap: f64,
-    /// Branch-and-bound node cap per trajectory (deterministic, unlike the time cap).
+    /// Branch-and-bound node cap per trajectory (deterministic, unlike the time cap; ≥ 1).
     #[serde(default)]
     pub node_limit: Option<u64>,
-    /// Time cap per trajectory, in seconds.
+    /// Time cap per trajectory, in seconds (in (0, [`MAX_TIME_LIMIT_S`]]).
     pub time_limit_s: f64,
     /// Smooth each MILP solution with the QP stage (binaries fixed, quadratic cost).
     #[serde(default = "yes")]
@@ -122,12 +215,15 @@ pub type Layout = BTreeMap<String, Region>;
 
 /// Randomised layouts: every trajectory draws its own boxes.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LayoutConfig {
     /// Draw boxes per trajectory (else the `[regions]` boxes are used).
     pub random: bool,
-    /// Range of each box side length, `[min, max]`.
+    /// Range of each box side length, `[min, max]`: `0 < min <= max <` the workspace's
+    /// smaller side.
     pub side: [f64; 2],
-    /// Least distance between two boxes (and from a box to the workspace edge is not needed).
+    /// Least distance between two boxes (finite, in [0, [`MAX_MAGNITUDE`]]; the distance
+    /// from a box to the workspace edge is not constrained).
     pub gap: f64,
 }
 
@@ -136,6 +232,7 @@ const LAYOUT_TRIES: usize = 1000;
 
 /// A scenario: read it with [`Scenario::load`] or [`Scenario::from_toml`].
 #[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Scenario {
     /// Dynamics and bounds.
     pub dynamics: Dynamics,
@@ -152,65 +249,276 @@ pub struct Scenario {
     pub layout: Option<LayoutConfig>,
 }
 
+/// Reserved words of the STL dialect (`shared/STL.md`): no region may take one as its name.
+const KEYWORDS: [&str; 16] = [
+    "G",
+    "F",
+    "U",
+    "let",
+    "true",
+    "false",
+    "and",
+    "or",
+    "not",
+    "until",
+    "always",
+    "eventually",
+    "globally",
+    "finally",
+    "implies",
+    "inf",
+];
+
+/// `field.name`: an identifier of the dialect that is not a keyword or a channel.
+fn check_name(table: &str, name: &str) -> Result<(), Error> {
+    let mut chars = name.chars();
+    let identifier = chars
+        .next()
+        .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
+        && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
+    if !identifier || KEYWORDS.contains(&name) || CHANNELS.contains(&name) {
+        return Err(Error::Scenario(format!(
+            "{table}.{name:?}: a name must be an identifier ([A-Za-z_][A-Za-z0-9_]*) that is \
+             not a keyword of the STL dialect nor a channel ({})",
+            CHANNELS.join(", ")
+        )));
+    }
+    Ok(())
+}
+
+/// A uniform draw from `[lo, hi]`, checked so that `rand` cannot panic.
+fn uniform(rng: &mut impl Rng, lo: f64, hi: f64, what: &str) -> Result<f64, Error> {
+    if !(lo.is_finite() && hi.is_finite() && lo <= hi && (hi - lo).is_finite()) {
+        return Err(Error::Scenario(format!(
+            "{what}: cannot draw uniformly from [{lo:?}, {hi:?}]"
+        )));
+    }
+    Ok(rng.random_range(lo..=hi))
+}
+
+/// The area of `w` covered by the union of `boxes` (exact, by coordinate compression).
+fn covered_area(w: Region, boxes: &[Region]) -> f64 {
+    let clip = |r: &Region| Region {
+        x0: r.x0.clamp(w.x0, w.x1),
+        x1: r.x1.clamp(w.x0, w.x1),
+        y0: r.y0.clamp(w.y0, w.y1),
+        y1: r.y1.clamp(w.y0, w.y1),
+    };
+    let boxes: Vec<Region> = boxes.iter().map(clip).collect();
+    let cuts = |edges: &mut Vec<f64>| {
+        edges.sort_by(f64::total_cmp);
+        edges.dedup();
+    };
+    let mut xs: Vec<f64> = boxes.iter().flat_map(|b| [b.x0, b.x1]).collect();
+    let mut ys: Vec<f64> = boxes.iter().flat_map(|b| [b.y0, b.y1]).collect();
+    cuts(&mut xs);
+    cuts(&mut ys);
+    let mut area = 0.0;
+    for x in xs.windows(2) {
+        for y in ys.windows(2) {
+            let (cx, cy) = ((x[0] + x[1]) / 2.0, (y[0] + y[1]) / 2.0);
+            if boxes.iter().any(|b| b.contains(cx, cy)) {
+                area += (x[1] - x[0]) * (y[1] - y[0]);
+            }
+        }
+    }
+    area
+}
+
 impl Scenario {
+    /// Reads a scenario file's text: at most [`MAX_SCENARIO_BYTES`], UTF-8.
+    ///
+    /// # Errors
+    /// [`Error::Io`] if unreadable or not UTF-8, [`Error::Scenario`] if too large.
+    pub fn read_text(path: &Path) -> Result<String, Error> {
+        let io = |source| Error::Io {
+            path: path.to_owned(),
+            source,
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let mut text = String::new();
+        file.take(MAX_SCENARIO_BYTES as u64 + 1)
+            .read_to_string(&mut text)
+            .map_err(io)?;
+        if text.len() > MAX_SCENARIO_BYTES {
+            return Err(Error::Scenario(format!(
+                "{}: larger than {MAX_SCENARIO_BYTES} bytes",
+                path.display()
+            )));
+        }
+        Ok(text)
+    }
+
     /// Reads and validates a scenario file.
     ///
     /// # Errors
-    /// [`Error::Io`], or as [`Scenario::from_toml`].
+    /// As [`Scenario::read_text`] and [`Scenario::from_toml`].
     pub fn load(path: &Path) -> Result<Self, Error> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::from_toml(&text)
+        Self::from_toml(&Self::read_text(path)?)
     }
 
-    /// Parses and validates scenario TOML: boxes well-formed and inside the workspace, bounds
-    /// positive, every spec parses and fits the horizon.
+    /// Parses and validates scenario TOML (see the module docs for the rules).
     ///
     /// # Errors
-    /// [`Error::Scenario`] naming the problem, [`Error::Spec`] for a spec that does not parse.
+    /// [`Error::Scenario`] naming the field and the rule (unknown keys included),
+    /// [`Error::Spec`] for a spec that does not parse, [`Error::Unsupported`] or
+    /// [`Error::TooLarge`] (with the spec's name) for one the compiler refuses.
     pub fn from_toml(text: &str) -> Result<Self, Error> {
+        if text.len() > MAX_SCENARIO_BYTES {
+            return Err(Error::Scenario(format!(
+                "the text is larger than {MAX_SCENARIO_BYTES} bytes"
+            )));
+        }
         let scenario: Scenario =
             toml::from_str(text).map_err(|e| Error::Scenario(e.to_string()))?;
         scenario.validate()?;
         Ok(scenario)
     }
 
-    fn validate(&self) -> Result<(), Error> {
+    /// Checks every rule of the module docs on an already built scenario (the fields are
+    /// public, so a scenario changed after loading can be checked again).
+    ///
+    /// # Errors
+    /// As [`Scenario::from_toml`].
+    pub fn validate(&self) -> Result<(), Error> {
         let d = &self.dynamics;
-        let bad = |m: String| Err(Error::Scenario(m));
-        if !(d.max_speed > 0.0 && d.max_accel > 0.0) {
-            return bad("max_speed and max_accel must be positive".into());
-        }
+        d.validate()?;
         let w = d.workspace;
-        if !(w.x0 < w.x1 && w.y0 < w.y1) {
-            return bad("workspace box is empty".into());
+        let bad = |m: String| Err(Error::Scenario(m));
+        if self.regions.len() > MAX_REGIONS {
+            return bad(format!(
+                "regions: {} regions, at most {MAX_REGIONS} (each becomes a `let` of every spec)",
+                self.regions.len()
+            ));
         }
         for (name, r) in &self.regions {
-            if !(r.x0 < r.x1 && r.y0 < r.y1) {
-                return bad(format!("region {name} is empty"));
-            }
+            check_name("regions", name)?;
+            r.validate(&format!("regions.{name}"))?;
             if !(w.contains(r.x0, r.y0) && w.contains(r.x1, r.y1)) {
-                return bad(format!("region {name} leaves the workspace"));
+                return bad(format!(
+                    "regions.{name} = {r} leaves the workspace {w} (dynamics.workspace)"
+                ));
             }
+        }
+        let [vx, vy] = self.initial.velocity;
+        if !(vx.is_finite() && vy.is_finite() && vx.abs() <= d.max_speed && vy.abs() <= d.max_speed)
+        {
+            return bad(format!(
+                "initial.velocity = [{vx:?}, {vy:?}]: each component must be finite and within \
+                 ±dynamics.max_speed = {}",
+                d.max_speed
+            ));
         }
         if let Some(l) = &self.layout {
             let [lo, hi] = l.side;
-            if !(lo > 0.0 && lo <= hi && hi < (w.x1 - w.x0).min(w.y1 - w.y0) && l.gap >= 0.0) {
-                return bad(
-                    "layout: need 0 < side[0] <= side[1] < workspace size and gap >= 0".into(),
-                );
+            let room = (w.x1 - w.x0).min(w.y1 - w.y0);
+            if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi && hi < room) {
+                return bad(format!(
+                    "layout.side = [{lo:?}, {hi:?}]: need 0 < side[0] <= side[1] < {room} (the \
+                     workspace's smaller side)"
+                ));
+            }
+            if !(l.gap.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&l.gap)) {
+                return bad(format!(
+                    "layout.gap = {:?}: must be finite and in [0, {MAX_MAGNITUDE:e}]",
+                    l.gap
+                ));
             }
         }
-        if !(self.expert.min_robustness >= 0.0 && self.expert.time_limit_s > 0.0) {
-            return bad("expert.min_robustness must be >= 0 and time_limit_s > 0".into());
+        let free_needed = (1.0 - MIN_FREE_FRACTION) * w.area();
+        match self.layout.as_ref().filter(|l| l.random) {
+            None => {
+                let boxes: Vec<Region> = self.regions.values().copied().collect();
+                let covered = covered_area(w, &boxes);
+                if covered > free_needed {
+                    return bad(format!(
+                        "regions cover {:.2}% of the workspace: initial states are drawn outside \
+                         every region, and at least {}% of it must be free",
+                        100.0 * covered / w.area(),
+                        100.0 * MIN_FREE_FRACTION
+                    ));
+                }
+            }
+            Some(l) => {
+                let boxes = self.regions.len() as f64;
+                if boxes * l.side[1] * l.side[1] > free_needed {
+                    return bad(format!(
+                        "layout.side = [{:?}, {:?}]: {} boxes of side up to {} may cover more than \
+                         {}% of the workspace, and initial states are drawn outside every box",
+                        l.side[0],
+                        l.side[1],
+                        self.regions.len(),
+                        l.side[1],
+                        100.0 * (1.0 - MIN_FREE_FRACTION)
+                    ));
+                }
+            }
         }
+        let e = &self.expert;
+        if !(e.min_robustness.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&e.min_robustness)) {
+            return bad(format!(
+                "expert.min_robustness = {:?}: must be finite and in [0, {MAX_MAGNITUDE:e}]",
+                e.min_robustness
+            ));
+        }
+        if !(e.mip_gap.is_finite() && (0.0..=1.0).contains(&e.mip_gap)) {
+            return bad(format!(
+                "expert.mip_gap = {:?}: must be a relative gap in [0, 1]",
+                e.mip_gap
+            ));
+        }
+        if e.node_limit == Some(0) {
+            return bad("expert.node_limit = 0: must be at least 1 (or left out: no cap)".into());
+        }
+        if !(e.time_limit_s.is_finite()
+            && e.time_limit_s > 0.0
+            && e.time_limit_s <= MAX_TIME_LIMIT_S)
+        {
+            return bad(format!(
+                "expert.time_limit_s = {:?}: must be finite, positive and at most \
+                 {MAX_TIME_LIMIT_S} (one day)",
+                e.time_limit_s
+            ));
+        }
+        if self.specs.is_empty() {
+            return bad("specs: the table is empty; give at least one spec".into());
+        }
+        if self.specs.len() > MAX_SPECS {
+            return bad(format!(
+                "specs: {} specs, at most {MAX_SPECS}",
+                self.specs.len()
+            ));
+        }
+        // The compiler's structure does not depend on the initial position: the middle of the
+        // workspace stands for any.
+        let centre = [(w.x0 + w.x1) / 2.0, (w.y0 + w.y1) / 2.0, vx, vy];
         for name in self.specs.keys() {
+            check_name("specs", name)?;
             let phi = self.formula(name)?;
             let h = phi.horizon(phi.root());
             if h > d.horizon {
-                return bad(format!("spec {name} has horizon {h} > {}", d.horizon));
+                return bad(format!(
+                    "specs.{name} has horizon {h} > {} (dynamics.horizon)",
+                    d.horizon
+                ));
+            }
+            let text = self.spec_text(name)?;
+            let named = |e: Error| match e {
+                Error::Unsupported(m) => Error::Unsupported(format!("specs.{name}: {m}")),
+                Error::TooLarge(m) => Error::TooLarge(format!("specs.{name}: {m}")),
+                Error::Scenario(m) => Error::Scenario(format!("specs.{name}: {m}")),
+                other => other,
+            };
+            let encoding =
+                crate::micp::encode_in(&phi, Some(&text), d, centre, self.expert.min_robustness)
+                    .map_err(named)?;
+            if encoding.constant == Some(false) {
+                return bad(format!(
+                    "specs.{name}: no trajectory within the bounds can satisfy it with robustness \
+                     >= expert.min_robustness = {} (its predicates are decided false by the \
+                     workspace, speed and acceleration bounds)",
+                    self.expert.min_robustness
+                ));
             }
         }
         Ok(())
@@ -282,9 +590,10 @@ impl Scenario {
         'layout: for _ in 0..LAYOUT_TRIES {
             let mut placed: Vec<Region> = Vec::with_capacity(self.regions.len());
             for _ in self.regions.keys() {
-                let (sx, sy) = (rng.random_range(lo..=hi), rng.random_range(lo..=hi));
-                let x0 = rng.random_range(w.x0..=w.x1 - sx);
-                let y0 = rng.random_range(w.y0..=w.y1 - sy);
+                let sx = uniform(rng, lo, hi, "layout.side")?;
+                let sy = uniform(rng, lo, hi, "layout.side")?;
+                let x0 = uniform(rng, w.x0, w.x1 - sx, "layout in the workspace")?;
+                let y0 = uniform(rng, w.y0, w.y1 - sy, "layout in the workspace")?;
                 let r = Region {
                     x0,
                     x1: x0 + sx,
@@ -302,7 +611,8 @@ impl Scenario {
             return Ok(self.regions.keys().cloned().zip(placed).collect());
         }
         Err(Error::Scenario(format!(
-            "no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in {LAYOUT_TRIES} tries",
+            "layout: no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in the \
+             workspace in {LAYOUT_TRIES} tries (make layout.side or layout.gap smaller)",
             self.regions.len(),
             config.gap
         )))
@@ -310,21 +620,38 @@ impl Scenario {
 
     /// Draws an initial state: position uniform in the workspace outside every region,
     /// velocity from [`Initial::velocity`].
-    pub fn sample_initial(&self, rng: &mut impl Rng) -> [f64; 4] {
+    ///
+    /// # Errors
+    /// As [`Scenario::sample_initial_in`].
+    pub fn sample_initial(&self, rng: &mut impl Rng) -> Result<[f64; 4], Error> {
         self.sample_initial_in(&self.regions, rng)
     }
 
     /// As [`Scenario::sample_initial`], outside the boxes of `layout`.
-    pub fn sample_initial_in(&self, layout: &Layout, rng: &mut impl Rng) -> [f64; 4] {
+    ///
+    /// # Errors
+    /// [`Error::Scenario`] if [`INITIAL_TRIES`] draws all land in a box (validation makes that
+    /// practically impossible for a scenario that loaded).
+    pub fn sample_initial_in(
+        &self,
+        layout: &Layout,
+        rng: &mut impl Rng,
+    ) -> Result<[f64; 4], Error> {
         let w = self.dynamics.workspace;
-        loop {
-            let x = rng.random_range(w.x0..=w.x1);
-            let y = rng.random_range(w.y0..=w.y1);
+        for _ in 0..INITIAL_TRIES {
+            let x = uniform(rng, w.x0, w.x1, "dynamics.workspace")?;
+            let y = uniform(rng, w.y0, w.y1, "dynamics.workspace")?;
             if !layout.values().any(|r| r.contains(x, y)) {
                 let [vx, vy] = self.initial.velocity;
-                return [x, y, vx, vy];
+                return Ok([x, y, vx, vy]);
             }
         }
+        let boxes: Vec<Region> = layout.values().copied().collect();
+        Err(Error::Scenario(format!(
+            "initial: no position outside every region in {INITIAL_TRIES} uniform draws over the \
+             workspace (the regions cover {:.3}% of it)",
+            100.0 * covered_area(w, &boxes) / w.area()
+        )))
     }
 }
 
@@ -358,14 +685,18 @@ mod tests {
             (
                 "R1 = [1.0, 3.0, 7.0, 9.0]",
                 "R1 = [3.0, 1.0, 7.0, 9.0]",
-                "region R1 is empty",
+                "regions.R1 = [3.0, 1.0, 7.0, 9.0] is empty",
             ),
             (
                 "R1 = [1.0, 3.0, 7.0, 9.0]",
                 "R1 = [1.0, 3.0, 7.0, 19.0]",
                 "leaves the workspace",
             ),
-            ("max_accel = 0.5", "max_accel = -0.5", "positive"),
+            (
+                "max_accel = 0.5",
+                "max_accel = -0.5",
+                "dynamics.max_accel = -0.5",
+            ),
             ("horizon = 30", "horizon = 20", "horizon 30 > 20"),
             (
                 "phi3 = \"F[0,15] (R1 & F[0,15] R2)\"",
@@ -435,7 +766,7 @@ mod tests {
         let draw = |seed| {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
             (0..200)
-                .map(|_| s.sample_initial(&mut rng))
+                .map(|_| s.sample_initial(&mut rng).unwrap())
                 .collect::<Vec<_>>()
         };
         let a = draw(7);

@@ -68,7 +68,7 @@ fn paper_specs_give_verified_trajectories_from_seeded_states() {
         let phi = s.formula(name).unwrap();
         let mut solved = 0;
         for _ in 0..4 {
-            let x0 = s.sample_initial(&mut rng);
+            let x0 = s.sample_initial(&mut rng).unwrap();
             let started = std::time::Instant::now();
             let enc = micp::encode(&phi, &s.dynamics, x0, s.expert.min_robustness).unwrap();
             let binaries = enc.binaries;
@@ -122,11 +122,11 @@ fn smoothing_keeps_the_margin_and_lowers_the_quadratic_cost() {
     let smooth = scenario();
     let mut rough = scenario();
     rough.expert.smooth = false;
-    let solver = Microlp::from_scenario(&smooth);
+    let solver = Microlp::from_scenario(&smooth).unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
     for name in ["phi2", "phi3"] {
         let phi = smooth.formula(name).unwrap();
-        let x0 = smooth.sample_initial(&mut rng);
+        let x0 = smooth.sample_initial(&mut rng).unwrap();
         let a = expert::trajectory(&smooth, &phi, x0, &solver)
             .unwrap()
             .unwrap();

@@ -5,73 +5,94 @@
 //!                       [--threads T] [--shard-size K]
 //! ```
 //! Generates N verified expert trajectories per spec into FILE (safetensors), on all cores by
-//! default, with a progress bar. Interrupted runs resume from `FILE.shards/`.
+//! default, with a progress bar. Interrupted runs resume from `FILE.shards/`. Every value is
+//! range-checked before anything runs; `--help` lists the ranges. Errors exit with status 2.
 
+use std::ffi::OsStr;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
+use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use pastel_export::dataset::{self, Config};
+use pastel_export::dataset::{self, Config, MAX_PER_SPEC, MAX_SHARD_SIZE, MAX_THREADS};
 use pastel_export::scenario::Scenario;
 
-const USAGE: &str = "usage: pastel-export dataset --scenario FILE --per-spec N --seed S --out FILE [--threads T] [--shard-size K]";
+#[derive(Parser, Debug)]
+#[command(
+    name = "pastel-export",
+    version,
+    about = "PASTEL's companion: verified expert datasets from a scenario file"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
 
-struct Args {
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Generate N verified expert trajectories per spec into FILE (safetensors), resumably
+    Dataset(DatasetArgs),
+}
+
+#[derive(clap::Args, Debug)]
+// So that `--per-spec -3` is reported as a bad value, not as an unknown flag.
+#[command(allow_negative_numbers = true)]
+struct DatasetArgs {
+    /// The scenario file (TOML, at most 1 MiB)
+    #[arg(long, value_name = "FILE", value_parser = path)]
     scenario: PathBuf,
+    /// Trajectories per spec, 1..=1000000 (and a file of at most 1 GiB)
+    #[arg(long, value_name = "N", value_parser = count(MAX_PER_SPEC))]
+    per_spec: usize,
+    /// Seed of every draw (0..=2^64-1)
+    #[arg(long, value_name = "S")]
+    seed: u64,
+    /// The dataset file to write (an existing file is replaced only if it is a dataset)
+    #[arg(long, value_name = "FILE", value_parser = path)]
     out: PathBuf,
-    config: Config,
+    /// Worker threads, 1..=1024 [default: the number of cores]
+    #[arg(long, value_name = "T", value_parser = count(MAX_THREADS))]
+    threads: Option<usize>,
+    /// Trajectories per shard file (the unit of resumption), 1..=1000000
+    #[arg(long, value_name = "K", default_value_t = 50, value_parser = count(MAX_SHARD_SIZE))]
+    shard_size: usize,
 }
 
-fn parse_args() -> Result<Args, String> {
-    let mut args = std::env::args().skip(1);
-    if args.next().as_deref() != Some("dataset") {
-        return Err(USAGE.into());
-    }
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let (mut scenario, mut out, mut per_spec, mut seed) = (None, None, None, None);
-    let (mut threads, mut shard_size) = (threads, 50);
-    while let Some(flag) = args.next() {
-        let value = args
-            .next()
-            .ok_or_else(|| format!("{flag} needs a value\n{USAGE}"))?;
-        let number = |v: &str| {
-            v.parse::<u64>()
-                .map_err(|_| format!("{flag}: `{v}` is not a non-negative integer"))
-        };
-        match flag.as_str() {
-            "--scenario" => scenario = Some(PathBuf::from(value)),
-            "--out" => out = Some(PathBuf::from(value)),
-            "--per-spec" => per_spec = Some(number(&value)? as usize),
-            "--seed" => seed = Some(number(&value)?),
-            "--threads" => threads = number(&value)?.max(1) as usize,
-            "--shard-size" => shard_size = number(&value)?.max(1) as usize,
-            _ => return Err(format!("unknown argument {flag}\n{USAGE}")),
-        }
-    }
-    match (scenario, out, per_spec, seed) {
-        (Some(scenario), Some(out), Some(per_spec), Some(seed)) => Ok(Args {
-            scenario,
-            out,
-            config: Config {
-                per_spec,
-                seed,
-                shard_size,
-                threads,
-            },
-        }),
-        _ => Err(USAGE.into()),
+/// A parser of integers in `1..=max` (a `usize`: every bound fits in 32 bits).
+fn count(max: usize) -> impl Fn(&str) -> Result<usize, String> + Clone + Send + Sync + 'static {
+    move |text| match text.trim().parse::<u64>() {
+        Ok(v) if (1..=max as u64).contains(&v) => Ok(v as usize),
+        _ => Err(format!("`{text}` is not an integer in 1..={max}")),
     }
 }
 
-fn run(args: &Args) -> Result<(), pastel_export::Error> {
-    let text =
-        std::fs::read_to_string(&args.scenario).map_err(|source| pastel_export::Error::Io {
-            path: args.scenario.clone(),
-            source,
-        })?;
+/// A non-empty path.
+fn path(text: &str) -> Result<PathBuf, String> {
+    if OsStr::new(text).is_empty() {
+        Err("the path is empty".into())
+    } else {
+        Ok(PathBuf::from(text))
+    }
+}
+
+fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
+    let text = Scenario::read_text(&args.scenario)?;
     let scenario = Scenario::from_toml(&text)?;
-    let total = (scenario.specs.len() * args.config.per_spec) as u64;
+    // The default only is capped; a --threads past the range was refused by the parser.
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .min(MAX_THREADS);
+    let config = Config {
+        per_spec: args.per_spec,
+        seed: args.seed,
+        shard_size: args.shard_size,
+        threads,
+    };
+    config.validate(&scenario)?;
+    // Bounded by MAX_SPECS × MAX_PER_SPEC.
+    let total = (scenario.specs.len() * config.per_spec) as u64;
     let bar = ProgressBar::new(total).with_style(
         ProgressStyle::with_template(
             "{elapsed_precise} [{bar:40}] {pos}/{len} trajectories, eta {eta}",
@@ -79,7 +100,7 @@ fn run(args: &Args) -> Result<(), pastel_export::Error> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let started = Instant::now();
-    let discards = dataset::generate(&scenario, &text, &args.config, &args.out, |done, _| {
+    let discards = dataset::generate(&scenario, &text, &config, &args.out, |done, _| {
         bar.set_position(done as u64)
     })?;
     bar.finish();
@@ -87,7 +108,7 @@ fn run(args: &Args) -> Result<(), pastel_export::Error> {
     eprintln!(
         "{total} trajectories in {secs:.1} s ({:.1}/min on {} threads) -> {}; redrawn: {} infeasible, {} capped, {} failed verification",
         total as f64 / secs * 60.0,
-        args.config.threads,
+        config.threads,
         args.out.display(),
         discards.infeasible,
         discards.timed_out,
@@ -97,13 +118,10 @@ fn run(args: &Args) -> Result<(), pastel_export::Error> {
 }
 
 fn main() -> ExitCode {
-    let args = match parse_args() {
-        Ok(args) => args,
-        Err(message) => {
-            eprintln!("{message}");
-            return ExitCode::from(2);
-        }
-    };
+    // Usage errors print clap's message and exit with status 2; --help and --version with 0.
+    let Cli {
+        command: Command::Dataset(args),
+    } = Cli::parse();
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

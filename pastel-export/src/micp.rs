@@ -21,9 +21,9 @@
 //!   repeated terms of a predicate are merged: every constraint row holds each variable once.
 //!
 //! Two things are refused, with an error that names them: a program past [`MAX_VARIABLES`] or
-//! [`MAX_NONZEROS`] ([`Error::TooLarge`]), and a predicate whose big-M over the channel bounds
-//! is not finite or exceeds [`MAX_BIG_M`] ([`Error::Unsupported`]: the solver's tolerances
-//! could not tell its two sides apart).
+//! [`MAX_NONZEROS`] ([`Error::TooLarge`]), and an undecided predicate whose range over the
+//! channel bounds is not finite or wider than [`MAX_BIG_M`] ([`Error::Unsupported`], with its
+//! position: such a big-M row would swamp the solver's tolerances).
 
 use std::collections::{HashMap, HashSet};
 
@@ -40,7 +40,8 @@ pub const MAX_VARIABLES: usize = 1_000_000;
 /// solver, plus its factorisation).
 pub const MAX_NONZEROS: usize = 2_000_000;
 
-/// Largest big-M a predicate may need: `ρ_min − min(a·s − c)` over the channel bounds.
+/// Widest range `[min, max]` of `a·s − c` over the channel bounds that an undecided predicate
+/// may span (its big-M, `ρ_min − min`, is at most that).
 pub const MAX_BIG_M: f64 = 1e9;
 
 /// A truth value in the program: a constant, or a variable in [0, 1].
@@ -479,13 +480,17 @@ impl Compiler<'_> {
         Ok(())
     }
 
-    /// Where predicate `id` was written, for errors.
-    fn at(&self, id: NodeId) -> String {
+    /// An error about the predicate at `id`: its byte offset, `what`, then a caret under it
+    /// in the spec's text when the compiler has it.
+    fn refuse(&self, id: NodeId, what: &str) -> Error {
         let offset = self.formula.offset(id);
-        match self.source {
-            Some(text) => format!("at byte {offset} {}", Caret::new(text, offset, 1)),
-            None => format!("at byte {offset}"),
-        }
+        Error::Unsupported(match self.source {
+            Some(text) => format!(
+                "the predicate at byte {offset} {what} {}",
+                Caret::new(text, offset, 1)
+            ),
+            None => format!("the predicate at byte {offset} {what}"),
+        })
     }
 
     /// Predicate `p` (node `id`) in polarity `positive`: decided by the bounds, or the row
@@ -496,11 +501,8 @@ impl Compiler<'_> {
         let mut coefficients = [0.0f64; 6];
         for term in self.formula.terms(p) {
             let Some(slot) = coefficients.get_mut(term.channel as usize) else {
-                return Err(Error::Unsupported(format!(
-                    "the predicate {} reads channel {}, not one of {CHANNELS:?}",
-                    self.at(id),
-                    term.channel
-                )));
+                let what = format!("reads channel {}, not one of {CHANNELS:?}", term.channel);
+                return Err(self.refuse(id, &what));
             };
             *slot += sign * term.coefficient;
         }
@@ -517,11 +519,11 @@ impl Compiler<'_> {
             && highest.is_finite()
             && coefficients.iter().all(|a| a.is_finite()))
         {
-            return Err(Error::Unsupported(format!(
-                "the predicate {} ranges over [{lowest:e}, {highest:e}] on the channel bounds: \
-                 not finite, so it has no big-M",
-                self.at(id)
-            )));
+            let what = format!(
+                "ranges over [{lowest:e}, {highest:e}] on the channel bounds: not finite, so it \
+                 has no big-M"
+            );
+            return Err(self.refuse(id, &what));
         }
         if lowest >= self.rho {
             return Ok(Row::Constant(true));
@@ -529,14 +531,15 @@ impl Compiler<'_> {
         if highest < self.rho {
             return Ok(Row::Constant(false));
         }
-        // Σ a·s − c ≥ ρ − M(1 − z)  ⇔  Σ a·s − M z ≥ ρ − M + c,  M = ρ − lowest.
+        // Σ a·s − c ≥ ρ − M(1 − z)  ⇔  Σ a·s − M z ≥ ρ − M + c,  M = ρ − lowest ≤ the range.
         let big_m = self.rho - lowest;
-        if big_m.is_nan() || big_m > MAX_BIG_M {
-            return Err(Error::Unsupported(format!(
-                "the predicate {} needs a big-M of {big_m:e} over the channel bounds, above \
-                 {MAX_BIG_M:e}: the solver's tolerances could not tell its two sides apart",
-                self.at(id)
-            )));
+        let range = highest - lowest;
+        if range.is_nan() || big_m.is_nan() || range > MAX_BIG_M || big_m > MAX_BIG_M {
+            let what = format!(
+                "ranges over [{lowest:e}, {highest:e}] on the channel bounds, wider than \
+                 {MAX_BIG_M:e}: its big-M row would swamp the solver's tolerances"
+            );
+            return Err(self.refuse(id, &what));
         }
         Ok(Row::Open {
             coefficients,

@@ -443,7 +443,7 @@ impl Scenario {
                 let boxes = self.regions.len() as f64;
                 if boxes * l.side[1] * l.side[1] > free_needed {
                     return bad(format!(
-                        "layout.side = [{:?}, {:?}]: {} boxes of side up to {} may cover more than \
+                        "layout.side = [{:?}, {:?}]: {} boxes of side up to {:?} may cover more than \
                          {}% of the workspace, and initial states are drawn outside every box",
                         l.side[0],
                         l.side[1],

@@ -26,12 +26,16 @@ fn config(threads: usize) -> Config {
 /// Checks every trajectory of a dataset file against its own metadata: dynamics exactly,
 /// bounds, start state, and ρ(φ, 0) recomputed from the spec text the file carries.
 fn verify_file(path: &Path, text: &str, seed: u64, per_spec: usize) {
+    verify_named(path, text, seed, per_spec, &["phi1", "phi2", "phi3"]);
+}
+
+fn verify_named(path: &Path, text: &str, seed: u64, per_spec: usize, expected: &[&str]) {
     let data = dataset::read_file(path).unwrap();
     assert_eq!(data.scenario, text);
     assert_eq!(data.seed, seed);
     let names: Vec<&str> = data.specs.iter().map(|(n, _)| n.as_str()).collect();
-    assert_eq!(names, ["phi1", "phi2", "phi3"]);
-    assert_eq!(data.records.len(), 3 * per_spec);
+    assert_eq!(names, expected);
+    assert_eq!(data.records.len(), expected.len() * per_spec);
     let s = Scenario::from_toml(text).unwrap();
     let d = &s.dynamics;
     for (k, r) in data.records.iter().enumerate() {
@@ -135,6 +139,35 @@ fn random_layouts_give_each_trajectory_its_own_verified_spec() {
         "layouts repeat"
     );
     assert_ne!(*first, s.regions.values().copied().collect::<Vec<_>>());
+}
+
+/// The specs of the issue that used to panic (a repeated operand) or be refused (a negated
+/// until, an implication of untils) go through the whole pipeline to a verified file.
+#[test]
+fn repeated_operands_and_negated_until_give_a_verified_dataset() {
+    let specs = "[specs]
+phi1 = \"(F[0,10] R1 | F[10,20] R2) & F[20,30] R3 & G[0,30] !O1\"
+phi2 = \"F[0,15] G[0,10] R1 & G[0,30] !O1\"
+phi3 = \"F[0,15] (R1 & F[0,15] R2)\"";
+    let text = scenario_text().replace(
+        specs,
+        "[specs]
+negated_until = \"!(O1 U[0,10] R2) & F[0,30] R3\"
+repeated = \"F[0,20] (R2 | R2) & G[0,30] !(O1 & O1)\"
+until_implies = \"(F[0,10] R1) -> (!O1 U[0,25] R3)\"",
+    );
+    assert_ne!(text, scenario_text());
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("issue.safetensors");
+    dataset::generate(&s, &text, &config(2), &out, |_, _| {}).unwrap();
+    verify_named(
+        &out,
+        &text,
+        11,
+        2,
+        &["negated_until", "repeated", "until_implies"],
+    );
 }
 
 #[test]

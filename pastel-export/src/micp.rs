@@ -594,12 +594,15 @@ impl Compiler<'_> {
         answer
     }
 
-    /// The predicates of a box, each once, in the order written.
+    /// The predicates of a box, each once, in the order written. Every node is visited once:
+    /// `let`s make the formula a DAG (`let b2 = b1 & b1; let b3 = b2 & b2; …`), whose paths
+    /// can be exponentially many.
     fn box_leaves(&self, id: NodeId, seen: &mut HashSet<NodeId>, out: &mut Vec<NodeId>) {
+        if !seen.insert(id) {
+            return;
+        }
         if matches!(self.formula.node(id), Node::Predicate(_)) {
-            if seen.insert(id) {
-                out.push(id);
-            }
+            out.push(id);
         } else if let Some((true, operands)) = self.operands(id) {
             for c in operands {
                 self.box_leaves(c, seen, out);

@@ -18,9 +18,22 @@ use crate::scenario::Dynamics;
 pub const VELOCITY_WEIGHT: f64 = 0.1;
 
 /// Actions (ux, uy) per sample of the smoothed trajectory, or `None` if the QP is not solved
-/// to full accuracy (the caller keeps the MILP trajectory then).
+/// to full accuracy (the caller keeps the MILP trajectory then). Inputs the program could not
+/// be built from (invalid dynamics, a non-finite initial state, a leaf outside the trajectory
+/// or with a non-finite coefficient) also give `None`, never a panic.
 pub fn smooth(dynamics: &Dynamics, initial: [f64; 4], leaves: &[&Leaf]) -> Option<Vec<[f64; 2]>> {
+    dynamics.validate().ok()?;
+    // At most MAX_HORIZON + 1 once validated.
     let steps = dynamics.horizon as usize + 1;
+    let sound = |l: &&Leaf| {
+        l.bound.is_finite()
+            && l.terms
+                .iter()
+                .all(|&(t, c, a)| t < steps && c < 6 && a.is_finite())
+    };
+    if !(initial.iter().all(|v| v.is_finite()) && leaves.iter().all(sound)) {
+        return None;
+    }
     let n = steps * 6;
     let var = |t: usize, c: usize| t * 6 + c;
     // Rows of A x + s = b: equalities (s = 0) first, then inequalities (s >= 0: A x <= b).

@@ -426,32 +426,27 @@ impl Scenario {
             }
         }
         let free_needed = (1.0 - MIN_FREE_FRACTION) * w.area();
-        match self.layout.as_ref().filter(|l| l.random) {
-            None => {
-                let boxes: Vec<Region> = self.regions.values().copied().collect();
-                let covered = covered_area(w, &boxes);
-                if covered > free_needed {
-                    return bad(format!(
-                        "regions cover {:.2}% of the workspace: initial states are drawn outside \
-                         every region, and at least {}% of it must be free",
-                        100.0 * covered / w.area(),
-                        100.0 * MIN_FREE_FRACTION
-                    ));
-                }
-            }
-            Some(l) => {
-                let boxes = self.regions.len() as f64;
-                if boxes * l.side[1] * l.side[1] > free_needed {
-                    return bad(format!(
-                        "layout.side = [{:?}, {:?}]: {} boxes of side up to {:?} may cover more than \
-                         {}% of the workspace, and initial states are drawn outside every box",
-                        l.side[0],
-                        l.side[1],
-                        self.regions.len(),
-                        l.side[1],
-                        100.0 * (1.0 - MIN_FREE_FRACTION)
-                    ));
-                }
+        let boxes: Vec<Region> = self.regions.values().copied().collect();
+        let covered = covered_area(w, &boxes);
+        if covered > free_needed {
+            return bad(format!(
+                "regions cover {:.2}% of the workspace: initial states are drawn outside every \
+                 region, and at least {}% of it must be free",
+                100.0 * covered / w.area(),
+                100.0 * MIN_FREE_FRACTION
+            ));
+        }
+        if let Some(l) = self.layout.as_ref().filter(|l| l.random) {
+            let count = self.regions.len();
+            if count as f64 * l.side[1] * l.side[1] > free_needed {
+                return bad(format!(
+                    "layout.side = [{:?}, {:?}]: {count} boxes of side up to {:?} may cover more \
+                     than {}% of the workspace, and initial states are drawn outside every box",
+                    l.side[0],
+                    l.side[1],
+                    l.side[1],
+                    100.0 * (1.0 - MIN_FREE_FRACTION)
+                ));
             }
         }
         let e = &self.expert;

@@ -273,6 +273,16 @@ fn repeated_operands_negated_until_and_implications_give_verified_trajectories()
     let good = include_str!("../../scenarios/paper.toml");
     let s = Scenario::from_toml(good).unwrap();
     let solver = Microlp::from_scenario(&s).unwrap();
+    // 2^20 paths to the box's leaves through shared `let`s (the parser allows 32 `let`s, four
+    // of them the regions'); an Or chain doubles too.
+    let mut doubling = "let b0 = R2; let o0 = !O1;".to_owned();
+    for k in 1..=20 {
+        doubling += &format!(" let b{k} = b{} & b{};", k - 1, k - 1);
+    }
+    for k in 1..=5 {
+        doubling += &format!(" let o{k} = o{} | o{};", k - 1, k - 1);
+    }
+    doubling += " F[0,20] b20 & G[0,30] o5";
     for spec in [
         "F[0,20] (R2 | R2)",
         "F[0,20] (R2 & R2)",
@@ -283,6 +293,8 @@ fn repeated_operands_negated_until_and_implications_give_verified_trajectories()
         "(O1 U[0,10] R2) -> F[0,30] R3",
         "!(F[0,15] R1 -> G[0,15] O1)",
         "G (x + x >= 1) & F (y - y + x > 8)",
+        // A DAG with 2^20 paths to its leaves: every node must be visited once, not per path.
+        doubling.as_str(),
     ] {
         let text = s.spec_text("phi1").unwrap().replace(&s.specs["phi1"], spec);
         let phi = Formula::parse(&text, &CHANNELS).unwrap();

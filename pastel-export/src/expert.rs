@@ -8,7 +8,7 @@ use pastel_stl::{Trace, robustness};
 use crate::Error;
 use crate::micp::{self, Encoding};
 use crate::qp;
-use crate::scenario::{CHANNELS, MAX_TIME_LIMIT_S, Scenario, SpecFormula};
+use crate::scenario::{CHANNELS, MAX_TIME_LIMIT_S, MIN_TIME_LIMIT_S, Scenario, SpecFormula};
 
 /// A trajectory of `horizon + 1` samples.
 #[derive(Clone, Debug, PartialEq)]
@@ -79,11 +79,11 @@ impl Microlp {
         let seconds = e.time_limit_s;
         let time_limit = Duration::try_from_secs_f64(seconds)
             .ok()
-            .filter(|_| seconds > 0.0 && seconds <= MAX_TIME_LIMIT_S)
+            .filter(|_| (MIN_TIME_LIMIT_S..=MAX_TIME_LIMIT_S).contains(&seconds))
             .ok_or_else(|| {
                 Error::Scenario(format!(
-                    "expert.time_limit_s = {seconds:?}: must be finite, positive and at most \
-                     {MAX_TIME_LIMIT_S}"
+                    "expert.time_limit_s = {seconds:?}: must be in [{MIN_TIME_LIMIT_S}, \
+                     {MAX_TIME_LIMIT_S}] seconds"
                 ))
             })?;
         let solver = Microlp {

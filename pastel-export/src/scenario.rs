@@ -44,6 +44,9 @@ pub const MAX_SPECS: usize = 64;
 /// Largest `expert.time_limit_s`: one day per trajectory.
 pub const MAX_TIME_LIMIT_S: f64 = 86_400.0;
 
+/// Smallest `expert.time_limit_s`: a millisecond (below it every solve would hit the cap).
+pub const MIN_TIME_LIMIT_S: f64 = 0.001;
+
 /// Largest scenario file [`Scenario::read_text`] reads.
 pub const MAX_SCENARIO_BYTES: usize = 1 << 20;
 
@@ -199,7 +202,7 @@ pub struct Expert {
     /// Branch-and-bound node cap per trajectory (deterministic, unlike the time cap; ≥ 1).
     #[serde(default)]
     pub node_limit: Option<u64>,
-    /// Time cap per trajectory, in seconds (in (0, [`MAX_TIME_LIMIT_S`]]).
+    /// Time cap per trajectory, in seconds (in [[`MIN_TIME_LIMIT_S`], [`MAX_TIME_LIMIT_S`]]).
     pub time_limit_s: f64,
     /// Smooth each MILP solution with the QP stage (binaries fixed, quadratic cost).
     #[serde(default = "yes")]
@@ -465,13 +468,10 @@ impl Scenario {
         if e.node_limit == Some(0) {
             return bad("expert.node_limit = 0: must be at least 1 (or left out: no cap)".into());
         }
-        if !(e.time_limit_s.is_finite()
-            && e.time_limit_s > 0.0
-            && e.time_limit_s <= MAX_TIME_LIMIT_S)
-        {
+        if !(MIN_TIME_LIMIT_S..=MAX_TIME_LIMIT_S).contains(&e.time_limit_s) {
             return bad(format!(
-                "expert.time_limit_s = {:?}: must be finite, positive and at most \
-                 {MAX_TIME_LIMIT_S} (one day)",
+                "expert.time_limit_s = {:?}: must be in [{MIN_TIME_LIMIT_S}, {MAX_TIME_LIMIT_S}] \
+                 seconds (a millisecond to a day)",
                 e.time_limit_s
             ));
         }

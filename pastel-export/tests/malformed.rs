@@ -222,11 +222,11 @@ fn scenario_table() -> Vec<(String, &'static str)> {
         ),
         (
             edit("time_limit_s = 1.0", "time_limit_s = 1e300"),
-            "expert.time_limit_s = 1e300: must be finite, positive and at most 86400",
+            "expert.time_limit_s = 1e300: must be in [0.001, 86400] seconds",
         ),
         (
             edit("time_limit_s = 1.0", "time_limit_s = 0"),
-            "expert.time_limit_s = 0.0",
+            "expert.time_limit_s = 0.0: must be in [0.001, 86400] seconds",
         ),
         (
             edit("time_limit_s = 1.0", "time_limit_s = -1.0"),
@@ -239,6 +239,10 @@ fn scenario_table() -> Vec<(String, &'static str)> {
         (
             edit("time_limit_s = 1.0", "time_limit_s = inf"),
             "expert.time_limit_s = inf",
+        ),
+        (
+            edit("time_limit_s = 1.0", "time_limit_s = 1e-300"),
+            "expert.time_limit_s = 1e-300: must be in [0.001, 86400] seconds",
         ),
         // Specs.
         (edit(SPECS, ""), "specs: the table is empty"),

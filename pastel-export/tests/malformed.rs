@@ -33,7 +33,8 @@ const LAYOUT: &str = "[layout]\nrandom = true\nside = [1.5, 2.5]\ngap = 0.5";
 
 /// (edit, what the error must contain).
 fn scenario_table() -> Vec<(String, &'static str)> {
-    let many_regions: String = (0..33)
+    // 4 regions in the file and 61 more: one past MAX_REGIONS (= pastel_stl::MAX_LETS = 64).
+    let many_regions: String = (0..61)
         .map(|i| format!("\nQ{i} = [0.0, 0.1, 0.0, 0.1]"))
         .collect();
     vec![
@@ -180,7 +181,7 @@ fn scenario_table() -> Vec<(String, &'static str)> {
         ),
         (
             edit(O1, &format!("{O1}{many_regions}")),
-            "regions: 37 regions, at most 32",
+            "regions: 65 regions, at most 64",
         ),
         // Initial states.
         (

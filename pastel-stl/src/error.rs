@@ -236,6 +236,10 @@ impl<'a> Caret<'a> {
     }
 }
 
+/// Characters of the line shown on each side of the caret: a spec written on one long line
+/// (a 4,000-predicate conjunction) gets a readable excerpt, not the whole line twice.
+const CONTEXT: usize = 60;
+
 impl fmt::Display for Caret<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let (src, at) = (self.source, self.offset);
@@ -243,12 +247,27 @@ impl fmt::Display for Caret<'_> {
         let line_no = src[..line_start].matches('\n').count() + 1;
         let column = src[line_start..at].chars().count() + 1;
         writeln!(f, "(line {line_no}, column {column})")?;
-        writeln!(f, "  | {}", &src[line_start..self.line_end()])?;
+        // The excerpt: up to CONTEXT characters before the caret and after its start.
+        let before = &src[line_start..at];
+        let skip = before.chars().count().saturating_sub(CONTEXT);
+        let shown_before = before
+            .char_indices()
+            .nth(skip)
+            .map_or("", |(i, _)| &before[i..]);
+        let after = &src[at..self.line_end()];
+        let cut = after.char_indices().nth(CONTEXT).map(|(i, _)| i);
+        let shown_after = cut.map_or(after, |i| &after[..i]);
+        let (open, close) = (
+            if skip > 0 { "…" } else { "" },
+            if cut.is_some() { "…" } else { "" },
+        );
+        writeln!(f, "  | {open}{shown_before}{shown_after}{close}")?;
         f.write_str("  | ")?;
-        for _ in 1..column {
+        for _ in 0..shown_before.chars().count() + usize::from(skip > 0) {
             f.write_str(" ")?;
         }
-        for _ in 0..self.text().chars().count().max(1) {
+        let marked = self.text().chars().count().clamp(1, CONTEXT);
+        for _ in 0..marked {
             f.write_str("^")?;
         }
         Ok(())

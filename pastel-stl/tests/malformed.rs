@@ -149,3 +149,25 @@ fn non_finite_values_in_unread_channels_are_rejected_offline() {
         })
     );
 }
+
+#[test]
+fn errors_on_a_long_line_quote_an_excerpt_around_the_caret() {
+    let chain = (0..3000)
+        .map(|i| format!("x > {i}"))
+        .collect::<Vec<_>>()
+        .join(" & ");
+    let spec = format!("{chain} & y >> 2 & {chain}");
+    let mut phi = Box::new(Formula::<16384>::empty());
+    let err = phi.load(&spec, &CHANNELS).unwrap_err();
+    let shown = err.with_source(&spec).to_string();
+    assert!(shown.len() < 400, "{} bytes:\n{shown}", shown.len());
+    let lines: Vec<&str> = shown.lines().collect();
+    assert!(
+        lines[1].starts_with("  | …") && lines[1].ends_with('…'),
+        "{shown}"
+    );
+    // The caret sits under the offending `>`.
+    let column = lines[2].find('^').unwrap();
+    assert_eq!(lines[1].chars().nth(column), Some('>'), "{shown}");
+    assert!(shown.contains(&format!("column {}", err.offset + 1)));
+}

@@ -283,6 +283,18 @@ fn repeated_operands_negated_until_and_implications_give_verified_trajectories()
         doubling += &format!(" let o{k} = o{} | o{};", k - 1, k - 1);
     }
     doubling += " F[0,20] b20 & G[0,30] o5";
+    // A flat conjunction of 100 half-planes, a polygon of radius 0.9 around R2's centre, to
+    // be reached: nested 100 deep before chains were stored balanced, refused by the parser.
+    let polygon = (0..100)
+        .map(|k| {
+            let (sin, cos) = (f64::from(k) * std::f64::consts::TAU / 100.0).sin_cos();
+            let sign = if sin < 0.0 { '-' } else { '+' };
+            let c = 8.0 * (cos + sin) + 0.9;
+            format!("{cos} * x {sign} {} * y <= {c}", sin.abs())
+        })
+        .collect::<Vec<_>>()
+        .join(" & ");
+    let polygon = format!("F[0,25] ({polygon}) & G[0,30] !O1");
     for spec in [
         "F[0,20] (R2 | R2)",
         "F[0,20] (R2 & R2)",
@@ -295,6 +307,7 @@ fn repeated_operands_negated_until_and_implications_give_verified_trajectories()
         "G (x + x >= 1) & F (y - y + x > 8)",
         // A DAG with 2^20 paths to its leaves: every node must be visited once, not per path.
         doubling.as_str(),
+        polygon.as_str(),
     ] {
         let text = s.spec_text("phi1").unwrap().replace(&s.specs["phi1"], spec);
         let phi = Formula::parse(&text, &CHANNELS).unwrap();

@@ -196,3 +196,64 @@ proptest! {
         prop_assert_eq!(a, b, "{}", case.text);
     }
 }
+
+/// Any token: a random kind, arity, window, numbers (NaN and infinities included), target.
+fn any_token() -> impl Strategy<Value = Token<3>> {
+    let kinds = [
+        Kind::True,
+        Kind::False,
+        Kind::Predicate,
+        Kind::Not,
+        Kind::And,
+        Kind::Or,
+        Kind::Implies,
+        Kind::Always,
+        Kind::Eventually,
+        Kind::Until,
+        Kind::Reference,
+    ];
+    let number = prop_oneof![
+        4 => (-8i32..8).prop_map(|q| f64::from(q) / 4.0),
+        1 => Just(f64::NAN),
+        1 => Just(f64::INFINITY),
+        1 => Just(f64::MAX),
+    ];
+    (
+        0..kinds.len(),
+        0u16..5,
+        (0u32..6, prop::option::weighted(0.8, 0u32..8)),
+        [number.clone(), number.clone(), number.clone()],
+        number,
+        any::<bool>(),
+        0u16..12,
+    )
+        .prop_map(
+            move |(k, arity, (lo, hi), coefficients, constant, strict, target)| Token {
+                kind: kinds[k],
+                arity,
+                interval: pastel_stl::Interval { lo, hi },
+                coefficients,
+                constant,
+                strict,
+                target,
+            },
+        )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(20_000))]
+
+    /// Decoding arbitrary token sequences never panics; whatever decodes is a formula whose
+    /// own tokens decode to it again.
+    #[test]
+    fn arbitrary_tokens_decode_to_a_formula_or_an_error(
+        tokens in prop::collection::vec(any_token(), 0..24),
+    ) {
+        let tokens = Tokens::<32, 3>::from_slice(&tokens).unwrap();
+        if let Ok(phi) = tokens.decode::<64>() {
+            let again: Tokens<128, 3> = Tokens::encode(&phi).unwrap();
+            let back: Formula<64> = again.decode().unwrap();
+            prop_assert!(back == phi);
+        }
+    }
+}

@@ -17,13 +17,15 @@
 //! 16), the newest value and a scratch value (4 each; 8), a 40-byte ring and window slot (56),
 //! and the bounds at time 0 (12; 24): 102 bytes per node for `f32`, 154 for `f64`. Then `B`
 //! scalars of rings and windows, and 20 bytes (24) of counts. With the defaults
-//! (`N` = 128, `B` = 512), from `size_of` (checked by a unit test on the host):
+//! (`N` = 128, `B` = 512), from `size_of` (checked by a unit test on the host), rounded up to a
+//! multiple of 64: the monitor is aligned to a cache line, which made `push` on reach-avoid
+//! about 12 % faster (57 ns against 62–68 ns, alternating runs of the benchmark):
 //!
 //! | | 32-bit target (thumbv7m) | 64-bit host | before (32-bit, with a copy of the `Formula`) |
 //! |---|---|---|---|
-//! | `Monitor<f32>` | 15,124 bytes | 15,128 bytes | 25,128 bytes |
-//! | `Monitor<f64>` | 23,832 bytes | 23,832 bytes | 32,808 bytes |
-//! | `Monitor<f32, 32, 256>` | 4,308 bytes | 4,312 bytes | |
+//! | `Monitor<f32>` | 15,168 bytes | 15,168 bytes | 25,128 bytes |
+//! | `Monitor<f64>` | 23,872 bytes | 23,872 bytes | 32,808 bytes |
+//! | `Monitor<f32, 32, 256>` | 4,352 bytes | 4,352 bytes | |
 //!
 //! On a microcontroller put the monitor in a `static` and load the formula into it in place:
 //! [`Monitor::empty`] is a `const fn` whose value is all zero bytes, so a mutable static (behind
@@ -384,8 +386,10 @@ impl<F: Real> Zero<F> {
 /// ```
 // `repr(C)`: the fields `push` touches come first and stay together, the large buffer last.
 // Letting the compiler reorder them made the reach-avoid benchmark swing by ±20 % from run to run.
+// Aligned to a cache line: 57 ns a push on reach-avoid against 62–68 unaligned (the loop's speed
+// depended on where the monitor happened to sit).
 #[derive(Clone, Debug)]
-#[repr(C)]
+#[repr(C, align(64))]
 pub struct Monitor<F: Real, const N: usize = DEFAULT_CAPACITY, const B: usize = DEFAULT_BUFFER> {
     /// Samples pushed so far.
     steps: usize,
@@ -1147,13 +1151,12 @@ mod tests {
         assert_eq!(size_of::<Zero<f32>>(), 12);
         // Whole monitors at the defaults: 7.2 KB of formula and 25 KB of monitor before.
         let (m32, m64) = (size_of::<Monitor<f32>>(), size_of::<Monitor<f64>>());
-        if cfg!(target_pointer_width = "64") {
-            assert_eq!((m32, m64), (15_128, 23_832));
-        }
-        assert!(m32 <= 15_128 && m64 <= 23_832, "{m32} / {m64}");
+        // Cache-line aligned: the sizes round up to a multiple of 64.
+        assert_eq!((m32, m64), (15_168, 23_872));
+        let small = size_of::<usize>() + 16 + 102 * 32 + 4 * 256;
         assert_eq!(
             size_of::<Monitor<f32, 32, 256>>(),
-            size_of::<usize>() + 16 + 102 * 32 + 4 * 256
+            small.next_multiple_of(64)
         );
     }
 

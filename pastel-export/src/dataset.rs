@@ -1,43 +1,70 @@
 //! The expert dataset: generated in shards (resumable), on all cores, written as safetensors.
 //!
-//! Trajectory `i` of spec `j` draws its initial state from its own generator, seeded by
-//! `(seed, j, i, attempt)`, so the file depends only on the seed and the shard layout, never
-//! on thread scheduling. (A time-cap hit depends on the machine; the node cap does not.) A
-//! state that the solver proves infeasible, or whose solve hits a cap, is redrawn and counted.
-//! Every trajectory is re-simulated and checked with `pastel-stl` before it is kept.
+//! **Bit for bit the same on any machine.** Trajectory `i` of spec `j` draws its initial state
+//! from its own generator, seeded by `(seed, j, i, attempt)`, and its recoveries from
+//! generators seeded by `(seed, j, i, recovery, try)`. Every solve stops on work limits only
+//! (the node cap, `expert.node_limit`); the time cap (`expert.time_limit_s`) is a safety net
+//! that stops the run with [`Error::TimeLimit`] naming the trajectory, never a redraw or an
+//! early incumbent. Each trajectory is computed on one thread, start to end; shards are merged
+//! in order; the header (metadata included) is written in a fixed order. So, for a given
+//! scenario text, seed, shard layout, recovery count and dtype, the written file is the same
+//! byte for byte whatever the machine's speed or load and the number of threads, or the run
+//! fails with an error. (The same build of the program: floating-point results depend on the
+//! compiled code, not on the machine it runs on.)
 //!
-//! File format (safetensors, little-endian):
+//! A state that the solver proves infeasible, or whose feasibility stage hits the node cap, is
+//! redrawn and counted. Every trajectory is re-simulated and checked with `pastel-stl` before
+//! it is kept.
+//!
+//! **Recoveries** (DART-style, [`Config::recoveries`] per expert trajectory): the expert's
+//! action at step k − 1, k uniform in 1..=H−1, is replaced by `a + δ` clamped to the actuator
+//! box and to the speed limit of the next state, δ uniform in ±`recovery.scale` × `max_accel` per axis, and the rest is re-solved from
+//! the state that follows by [`expert::continue_from`] (ρ(φ, 0) ≥ `recovery.min_robustness`
+//! for the whole trajectory). Steps t ≥ k carry the expert's labels; the `mask` says so.
+//!
+//! File format `pastel-dataset/2` (safetensors, little-endian), N records in the order
+//! (spec, index, recovery):
 //!
 //! | tensor | dtype | shape |
 //! |---|---|---|
-//! | `states` | F64 | [N, H+1, 4] (x, y, vx, vy) |
-//! | `actions` | F64 | [N, H+1, 2] (ux, uy) |
-//! | `spec` | I64 | [N] index into the metadata's `spec_names` |
-//! | `robustness` | F64 | [N] ρ(φ, 0) checked by `pastel-stl` |
-//! | `index` | I64 | [N] trajectory number within its spec |
-//! | `attempt` | I64 | [N] initial-state draws before this one was kept |
-//! | `smoothed` | I64 | [N] 1 if the QP stage produced it, 0 for the MILP's own |
-//! | `regions` | F64 | [N, R, 4] each trajectory's boxes `[x0, x1, y0, y1]` |
+//! | `states` | F64 or F32 | [N, H+1, 4] (x, y, vx, vy) |
+//! | `actions` | F64 or F32 | [N, H+1, 2] (ux, uy) |
+//! | `robustness` | F64 or F32 | [N] ρ(φ, 0) of the f64 trajectory, checked by `pastel-stl` |
+//! | `mask` | U8 | [N, H+1] 1 where `actions[t]` is the expert's label for `states[t]` |
+//! | `spec` | I32 | [N] index into the metadata's `spec_names` |
+//! | `index` | I32 | [N] trajectory number within its spec |
+//! | `recovery` | I32 | [N] 0 for the expert's record, r = 1..=R for its recoveries |
+//! | `perturbed` | I32 | [N] the perturbed step k − 1 of a recovery, −1 for an expert record |
+//! | `attempt` | I32 | [N] draws (expert) or perturbations (recovery) before this one was kept |
+//! | `smoothed` | I32 | [N] 1 if the QP stage produced it, 0 for the MILP's own |
+//! | `nodes`, `lp_iterations` | I64 | [N] solver work for the record, failed tries included |
+//! | `node_capped` | I32 | [N] solves of the record that stopped at the node cap (incumbent kept) |
+//! | `regions` | F64 | [N, R, 4] each record's boxes `[x0, x1, y0, y1]` (random layouts only) |
 //!
-//! Metadata (strings): `format` (`pastel-dataset/1`), `scenario` (the TOML text),
+//! Metadata (strings): `format` (`pastel-dataset/2`), `scenario` (the TOML text),
 //! `spec_names`, `spec_texts` and `spec_formulas` (JSON arrays, same order; a text is a `let`
-//! per region then the formula), `region_names` (JSON, the order of `regions`), `seed`, `layout`,
-//! and the counts
-//! `infeasible`, `timed_out`, `rejected`.
+//! per region then the formula), `region_names` and `region_boxes` (JSON: the scenario's own
+//! boxes, every record's unless layouts are random), `seed`, `layout`, `dtype`, `recoveries`,
+//! the redraw counts `infeasible`, `capped`, `rejected`, the recoveries' `recovery_infeasible`,
+//! `recovery_capped`, `recovery_rejected`, and the totals `nodes`, `lp_iterations`,
+//! `node_capped`.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::io::Read as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use safetensors::{Dtype, SafeTensors};
 
 use crate::Error;
-use crate::expert::{self, Failure, Microlp, Trajectory};
+use crate::expert::{self, Cost, Failure, Microlp, Trajectory};
 use crate::scenario::{Layout, Region, Scenario, SpecFormula};
+
+/// The format this module writes.
+pub const FORMAT: &str = "pastel-dataset/2";
 
 /// Initial-state draws per trajectory before generation gives up with an error.
 pub const MAX_ATTEMPTS: u64 = 50;
@@ -51,6 +78,9 @@ pub const MAX_SHARD_SIZE: usize = 1_000_000;
 /// Largest [`Config::threads`].
 pub const MAX_THREADS: usize = 1024;
 
+/// Largest [`Config::recoveries`].
+pub const MAX_RECOVERIES: usize = 64;
+
 /// Largest dataset file [`generate`] writes: 1 GiB, or an eighth of the address space on a
 /// 32-bit target (the merge holds the records, their bytes and the file at once).
 pub const MAX_DATASET_BYTES: u64 = {
@@ -58,87 +88,175 @@ pub const MAX_DATASET_BYTES: u64 = {
     if eighth < 1 << 30 { eighth } else { 1 << 30 }
 };
 
+/// The floating-point type of `states`, `actions` and `robustness` in the written file.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Precision {
+    /// `f64`: exactly what was verified.
+    #[default]
+    F64,
+    /// `f32`: half the size, enough for training (each value rounded to nearest).
+    F32,
+}
+
+impl Precision {
+    /// `f64` or `f32`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Precision::F64 => "f64",
+            Precision::F32 => "f32",
+        }
+    }
+
+    fn bytes(self) -> u64 {
+        match self {
+            Precision::F64 => 8,
+            Precision::F32 => 4,
+        }
+    }
+}
+
 /// What to generate.
 #[derive(Clone, Debug)]
 pub struct Config {
-    /// Trajectories per spec (1..=[`MAX_PER_SPEC`]).
+    /// Expert trajectories per spec (1..=[`MAX_PER_SPEC`]).
     pub per_spec: usize,
     /// Seed of every draw.
     pub seed: u64,
-    /// Trajectories per shard file, the unit of resumption (1..=[`MAX_SHARD_SIZE`]; the last
-    /// shard, or the only one, holds what is left).
+    /// Expert trajectories per shard file (with their recoveries), the unit of resumption
+    /// (1..=[`MAX_SHARD_SIZE`]; the last shard, or the only one, holds what is left).
     pub shard_size: usize,
-    /// Worker threads (1..=[`MAX_THREADS`]).
+    /// Worker threads (1..=[`MAX_THREADS`]); the file does not depend on it.
     pub threads: usize,
+    /// Recovery records per expert trajectory (0..=[`MAX_RECOVERIES`]).
+    pub recoveries: usize,
+    /// The written file's floating-point type (shards are always `f64`).
+    pub precision: Precision,
 }
 
 impl Config {
+    /// `per_spec` trajectories per spec with `seed`, in shards of 50, on one thread, without
+    /// recoveries, in `f64`.
+    pub fn new(per_spec: usize, seed: u64) -> Self {
+        Config {
+            per_spec,
+            seed,
+            shard_size: 50,
+            threads: 1,
+            recoveries: 0,
+            precision: Precision::F64,
+        }
+    }
+
     /// Checks each field's range, and that the dataset of `scenario` fits in
     /// [`MAX_DATASET_BYTES`].
     ///
     /// # Errors
     /// [`Error::Config`] naming the field and its range.
     pub fn validate(&self, scenario: &Scenario) -> Result<(), Error> {
-        let range = |name: &str, value: usize, max: usize| {
-            if (1..=max).contains(&value) {
+        let range = |name: &str, value: usize, min: usize, max: usize| {
+            if (min..=max).contains(&value) {
                 Ok(())
             } else {
                 Err(Error::Config(format!(
-                    "{name} = {value}: must be in 1..={max}"
+                    "{name} = {value}: must be in {min}..={max}"
                 )))
             }
         };
-        range("per_spec", self.per_spec, MAX_PER_SPEC)?;
-        range("shard_size", self.shard_size, MAX_SHARD_SIZE)?;
-        range("threads", self.threads, MAX_THREADS)?;
-        let bytes = file_bytes(scenario, self.per_spec);
+        range("per_spec", self.per_spec, 1, MAX_PER_SPEC)?;
+        range("shard_size", self.shard_size, 1, MAX_SHARD_SIZE)?;
+        range("threads", self.threads, 1, MAX_THREADS)?;
+        range("recoveries", self.recoveries, 0, MAX_RECOVERIES)?;
+        if self.recoveries > 0 && scenario.dynamics.horizon < 2 {
+            return Err(Error::Config(format!(
+                "recoveries = {}: a recovery perturbs a step k - 1 with k in 1..=H-1, so it \
+                 needs dynamics.horizon >= 2 (it is {})",
+                self.recoveries, scenario.dynamics.horizon
+            )));
+        }
+        let bytes = file_bytes(scenario, self);
         if bytes > MAX_DATASET_BYTES {
             return Err(Error::Config(format!(
-                "per_spec = {}: {} specs × {} trajectories of {} samples make a file of about \
-                 {bytes} bytes, more than {MAX_DATASET_BYTES}",
+                "per_spec = {}: {} specs × {} trajectories ({} recoveries each) of {} samples \
+                 make a file of about {bytes} bytes, more than {MAX_DATASET_BYTES}",
                 self.per_spec,
                 scenario.specs.len(),
                 self.per_spec,
+                self.recoveries,
                 u64::from(scenario.dynamics.horizon) + 1
             )));
         }
         Ok(())
     }
+
+    /// What a shard must agree on to be reused by a resumed run (and the `layout` metadata).
+    fn layout(&self) -> String {
+        format!(
+            "per_spec={} shard_size={} recoveries={}",
+            self.per_spec, self.shard_size, self.recoveries
+        )
+    }
 }
 
-/// The size of the tensors of a dataset of `per_spec` trajectories per spec, computed in
-/// `u64` with saturation (so it cannot overflow, even on a 32-bit target).
-fn file_bytes(scenario: &Scenario, per_spec: usize) -> u64 {
-    let n = (scenario.specs.len() as u64).saturating_mul(per_spec as u64);
+/// The size of the tensors of the dataset of `config` (shards in `f64` or the file, whichever
+/// is larger), computed in `u64` with saturation (so it cannot overflow on 32 bits either).
+fn file_bytes(scenario: &Scenario, config: &Config) -> u64 {
+    let per_expert = 1 + config.recoveries as u64;
+    let n = (scenario.specs.len() as u64)
+        .saturating_mul(config.per_spec as u64)
+        .saturating_mul(per_expert);
     let steps = u64::from(scenario.dynamics.horizon) + 1;
-    // states 4 + actions 2 per step; 5 scalars; 4 per region; all 8 bytes.
-    let per_record = steps * 6 * 8 + 5 * 8 + scenario.regions.len() as u64 * 4 * 8;
+    let real = Precision::F64.bytes().max(config.precision.bytes());
+    // states 4 + actions 2 per step, robustness; mask; seven I32 and two I64; boxes if random.
+    let boxes = if scenario.random_layout() {
+        scenario.regions.len() as u64 * 4 * 8
+    } else {
+        0
+    };
+    let per_record = steps * 6 * real + real + steps + 7 * 4 + 2 * 8 + boxes;
     n.saturating_mul(per_record)
 }
 
-/// One kept trajectory.
+/// One kept trajectory: an expert's, or a recovery from a perturbed step of one.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Record {
     /// Index of its spec in the scenario's spec order.
     pub spec: usize,
-    /// Its number within the spec.
+    /// Its expert trajectory's number within the spec.
     pub index: usize,
-    /// Draws of an initial state before this one.
+    /// 0 for the expert's record, 1..=R for its recoveries.
+    pub recovery: usize,
+    /// The step k − 1 whose action was perturbed (recoveries only).
+    pub perturbed: Option<usize>,
+    /// Draws of an initial state (expert) or of a perturbation (recovery) before this one.
     pub attempt: u64,
     /// Its region boxes, in the order of [`Dataset::region_names`] (the scenario's own unless
     /// layouts are randomised).
     pub regions: Vec<Region>,
     /// The trajectory.
     pub trajectory: Trajectory,
+    /// The solver's work for this record, failed tries included.
+    pub cost: Cost,
+}
+
+impl Record {
+    /// Whether `actions[t]` is the expert's label for `states[t]`: every step of an expert
+    /// record; the steps after the perturbed one (t ≥ k) of a recovery. Steps before it repeat
+    /// the expert record's, so they are not counted twice.
+    pub fn mask(&self) -> Vec<bool> {
+        let steps = self.trajectory.actions.len();
+        (0..steps)
+            .map(|t| self.perturbed.is_none_or(|p| t > p))
+            .collect()
+    }
 }
 
 /// What generation discarded, by reason.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Discards {
-    /// Initial states the solver proved infeasible.
+    /// Initial states (or perturbed prefixes) the solver proved infeasible.
     pub infeasible: u64,
-    /// Solves that hit the node or time cap.
-    pub timed_out: u64,
+    /// Solves whose feasibility stage hit the node cap.
+    pub capped: u64,
     /// Solutions that failed verification (never written).
     pub rejected: u64,
 }
@@ -146,15 +264,45 @@ pub struct Discards {
 impl Discards {
     fn add(&mut self, other: Discards) {
         self.infeasible += other.infeasible;
-        self.timed_out += other.timed_out;
+        self.capped += other.capped;
         self.rejected += other.rejected;
+    }
+
+    fn count(&mut self, failure: &Failure) {
+        match failure {
+            Failure::Infeasible => self.infeasible += 1,
+            Failure::Capped => self.capped += 1,
+            Failure::Rejected { .. } => self.rejected += 1,
+        }
+    }
+}
+
+/// What a run discarded and the solver's work, expert records and recoveries apart.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Summary {
+    /// Redraws of expert records.
+    pub expert: Discards,
+    /// Failed perturbations of recovery records.
+    pub recovery: Discards,
+    /// Solver work of the expert records.
+    pub expert_cost: Cost,
+    /// Solver work of the recovery records.
+    pub recovery_cost: Cost,
+}
+
+impl Summary {
+    fn add(&mut self, other: Summary) {
+        self.expert.add(other.expert);
+        self.recovery.add(other.recovery);
+        self.expert_cost += other.expert_cost;
+        self.recovery_cost += other.recovery_cost;
     }
 }
 
 /// A dataset read back from a file.
 #[derive(Clone, Debug)]
 pub struct Dataset {
-    /// The trajectories, spec-major.
+    /// The records, in the order (spec, index, recovery).
     pub records: Vec<Record>,
     /// Spec names and full texts (with the scenario's own boxes), in index order.
     pub specs: Vec<(String, String)>,
@@ -166,10 +314,14 @@ pub struct Dataset {
     pub scenario: String,
     /// The seed.
     pub seed: u64,
-    /// The shard layout it was generated with (`per_spec=… shard_size=…`).
+    /// The shard layout it was generated with (`per_spec=… shard_size=… recoveries=…`).
     pub layout: String,
-    /// Discard counts.
-    pub discards: Discards,
+    /// The file's floating-point type.
+    pub precision: Precision,
+    /// Recovery records per expert trajectory.
+    pub recoveries: usize,
+    /// Discard counts and solver work, as written.
+    pub summary: Summary,
 }
 
 impl Dataset {
@@ -185,8 +337,8 @@ impl Dataset {
     }
 }
 
+/// SplitMix64 over the tuple: independent streams per trajectory and attempt.
 fn mix(seed: u64, spec: usize, index: usize, attempt: u64) -> u64 {
-    // SplitMix64 over the tuple: independent streams per trajectory and attempt.
     let mut z = seed ^ (spec as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
     for v in [index as u64, attempt] {
         z = (z ^ v).wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -197,71 +349,295 @@ fn mix(seed: u64, spec: usize, index: usize, attempt: u64) -> u64 {
     z
 }
 
-/// Generates one trajectory: draws a layout (when randomised) and an initial state, and redraws
-/// until a verified trajectory comes back.
-fn one(
+/// The stream of recovery `recovery`, try `attempt`, of trajectory `index` of spec `spec`:
+/// apart from every expert stream (whose attempts are below 2^32).
+fn recovery_seed(seed: u64, spec: usize, index: usize, recovery: usize, attempt: u64) -> u64 {
+    mix(
+        seed,
+        spec,
+        index,
+        (1 << 63) | ((recovery as u64) << 32) | attempt,
+    )
+}
+
+/// Names the trajectory in an error that stops the run (the time cap's, above all).
+fn locate(e: Error, place: &str) -> Error {
+    match e {
+        Error::TimeLimit(m) => Error::TimeLimit(format!("{place}: {m}")),
+        Error::Solver(m) => Error::Solver(format!("{place}: {m}")),
+        other => other,
+    }
+}
+
+/// The records of expert trajectory `index` of spec `spec` (`names[spec]`): the expert's,
+/// redrawn until verified, then its recoveries, each retried until verified.
+#[allow(clippy::too_many_arguments)]
+fn job(
     scenario: &Scenario,
     name: &str,
     fixed: &SpecFormula,
     solver: &Microlp,
+    config: &Config,
+    spec: usize,
+    index: usize,
+    summary: &mut Summary,
+) -> Result<Vec<Record>, Error> {
+    let mut records = Vec::with_capacity(1 + config.recoveries);
+    let mut discards = Discards::default();
+    let mut cost = Cost::default();
+    let mut kept = None;
+    for attempt in 0..MAX_ATTEMPTS {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix(config.seed, spec, index, attempt));
+        let layout: Layout = scenario.draw_layout(&mut rng)?;
+        let own = if scenario.random_layout() {
+            Some(scenario.formula_in(name, &layout)?)
+        } else {
+            None
+        };
+        let formula = own.as_ref().unwrap_or(fixed);
+        let initial = scenario.sample_initial_in(&layout, &mut rng)?;
+        let margin = scenario.expert.min_robustness;
+        match expert::continue_from(
+            scenario,
+            formula,
+            &[initial],
+            &[],
+            margin,
+            solver,
+            &mut cost,
+        )
+        .map_err(|e| {
+            locate(
+                e,
+                &format!("spec {name}, trajectory {index}, attempt {attempt}"),
+            )
+        })? {
+            Ok(trajectory) => {
+                kept = Some((attempt, layout, own, trajectory));
+                break;
+            }
+            Err(failure) => discards.count(&failure),
+        }
+    }
+    summary.expert.add(discards);
+    summary.expert_cost += cost;
+    let Some((attempt, layout, own, trajectory)) = kept else {
+        return Err(Error::Solver(format!(
+            "spec {name}, trajectory {index}: no verified trajectory from {MAX_ATTEMPTS} initial \
+             states ({} proved infeasible, {} hit the node cap, {} failed verification): the \
+             spec may be unsatisfiable from most states with expert.min_robustness, or need a \
+             larger expert.node_limit",
+            discards.infeasible, discards.capped, discards.rejected
+        )));
+    };
+    let formula = own.as_ref().unwrap_or(fixed);
+    let regions: Vec<Region> = layout.into_values().collect();
+    for r in 1..=config.recoveries {
+        let place = format!("spec {name}, trajectory {index}, recovery {r}");
+        let recovered = recover(
+            scenario,
+            formula,
+            solver,
+            config,
+            &trajectory,
+            spec,
+            index,
+            r,
+        )
+        .map_err(|e| locate(e, &place))?;
+        let d = recovered.discards;
+        summary.recovery.add(d);
+        summary.recovery_cost += recovered.cost;
+        let Some(mut record) = recovered.record else {
+            return Err(Error::Solver(format!(
+                "{place}: no verified recovery in {} perturbations ({} proved infeasible, {} hit \
+                 the node cap, {} failed verification): lower recovery.scale or \
+                 recovery.min_robustness, or raise recovery.attempts",
+                scenario.recovery.attempts, d.infeasible, d.capped, d.rejected
+            )));
+        };
+        record.regions.clone_from(&regions);
+        records.push(record);
+    }
+    records.insert(
+        0,
+        Record {
+            spec,
+            index,
+            recovery: 0,
+            perturbed: None,
+            attempt,
+            regions,
+            trajectory,
+            cost,
+        },
+    );
+    Ok(records)
+}
+
+/// A recovery's outcome: the record (if a try was verified), the work of all its tries, and
+/// the failed ones.
+struct Recovered {
+    record: Option<Record>,
+    cost: Cost,
+    discards: Discards,
+}
+
+/// Recovery `r` of `expert`: perturb the action at a random step, re-solve the rest.
+#[allow(clippy::too_many_arguments)]
+fn recover(
+    scenario: &Scenario,
+    formula: &SpecFormula,
+    solver: &Microlp,
+    config: &Config,
+    expert: &Trajectory,
+    spec: usize,
+    index: usize,
+    r: usize,
+) -> Result<Recovered, Error> {
+    let mut discards = Discards::default();
+    let mut cost = Cost::default();
+    for attempt in 0..scenario.recovery.attempts {
+        let (states, actions) =
+            recovery_prefix(scenario, config.seed, spec, index, r, attempt, expert);
+        let k = actions.len();
+        let margin = scenario.recovery.min_robustness;
+        let place = format!("try {attempt} (step {})", k - 1);
+        match expert::continue_from(
+            scenario, formula, &states, &actions, margin, solver, &mut cost,
+        )
+        .map_err(|e| locate(e, &place))?
+        {
+            Ok(trajectory) => {
+                let record = Record {
+                    spec,
+                    index,
+                    recovery: r,
+                    perturbed: Some(k - 1),
+                    attempt,
+                    regions: Vec::new(),
+                    trajectory,
+                    cost,
+                };
+                return Ok(Recovered {
+                    record: Some(record),
+                    cost,
+                    discards,
+                });
+            }
+            Err(failure) => discards.count(&failure),
+        }
+    }
+    Ok(Recovered {
+        record: None,
+        cost,
+        discards,
+    })
+}
+
+/// The fixed prefix of try `attempt` of recovery `r` of `expert` (trajectory `index` of spec
+/// `spec`, generated with `seed`): the states at t = 0..=k and the actions at t = 0..k, where
+/// the action at k − 1 is the expert's plus a perturbation, clamped to the actuator box and to
+/// the speed limit of the state it leads to. k is
+/// uniform in 1..=H−1 and the perturbation uniform in ±`recovery.scale` × `max_accel` per
+/// axis, from a generator seeded by `(seed, spec, index, r, attempt)`. What [`generate`] hands
+/// to [`expert::continue_from`].
+///
+/// # Panics
+/// If the horizon is below 2 or `expert` is shorter than it ([`Config::validate`] and the
+/// expert guarantee both).
+pub fn recovery_prefix(
+    scenario: &Scenario,
     seed: u64,
     spec: usize,
     index: usize,
-) -> Result<(Record, Discards), Error> {
-    let mut discards = Discards::default();
-    for attempt in 0..MAX_ATTEMPTS {
-        let mut rng = ChaCha8Rng::seed_from_u64(mix(seed, spec, index, attempt));
-        let layout: Layout = scenario.draw_layout(&mut rng)?;
-        let own;
-        let formula = if scenario.random_layout() {
-            own = scenario.formula_in(name, &layout)?;
-            &own
-        } else {
-            fixed
-        };
-        let initial = scenario.sample_initial_in(&layout, &mut rng)?;
-        match expert::trajectory(scenario, formula, initial, solver)? {
-            Ok(trajectory) => {
-                return Ok((
-                    Record {
-                        spec,
-                        index,
-                        attempt,
-                        regions: layout.into_values().collect(),
-                        trajectory,
-                    },
-                    discards,
-                ));
-            }
-            Err(Failure::Infeasible) => discards.infeasible += 1,
-            Err(Failure::TimedOut) => discards.timed_out += 1,
-            Err(Failure::Rejected { .. }) => discards.rejected += 1,
-        }
+    r: usize,
+    attempt: u64,
+    expert: &Trajectory,
+) -> (Vec<[f64; 4]>, Vec<[f64; 2]>) {
+    let d = &scenario.dynamics;
+    let h = d.horizon as usize;
+    let bound = d.max_accel;
+    let spread = scenario.recovery.scale * bound;
+    let mut rng = ChaCha8Rng::seed_from_u64(recovery_seed(seed, spec, index, r, attempt));
+    let k = rng.random_range(1..=h - 1);
+    let [ux, uy] = expert.actions[k - 1];
+    // Validated: spread finite and positive.
+    let dx = rng.random_range(-spread..=spread);
+    let dy = rng.random_range(-spread..=spread);
+    // Clamped to the actuator box and to the speed limit at the next state (v + u within
+    // ±max_speed), so that the state it leads to is one the expert may be asked from.
+    let [_, _, vx, vy] = expert.states[k - 1];
+    let admissible = |u: f64, v: f64| {
+        let (lo, hi) = ((-d.max_speed - v).max(-bound), (d.max_speed - v).min(bound));
+        u.clamp(lo.min(hi), hi)
+    };
+    let perturbed = [admissible(ux + dx, vx), admissible(uy + dy, vy)];
+    let mut states = expert.states[..k].to_vec();
+    states.push(d.step(expert.states[k - 1], perturbed));
+    let mut actions = expert.actions[..k - 1].to_vec();
+    actions.push(perturbed);
+    (states, actions)
+}
+
+/// The records of expert trajectory `index` of spec `spec` (its expert record, then its
+/// recoveries), exactly as [`generate`] writes them for `config`: each depends on the seed,
+/// the spec, the index and the recovery count only, so any record of a file can be
+/// regenerated alone (the cross-machine check of `tests/dataset.rs` does that).
+///
+/// # Errors
+/// As [`generate`]; [`Error::Config`] for a spec or index outside `config`.
+pub fn regenerate(
+    scenario: &Scenario,
+    config: &Config,
+    spec: usize,
+    index: usize,
+) -> Result<Vec<Record>, Error> {
+    scenario.validate()?;
+    config.validate(scenario)?;
+    let Some(name) = scenario.specs.keys().nth(spec) else {
+        return Err(Error::Config(format!(
+            "spec = {spec}: the scenario has {} specs",
+            scenario.specs.len()
+        )));
+    };
+    if index >= config.per_spec {
+        return Err(Error::Config(format!(
+            "index = {index}: per_spec is {}",
+            config.per_spec
+        )));
     }
-    Err(Error::Solver(format!(
-        "spec {name}, trajectory {index}: no verified trajectory from {MAX_ATTEMPTS} initial \
-         states ({} proved infeasible, {} hit the node or time cap, {} failed verification): \
-         the spec may be unsatisfiable from most states with expert.min_robustness, or need a \
-         larger expert.node_limit or time_limit_s",
-        discards.infeasible, discards.timed_out, discards.rejected
-    )))
+    let formula = scenario.formula(name)?;
+    let solver = Microlp::from_scenario(scenario)?;
+    job(
+        scenario,
+        name,
+        &formula,
+        &solver,
+        config,
+        spec,
+        index,
+        &mut Summary::default(),
+    )
 }
 
 /// Generates the dataset into `out`, keeping shards in `out.shards/` so that an interrupted
-/// run resumes where it stopped. `progress(done, total)` is called after each trajectory.
-/// An existing `out` is replaced only if it is a dataset file itself.
+/// run resumes where it stopped. `progress(done, total)` is called after each expert
+/// trajectory (with its recoveries). An existing `out` is replaced only if it is a dataset
+/// file itself.
 ///
 /// # Errors
 /// [`Error::Config`] for settings out of range or an `out` that is not a dataset,
-/// [`Error::Io`] for file trouble, [`Error::Solver`] if a trajectory cannot be generated, and
-/// the errors of [`Scenario::validate`] (checked again: the fields are public).
+/// [`Error::Io`] for file trouble, [`Error::Solver`] if a trajectory cannot be generated,
+/// [`Error::TimeLimit`] if the safety net fires (naming the trajectory), and the errors of
+/// [`Scenario::validate`] (checked again: the fields are public).
 pub fn generate(
     scenario: &Scenario,
     scenario_text: &str,
     config: &Config,
     out: &Path,
     progress: impl Fn(usize, usize) + Sync,
-) -> Result<Discards, Error> {
+) -> Result<Summary, Error> {
     scenario.validate()?;
     config.validate(scenario)?;
     check_output(out)?;
@@ -280,6 +656,7 @@ pub fn generate(
         path: dir.clone(),
         source,
     })?;
+    let per_expert = 1 + config.recoveries;
 
     let done = AtomicUsize::new(0);
     // One shard: reused if a previous run finished it, else generated and written.
@@ -287,26 +664,25 @@ pub fn generate(
         let path = dir.join(format!("shard-{shard:05}.safetensors"));
         let start = shard * shard_size;
         let range = start..(start + shard_size).min(total);
-        if reusable(&path, scenario_text, config, range.len())? {
+        if reusable(&path, scenario_text, config, range.len() * per_expert)? {
             let now = done.fetch_add(range.len(), Ordering::Relaxed) + range.len();
             progress(now, total);
             return Ok(());
         }
-        let mut records = Vec::with_capacity(range.len());
-        let mut discards = Discards::default();
-        for job in range {
-            let (spec, index) = (job / config.per_spec, job % config.per_spec);
-            let (record, d) = one(
+        let mut records = Vec::with_capacity(range.len() * per_expert);
+        let mut summary = Summary::default();
+        for j in range {
+            let (spec, index) = (j / config.per_spec, j % config.per_spec);
+            records.extend(job(
                 scenario,
                 names[spec],
                 &formulas[spec],
                 &solver,
-                config.seed,
+                config,
                 spec,
                 index,
-            )?;
-            records.push(record);
-            discards.add(d);
+                &mut summary,
+            )?);
             progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
         }
         write_file(
@@ -314,9 +690,9 @@ pub fn generate(
             &records,
             scenario,
             scenario_text,
-            config.seed,
-            &layout(config),
-            discards,
+            config,
+            Precision::F64,
+            &summary,
         )
     };
     // Shards in any order on the pool; the first error stops the handing out of new ones.
@@ -326,24 +702,24 @@ pub fn generate(
         .map_err(|e| Error::Config(format!("threads = {}: {e}", config.threads)))?
         .install(|| (0..shards).into_par_iter().try_for_each(shard_job))?;
     // Merge the shards, in order, into the output file.
-    let mut records = Vec::with_capacity(total);
-    let mut discards = Discards::default();
+    let mut records = Vec::with_capacity(total * per_expert);
+    let mut summary = Summary::default();
     let paths: Vec<PathBuf> = (0..shards)
         .map(|shard| dir.join(format!("shard-{shard:05}.safetensors")))
         .collect();
     for path in &paths {
         let part = read_file(path)?;
         records.extend(part.records);
-        discards.add(part.discards);
+        summary.add(part.summary);
     }
     write_file(
         out,
         &records,
         scenario,
         scenario_text,
-        config.seed,
-        &layout(config),
-        discards,
+        config,
+        config.precision,
+        &summary,
     )?;
     // Remove our shards, then the folder unless something else was put in it.
     for path in &paths {
@@ -353,11 +729,11 @@ pub fn generate(
         })?;
     }
     let _ = std::fs::remove_dir(&dir);
-    Ok(discards)
+    Ok(summary)
 }
 
 /// An existing `out` is overwritten only if it is a dataset file (its safetensors header says
-/// `pastel-dataset/1`), so that a slip of `--out` cannot destroy another file.
+/// `pastel-dataset/1` or `/2`), so that a slip of `--out` cannot destroy another file.
 fn check_output(out: &Path) -> Result<(), Error> {
     if out.as_os_str().is_empty() {
         return Err(Error::Config("out: the path is empty".into()));
@@ -366,14 +742,14 @@ fn check_output(out: &Path) -> Result<(), Error> {
         Err(_) => Ok(()),
         Ok(m) if m.is_file() && is_dataset(out) => Ok(()),
         Ok(_) => Err(Error::Config(format!(
-            "out = {}: exists and is not a pastel-dataset/1 file; refusing to overwrite it",
+            "out = {}: exists and is not a pastel-dataset file; refusing to overwrite it",
             out.display()
         ))),
     }
 }
 
-/// Whether `path` starts with a safetensors header whose metadata says `pastel-dataset/1`
-/// (reads the header only).
+/// Whether `path` starts with a safetensors header whose metadata says `pastel-dataset/1` or
+/// `pastel-dataset/2` (reads the header only).
 fn is_dataset(path: &Path) -> bool {
     let Ok(mut file) = std::fs::File::open(path) else {
         return false;
@@ -391,10 +767,12 @@ fn is_dataset(path: &Path) -> bool {
         return false;
     }
     serde_json::from_slice::<serde_json::Value>(&header).is_ok_and(|h| {
-        h.get("__metadata__")
-            .and_then(|m| m.get("format"))
-            .and_then(|f| f.as_str())
-            == Some("pastel-dataset/1")
+        matches!(
+            h.get("__metadata__")
+                .and_then(|m| m.get("format"))
+                .and_then(|f| f.as_str()),
+            Some("pastel-dataset/1" | FORMAT)
+        )
     })
 }
 
@@ -407,7 +785,7 @@ fn reusable(path: &Path, scenario_text: &str, config: &Config, len: usize) -> Re
     };
     if shard.scenario != scenario_text
         || shard.seed != config.seed
-        || shard.layout != layout(config)
+        || shard.layout != config.layout()
         || shard.records.len() != len
     {
         return Err(Error::Scenario(format!(
@@ -424,24 +802,70 @@ fn shard_dir(out: &Path) -> PathBuf {
     PathBuf::from(name)
 }
 
-fn bytes_f64(values: impl Iterator<Item = f64>) -> Vec<u8> {
-    values.flat_map(f64::to_le_bytes).collect()
+/// One tensor to write: name, dtype, shape, little-endian bytes.
+struct Tensor {
+    name: &'static str,
+    dtype: Dtype,
+    shape: Vec<usize>,
+    data: Vec<u8>,
 }
 
-fn bytes_i64(values: impl Iterator<Item = i64>) -> Vec<u8> {
-    values.flat_map(i64::to_le_bytes).collect()
+fn reals(precision: Precision, values: impl Iterator<Item = f64>) -> (Dtype, Vec<u8>) {
+    match precision {
+        Precision::F64 => (Dtype::F64, values.flat_map(f64::to_le_bytes).collect()),
+        // Round to nearest: what `as` does for f64 → f32.
+        Precision::F32 => (
+            Dtype::F32,
+            values.flat_map(|v| (v as f32).to_le_bytes()).collect(),
+        ),
+    }
 }
 
-fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> Result<TensorView<'_>, Error> {
-    TensorView::new(dtype, shape, data).map_err(|e| Error::Solver(format!("safetensors: {e}")))
+fn i32s(values: impl Iterator<Item = usize>) -> Result<Vec<u8>, Error> {
+    let mut out = Vec::new();
+    for v in values {
+        let v = i32::try_from(v)
+            .map_err(|_| Error::Config(format!("{v} does not fit the file's I32 fields")))?;
+        out.extend(v.to_le_bytes());
+    }
+    Ok(out)
 }
 
-/// What a shard must agree on to be reused by a resumed run.
-fn layout(config: &Config) -> String {
-    format!(
-        "per_spec={} shard_size={}",
-        config.per_spec, config.shard_size
-    )
+/// A safetensors file with its header in one fixed order: `__metadata__` first, keys sorted;
+/// tensors by falling alignment, then name (what `safetensors::serialize` does for the tensors;
+/// it writes its metadata map in hash order, which changes from run to run).
+fn serialize(mut tensors: Vec<Tensor>, metadata: &BTreeMap<&str, String>) -> Vec<u8> {
+    tensors.sort_by(|a, b| {
+        b.dtype
+            .bitsize()
+            .cmp(&a.dtype.bitsize())
+            .then(a.name.cmp(b.name))
+    });
+    let mut header = BTreeMap::new();
+    header.insert("__metadata__".to_owned(), serde_json::json!(metadata));
+    let mut offset = 0;
+    for t in &tensors {
+        let end = offset + t.data.len();
+        header.insert(
+            t.name.to_owned(),
+            serde_json::json!({
+                "dtype": format!("{:?}", t.dtype),
+                "shape": t.shape,
+                "data_offsets": [offset, end],
+            }),
+        );
+        offset = end;
+    }
+    // A BTreeMap of strings and numbers: serialising it cannot fail.
+    let mut json = serde_json::to_vec(&header).unwrap_or_default();
+    json.resize(json.len().next_multiple_of(8), b' ');
+    let mut bytes = Vec::with_capacity(8 + json.len() + offset);
+    bytes.extend((json.len() as u64).to_le_bytes());
+    bytes.extend(json);
+    for t in tensors {
+        bytes.extend(t.data);
+    }
+    bytes
 }
 
 fn write_file(
@@ -449,78 +873,193 @@ fn write_file(
     records: &[Record],
     scenario: &Scenario,
     scenario_text: &str,
-    seed: u64,
-    layout: &str,
-    discards: Discards,
+    config: &Config,
+    precision: Precision,
+    summary: &Summary,
 ) -> Result<(), Error> {
     let n = records.len();
     let steps = scenario.dynamics.horizon as usize + 1;
-    let states = bytes_f64(
-        records
-            .iter()
-            .flat_map(|r| r.trajectory.states.iter().flatten().copied()),
-    );
-    let actions = bytes_f64(
-        records
-            .iter()
-            .flat_map(|r| r.trajectory.actions.iter().flatten().copied()),
-    );
-    let spec = bytes_i64(records.iter().map(|r| r.spec as i64));
-    let rho = bytes_f64(records.iter().map(|r| r.trajectory.robustness));
-    let index = bytes_i64(records.iter().map(|r| r.index as i64));
-    let attempt = bytes_i64(records.iter().map(|r| r.attempt as i64));
-    let smoothed = bytes_i64(records.iter().map(|r| i64::from(r.trajectory.smoothed)));
-    let region_count = scenario.regions.len();
-    let regions = bytes_f64(
-        records
-            .iter()
-            .flat_map(|r| r.regions.iter().flat_map(|b| [b.x0, b.x1, b.y0, b.y1])),
-    );
-    let tensors = vec![
-        ("states", view(Dtype::F64, vec![n, steps, 4], &states)?),
-        ("actions", view(Dtype::F64, vec![n, steps, 2], &actions)?),
-        ("spec", view(Dtype::I64, vec![n], &spec)?),
-        ("robustness", view(Dtype::F64, vec![n], &rho)?),
-        ("index", view(Dtype::I64, vec![n], &index)?),
-        ("attempt", view(Dtype::I64, vec![n], &attempt)?),
-        ("smoothed", view(Dtype::I64, vec![n], &smoothed)?),
-        (
-            "regions",
-            view(Dtype::F64, vec![n, region_count, 4], &regions)?,
+    let real = |name, shape, values: Vec<f64>| {
+        let (dtype, data) = reals(precision, values.into_iter());
+        Tensor {
+            name,
+            dtype,
+            shape,
+            data,
+        }
+    };
+    let int = |name, values: Vec<usize>| -> Result<Tensor, Error> {
+        Ok(Tensor {
+            name,
+            dtype: Dtype::I32,
+            shape: vec![n],
+            data: i32s(values.into_iter())?,
+        })
+    };
+    let cost = |name, values: Vec<u64>| Tensor {
+        name,
+        dtype: Dtype::I64,
+        shape: vec![n],
+        data: values
+            .into_iter()
+            .flat_map(|v| (v.min(i64::MAX as u64) as i64).to_le_bytes())
+            .collect(),
+    };
+    fn t(r: &Record) -> &Trajectory {
+        &r.trajectory
+    }
+    let mut tensors = vec![
+        real(
+            "states",
+            vec![n, steps, 4],
+            records
+                .iter()
+                .flat_map(|r| t(r).states.iter().flatten().copied())
+                .collect(),
         ),
+        real(
+            "actions",
+            vec![n, steps, 2],
+            records
+                .iter()
+                .flat_map(|r| t(r).actions.iter().flatten().copied())
+                .collect(),
+        ),
+        real(
+            "robustness",
+            vec![n],
+            records.iter().map(|r| t(r).robustness).collect(),
+        ),
+        Tensor {
+            name: "mask",
+            dtype: Dtype::U8,
+            shape: vec![n, steps],
+            data: records
+                .iter()
+                .flat_map(|r| r.mask().into_iter().map(u8::from))
+                .collect(),
+        },
+        int("spec", records.iter().map(|r| r.spec).collect())?,
+        int("index", records.iter().map(|r| r.index).collect())?,
+        int("recovery", records.iter().map(|r| r.recovery).collect())?,
+        // −1 for an expert record: stored as the I32 bit pattern of −1.
+        Tensor {
+            name: "perturbed",
+            dtype: Dtype::I32,
+            shape: vec![n],
+            data: records
+                .iter()
+                .map(|r| r.perturbed.map_or(Ok(-1), i32::try_from))
+                .collect::<Result<Vec<i32>, _>>()
+                .map_err(|_| Error::Config("a perturbed step past I32".into()))?
+                .into_iter()
+                .flat_map(i32::to_le_bytes)
+                .collect(),
+        },
+        int(
+            "attempt",
+            records
+                .iter()
+                .map(|r| usize::try_from(r.attempt).unwrap_or(usize::MAX))
+                .collect(),
+        )?,
+        int(
+            "smoothed",
+            records.iter().map(|r| usize::from(t(r).smoothed)).collect(),
+        )?,
+        cost("nodes", records.iter().map(|r| r.cost.nodes).collect()),
+        cost(
+            "lp_iterations",
+            records.iter().map(|r| r.cost.lp_iterations).collect(),
+        ),
+        int(
+            "node_capped",
+            records
+                .iter()
+                .map(|r| usize::try_from(r.cost.node_capped).unwrap_or(usize::MAX))
+                .collect(),
+        )?,
     ];
+    let region_count = scenario.regions.len();
+    if scenario.random_layout() {
+        tensors.push(Tensor {
+            name: "regions",
+            dtype: Dtype::F64,
+            shape: vec![n, region_count, 4],
+            data: records
+                .iter()
+                .flat_map(|r| r.regions.iter().flat_map(|b| [b.x0, b.x1, b.y0, b.y1]))
+                .flat_map(f64::to_le_bytes)
+                .collect(),
+        });
+    }
     let names: Vec<&String> = scenario.specs.keys().collect();
     let texts = names
         .iter()
         .map(|n| scenario.spec_text(n))
         .collect::<Result<Vec<_>, _>>()?;
-    let metadata = HashMap::from([
-        ("format".to_owned(), "pastel-dataset/1".to_owned()),
-        ("scenario".to_owned(), scenario_text.to_owned()),
+    let boxes: Vec<[f64; 4]> = scenario
+        .regions
+        .values()
+        .map(|b| [b.x0, b.x1, b.y0, b.y1])
+        .collect();
+    let json = |v: serde_json::Value| v.to_string();
+    let (e, r) = (summary.expert, summary.recovery);
+    let total = {
+        let mut c = summary.expert_cost;
+        c += summary.recovery_cost;
+        c
+    };
+    let metadata = BTreeMap::from([
+        ("format", FORMAT.to_owned()),
+        ("scenario", scenario_text.to_owned()),
+        ("spec_names", json(serde_json::json!(names))),
+        ("spec_texts", json(serde_json::json!(texts))),
         (
-            "spec_names".to_owned(),
-            serde_json::to_string(&names).unwrap_or_default(),
+            "spec_formulas",
+            json(serde_json::json!(
+                scenario.specs.values().collect::<Vec<_>>()
+            )),
         ),
         (
-            "spec_texts".to_owned(),
-            serde_json::to_string(&texts).unwrap_or_default(),
+            "region_names",
+            json(serde_json::json!(
+                scenario.regions.keys().collect::<Vec<_>>()
+            )),
+        ),
+        ("region_boxes", json(serde_json::json!(boxes))),
+        ("seed", config.seed.to_string()),
+        ("layout", config.layout()),
+        ("dtype", precision.name().to_owned()),
+        ("recoveries", config.recoveries.to_string()),
+        ("infeasible", e.infeasible.to_string()),
+        ("capped", e.capped.to_string()),
+        ("rejected", e.rejected.to_string()),
+        ("recovery_infeasible", r.infeasible.to_string()),
+        ("recovery_capped", r.capped.to_string()),
+        ("recovery_rejected", r.rejected.to_string()),
+        ("nodes", total.nodes.to_string()),
+        ("lp_iterations", total.lp_iterations.to_string()),
+        ("expert_nodes", summary.expert_cost.nodes.to_string()),
+        (
+            "expert_lp_iterations",
+            summary.expert_cost.lp_iterations.to_string(),
         ),
         (
-            "spec_formulas".to_owned(),
-            serde_json::to_string(&scenario.specs.values().collect::<Vec<_>>()).unwrap_or_default(),
+            "expert_node_capped",
+            summary.expert_cost.node_capped.to_string(),
+        ),
+        ("recovery_nodes", summary.recovery_cost.nodes.to_string()),
+        (
+            "recovery_lp_iterations",
+            summary.recovery_cost.lp_iterations.to_string(),
         ),
         (
-            "region_names".to_owned(),
-            serde_json::to_string(&scenario.regions.keys().collect::<Vec<_>>()).unwrap_or_default(),
+            "recovery_node_capped",
+            summary.recovery_cost.node_capped.to_string(),
         ),
-        ("seed".to_owned(), seed.to_string()),
-        ("layout".to_owned(), layout.to_owned()),
-        ("infeasible".to_owned(), discards.infeasible.to_string()),
-        ("timed_out".to_owned(), discards.timed_out.to_string()),
-        ("rejected".to_owned(), discards.rejected.to_string()),
     ]);
-    let bytes = safetensors::serialize(tensors, Some(metadata))
-        .map_err(|e| Error::Solver(format!("safetensors: {e}")))?;
+    let bytes = serialize(tensors, &metadata);
     // Write then rename, so that a killed run never leaves a half-written shard behind.
     let partial = path.with_extension("partial");
     std::fs::write(&partial, bytes).map_err(|source| Error::Io {
@@ -533,10 +1072,12 @@ fn write_file(
     })
 }
 
-/// Reads a dataset (or shard) file written by [`generate`].
+/// Reads a dataset (or shard) file written by [`generate`] (format `pastel-dataset/2`; an
+/// older file is refused with the reason: regenerate it).
 ///
 /// # Errors
-/// [`Error::Io`] if unreadable, [`Error::Scenario`] if it is not a `pastel-dataset/1` file.
+/// [`Error::Io`] if unreadable, [`Error::Scenario`] if it is not a `pastel-dataset/2` file or
+/// its tensors disagree with each other.
 pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_owned(),
@@ -545,83 +1086,133 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let bad = |m: &str| Error::Scenario(format!("{}: {m}", path.display()));
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(&e.to_string()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some("pastel-dataset/1") {
-        return Err(bad("not a pastel-dataset/1 file"));
+    match meta.get("format").map(String::as_str) {
+        Some(FORMAT) => {}
+        Some("pastel-dataset/1") => {
+            return Err(bad(
+                "a pastel-dataset/1 file (no masks, I64 fields): regenerate it with this version",
+            ));
+        }
+        _ => return Err(bad("not a pastel-dataset/2 file")),
     }
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(&e.to_string()))?;
-    let tensor = |name: &str, dtype: Dtype| {
-        let t = st.tensor(name).map_err(|e| bad(&e.to_string()))?;
-        if t.dtype() != dtype {
-            return Err(bad(&format!("{name} is {:?}", t.dtype())));
+    let tensor = |name: &str| {
+        let t = st.tensor(name).map_err(|e| bad(&format!("{name}: {e}")))?;
+        Ok::<_, Error>((t.dtype(), t.shape().to_vec(), t.data().to_vec()))
+    };
+    let real = |name: &str| -> Result<(Vec<usize>, Vec<f64>), Error> {
+        let (dtype, shape, data) = tensor(name)?;
+        let values = match dtype {
+            Dtype::F64 => data
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+                .collect(),
+            Dtype::F32 => data
+                .chunks_exact(4)
+                .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
+                .collect(),
+            other => return Err(bad(&format!("{name} is {other:?}"))),
+        };
+        Ok((shape, values))
+    };
+    let int = |name: &str, dtype: Dtype| -> Result<Vec<i64>, Error> {
+        let (found, _, data) = tensor(name)?;
+        if found != dtype {
+            return Err(bad(&format!("{name} is {found:?}, not {dtype:?}")));
         }
-        Ok((t.shape().to_vec(), t.data().to_vec()))
+        Ok(match dtype {
+            Dtype::I32 => data
+                .chunks_exact(4)
+                .map(|c| i64::from(i32::from_le_bytes([c[0], c[1], c[2], c[3]])))
+                .collect(),
+            Dtype::U8 => data.iter().map(|&b| i64::from(b)).collect(),
+            _ => data
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+                .collect(),
+        })
     };
-    let f64s = |d: &[u8]| {
-        d.chunks_exact(8)
-            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-            .collect::<Vec<_>>()
-    };
-    let i64s = |d: &[u8]| {
-        d.chunks_exact(8)
-            .map(|c| i64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-            .collect::<Vec<_>>()
-    };
-    let (shape, states) = tensor("states", Dtype::F64)?;
-    let (_, actions) = tensor("actions", Dtype::F64)?;
+    let (shape, states) = real("states")?;
+    let (_, actions) = real("actions")?;
+    let (_, rho) = real("robustness")?;
     let (n, steps) = match shape.as_slice() {
         [n, steps, 4] => (*n, *steps),
         _ => return Err(bad("states is not [N, T, 4]")),
     };
-    let (states, actions) = (f64s(&states), f64s(&actions));
-    let spec = i64s(&tensor("spec", Dtype::I64)?.1);
-    let rho = f64s(&tensor("robustness", Dtype::F64)?.1);
-    let index = i64s(&tensor("index", Dtype::I64)?.1);
-    let attempt = i64s(&tensor("attempt", Dtype::I64)?.1);
-    let smoothed = i64s(&tensor("smoothed", Dtype::I64)?.1);
-    let (region_shape, regions) = tensor("regions", Dtype::F64)?;
-    let regions = f64s(&regions);
-    let region_count = match region_shape.as_slice() {
-        [rows, count, 4] if *rows == n => *count,
-        _ => return Err(bad("regions is not [N, R, 4]")),
+    let mask = int("mask", Dtype::U8)?;
+    let spec = int("spec", Dtype::I32)?;
+    let index = int("index", Dtype::I32)?;
+    let recovery = int("recovery", Dtype::I32)?;
+    let perturbed = int("perturbed", Dtype::I32)?;
+    let attempt = int("attempt", Dtype::I32)?;
+    let smoothed = int("smoothed", Dtype::I32)?;
+    let nodes = int("nodes", Dtype::I64)?;
+    let lp_iterations = int("lp_iterations", Dtype::I64)?;
+    let node_capped = int("node_capped", Dtype::I32)?;
+    let json = |key: &str| -> Result<Vec<String>, Error> {
+        serde_json::from_str(meta.get(key).map_or("[]", String::as_str))
+            .map_err(|e| bad(&format!("{key}: {e}")))
+    };
+    let region_names = json("region_names")?;
+    let region_count = region_names.len();
+    let regions = match st.tensor("regions") {
+        Ok(_) => {
+            let (region_shape, regions) = real("regions")?;
+            if region_shape != [n, region_count, 4] {
+                return Err(bad("regions is not [N, R, 4] with R = the region names"));
+            }
+            regions
+        }
+        Err(_) => {
+            let boxes: Vec<[f64; 4]> =
+                serde_json::from_str(meta.get("region_boxes").map_or("[]", String::as_str))
+                    .map_err(|e| bad(&format!("region_boxes: {e}")))?;
+            if boxes.len() != region_count {
+                return Err(bad("region_boxes and region_names disagree"));
+            }
+            let one: Vec<f64> = boxes.into_iter().flatten().collect();
+            one.iter().copied().cycle().take(n * one.len()).collect()
+        }
     };
     // The shapes come from the file: products are checked, never wrapped.
     let product = |dims: &[usize]| dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
     let expected = [
         product(&[n, steps, 4]),
         product(&[n, steps, 2]),
-        Some(n),
-        Some(n),
-        Some(n),
-        Some(n),
-        Some(n),
+        product(&[n, steps]),
         product(&[n, region_count, 4]),
     ];
-    let lengths = [
-        states.len(),
-        actions.len(),
-        spec.len(),
+    let lengths = [states.len(), actions.len(), mask.len(), regions.len()];
+    let scalars = [
         rho.len(),
+        spec.len(),
         index.len(),
+        recovery.len(),
+        perturbed.len(),
         attempt.len(),
         smoothed.len(),
-        regions.len(),
+        nodes.len(),
+        lp_iterations.len(),
+        node_capped.len(),
     ];
-    if expected.iter().zip(&lengths).any(|(e, l)| *e != Some(*l)) {
+    if expected.iter().zip(&lengths).any(|(e, l)| *e != Some(*l)) || scalars.iter().any(|&l| l != n)
+    {
         return Err(bad("tensor lengths disagree"));
     }
-    let unsigned = |name: &str, values: &[i64]| -> Result<Vec<usize>, Error> {
-        values
-            .iter()
-            .map(|&v| usize::try_from(v).map_err(|_| bad(&format!("{name} holds {v}"))))
-            .collect()
+    let unsigned = |name: &str, v: i64| -> Result<usize, Error> {
+        usize::try_from(v).map_err(|_| bad(&format!("{name} holds {v}")))
     };
-    let (spec, index) = (unsigned("spec", &spec)?, unsigned("index", &index)?);
-    let attempt = unsigned("attempt", &attempt)?;
-    let records = (0..n)
-        .map(|r| Record {
-            spec: spec[r],
-            index: index[r],
-            attempt: attempt[r] as u64,
+    let mut records = Vec::with_capacity(n);
+    for r in 0..n {
+        let record = Record {
+            spec: unsigned("spec", spec[r])?,
+            index: unsigned("index", index[r])?,
+            recovery: unsigned("recovery", recovery[r])?,
+            perturbed: match perturbed[r] {
+                -1 => None,
+                p => Some(unsigned("perturbed", p)?),
+            },
+            attempt: unsigned("attempt", attempt[r])? as u64,
             regions: regions[r * region_count * 4..(r + 1) * region_count * 4]
                 .chunks_exact(4)
                 .map(|b| Region::from([b[0], b[1], b[2], b[3]]))
@@ -638,17 +1229,47 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
                 robustness: rho[r],
                 smoothed: smoothed[r] != 0,
             },
-        })
-        .collect();
-    let json = |key: &str| -> Result<Vec<String>, Error> {
-        serde_json::from_str(meta.get(key).map_or("[]", String::as_str))
-            .map_err(|e| bad(&e.to_string()))
-    };
+            cost: Cost {
+                nodes: unsigned("nodes", nodes[r])? as u64,
+                lp_iterations: unsigned("lp_iterations", lp_iterations[r])? as u64,
+                node_capped: unsigned("node_capped", node_capped[r])? as u64,
+            },
+        };
+        let stored: Vec<bool> = mask[r * steps..(r + 1) * steps]
+            .iter()
+            .map(|&m| m != 0)
+            .collect();
+        if (record.recovery == 0) != record.perturbed.is_none() || stored != record.mask() {
+            return Err(bad(&format!(
+                "record {r}: its mask, recovery and perturbed fields disagree"
+            )));
+        }
+        records.push(record);
+    }
     let count = |key: &str| -> Result<u64, Error> {
         let value = meta.get(key).map_or("", String::as_str);
         value
             .parse()
             .map_err(|_| bad(&format!("metadata {key} = {value:?} is not a count")))
+    };
+    let precision = match meta.get("dtype").map(String::as_str) {
+        Some("f64") => Precision::F64,
+        Some("f32") => Precision::F32,
+        other => return Err(bad(&format!("metadata dtype = {other:?}"))),
+    };
+    let discards = |prefix: &str| -> Result<Discards, Error> {
+        Ok(Discards {
+            infeasible: count(&format!("{prefix}infeasible"))?,
+            capped: count(&format!("{prefix}capped"))?,
+            rejected: count(&format!("{prefix}rejected"))?,
+        })
+    };
+    let cost = |prefix: &str| -> Result<Cost, Error> {
+        Ok(Cost {
+            nodes: count(&format!("{prefix}_nodes"))?,
+            lp_iterations: count(&format!("{prefix}_lp_iterations"))?,
+            node_capped: count(&format!("{prefix}_node_capped"))?,
+        })
     };
     Ok(Dataset {
         records,
@@ -657,14 +1278,17 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
             .zip(json("spec_texts")?)
             .collect(),
         formulas: json("spec_formulas")?,
-        region_names: json("region_names")?,
+        region_names,
         scenario: meta.get("scenario").cloned().unwrap_or_default(),
         seed: count("seed")?,
         layout: meta.get("layout").cloned().unwrap_or_default(),
-        discards: Discards {
-            infeasible: count("infeasible")?,
-            timed_out: count("timed_out")?,
-            rejected: count("rejected")?,
+        precision,
+        recoveries: usize::try_from(count("recoveries")?).unwrap_or(usize::MAX),
+        summary: Summary {
+            expert: discards("")?,
+            recovery: discards("recovery_")?,
+            expert_cost: cost("expert")?,
+            recovery_cost: cost("recovery")?,
         },
     })
 }

@@ -2,7 +2,7 @@
 
 use std::time::{Duration, Instant};
 
-use microlp::{SolveOptions, SolveOutcome};
+use microlp::{SolveOptions, SolveOutcome, TerminationReason};
 use pastel_stl::{Trace, robustness};
 
 use crate::Error;
@@ -37,10 +37,12 @@ impl Trajectory {
 /// Why no trajectory came back.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Failure {
-    /// The solver proved that no trajectory from this state satisfies the spec with the margin.
+    /// The solver proved that no trajectory from this state (or prefix) satisfies the spec with
+    /// the margin.
     Infeasible,
-    /// The time cap passed before a solution was found.
-    TimedOut,
+    /// The node cap (`expert.node_limit`) passed before any feasible point was found. The cap
+    /// counts branch-and-bound nodes, so this is the same on every machine.
+    Capped,
     /// A solution came back but failed verification (counted, never written).
     Rejected {
         /// Its re-simulated robustness.
@@ -48,23 +50,64 @@ pub enum Failure {
     },
 }
 
-/// A solver of the compiled program: the seam where another MILP solver would plug in.
-pub trait Solver {
-    /// The value of every variable (by `Variable::idx`) of an optimal or near-optimal solution.
-    ///
-    /// # Errors
-    /// [`Failure::Infeasible`] or [`Failure::TimedOut`]; [`Error`] for solver faults.
-    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<f64>, Failure>, Error>;
+/// The machine-independent work of one or more solves: what the README's throughput table
+/// reports beside wall-clock times (which vary about 2× between machines of one kind).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Cost {
+    /// Branch-and-bound nodes whose LP was solved (feasibility stage and L1 stage).
+    pub nodes: u64,
+    /// Simplex pivots, root LPs included.
+    pub lp_iterations: u64,
+    /// Solves that returned their incumbent at the node cap, short of the MIP gap.
+    pub node_capped: u64,
 }
 
-/// `microlp`'s branch and bound, to a relative gap, with a node cap and a time cap.
+impl std::ops::AddAssign for Cost {
+    fn add_assign(&mut self, other: Cost) {
+        self.nodes += other.nodes;
+        self.lp_iterations += other.lp_iterations;
+        self.node_capped += other.node_capped;
+    }
+}
+
+impl Cost {
+    fn add_stats(&mut self, stats: microlp::Stats) {
+        self.nodes += stats.nodes_solved;
+        self.lp_iterations += stats.lp_iterations;
+    }
+}
+
+/// A solver of the compiled program: the seam where another MILP solver would plug in.
+///
+/// Its answer must depend on the program alone, never on the clock or the machine's load: a
+/// work limit (nodes, iterations) decides when to stop, and a time limit may only abort with
+/// [`Error::TimeLimit`].
+pub trait Solver {
+    /// The value of every variable (by `Variable::idx`) of an optimal or near-optimal solution;
+    /// the work done is added to `cost` (whatever the outcome, as far as the solver reports it).
+    ///
+    /// # Errors
+    /// [`Failure::Infeasible`] or [`Failure::Capped`]; [`Error::TimeLimit`] when the safety
+    /// net fires; [`Error`] for solver faults.
+    fn solve(
+        &self,
+        encoding: &Encoding,
+        cost: &mut Cost,
+    ) -> Result<Result<Vec<f64>, Failure>, Error>;
+}
+
+/// `microlp`'s branch and bound, to a relative gap, with a node cap that decides and a time
+/// cap that is only a safety net.
 #[derive(Clone, Copy, Debug)]
 pub struct Microlp {
     /// Relative MIP gap at which to stop.
     pub mip_gap: f64,
-    /// Branch-and-bound node cap (deterministic).
+    /// Branch-and-bound node cap per stage (deterministic): the feasibility stage gives up at
+    /// it ([`Failure::Capped`]), the L1 stage returns its incumbent.
     pub node_limit: Option<u64>,
-    /// Wall-clock cap per solve.
+    /// Wall-clock safety net per stage: when it passes, the solve fails with
+    /// [`Error::TimeLimit`] (never a redraw, never an early incumbent), so the clock can stop
+    /// a run but cannot change what it writes.
     pub time_limit: Duration,
 }
 
@@ -117,10 +160,24 @@ impl Microlp {
         }
         Ok(())
     }
+
+    fn time_limit_error(&self, stage: &str) -> Error {
+        Error::TimeLimit(format!(
+            "the {stage} stage passed the time cap of {:?} (expert.time_limit_s, a safety net: \
+             the node cap decides what is capped, so nothing machine-dependent is written); \
+             this machine is much slower or busier than the cap allows for, or the program is \
+             far larger than usual",
+            self.time_limit
+        ))
+    }
 }
 
 impl Solver for Microlp {
-    fn solve(&self, encoding: &Encoding) -> Result<Result<Vec<f64>, Failure>, Error> {
+    fn solve(
+        &self,
+        encoding: &Encoding,
+        cost: &mut Cost,
+    ) -> Result<Result<Vec<f64>, Failure>, Error> {
         self.check()?;
         let options = |warm_start| {
             let mut o = SolveOptions::default();
@@ -132,19 +189,34 @@ impl Solver for Microlp {
         };
         // First any feasible point (much cheaper to find), then the L1 optimum from there:
         // the branch and bound starts with an incumbent instead of searching for one.
-        let warm = match encoding.feasibility.solve_with(options(None)) {
-            Ok(SolveOutcome::Solution(feasible)) => feasible.iter().collect(),
-            Ok(SolveOutcome::Interrupted(_)) => return Ok(Err(Failure::TimedOut)),
+        let outcome = match encoding.feasibility.solve_with(options(None)) {
+            Ok(outcome) => outcome,
             Err(microlp::Error::Infeasible) => return Ok(Err(Failure::Infeasible)),
             Err(e) => return Err(Error::Solver(e.to_string())),
         };
-        match encoding.problem.solve_with(options(Some(warm))) {
-            Ok(SolveOutcome::Solution(solution)) => {
+        cost.add_stats(outcome.stats());
+        if outcome.termination_reason() == TerminationReason::TimeLimit {
+            return Err(self.time_limit_error("feasibility"));
+        }
+        let warm = match outcome {
+            SolveOutcome::Solution(feasible) => feasible.iter().collect(),
+            SolveOutcome::Interrupted(_) => return Ok(Err(Failure::Capped)),
+        };
+        let outcome = match encoding.problem.solve_with(options(Some(warm))) {
+            Ok(outcome) => outcome,
+            Err(microlp::Error::Infeasible) => return Ok(Err(Failure::Infeasible)),
+            Err(e) => return Err(Error::Solver(e.to_string())),
+        };
+        cost.add_stats(outcome.stats());
+        match (outcome.termination_reason(), outcome) {
+            (TerminationReason::TimeLimit, _) => Err(self.time_limit_error("L1")),
+            (_, SolveOutcome::Interrupted(_)) => Ok(Err(Failure::Capped)),
+            (reason, SolveOutcome::Solution(solution)) => {
+                if reason == TerminationReason::NodeLimit {
+                    cost.node_capped += 1;
+                }
                 Ok(Ok(solution.iter().map(|(_, v)| v).collect()))
             }
-            Ok(SolveOutcome::Interrupted(_)) => Ok(Err(Failure::TimedOut)),
-            Err(microlp::Error::Infeasible) => Ok(Err(Failure::Infeasible)),
-            Err(e) => Err(Error::Solver(e.to_string())),
         }
     }
 }
@@ -165,11 +237,12 @@ pub fn simulate(scenario: &Scenario, initial: [f64; 4], actions: &[[f64; 2]]) ->
 /// One expert trajectory for `formula` from `initial`: compile, solve the MILP, smooth it
 /// with the QP stage (when the scenario asks), re-simulate, and verify that
 /// ρ(φ, 0) ≥ `min_robustness − 1e-6`. A smoothed trajectory that fails verification falls back
-/// to the MILP's own.
+/// to the MILP's own. [`continue_from`] with the initial state alone and the scenario's
+/// margin.
 ///
 /// # Errors
-/// [`Error`] for compile or solver faults (an initial state outside the bounds included); a
-/// [`Failure`] when there is no trajectory to keep.
+/// [`Error`] for compile or solver faults (an initial state outside the bounds included) and
+/// the time cap ([`Error::TimeLimit`]); a [`Failure`] when there is no trajectory to keep.
 pub fn trajectory(
     scenario: &Scenario,
     formula: &SpecFormula,
@@ -177,34 +250,96 @@ pub fn trajectory(
     solver: &impl Solver,
 ) -> Result<Result<Trajectory, Failure>, Error> {
     let margin = scenario.expert.min_robustness;
-    let encoding = micp::encode(formula, &scenario.dynamics, initial, margin)?;
+    continue_from(
+        scenario,
+        formula,
+        &[initial],
+        &[],
+        margin,
+        solver,
+        &mut Cost::default(),
+    )
+}
+
+/// The expert from the middle of a trajectory: the states at t = 0..=k (`states`) and the
+/// actions at t = 0..k (`actions`) are fixed, and the rest is planned so that the *whole*
+/// trajectory, past and future, satisfies `formula` with ρ(φ, 0) ≥ `min_robustness`.
+///
+/// The compiler encodes the whole horizon with the prefix fixed ([`micp::encode_from`]: its
+/// predicates fold into constants, so it costs no binary, and with [`micp::Presolve::Reach`]
+/// the states reachable from it decide more), the solver plans the rest, the QP
+/// stage smooths it with the same prefix fixed ([`qp::smooth_from`]), and the trajectory is
+/// re-simulated from `states[0]` and verified with `pastel-stl` as [`trajectory`] does. The
+/// returned actions at t < k are `actions`, bit for bit, and its states are re-simulated:
+/// states that came from [`simulate`] (or `Dynamics::step`) come back bit for bit too. This is
+/// what a DAgger loop calls from the states a learner drifts into; its cost is added to
+/// `cost`.
+///
+/// An impossible spec from that prefix is an answer, not an error: [`Failure::Infeasible`]
+/// (decided at compile time when the prefix alone rules φ out).
+///
+/// # Errors
+/// As [`trajectory`], and [`Error::Scenario`] for a prefix [`micp::encode_from`] refuses
+/// (lengths, bounds, states that do not follow the dynamics).
+pub fn continue_from(
+    scenario: &Scenario,
+    formula: &SpecFormula,
+    states: &[[f64; 4]],
+    actions: &[[f64; 2]],
+    min_robustness: f64,
+    solver: &impl Solver,
+    cost: &mut Cost,
+) -> Result<Result<Trajectory, Failure>, Error> {
+    let reach = micp::Presolve::Reach;
+    let encoding = micp::encode_from(
+        formula,
+        &scenario.dynamics,
+        states,
+        actions,
+        min_robustness,
+        reach,
+    )?;
+    // Checked by the compiler: at least one state.
+    let initial = states[0];
     if encoding.constant == Some(false) {
-        // The bounds alone rule every trajectory out: nothing to solve.
+        // The bounds (and the prefix) alone rule every trajectory out: nothing to solve.
         return Ok(Err(Failure::Infeasible));
     }
-    let values = match solver.solve(&encoding)? {
+    let values = match solver.solve(&encoding, cost)? {
         Ok(values) => values,
         Err(failure) => return Ok(Err(failure)),
     };
     let value = |v: microlp::Variable| values.get(v.idx()).copied().unwrap_or(f64::NAN);
+    let check = |actions, smoothed| {
+        verified(
+            scenario,
+            formula,
+            initial,
+            actions,
+            min_robustness,
+            smoothed,
+        )
+    };
     if scenario.expert.smooth {
         let on: Vec<&micp::Leaf> = encoding
             .leaves
             .iter()
             .filter(|l| value(l.binary) > 0.5)
             .collect();
-        if let Some(actions) = qp::smooth(&scenario.dynamics, initial, &on)
-            && let Ok(t) = verified(scenario, formula, initial, actions, true)?
+        if let Some(smooth) = qp::smooth_from(&scenario.dynamics, initial, actions, &on)
+            && let Ok(t) = check(smooth, true)?
         {
             return Ok(Ok(t));
         }
     }
-    let actions = encoding
+    // The prefix's actions exactly (the solver holds them to its tolerance only).
+    let planned = encoding
         .actions
         .iter()
-        .map(|&[ux, uy]| [value(ux), value(uy)])
+        .enumerate()
+        .map(|(t, &[ux, uy])| actions.get(t).copied().unwrap_or([value(ux), value(uy)]))
         .collect();
-    verified(scenario, formula, initial, actions, false)
+    check(planned, false)
 }
 
 /// Re-simulates `actions` and keeps the trajectory if `pastel-stl` finds the margin.
@@ -213,9 +348,9 @@ fn verified(
     formula: &SpecFormula,
     initial: [f64; 4],
     actions: Vec<[f64; 2]>,
+    margin: f64,
     smoothed: bool,
 ) -> Result<Result<Trajectory, Failure>, Error> {
-    let margin = scenario.expert.min_robustness;
     let states = simulate(scenario, initial, &actions);
     let mut trajectory = Trajectory {
         states,

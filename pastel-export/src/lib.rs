@@ -53,8 +53,12 @@ pub enum Error {
     /// A program past the compiler's size limits ([`micp::MAX_VARIABLES`],
     /// [`micp::MAX_NONZEROS`]).
     TooLarge(String),
-    /// The solver failed (not infeasibility or a time-out, which are [`expert::Failure`]s).
+    /// The solver failed (not infeasibility or a node cap, which are [`expert::Failure`]s).
     Solver(String),
+    /// The wall-clock safety net (`expert.time_limit_s`) fired: the run stops here instead of
+    /// writing something that depends on the machine's speed. The message names the stage,
+    /// and, from the dataset generator, the trajectory.
+    TimeLimit(String),
 }
 
 impl fmt::Display for Error {
@@ -67,6 +71,7 @@ impl fmt::Display for Error {
             Error::Unsupported(m) => write!(f, "unsupported: {m}"),
             Error::TooLarge(m) => write!(f, "too large: {m}"),
             Error::Solver(m) => write!(f, "solver: {m}"),
+            Error::TimeLimit(m) => write!(f, "time limit: {m}"),
         }
     }
 }

@@ -20,6 +20,16 @@
 //! - repeated operands (`R2 | R2`, which the parser stores as one node used twice) and
 //!   repeated terms of a predicate are merged: every constraint row holds each variable once.
 //!
+//! A trajectory may start with a fixed prefix ([`encode_from`]: the states at t = 0..=k and the
+//! actions at t = 0..k, as `expert::continue_from` needs). Its values are fixed through the
+//! variables' bounds, and every predicate at a time where the channels it reads are fixed is
+//! folded into a constant (true when it holds with the margin), so the prefix costs no binary.
+//! The full-horizon program ([`encode`], k = 0) keeps the t = 0 leaves as binaries, as it
+//! always did (the paper's specs take 157, 150 and 47).
+//!
+//! The program depends only on its inputs: the memo tables below are hash maps that are looked
+//! up, never iterated, so the order of variables and rows is the formula's own.
+//!
 //! Two things are refused, with an error that names them: a program past [`MAX_VARIABLES`] or
 //! [`MAX_NONZEROS`] ([`Error::TooLarge`]), and an undecided predicate whose range over the
 //! channel bounds is not finite or wider than [`MAX_BIG_M`] ([`Error::Unsupported`], with its
@@ -39,6 +49,10 @@ pub const MAX_VARIABLES: usize = 1_000_000;
 /// Most nonzero constraint coefficients one program may have (about 16 bytes each in the
 /// solver, plus its factorisation).
 pub const MAX_NONZEROS: usize = 2_000_000;
+
+/// How far a fixed prefix value may lie outside its channel bounds (the QP and the solver keep
+/// bounds to about 1e-8, and a verified trajectory may carry that).
+pub const PREFIX_TOLERANCE: f64 = 1e-6;
 
 /// Widest range `[min, max]` of `a·s − c` over the channel bounds that an undecided predicate
 /// may span (its big-M, `ρ_min − min`, is at most that).
@@ -117,14 +131,34 @@ struct Compiler<'a> {
     problem: Problem,
     /// Channel variables at each time, in [`crate::scenario::CHANNELS`] order.
     signal: Vec<[Variable; 6]>,
-    bounds: [(f64, f64); 6],
+    /// `[lo, hi]` of each channel at each time: the channel bounds, or the value where the
+    /// prefix fixes it (predicates there fold into constants).
+    bounds: Vec<[(f64, f64); 6]>,
     rho: f64,
     last: usize,
+    /// Looked up, never iterated (so no hash order reaches the program).
     memo: HashMap<(NodeId, bool, usize), Lit>,
+    /// Looked up, never iterated.
     boxes: HashMap<NodeId, bool>,
     binaries: usize,
     leaves: Vec<Leaf>,
     size: Size,
+}
+
+/// What the compiler may decide before the solver runs, beyond the channel bounds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Presolve {
+    /// The structural program: a fixed prefix of k ≥ 1 steps is folded (its predicates become
+    /// constants), every later leaf is a binary. With k = 0 the t = 0 leaves stay binaries too,
+    /// as they always have (the paper's specs take 157, 150 and 47).
+    #[default]
+    Structural,
+    /// Also reachability: from the last fixed state, each later state lies within what the
+    /// speed and acceleration bounds allow (|v| grows by at most `max_accel` a step, the
+    /// position by at most |v|). Those intervals bound the state variables and decide every
+    /// predicate they settle, and the big-M of the rest is computed over them. Exact: every
+    /// trajectory of the program lies within them. The expert solves with it.
+    Reach,
 }
 
 /// Compiles `formula` for the trajectory starting at `initial` (x, y, vx, vy).
@@ -139,21 +173,77 @@ pub fn encode(
     initial: [f64; 4],
     min_robustness: f64,
 ) -> Result<Encoding, Error> {
-    encode_in(formula, None, dynamics, initial, min_robustness)
+    let structural = Presolve::Structural;
+    encode_in(
+        formula,
+        None,
+        dynamics,
+        &[initial],
+        &[],
+        min_robustness,
+        structural,
+    )
 }
 
-/// As [`encode`], with the spec's text for carets in errors.
+/// Compiles `formula` for the trajectory whose first k + 1 states (`states`, t = 0..=k) and
+/// first k actions (`actions`, t = 0..k) are fixed; the rest is free. With k = 0 and
+/// [`Presolve::Structural`] this is [`encode`]. Every predicate at a time where the prefix (or,
+/// with [`Presolve::Reach`], reachability) fixes the channels it reads is decided with the
+/// margin at compile time, to [`PREFIX_TOLERANCE`] as the verifier decides it, so
+/// [`Encoding::constant`] is `Some(false)` when the prefix alone rules φ out.
+///
+/// # Errors
+/// As [`encode`], and [`Error::Scenario`] for a prefix that is not k + 1 states and k ≤
+/// horizon actions, holds a non-finite value or one more than [`PREFIX_TOLERANCE`] outside
+/// its bounds, or whose states do not follow from the one before through the dynamics (to
+/// [`PREFIX_TOLERANCE`]).
+pub fn encode_from(
+    formula: &SpecFormula,
+    dynamics: &Dynamics,
+    states: &[[f64; 4]],
+    actions: &[[f64; 2]],
+    min_robustness: f64,
+    presolve: Presolve,
+) -> Result<Encoding, Error> {
+    encode_in(
+        formula,
+        None,
+        dynamics,
+        states,
+        actions,
+        min_robustness,
+        presolve,
+    )
+}
+
+/// As [`encode_from`], with the spec's text for carets in errors.
 pub(crate) fn encode_in(
     formula: &SpecFormula,
     source: Option<&str>,
     dynamics: &Dynamics,
-    initial: [f64; 4],
+    states: &[[f64; 4]],
+    actions: &[[f64; 2]],
     min_robustness: f64,
+    presolve: Presolve,
 ) -> Result<Encoding, Error> {
-    let feasibility = build(formula, source, dynamics, initial, min_robustness, 0.0)?.problem;
-    let mut encoding = build(formula, source, dynamics, initial, min_robustness, 1.0)?;
+    let prefix = Prefix {
+        states,
+        actions,
+        presolve,
+    };
+    let feasibility = build(formula, source, dynamics, prefix, min_robustness, 0.0)?.problem;
+    let mut encoding = build(formula, source, dynamics, prefix, min_robustness, 1.0)?;
     encoding.feasibility = feasibility;
     Ok(encoding)
+}
+
+/// The fixed start of a trajectory: states at t = 0..=k, actions at t = 0..k; and what else
+/// may be decided before solving.
+#[derive(Clone, Copy)]
+struct Prefix<'a> {
+    states: &'a [[f64; 4]],
+    actions: &'a [[f64; 2]],
+    presolve: Presolve,
 }
 
 /// Checks what the compiler assumes of its inputs, so that nothing below can panic or
@@ -161,7 +251,7 @@ pub(crate) fn encode_in(
 fn check_inputs(
     formula: &SpecFormula,
     dynamics: &Dynamics,
-    initial: [f64; 4],
+    prefix: Prefix<'_>,
     min_robustness: f64,
 ) -> Result<(), Error> {
     dynamics.validate()?;
@@ -172,6 +262,23 @@ fn check_inputs(
             dynamics.horizon
         )));
     }
+    let Prefix {
+        states, actions, ..
+    } = prefix;
+    let Some(initial) = states.first() else {
+        return Err(Error::Scenario(
+            "the prefix has no state: give at least the initial one".into(),
+        ));
+    };
+    if actions.len() + 1 != states.len() || actions.len() > dynamics.horizon as usize {
+        return Err(Error::Scenario(format!(
+            "a prefix of {} states and {} actions: need k + 1 states and k actions, with k <= \
+             dynamics.horizon = {}",
+            states.len(),
+            actions.len(),
+            dynamics.horizon
+        )));
+    }
     let bounds = dynamics.channel_bounds();
     for (c, &v) in initial.iter().enumerate() {
         let (lo, hi) = bounds[c];
@@ -179,6 +286,38 @@ fn check_inputs(
             return Err(Error::Scenario(format!(
                 "initial {} = {v:?} is not finite and within [{lo:?}, {hi:?}]",
                 CHANNELS[c]
+            )));
+        }
+    }
+    let tol = PREFIX_TOLERANCE;
+    let within = |what: &str, t: usize, c: usize, v: f64| {
+        let (lo, hi) = bounds[c];
+        if v.is_finite() && lo - tol <= v && v <= hi + tol {
+            Ok(())
+        } else {
+            Err(Error::Scenario(format!(
+                "prefix {what} at t = {t}: {} = {v:?} is not finite and within [{lo:?}, {hi:?}] \
+                 (± {tol:e})",
+                CHANNELS[c]
+            )))
+        }
+    };
+    for (t, (pair, action)) in states.windows(2).zip(actions).enumerate() {
+        for (c, &v) in action.iter().enumerate() {
+            within("action", t, c + 4, v)?;
+        }
+        for (c, &v) in pair[1].iter().enumerate() {
+            within("state", t + 1, c, v)?;
+        }
+        let next = dynamics.step(pair[0], *action);
+        if let Some(c) = (0..4).find(|&c| (next[c] - pair[1][c]).abs() > tol) {
+            return Err(Error::Scenario(format!(
+                "prefix state at t = {}: {} = {:?}, but the dynamics give {:?} from the state \
+                 and action at t = {t}",
+                t + 1,
+                CHANNELS[c],
+                pair[1][c],
+                next[c]
             )));
         }
     }
@@ -195,20 +334,46 @@ fn build(
     formula: &SpecFormula,
     source: Option<&str>,
     dynamics: &Dynamics,
-    initial: [f64; 4],
+    prefix: Prefix<'_>,
     min_robustness: f64,
     effort: f64,
 ) -> Result<Encoding, Error> {
-    check_inputs(formula, dynamics, initial, min_robustness)?;
+    check_inputs(formula, dynamics, prefix, min_robustness)?;
     // At most MAX_HORIZON + 1 (validated above): no overflow, even with a 32-bit usize.
     let n = dynamics.horizon as usize + 1;
-    let bounds = dynamics.channel_bounds();
+    let channel_bounds = dynamics.channel_bounds();
+    // k fixed steps: states at 0..=k, actions at 0..k (k <= horizon, checked).
+    let k = prefix.actions.len();
+    let fixed = |t: usize, ch: usize| -> Option<f64> {
+        if ch < 4 {
+            prefix.states.get(t).map(|s| s[ch])
+        } else {
+            prefix.actions.get(t).map(|a| a[ch - 4])
+        }
+    };
+    // Predicates fold where the prefix fixes their channels; the structural full-horizon
+    // program (k = 0) keeps its t = 0 leaves as binaries, as it always has.
+    let reach = prefix.presolve == Presolve::Reach;
+    let mut bounds: Vec<[(f64, f64); 6]> = (0..n)
+        .map(|t| {
+            let mut b = channel_bounds;
+            for (ch, range) in b.iter_mut().enumerate() {
+                if let Some(v) = fixed(t, ch).filter(|_| k > 0 || reach) {
+                    *range = (v, v);
+                }
+            }
+            b
+        })
+        .collect();
+    if reach {
+        reachable(dynamics, prefix.states[k], k, &mut bounds);
+    }
     let mut c = Compiler {
         formula,
         source,
         problem: Problem::new(OptimizationDirection::Minimize),
         signal: Vec::with_capacity(n),
-        bounds,
+        bounds: Vec::new(),
         rho: min_robustness,
         last: n - 1,
         memo: HashMap::new(),
@@ -217,20 +382,20 @@ fn build(
         leaves: Vec::new(),
         size: Size::default(),
     };
-    for t in 0..n {
+    for (t, reachable) in bounds.iter().enumerate() {
         let mut s = Vec::with_capacity(6);
-        for (ch, &range) in bounds.iter().enumerate() {
-            let range = if t == 0 && ch < 4 {
-                (initial[ch], initial[ch])
-            } else {
-                range
-            };
+        for (ch, &range) in channel_bounds.iter().enumerate() {
+            // The prefix's values, or (with reachability) the reachable interval.
+            let range = if reach { reachable[ch] } else { range };
+            let range = fixed(t, ch).map_or(range, |v| (v, v));
             s.push(c.var(0.0, range)?);
         }
         c.signal.push([s[0], s[1], s[2], s[3], s[4], s[5]]);
     }
-    // Dynamics: p(t+1) = p(t) + v(t), v(t+1) = v(t) + u(t).
-    for t in 0..n - 1 {
+    c.bounds = bounds;
+    // Dynamics: p(t+1) = p(t) + v(t), v(t+1) = v(t) + u(t); the prefix's own steps (every
+    // variable fixed, consistency checked above) need no row.
+    for t in k..n - 1 {
         let (now, next) = (c.signal[t], c.signal[t + 1]);
         for axis in 0..2 {
             let eq = ComparisonOp::Eq;
@@ -250,8 +415,8 @@ fn build(
             )?;
         }
     }
-    // L1 effort: e >= |u|, minimise Σ e.
-    for t in 0..n {
+    // L1 effort: e >= |u|, minimise Σ e (the prefix's fixed actions are a constant).
+    for t in k..n {
         let s = c.signal[t];
         for u in [s[4], s[5]] {
             let e = c.var(effort, (0.0, f64::INFINITY))?;
@@ -287,6 +452,30 @@ fn build(
     })
 }
 
+/// Narrows `bounds` at t > k to the states reachable from `start` (the state at k): per axis,
+/// v(t) within v(k) ± max_accel·(t − k) and ±max_speed, p(t) within p(k) plus the sum of those
+/// velocity intervals over [k, t − 1], and the workspace. Every trajectory of the program lies
+/// within them (they follow from the dynamics rows and the variables' bounds).
+fn reachable(dynamics: &Dynamics, start: [f64; 4], k: usize, bounds: &mut [[(f64, f64); 6]]) {
+    let (vmax, umax) = (dynamics.max_speed, dynamics.max_accel);
+    let channel = dynamics.channel_bounds();
+    for axis in 0..2 {
+        let (mut plo, mut phi) = (start[axis], start[axis]);
+        let (mut vlo, mut vhi) = (start[axis + 2], start[axis + 2]);
+        for b in bounds.iter_mut().skip(k + 1) {
+            plo += vlo;
+            phi += vhi;
+            vlo = (vlo - umax).max(-vmax);
+            vhi = (vhi + umax).min(vmax);
+            // Within the workspace; an interval that leaves it entirely (a prefix already off
+            // its edge) collapses onto the edge, and the dynamics rows make that infeasible.
+            let (wlo, whi) = channel[axis];
+            b[axis] = (plo.clamp(wlo, whi), phi.clamp(wlo, whi));
+            b[axis + 2] = (vlo, vhi);
+        }
+    }
+}
+
 impl Compiler<'_> {
     /// The literal of subformula `id` (negated unless `positive`) at time `t`.
     ///
@@ -300,7 +489,7 @@ impl Compiler<'_> {
             Node::True => constant(positive),
             Node::False => constant(!positive),
             Node::Not(c) => self.node(c, !positive, t)?,
-            Node::Predicate(ref p) => match self.row_of(id, p, positive)? {
+            Node::Predicate(ref p) => match self.row_of(id, p, positive, t)? {
                 Row::Constant(value) => constant(value),
                 open => {
                     let z = self.binary()?;
@@ -493,10 +682,10 @@ impl Compiler<'_> {
         })
     }
 
-    /// Predicate `p` (node `id`) in polarity `positive`: decided by the bounds, or the row
-    /// `±(a·s − c) ≥ ρ` with the tightest big-M over the channel bounds. Terms on the same
-    /// channel are merged first.
-    fn row_of(&self, id: NodeId, p: &Predicate, positive: bool) -> Result<Row, Error> {
+    /// Predicate `p` (node `id`) in polarity `positive` at time `t`: decided by the bounds
+    /// there, or the row `±(a·s − c) ≥ ρ` with the tightest big-M over them. Terms on the
+    /// same channel are merged first.
+    fn row_of(&self, id: NodeId, p: &Predicate, positive: bool, t: usize) -> Result<Row, Error> {
         let sign = if positive { 1.0 } else { -1.0 };
         let mut coefficients = [0.0f64; 6];
         for term in self.formula.terms(p) {
@@ -510,7 +699,7 @@ impl Compiler<'_> {
         let (mut lowest, mut highest) = (-c, -c);
         for (channel, &a) in coefficients.iter().enumerate() {
             if a != 0.0 {
-                let (lo, hi) = self.bounds[channel];
+                let (lo, hi) = self.bounds[t][channel];
                 lowest += (a * lo).min(a * hi);
                 highest += (a * lo).max(a * hi);
             }
@@ -525,10 +714,20 @@ impl Compiler<'_> {
             );
             return Err(self.refuse(id, &what));
         }
-        if lowest >= self.rho {
+        // A predicate the prefix fixes is decided as the verifier decides it: it holds when it
+        // reaches the margin within PREFIX_TOLERANCE (a verified trajectory may sit a hair
+        // below it), so that continuing a verified trajectory from its own prefix is feasible.
+        let reads = || coefficients.iter().enumerate().filter(|&(_, &a)| a != 0.0);
+        let decided = reads().next().is_some()
+            && reads().all(|(channel, _)| {
+                let (lo, hi) = self.bounds[t][channel];
+                lo == hi
+            });
+        let slack = if decided { PREFIX_TOLERANCE } else { 0.0 };
+        if lowest >= self.rho - slack {
             return Ok(Row::Constant(true));
         }
-        if highest < self.rho {
+        if highest < self.rho - slack {
             return Ok(Row::Constant(false));
         }
         // Σ a·s − c ≥ ρ − M(1 − z)  ⇔  Σ a·s − M z ≥ ρ − M + c,  M = ρ − lowest ≤ the range.
@@ -617,7 +816,7 @@ impl Compiler<'_> {
         let mut open = Vec::with_capacity(ids.len());
         for leaf in ids {
             if let Node::Predicate(p) = *self.formula.node(leaf) {
-                match self.row_of(leaf, &p, true)? {
+                match self.row_of(leaf, &p, true, t)? {
                     Row::Constant(false) => return Ok(Lit::False),
                     Row::Constant(true) => {}
                     row => open.push(row),

@@ -22,9 +22,26 @@ pub const VELOCITY_WEIGHT: f64 = 0.1;
 /// be built from (invalid dynamics, a non-finite initial state, a leaf outside the trajectory
 /// or with a non-finite coefficient) also give `None`, never a panic.
 pub fn smooth(dynamics: &Dynamics, initial: [f64; 4], leaves: &[&Leaf]) -> Option<Vec<[f64; 2]>> {
+    smooth_from(dynamics, initial, &[], leaves)
+}
+
+/// As [`smooth`], with the first k actions fixed to `prefix` (t = 0..k), so that the states
+/// up to t = k are the prefix's own (`expert::continue_from`). The returned actions at
+/// t < k are `prefix`'s, bit for bit. `None` also for a prefix longer than the horizon or with
+/// a non-finite action.
+pub fn smooth_from(
+    dynamics: &Dynamics,
+    initial: [f64; 4],
+    prefix: &[[f64; 2]],
+    leaves: &[&Leaf],
+) -> Option<Vec<[f64; 2]>> {
     dynamics.validate().ok()?;
     // At most MAX_HORIZON + 1 once validated.
     let steps = dynamics.horizon as usize + 1;
+    let k = prefix.len();
+    if k >= steps || !prefix.iter().flatten().all(|a| a.is_finite()) {
+        return None;
+    }
     let sound = |l: &&Leaf| {
         l.bound.is_finite()
             && l.terms
@@ -50,6 +67,11 @@ pub fn smooth(dynamics: &Dynamics, initial: [f64; 4], leaves: &[&Leaf]) -> Optio
     for (c, &x) in initial.iter().enumerate() {
         row(&[(var(0, c), 1.0)], x, &mut b);
     }
+    for (t, action) in prefix.iter().enumerate() {
+        for (c, &u) in action.iter().enumerate() {
+            row(&[(var(t, c + 4), 1.0)], u, &mut b);
+        }
+    }
     for t in 0..steps - 1 {
         for axis in 0..2 {
             let (p, v, u) = (axis, axis + 2, axis + 4);
@@ -67,8 +89,14 @@ pub fn smooth(dynamics: &Dynamics, initial: [f64; 4], leaves: &[&Leaf]) -> Optio
     }
     let equalities = b.len();
     let bounds = dynamics.channel_bounds();
+    // What the prefix fixes needs no bound (it was checked by the compiler, within
+    // `micp::PREFIX_TOLERANCE`, and a bound a hair off it would make the QP infeasible).
+    let fixed = |t: usize, c: usize| k > 0 && if c < 4 { t <= k } else { t < k };
     for t in 0..steps {
         for (c, &(lo, hi)) in bounds.iter().enumerate() {
+            if fixed(t, c) {
+                continue;
+            }
             row(&[(var(t, c), 1.0)], hi, &mut b);
             row(&[(var(t, c), -1.0)], -lo, &mut b);
         }
@@ -110,5 +138,14 @@ pub fn smooth(dynamics: &Dynamics, initial: [f64; 4], leaves: &[&Leaf]) -> Optio
         return None;
     }
     let x = &solver.solution.x;
-    Some((0..steps).map(|t| [x[var(t, 4)], x[var(t, 5)]]).collect())
+    Some(
+        (0..steps)
+            .map(|t| {
+                prefix
+                    .get(t)
+                    .copied()
+                    .unwrap_or([x[var(t, 4)], x[var(t, 5)]])
+            })
+            .collect(),
+    )
 }

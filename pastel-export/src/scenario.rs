@@ -199,10 +199,14 @@ pub struct Expert {
     pub min_robustness: f64,
     /// Relative MILP gap at which to stop (in [0, 1]).
     pub mip_gap: f64,
-    /// Branch-and-bound node cap per trajectory (deterministic, unlike the time cap; ≥ 1).
+    /// Branch-and-bound node cap per solver stage (≥ 1): it decides when a solve stops short of
+    /// the gap, the same on every machine.
     #[serde(default)]
     pub node_limit: Option<u64>,
-    /// Time cap per trajectory, in seconds (in [[`MIN_TIME_LIMIT_S`], [`MAX_TIME_LIMIT_S`]]).
+    /// Wall-clock safety net per solver stage, in seconds (in [[`MIN_TIME_LIMIT_S`],
+    /// [`MAX_TIME_LIMIT_S`]]): when it fires, generation stops with an error naming the
+    /// trajectory. It never redraws a state nor keeps an early incumbent, so it cannot change
+    /// what is written; set it far above the slowest solve.
     pub time_limit_s: f64,
     /// Smooth each MILP solution with the QP stage (binaries fixed, quadratic cost).
     #[serde(default = "yes")]
@@ -211,6 +215,41 @@ pub struct Expert {
 
 fn yes() -> bool {
     true
+}
+
+/// Recovery records (DART-style; see `dataset`): how the expert's action at a random step is
+/// perturbed, and what the re-solved trajectory must satisfy. Every field has a default, so
+/// the table may be left out.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Recovery {
+    /// Half-width of the uniform perturbation of each action component, as a fraction of
+    /// `dynamics.max_accel` (finite, in (0, [`MAX_RECOVERY_SCALE`]]); the perturbed action is
+    /// clamped to the actuator box.
+    pub scale: f64,
+    /// Every recovery trajectory satisfies its spec with ρ(φ, 0) at least this (finite, in
+    /// [0, [`MAX_MAGNITUDE`]]).
+    pub min_robustness: f64,
+    /// Perturbations tried per recovery record before the run stops with an error that gives
+    /// the counts (1..=[`MAX_RECOVERY_ATTEMPTS`]).
+    pub attempts: u64,
+}
+
+/// Largest `recovery.scale`: twice the actuator bound, so the clamped action can land anywhere
+/// in the box.
+pub const MAX_RECOVERY_SCALE: f64 = 2.0;
+
+/// Largest `recovery.attempts`.
+pub const MAX_RECOVERY_ATTEMPTS: u64 = 1000;
+
+impl Default for Recovery {
+    fn default() -> Self {
+        Recovery {
+            scale: 0.5,
+            min_robustness: 0.1,
+            attempts: 20,
+        }
+    }
 }
 
 /// Region boxes by name, in name order: the scenario's own, or one drawn per trajectory.
@@ -250,6 +289,9 @@ pub struct Scenario {
     /// Optional randomised layouts.
     #[serde(default)]
     pub layout: Option<LayoutConfig>,
+    /// Recovery records' settings (defaults when the table is absent).
+    #[serde(default)]
+    pub recovery: Recovery,
 }
 
 /// Reserved words of the STL dialect (`shared/STL.md`): no region may take one as its name.
@@ -475,6 +517,26 @@ impl Scenario {
                 e.time_limit_s
             ));
         }
+        let r = &self.recovery;
+        if !(r.scale.is_finite() && r.scale > 0.0 && r.scale <= MAX_RECOVERY_SCALE) {
+            return bad(format!(
+                "recovery.scale = {:?}: must be finite and in (0, {MAX_RECOVERY_SCALE}] (a \
+                 fraction of dynamics.max_accel)",
+                r.scale
+            ));
+        }
+        if !(r.min_robustness.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&r.min_robustness)) {
+            return bad(format!(
+                "recovery.min_robustness = {:?}: must be finite and in [0, {MAX_MAGNITUDE:e}]",
+                r.min_robustness
+            ));
+        }
+        if !(1..=MAX_RECOVERY_ATTEMPTS).contains(&r.attempts) {
+            return bad(format!(
+                "recovery.attempts = {}: must be in 1..={MAX_RECOVERY_ATTEMPTS}",
+                r.attempts
+            ));
+        }
         if self.specs.is_empty() {
             return bad("specs: the table is empty; give at least one spec".into());
         }
@@ -504,9 +566,16 @@ impl Scenario {
                 Error::Scenario(m) => Error::Scenario(format!("specs.{name}: {m}")),
                 other => other,
             };
-            let encoding =
-                crate::micp::encode_in(&phi, Some(&text), d, centre, self.expert.min_robustness)
-                    .map_err(named)?;
+            let encoding = crate::micp::encode_in(
+                &phi,
+                Some(&text),
+                d,
+                &[centre],
+                &[],
+                self.expert.min_robustness,
+                crate::micp::Presolve::Structural,
+            )
+            .map_err(named)?;
             if encoding.constant == Some(false) {
                 return bad(format!(
                     "specs.{name}: no trajectory within the bounds can satisfy it with robustness \

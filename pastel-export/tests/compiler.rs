@@ -10,7 +10,7 @@
 use std::cell::Cell;
 use std::time::Duration;
 
-use pastel_export::expert::{self, Microlp, Solver};
+use pastel_export::expert::{self, Cost, Microlp, Solver};
 use pastel_export::micp;
 use pastel_export::qp;
 use pastel_export::scenario::{CHANNELS, Dynamics, Region, Scenario, SpecFormula};
@@ -123,6 +123,7 @@ struct Tally {
     infeasible: Cell<usize>,
     capped: Cell<usize>,
     decided: Cell<usize>,
+    continued: Cell<usize>,
 }
 
 fn bump(c: &Cell<usize>) {
@@ -177,64 +178,105 @@ fn random_formulas_compile_to_programs_whose_solutions_satisfy_them() {
             }
         }
 
-        let encoding = micp::encode(&phi, &d, initial, margin)
-            .unwrap_or_else(|e| panic!("{text}: does not compile: {e}"));
-        if encoding.constant == Some(false) {
-            bump(&tally.decided);
-            prop_assert!(
-                witness.is_none(),
-                "{text}: decided false by the bounds, but a trajectory has ρ >= {margin}"
-            );
-            return Ok(());
-        }
-        let values = match solver.solve(&encoding).unwrap() {
-            Ok(values) => values,
-            Err(expert::Failure::Infeasible) => {
-                bump(&tally.infeasible);
+        // The structural program and the one with the reachability presolve (the expert's):
+        // both sound, both complete.
+        for presolve in [micp::Presolve::Structural, micp::Presolve::Reach] {
+            let encoding = micp::encode_from(&phi, &d, &[initial], &[], margin, presolve)
+                .unwrap_or_else(|e| panic!("{text} ({presolve:?}): does not compile: {e}"));
+            if encoding.constant == Some(false) {
+                bump(&tally.decided);
                 prop_assert!(
                     witness.is_none(),
-                    "{text} from {initial:?}: proved infeasible, but a trajectory has ρ >= {margin} + 1e-3"
+                    "{text} ({presolve:?}): decided false by the bounds, but a trajectory has ρ >= {margin}"
                 );
-                return Ok(());
+                continue;
             }
-            Err(_) => {
-                bump(&tally.capped);
-                return Ok(());
-            }
-        };
-        bump(&tally.solved);
-        let value = |v: microlp::Variable| values[v.idx()];
-        let actions: Vec<[f64; 2]> = encoding
-            .actions
-            .iter()
-            .map(|&[ux, uy]| [value(ux), value(uy)])
-            .collect();
-        let signal = simulate(&d, initial, &actions);
-        let got = rho(&phi, &signal);
-        prop_assert!(
-            got >= margin - 1e-6,
-            "{text} from {initial:?}: the MILP's trajectory has ρ = {got} < {margin}"
-        );
-        // The smoothing stage keeps the leaves that are on: the spec must still hold.
-        let on: Vec<&micp::Leaf> = encoding
-            .leaves
-            .iter()
-            .filter(|l| value(l.binary) > 0.5)
-            .collect();
-        if let Some(actions) = qp::smooth(&d, initial, &on) {
-            bump(&tally.smoothed);
-            let smoothed = rho(&phi, &simulate(&d, initial, &actions));
+            let values = match solver.solve(&encoding, &mut Cost::default()).unwrap() {
+                Ok(values) => values,
+                Err(expert::Failure::Infeasible) => {
+                    bump(&tally.infeasible);
+                    prop_assert!(
+                        witness.is_none(),
+                        "{text} ({presolve:?}) from {initial:?}: proved infeasible, but a trajectory has ρ >= {margin} + 1e-3"
+                    );
+                    continue;
+                }
+                Err(_) => {
+                    bump(&tally.capped);
+                    continue;
+                }
+            };
+            bump(&tally.solved);
+            let value = |v: microlp::Variable| values[v.idx()];
+            let actions: Vec<[f64; 2]> = encoding
+                .actions
+                .iter()
+                .map(|&[ux, uy]| [value(ux), value(uy)])
+                .collect();
+            let signal = simulate(&d, initial, &actions);
+            let got = rho(&phi, &signal);
             prop_assert!(
-                smoothed >= margin - 1e-6,
-                "{text} from {initial:?}: the smoothed trajectory has ρ = {smoothed} < {margin}"
+                got >= margin - 1e-6,
+                "{text} ({presolve:?}) from {initial:?}: the MILP's trajectory has ρ = {got} < {margin}"
             );
+            // The smoothing stage keeps the leaves that are on: the spec must still hold.
+            let on: Vec<&micp::Leaf> = encoding
+                .leaves
+                .iter()
+                .filter(|l| value(l.binary) > 0.5)
+                .collect();
+            if let Some(actions) = qp::smooth(&d, initial, &on) {
+                bump(&tally.smoothed);
+                let smoothed = rho(&phi, &simulate(&d, initial, &actions));
+                prop_assert!(
+                    smoothed >= margin - 1e-6,
+                    "{text} ({presolve:?}) from {initial:?}: the smoothed trajectory has ρ = {smoothed} < {margin}"
+                );
+            }
+        }
+        // From the middle of a witness: the program with its first k steps fixed must not be
+        // infeasible, and what it returns keeps that prefix and satisfies φ.
+        if let Some(signal) = &witness {
+            let k = (seed % steps as u64) as usize;
+            let row = |t: usize| &signal[t * 6..t * 6 + 6];
+            let states: Vec<[f64; 4]> = (0..=k).map(|t| {
+                let s = row(t);
+                [s[0], s[1], s[2], s[3]]
+            }).collect();
+            let actions: Vec<[f64; 2]> = (0..k).map(|t| [row(t)[4], row(t)[5]]).collect();
+            let reach = micp::Presolve::Reach;
+            let encoding = micp::encode_from(&phi, &d, &states, &actions, margin, reach)
+                .unwrap_or_else(|e| panic!("{text}, prefix of {k}: does not compile: {e}"));
+            prop_assert!(encoding.constant != Some(false), "{text}: a witness's prefix of {k} steps was ruled out");
+            match solver.solve(&encoding, &mut Cost::default()).unwrap() {
+                Ok(values) => {
+                    bump(&tally.continued);
+                    let planned: Vec<[f64; 2]> = encoding
+                        .actions
+                        .iter()
+                        .enumerate()
+                        .map(|(t, &[ux, uy])| actions.get(t).copied().unwrap_or([values[ux.idx()], values[uy.idx()]]))
+                        .collect();
+                    let got = rho(&phi, &simulate(&d, initial, &planned));
+                    prop_assert!(
+                        got >= margin - 1e-6,
+                        "{text}, prefix of {k}: the trajectory has ρ = {got} < {margin}"
+                    );
+                }
+                Err(expert::Failure::Infeasible) => prop_assert!(
+                    false,
+                    "{text} from {initial:?}: a witness's prefix of {k} steps was proved infeasible"
+                ),
+                Err(_) => bump(&tally.capped),
+            }
         }
         Ok(())
     });
     eprintln!(
-        "solved {} (smoothed {}), proved infeasible {}, decided by the bounds {}, capped {}",
+        "solved {} (smoothed {}; from a witness's prefix {}), proved infeasible {}, decided by the bounds {}, capped {}",
         tally.solved.get(),
         tally.smoothed.get(),
+        tally.continued.get(),
         tally.infeasible.get(),
         tally.decided.get(),
         tally.capped.get()

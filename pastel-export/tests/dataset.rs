@@ -1,59 +1,83 @@
-//! `dataset::generate` writes a valid file whose every trajectory satisfies its spec, re-checked
-//! here independently of the generator; runs are deterministic and resume after interruption.
+//! `dataset::generate` writes a valid file whose every record satisfies its spec, re-checked
+//! here independently of the generator (recoveries and their masks included); runs are
+//! reproducible byte for byte (threads, interruptions, a loaded machine) and resume after
+//! interruption; the committed file's records regenerate bit for bit on this machine.
 
 use std::panic::AssertUnwindSafe;
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use pastel_export::dataset::{self, Config};
+use pastel_export::dataset::{self, Config, Dataset, Precision, Record};
 use pastel_export::scenario::{CHANNELS, Scenario};
 use pastel_stl::{Formula, Trace, robustness};
 
-/// The paper scenario with a time cap that never binds, so that only the (deterministic)
-/// node cap can redraw a state.
 fn scenario_text() -> String {
-    include_str!("../../scenarios/paper.toml").replace("time_limit_s = 1.0", "time_limit_s = 60.0")
+    include_str!("../../scenarios/paper.toml").to_owned()
 }
 
 fn config(threads: usize) -> Config {
     Config {
-        per_spec: 2,
-        seed: 11,
         shard_size: 2,
         threads,
+        recoveries: 1,
+        ..Config::new(2, 11)
     }
 }
 
-/// Checks every trajectory of a dataset file against its own metadata: dynamics exactly,
-/// bounds, start state, and ρ(φ, 0) recomputed from the spec text the file carries.
-fn verify_file(path: &Path, text: &str, seed: u64, per_spec: usize) {
-    verify_named(path, text, seed, per_spec, &["phi1", "phi2", "phi3"]);
+fn committed() -> &'static Path {
+    Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../data/paper-300.safetensors"
+    ))
 }
 
-fn verify_named(path: &Path, text: &str, seed: u64, per_spec: usize, expected: &[&str]) {
+/// Checks every record of a dataset file against its own metadata: dynamics, bounds, start
+/// state, ρ(φ, 0) recomputed from the spec text the file carries, and for recoveries the
+/// shared prefix, the perturbed step and the mask.
+fn verify_file(path: &Path, text: &str, seed: u64, per_spec: usize) -> Dataset {
+    verify_named(path, text, seed, per_spec, &["phi1", "phi2", "phi3"])
+}
+
+fn verify_named(path: &Path, text: &str, seed: u64, per_spec: usize, expected: &[&str]) -> Dataset {
     let data = dataset::read_file(path).unwrap();
     assert_eq!(data.scenario, text);
     assert_eq!(data.seed, seed);
     let names: Vec<&str> = data.specs.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(names, expected);
-    assert_eq!(data.records.len(), expected.len() * per_spec);
+    let per_expert = 1 + data.recoveries;
+    assert_eq!(data.records.len(), expected.len() * per_spec * per_expert);
     let s = Scenario::from_toml(text).unwrap();
     let d = &s.dynamics;
+    // Exact in f64; in f32 each value is rounded once (2^-24 relative, ≤ 6e-7 at |10|), so a
+    // step recomputed from rounded values is off by a few of those, and ρ by about as much.
+    let tol = match data.precision {
+        Precision::F64 => 0.0,
+        Precision::F32 => 1e-5,
+    };
     for (k, r) in data.records.iter().enumerate() {
         assert_eq!(
-            (r.spec, r.index),
-            (k / per_spec, k % per_spec),
-            "spec-major order"
+            (r.spec, r.index, r.recovery),
+            (
+                k / (per_spec * per_expert),
+                k / per_expert % per_spec,
+                k % per_expert
+            ),
+            "record order (spec, index, recovery)"
         );
-        for ([_, _, vx, vy], [ux, uy]) in r.trajectory.states.iter().zip(&r.trajectory.actions) {
+        let t = &r.trajectory;
+        for ([_, _, vx, vy], [ux, uy]) in t.states.iter().zip(&t.actions) {
             let tol = 1e-6;
             assert!(vx.abs() <= d.max_speed + tol && vy.abs() <= d.max_speed + tol);
             assert!(ux.abs() <= d.max_accel + tol && uy.abs() <= d.max_accel + tol);
         }
-        let t = &r.trajectory;
         for step in 0..t.states.len() - 1 {
             let [x, y, vx, vy] = t.states[step];
             let [ux, uy] = t.actions[step];
-            assert_eq!(t.states[step + 1], [x + vx, y + vy, vx + ux, vy + uy]);
+            let next = [x + vx, y + vy, vx + ux, vy + uy];
+            for (a, b) in t.states[step + 1].iter().zip(next) {
+                assert!((a - b).abs() <= tol, "record {k}, step {step}: {a} vs {b}");
+            }
         }
         // The record's spec text, rebuilt from the file's own metadata and boxes, parsed afresh.
         let own_text = data.spec_text(r);
@@ -63,32 +87,69 @@ fn verify_named(path: &Path, text: &str, seed: u64, per_spec: usize, expected: &
         let phi: Formula<256> = Formula::parse(&own_text, &CHANNELS).unwrap();
         let signal = t.signal();
         let rho = robustness::evaluate_vec(&phi, &Trace::new(&signal, 6).unwrap()).unwrap();
-        assert!(
-            rho[0] >= s.expert.min_robustness - 1e-6,
-            "record {k}: ρ = {}",
-            rho[0]
-        );
-        assert_eq!(rho[0], t.robustness);
+        let margin = if r.recovery == 0 {
+            s.expert.min_robustness
+        } else {
+            s.recovery.min_robustness
+        };
+        assert!(rho[0] >= margin - 1e-6 - tol, "record {k}: ρ = {}", rho[0]);
+        assert!((rho[0] - t.robustness).abs() <= tol, "record {k}");
         let [x0, y0, vx0, vy0] = t.states[0];
         assert!(!r.regions.iter().any(|b| b.contains(x0, y0)) && (vx0, vy0) == (0.0, 0.0));
+        let mask = r.mask();
+        match r.perturbed {
+            None => {
+                assert_eq!(r.recovery, 0);
+                assert!(mask.iter().all(|&m| m), "an expert record is all labels");
+            }
+            Some(p) => {
+                assert!(r.recovery > 0);
+                assert!((0..=d.horizon as usize - 2).contains(&p), "step {p}");
+                // Its expert is the record `recovery` places before it: the same prefix up to
+                // the perturbed step, bit for bit, then its own.
+                let e = &data.records[k - r.recovery].trajectory;
+                assert_eq!(t.states[..=p], e.states[..=p], "record {k}");
+                assert_eq!(t.actions[..p], e.actions[..p], "record {k}");
+                assert_eq!(r.regions, data.records[k - r.recovery].regions);
+                let expected: Vec<bool> = (0..t.actions.len()).map(|s| s > p).collect();
+                assert_eq!(mask, expected, "record {k}: labels are the steps after {p}");
+            }
+        }
     }
+    data
+}
+
+/// Bit-exact equality of records (`==` on f64 would let −0.0 equal 0.0).
+fn same_bits(a: &Record, b: &Record) -> bool {
+    let bits = |r: &Record| -> Vec<u64> {
+        let t = &r.trajectory;
+        t.states
+            .iter()
+            .flatten()
+            .chain(t.actions.iter().flatten())
+            .chain([&t.robustness])
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    a == b && bits(a) == bits(b)
 }
 
 #[test]
-fn generated_file_is_valid_deterministic_and_resumable() {
+fn generated_file_is_valid_reproducible_and_resumable() {
     let text = scenario_text();
     let s = Scenario::from_toml(&text).unwrap();
     let dir = tempfile::tempdir().unwrap();
 
     let one = dir.path().join("one-thread.safetensors");
     dataset::generate(&s, &text, &config(1), &one, |_, _| {}).unwrap();
-    verify_file(&one, &text, 11, 2);
+    let data = verify_file(&one, &text, 11, 2);
+    assert_eq!(data.recoveries, 1);
     assert!(
         !dir.path().join("one-thread.safetensors.shards").exists(),
         "shards are cleaned up"
     );
 
-    // Interrupt a run after 3 trajectories (the progress callback panics) ...
+    // Interrupt a run after 3 expert trajectories (the progress callback panics) ...
     let resumed = dir.path().join("resumed.safetensors");
     let interrupted = std::panic::catch_unwind(AssertUnwindSafe(|| {
         dataset::generate(&s, &text, &config(1), &resumed, |done, _| {
@@ -99,31 +160,162 @@ fn generated_file_is_valid_deterministic_and_resumable() {
     let shards = dir.path().join("resumed.safetensors.shards");
     let kept = std::fs::read_dir(&shards).unwrap().count();
     assert!(kept >= 1, "a finished shard survives the interruption");
-    // ... and finish it on two threads: the same data as the uninterrupted run. (Not the same
-    // bytes: safetensors writes its metadata map in no fixed order.)
+    // ... and finish it on two threads: the same bytes as the uninterrupted run.
     dataset::generate(&s, &text, &config(2), &resumed, |_, _| {}).unwrap();
-    let (a, b) = (
-        dataset::read_file(&one).unwrap(),
-        dataset::read_file(&resumed).unwrap(),
+    assert!(
+        std::fs::read(&one).unwrap() == std::fs::read(&resumed).unwrap(),
+        "the resumed file differs from the uninterrupted one"
     );
-    assert!(a.records == b.records, "records differ between the runs");
-    assert_eq!((a.discards, a.specs, a.seed), (b.discards, b.specs, b.seed));
+}
+
+/// The guarantee of the README: for a given scenario, seed and shard layout the file is the
+/// same byte for byte, however fast the machine runs. The second run is on one thread while
+/// busy threads (twice the cores) compete for every core, so each solve takes several times
+/// longer; the bytes must not change.
+#[test]
+fn the_file_does_not_depend_on_the_machines_load_or_threads() {
+    let text = scenario_text();
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config {
+        per_spec: 1,
+        ..config(2)
+    };
+    let calm = dir.path().join("calm.safetensors");
+    dataset::generate(&s, &text, &config, &calm, |_, _| {}).unwrap();
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let hogs: Vec<_> = (0..2 * cores)
+        .map(|i| {
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let mut x = 1.0f64 + i as f64;
+                while !stop.load(Ordering::Relaxed) {
+                    for _ in 0..10_000 {
+                        x = (x * 1.000_001).sqrt() + 1e-9;
+                    }
+                }
+                x
+            })
+        })
+        .collect();
+    let busy = dir.path().join("busy.safetensors");
+    let result = dataset::generate(
+        &s,
+        &text,
+        &Config {
+            threads: 1,
+            ..config.clone()
+        },
+        &busy,
+        |_, _| {},
+    );
+    stop.store(true, Ordering::Relaxed);
+    for hog in hogs {
+        std::hint::black_box(hog.join().unwrap());
+    }
+    result.unwrap();
+    let (a, b) = (std::fs::read(&calm).unwrap(), std::fs::read(&busy).unwrap());
+    assert!(a == b, "the loaded run wrote other bytes");
+    verify_file(&busy, &text, 11, 1);
+}
+
+/// The cross-machine check: records of the committed file, regenerated here from the seed and
+/// the scenario the file carries, are identical bit for bit (whatever machine made the file).
+#[test]
+fn committed_records_regenerate_bit_for_bit() {
+    let data = dataset::read_file(committed()).unwrap();
+    let s = Scenario::from_toml(&data.scenario).unwrap();
+    let per_spec = data.records.len() / s.specs.len() / (1 + data.recoveries);
+    let config = Config {
+        recoveries: data.recoveries,
+        ..Config::new(per_spec, data.seed)
+    };
+    for (spec, index) in [(0, 0), (0, 41), (1, 0), (1, 77), (2, 0), (2, 58)] {
+        let fresh = dataset::regenerate(&s, &config, spec, index).unwrap();
+        let at = (spec * per_spec + index) * (1 + data.recoveries);
+        let stored = &data.records[at..at + fresh.len()];
+        for (a, b) in fresh.iter().zip(stored) {
+            assert!(
+                same_bits(a, b),
+                "spec {spec}, trajectory {index}, recovery {}: regenerated {a:?}\nfile {b:?}",
+                a.recovery
+            );
+        }
+    }
 }
 
 /// The dataset committed for tests and default training (regenerated by the command in the
-/// README) satisfies everything its format promises.
+/// README) satisfies everything its format promises, its recoveries and masks included.
 #[test]
 fn committed_dataset_is_valid() {
-    let path = Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../data/paper-300.safetensors"
-    ));
     let text = include_str!("../../scenarios/paper.toml");
-    verify_file(path, text, 0, 100);
+    let data = verify_file(committed(), text, 0, 100);
+    assert_eq!(data.recoveries, 1);
+    assert_eq!(data.precision, Precision::F64);
+    let recoveries = data.records.iter().filter(|r| r.recovery > 0).count();
+    assert_eq!(recoveries, 300);
+    // The totals in the metadata are the records' own.
+    let nodes: u64 = data.records.iter().map(|r| r.cost.nodes).sum();
+    let summary = data.summary;
+    assert_eq!(
+        nodes,
+        summary.expert_cost.nodes + summary.recovery_cost.nodes
+    );
+}
+
+/// `--dtype f32`: the same records, each value rounded once to the nearest f32.
+#[test]
+fn an_f32_file_holds_the_f64_values_rounded() {
+    let text = scenario_text();
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config {
+        per_spec: 1,
+        ..config(2)
+    };
+    let wide = dir.path().join("f64.safetensors");
+    let narrow = dir.path().join("f32.safetensors");
+    dataset::generate(&s, &text, &config, &wide, |_, _| {}).unwrap();
+    let f32_config = Config {
+        precision: Precision::F32,
+        ..config
+    };
+    dataset::generate(&s, &text, &f32_config, &narrow, |_, _| {}).unwrap();
+    let data = verify_file(&narrow, &text, 11, 1);
+    assert_eq!(data.precision, Precision::F32);
+    let exact = dataset::read_file(&wide).unwrap();
+    let rounded = |v: f64| f64::from(v as f32);
+    for (a, b) in exact.records.iter().zip(&data.records) {
+        let (x, y) = (&a.trajectory, &b.trajectory);
+        let xs = x.states.iter().flatten().chain(x.actions.iter().flatten());
+        let ys = y.states.iter().flatten().chain(y.actions.iter().flatten());
+        assert!(
+            xs.zip(ys)
+                .all(|(u, v)| rounded(*u).to_bits() == v.to_bits())
+        );
+        assert_eq!(rounded(x.robustness), y.robustness);
+        assert_eq!(
+            (a.spec, a.index, a.recovery, a.perturbed, a.cost),
+            (b.spec, b.index, b.recovery, b.perturbed, b.cost)
+        );
+    }
+    let (big, small) = (
+        std::fs::metadata(&wide).unwrap().len(),
+        std::fs::metadata(&narrow).unwrap().len(),
+    );
+    // Half of every value of states, actions and robustness: 4 × (31 × 6 + 1) bytes a record
+    // (the header differs by its dtype strings only, and is padded to 8 bytes).
+    let saved = (data.records.len() * 4 * (31 * 6 + 1)) as u64;
+    assert!(
+        big - small >= saved && big - small < saved + 16,
+        "{small} vs {big} bytes"
+    );
 }
 
 /// With `[layout] random = true` each trajectory has its own boxes, and satisfies the spec
-/// written with them.
+/// written with them; its recoveries keep them.
 #[test]
 fn random_layouts_give_each_trajectory_its_own_verified_spec() {
     let text = scenario_text() + "\n[layout]\nrandom = true\nside = [1.5, 2.5]\ngap = 0.5\n";
@@ -131,11 +323,11 @@ fn random_layouts_give_each_trajectory_its_own_verified_spec() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("random.safetensors");
     dataset::generate(&s, &text, &config(2), &out, |_, _| {}).unwrap();
-    verify_file(&out, &text, 11, 2);
-    let data = dataset::read_file(&out).unwrap();
-    let first = &data.records[0].regions;
+    let data = verify_file(&out, &text, 11, 2);
+    let experts: Vec<&Record> = data.records.iter().filter(|r| r.recovery == 0).collect();
+    let first = &experts[0].regions;
     assert!(
-        data.records.iter().skip(1).all(|r| &r.regions != first),
+        experts.iter().skip(1).all(|r| &r.regions != first),
         "layouts repeat"
     );
     assert_ne!(*first, s.regions.values().copied().collect::<Vec<_>>());
@@ -183,14 +375,23 @@ fn stale_shards_from_another_run_are_refused() {
         })
     }));
     assert!(interrupted.is_err());
-    let mut other = config(1);
-    other.seed = 12;
-    let err = dataset::generate(&s, &text, &other, &out, |_, _| {}).unwrap_err();
-    assert!(
-        err.to_string()
-            .contains("another scenario, seed or shard layout"),
-        "{err}"
-    );
+    for other in [
+        Config {
+            seed: 12,
+            ..config(1)
+        },
+        Config {
+            recoveries: 2,
+            ..config(1)
+        },
+    ] {
+        let err = dataset::generate(&s, &text, &other, &out, |_, _| {}).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("another scenario, seed or shard layout"),
+            "{err}"
+        );
+    }
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use pastel_export::expert::{self, Failure, Microlp};
+use pastel_export::expert::{self, Cost, Failure, Microlp};
 use pastel_export::micp;
 use pastel_export::scenario::{CHANNELS, Scenario};
 use pastel_stl::{Formula, Trace, robustness};
@@ -16,6 +16,10 @@ fn scenario() -> Scenario {
 /// Re-checks a trajectory from scratch: dynamics and bounds by hand, robustness by re-parsing
 /// the spec text (not the generator's formula).
 fn check_independently(s: &Scenario, name: &str, t: &expert::Trajectory) {
+    check_with_margin(s, name, t, s.expert.min_robustness);
+}
+
+fn check_with_margin(s: &Scenario, name: &str, t: &expert::Trajectory, margin: f64) {
     let d = &s.dynamics;
     assert_eq!(t.states.len(), d.horizon as usize + 1);
     for k in 0..t.states.len() {
@@ -47,21 +51,22 @@ fn check_independently(s: &Scenario, name: &str, t: &expert::Trajectory) {
     let phi: Formula<256> = Formula::parse(&text, &CHANNELS).unwrap();
     let signal = t.signal();
     let rho = robustness::evaluate_vec(&phi, &Trace::new(&signal, 6).unwrap()).unwrap();
-    assert!(
-        rho[0] >= s.expert.min_robustness - 1e-6,
-        "{name}: ρ = {}",
-        rho[0]
-    );
+    assert!(rho[0] >= margin - 1e-6, "{name}: ρ = {}", rho[0]);
     assert_eq!(rho[0], t.robustness);
+}
+
+fn bits<const N: usize>(rows: &[[f64; N]]) -> Vec<u64> {
+    rows.iter().flatten().map(|v| v.to_bits()).collect()
 }
 
 #[test]
 fn paper_specs_give_verified_trajectories_from_seeded_states() {
     let s = scenario();
+    // The node cap decides; the clock is only a backstop nobody reaches.
     let solver = Microlp {
         mip_gap: s.expert.mip_gap,
-        node_limit: None,
-        time_limit: Duration::from_secs(20),
+        node_limit: Some(5000),
+        time_limit: Duration::from_secs(3600),
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
     for name in ["phi1", "phi2", "phi3"] {
@@ -104,7 +109,7 @@ fn an_impossible_spec_is_proved_infeasible() {
     let solver = Microlp {
         mip_gap: 0.01,
         node_limit: None,
-        time_limit: Duration::from_secs(20),
+        time_limit: Duration::from_secs(3600),
     };
     let got = expert::trajectory(&s, &phi, [0.5, 0.5, 0.0, 0.0], &solver).unwrap();
     assert_eq!(got, Err(Failure::Infeasible));
@@ -142,4 +147,123 @@ fn smoothing_keeps_the_margin_and_lowers_the_quadratic_cost() {
             cost(&b)
         );
     }
+}
+
+/// From states on a verified trajectory, `continue_from` returns a verified trajectory whose
+/// prefix is exactly the given one (states and actions, bit for bit); with the initial state
+/// alone it is the full solve.
+#[test]
+fn continue_from_keeps_the_exact_prefix_and_verifies_the_whole_trajectory() {
+    let s = scenario();
+    let solver = Microlp::from_scenario(&s).unwrap();
+    let margin = s.expert.min_robustness;
+    for (name, x0) in [
+        ("phi1", [0.5, 0.5, 0.0, 0.0]),
+        ("phi2", [9.0, 1.0, 0.0, 0.0]),
+        ("phi3", [5.0, 1.0, 0.0, 0.0]),
+    ] {
+        let phi = s.formula(name).unwrap();
+        let full = expert::trajectory(&s, &phi, x0, &solver).unwrap().unwrap();
+        let mut cost = Cost::default();
+        let again = expert::continue_from(&s, &phi, &[x0], &[], margin, &solver, &mut cost)
+            .unwrap()
+            .unwrap();
+        assert_eq!(bits(&again.actions), bits(&full.actions), "{name}: k = 0");
+        assert!(cost.nodes > 0 || cost.lp_iterations > 0);
+        for k in [1, 7, 15, 24, 29, 30] {
+            let (states, actions) = (&full.states[..=k], &full.actions[..k]);
+            let mut cost = Cost::default();
+            let t = expert::continue_from(&s, &phi, states, actions, margin, &solver, &mut cost)
+                .unwrap()
+                .unwrap_or_else(|f| panic!("{name}, k = {k}: {f:?}"));
+            assert_eq!(
+                bits(&t.states[..=k]),
+                bits(states),
+                "{name}, k = {k}: states"
+            );
+            assert_eq!(
+                bits(&t.actions[..k]),
+                bits(actions),
+                "{name}, k = {k}: actions"
+            );
+            check_independently(&s, name, &t);
+            eprintln!(
+                "{name}, k = {k}: ρ = {:.3}, {} nodes, {} LP iterations",
+                t.robustness, cost.nodes, cost.lp_iterations
+            );
+        }
+    }
+}
+
+/// From a prefix after which the spec cannot be met any more, the answer is `Infeasible`,
+/// decided by the solver or, when the prefix itself breaks the spec, at compile time (no
+/// solver work).
+#[test]
+fn continue_from_says_infeasible_where_the_spec_has_become_impossible() {
+    let s = scenario();
+    let solver = Microlp::from_scenario(&s).unwrap();
+    let margin = s.expert.min_robustness;
+    let rest = |x0: [f64; 4], k: usize| {
+        let actions = vec![[0.0, 0.0]; k];
+        let states = expert::simulate(&s, x0, &[actions.clone(), vec![[0.0, 0.0]]].concat());
+        (states, actions)
+    };
+    // φ2 needs R1 = [1,3]×[7,9] from some t <= 15 on; at rest in the far corner until t = 14,
+    // one step is not enough.
+    let phi2 = s.formula("phi2").unwrap();
+    let (states, actions) = rest([9.5, 0.5, 0.0, 0.0], 14);
+    let mut cost = Cost::default();
+    let got = expert::continue_from(&s, &phi2, &states, &actions, margin, &solver, &mut cost);
+    assert_eq!(got.unwrap(), Err(Failure::Infeasible));
+    // φ1 avoids O1 = [4,6]×[4,6] at all times: a prefix that stood in it is ruled out by the
+    // compiler, before any solve.
+    let phi1 = s.formula("phi1").unwrap();
+    let (states, actions) = rest([5.0, 5.0, 0.0, 0.0], 3);
+    let mut cost = Cost::default();
+    let got = expert::continue_from(&s, &phi1, &states, &actions, margin, &solver, &mut cost);
+    assert_eq!(got.unwrap(), Err(Failure::Infeasible));
+    assert_eq!(cost, Cost::default(), "decided at compile time");
+    let structural = micp::Presolve::Structural;
+    let encoding =
+        micp::encode_from(&phi1, &s.dynamics, &states, &actions, margin, structural).unwrap();
+    assert_eq!(encoding.constant, Some(false));
+    // φ3 must visit R1 by t = 15: a prefix that is still far from it at t = 15 cannot.
+    let phi3 = s.formula("phi3").unwrap();
+    let (states, actions) = rest([9.5, 0.5, 0.0, 0.0], 15);
+    let got = expert::continue_from(&s, &phi3, &states, &actions, margin, &solver, &mut cost);
+    assert_eq!(got.unwrap(), Err(Failure::Infeasible));
+}
+
+/// The prefix costs no binary: its predicates are folded into constants. Reachability
+/// decides more of the rest.
+#[test]
+fn a_fixed_prefix_folds_its_predicates() {
+    let s = scenario();
+    let phi = s.formula("phi1").unwrap();
+    let solver = Microlp::from_scenario(&s).unwrap();
+    let x0 = [0.5, 0.5, 0.0, 0.0];
+    let full = expert::trajectory(&s, &phi, x0, &solver).unwrap().unwrap();
+    let margin = s.expert.min_robustness;
+    let count = |k: usize, presolve| {
+        let (states, actions) = (&full.states[..=k], &full.actions[..k]);
+        micp::encode_from(&phi, &s.dynamics, states, actions, margin, presolve)
+            .unwrap()
+            .binaries
+    };
+    let (structural, reach) = (micp::Presolve::Structural, micp::Presolve::Reach);
+    assert_eq!(count(0, structural), 157);
+    let mut last = 157;
+    for k in [5, 10, 20, 30] {
+        let (b, r) = (count(k, structural), count(k, reach));
+        eprintln!("k = {k}: {b} binaries, {r} with reachability");
+        assert!(
+            b < last && r <= b,
+            "k = {k}: {b} binaries, {r} with reachability"
+        );
+        last = b;
+    }
+    assert_eq!(last, 0, "a whole fixed trajectory needs no binary");
+    let from_start = count(0, reach);
+    eprintln!("k = 0: {from_start} binaries with reachability");
+    assert!(from_start < 157);
 }

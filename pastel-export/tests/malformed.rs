@@ -6,7 +6,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use pastel_export::dataset::{self, Config};
-use pastel_export::expert::{self, Microlp, Solver};
+use pastel_export::expert::{self, Cost, Microlp, Solver};
 use pastel_export::micp;
 use pastel_export::scenario::{Region, Scenario};
 use rand::SeedableRng;
@@ -222,28 +222,47 @@ fn scenario_table() -> Vec<(String, &'static str)> {
             "expert.node_limit = 0: must be at least 1",
         ),
         (
-            edit("time_limit_s = 1.0", "time_limit_s = 1e300"),
+            edit("time_limit_s = 120.0", "time_limit_s = 1e300"),
             "expert.time_limit_s = 1e300: must be in [0.001, 86400] seconds",
         ),
         (
-            edit("time_limit_s = 1.0", "time_limit_s = 0"),
+            edit("time_limit_s = 120.0", "time_limit_s = 0"),
             "expert.time_limit_s = 0.0: must be in [0.001, 86400] seconds",
         ),
         (
-            edit("time_limit_s = 1.0", "time_limit_s = -1.0"),
+            edit("time_limit_s = 120.0", "time_limit_s = -1.0"),
             "expert.time_limit_s = -1.0",
         ),
         (
-            edit("time_limit_s = 1.0", "time_limit_s = nan"),
+            edit("time_limit_s = 120.0", "time_limit_s = nan"),
             "expert.time_limit_s = NaN",
         ),
         (
-            edit("time_limit_s = 1.0", "time_limit_s = inf"),
+            edit("time_limit_s = 120.0", "time_limit_s = inf"),
             "expert.time_limit_s = inf",
         ),
         (
-            edit("time_limit_s = 1.0", "time_limit_s = 1e-300"),
+            edit("time_limit_s = 120.0", "time_limit_s = 1e-300"),
             "expert.time_limit_s = 1e-300: must be in [0.001, 86400] seconds",
+        ),
+        // Recovery settings.
+        (
+            edit("scale = 0.5", "scale = 0"),
+            "recovery.scale = 0.0: must be finite and in (0, 2]",
+        ),
+        (edit("scale = 0.5", "scale = 2.5"), "recovery.scale = 2.5"),
+        (edit("scale = 0.5", "scale = nan"), "recovery.scale = NaN"),
+        (
+            edit("min_robustness = 0.1", "min_robustness = -0.1"),
+            "recovery.min_robustness = -0.1: must be finite and in [0, 1e6]",
+        ),
+        (
+            edit("attempts = 20", "attempts = 0"),
+            "recovery.attempts = 0: must be in 1..=1000",
+        ),
+        (
+            edit("attempts = 20", "attempts = 20\nsigma = 1"),
+            "unknown field `sigma`",
         ),
         // Specs.
         (edit(SPECS, ""), "specs: the table is empty"),
@@ -460,6 +479,18 @@ fn malformed_arguments_exit_with_status_2_and_say_why() {
             base("--shard-size", "0"),
             "invalid value '0' for '--shard-size <K>'",
         ),
+        (
+            base("--recoveries", "65"),
+            "invalid value '65' for '--recoveries <R>': `65` is not an integer in 0..=64",
+        ),
+        (
+            base("--recoveries", "-1"),
+            "invalid value '-1' for '--recoveries <R>'",
+        ),
+        (
+            base("--dtype", "f16"),
+            "invalid value 'f16' for '--dtype <TYPE>'",
+        ),
         (base("--seed", "-1"), "invalid value '-1' for '--seed <S>'"),
         (
             base("--seed", "18446744073709551616"),
@@ -502,11 +533,11 @@ fn malformed_arguments_exit_with_status_2_and_say_why() {
         (base("--scenario", typo), "unknown field `node_limt`"),
         (
             base("--out", precious),
-            "exists and is not a pastel-dataset/1 file; refusing to overwrite it",
+            "exists and is not a pastel-dataset file; refusing to overwrite it",
         ),
         (
             base("--out", tmp),
-            "exists and is not a pastel-dataset/1 file",
+            "exists and is not a pastel-dataset file",
         ),
     ];
     let mut table = table;
@@ -590,13 +621,16 @@ fn api_inputs_changed_after_loading_are_refused() {
         time_limit: Duration::MAX,
     };
     let encoding = micp::encode(&phi, &good.dynamics, [0.5, 0.5, 0.0, 0.0], 0.25).unwrap();
-    let e = error(forever.solve(&encoding).map(drop));
+    let e = error(forever.solve(&encoding, &mut Cost::default()).map(drop));
     assert!(e.contains("past what the clock can represent"), "{e}");
     let gap = Microlp {
         mip_gap: f64::NAN,
         ..forever
     };
-    assert!(error(gap.solve(&encoding).map(drop)).contains("expert.mip_gap = NaN"));
+    assert!(
+        error(gap.solve(&encoding, &mut Cost::default()).map(drop))
+            .contains("expert.mip_gap = NaN")
+    );
 
     // The compiler's inputs.
     let bad_start = |x0: [f64; 4]| error(micp::encode(&phi, &good.dynamics, x0, 0.25).map(drop));
@@ -625,14 +659,44 @@ fn api_inputs_changed_after_loading_are_refused() {
         error(expert::trajectory(&trajectory_of, &phi, [0.5, 0.5, 0.0, 0.0], &forever).map(drop));
     assert!(e.contains("dynamics.max_accel = -1.0"), "{e}");
 
+    // Prefixes for continue_from: lengths, bounds, non-finite values, broken dynamics.
+    let x0 = [0.5, 0.5, 0.0, 0.0];
+    let x1 = good.dynamics.step(x0, [0.5, 0.0]);
+    let prefix = |states: &[[f64; 4]], actions: &[[f64; 2]]| {
+        let got = expert::continue_from(
+            &good,
+            &phi,
+            states,
+            actions,
+            0.25,
+            &forever,
+            &mut Cost::default(),
+        );
+        error(got.map(drop))
+    };
+    assert!(prefix(&[], &[]).contains("the prefix has no state"));
+    assert!(prefix(&[x0, x1], &[]).contains("a prefix of 2 states and 0 actions"));
+    assert!(prefix(&[x0], &[[0.5, 0.0]]).contains("a prefix of 1 states and 1 actions"));
+    let long = vec![x0; 32];
+    assert!(prefix(&long, &[[0.0; 2]; 31]).contains("k <= dynamics.horizon = 30"));
+    let e = prefix(&[x0, x1], &[[0.7, 0.0]]);
+    assert!(e.contains("prefix action at t = 0: ux = 0.7"), "{e}");
+    let e = prefix(&[x0, x1], &[[f64::NAN, 0.0]]);
+    assert!(e.contains("prefix action at t = 0: ux = NaN"), "{e}");
+    let e = prefix(&[x0, [0.5, 0.5, 0.5, f64::INFINITY]], &[[0.5, 0.0]]);
+    assert!(e.contains("prefix state at t = 1: vy = inf"), "{e}");
+    let e = prefix(&[x0, [0.6, 0.5, 0.5, 0.0]], &[[0.5, 0.0]]);
+    assert!(
+        e.contains("prefix state at t = 1: x = 0.6, but the dynamics give 0.5"),
+        "{e}"
+    );
+
     // Run settings.
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("d.safetensors");
     let config = Config {
-        per_spec: 1,
-        seed: 0,
         shard_size: 1,
-        threads: 1,
+        ..Config::new(1, 0)
     };
     for (config, needle) in [
         (
@@ -670,12 +734,28 @@ fn api_inputs_changed_after_loading_are_refused() {
             },
             "more than 1073741824",
         ),
+        (
+            Config {
+                recoveries: 65,
+                ..config.clone()
+            },
+            "recoveries = 65: must be in 0..=64",
+        ),
     ] {
         let e = error(dataset::generate(&good, PAPER, &config, &out, |_, _| {}).map(drop));
         assert!(e.contains(needle), "{needle}: {e}");
     }
     let e = error(dataset::generate(&covered, PAPER, &config, &out, |_, _| {}).map(drop));
     assert!(e.contains("regions cover 100.00%"), "{e}");
+    // A recovery perturbs a step k - 1 with 1 <= k <= H - 1: none exists at horizon 1.
+    let short = edit(SPECS, "phi = \"F[0,1] x > 1\"").replace("horizon = 30", "horizon = 1");
+    let short = Scenario::from_toml(&short).unwrap();
+    let recovering = Config {
+        recoveries: 1,
+        ..config.clone()
+    };
+    let e = error(dataset::generate(&short, PAPER, &recovering, &out, |_, _| {}).map(drop));
+    assert!(e.contains("needs dynamics.horizon >= 2 (it is 1)"), "{e}");
     assert!(!out.exists());
 }
 
@@ -686,10 +766,8 @@ fn runs_that_cannot_succeed_fail_with_the_reason() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("d.safetensors");
     let config = Config {
-        per_spec: 1,
-        seed: 0,
         shard_size: 1,
-        threads: 1,
+        ..Config::new(1, 0)
     };
     // Four 4.9-wide boxes do not fit 0.5 apart in a 10 × 10 workspace.
     let text = edit("", &LAYOUT.replace("[1.5, 2.5]", "[4.9, 4.9]"));
@@ -709,4 +787,44 @@ fn runs_that_cannot_succeed_fail_with_the_reason() {
         e.contains("spec phi3, trajectory 0: no verified trajectory from 50 initial states (50 proved infeasible"),
         "{e}"
     );
+    // A recovery margin no box can hold: every perturbation is infeasible, then the run stops
+    // with the counts.
+    let text = edit("min_robustness = 0.1", "min_robustness = 5.0");
+    let s = Scenario::from_toml(&text).unwrap();
+    let recovering = Config {
+        recoveries: 1,
+        ..config.clone()
+    };
+    let fresh = dir.path().join("recovering.safetensors");
+    let e = dataset::generate(&s, &text, &recovering, &fresh, |_, _| {}).unwrap_err();
+    let e = e.to_string();
+    assert!(
+        e.contains("spec phi1, trajectory 0, recovery 1: no verified recovery in 20 perturbations (20 proved infeasible"),
+        "{e}"
+    );
+}
+
+/// The time cap is a safety net: when it fires the run stops with an error that names the
+/// trajectory; it never redraws the state or keeps an early incumbent (which would make the
+/// file depend on the machine's speed). A millisecond is far below any solve of φ1 (the
+/// feasibility stage alone takes 10-40 ms, the whole solve about half a second).
+#[test]
+fn the_time_cap_stops_the_run_and_names_the_trajectory() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("d.safetensors");
+    let text = edit("time_limit_s = 120.0", "time_limit_s = 0.001");
+    let s = Scenario::from_toml(&text).unwrap();
+    let config = Config {
+        shard_size: 1,
+        ..Config::new(1, 0)
+    };
+    let e = dataset::generate(&s, &text, &config, &out, |_, _| {}).unwrap_err();
+    assert!(matches!(e, pastel_export::Error::TimeLimit(_)), "{e:?}");
+    let e = e.to_string();
+    assert!(
+        e.contains("time limit: spec phi1, trajectory 0, attempt 0: the"),
+        "{e}"
+    );
+    assert!(e.contains("stage passed the time cap of 1ms"), "{e}");
+    assert!(!out.exists(), "nothing was written");
 }

@@ -19,17 +19,25 @@ struct Tally {
     count: u64,
     failed: u64,
     seconds: f64,
+    slowest: f64,
     cost: Cost,
 }
 
 impl Tally {
+    fn time(&mut self, started: Instant) {
+        let s = started.elapsed().as_secs_f64();
+        self.seconds += s;
+        self.slowest = self.slowest.max(s);
+    }
+
     fn row(&self, what: &str, name: &str, binaries: &str) -> String {
         let n = self.count.max(1) as f64;
         format!(
-            "| {name} | {what} | {binaries} | {} | {} | {:.3} | {:.0} | {:.0} | {:.0} | {:.0}% |",
+            "| {name} | {what} | {binaries} | {} | {} | {:.3} | {:.2} | {:.0} | {:.0} | {:.0} | {:.0}% |",
             self.count,
             self.failed,
             self.seconds / n,
+            self.slowest,
             n / self.seconds * 60.0,
             self.cost.nodes as f64 / n,
             self.cost.lp_iterations as f64 / n,
@@ -48,10 +56,11 @@ fn main() {
     let expert_margin = scenario.expert.min_robustness;
     let recovery_margin = scenario.recovery.min_robustness;
     println!(
-        "| spec | records | binaries | kept | failed tries | s / record | records / min / core | \
-         nodes / record | LP iterations / record | stopped at the node cap |"
+        "| spec | records | binaries | kept | failed tries | s / record | slowest call, s | \
+         records / min / core | nodes / record | LP iterations / record | stopped at the node \
+         cap |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     let mut rows = Vec::new();
     for (spec, name) in scenario.specs.keys().enumerate() {
         let phi = scenario.formula(name).unwrap();
@@ -80,7 +89,7 @@ fn main() {
                 &mut tally.cost,
             )
             .unwrap();
-            tally.seconds += started.elapsed().as_secs_f64();
+            tally.time(started);
             match got {
                 Ok(t) => experts.push(t),
                 Err(_) => tally.failed += 1,
@@ -105,7 +114,7 @@ fn main() {
                     &mut recovery.cost,
                 )
                 .unwrap();
-                recovery.seconds += started.elapsed().as_secs_f64();
+                recovery.time(started);
                 if got.is_ok() {
                     recovery.count += 1;
                     break;
@@ -129,7 +138,7 @@ fn main() {
                     &mut call.cost,
                 )
                 .unwrap();
-                call.seconds += started.elapsed().as_secs_f64();
+                call.time(started);
                 call.count += 1;
                 if got.is_err() {
                     call.failed += 1;

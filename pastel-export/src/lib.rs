@@ -4,7 +4,11 @@
 //! - [`micp`]: any spec of the STL dialect with a bounded horizon compiled to a mixed-integer
 //!   program over the trajectory, with binaries only at the leaves.
 //! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), smooth with
-//!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`.
+//!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`; from the
+//!   start ([`expert::trajectory`]) or from the middle, with a fixed past
+//!   ([`expert::continue_from`], what a DAgger loop calls).
+//! - [`dataset`]: expert and recovery records, sharded and resumable, the same bytes on any
+//!   machine.
 //!
 //! ```
 //! use pastel_export::{expert, scenario::Scenario};

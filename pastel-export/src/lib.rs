@@ -4,7 +4,11 @@
 //! - [`micp`]: any spec of the STL dialect with a bounded horizon compiled to a mixed-integer
 //!   program over the trajectory, with binaries only at the leaves.
 //! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), smooth with
-//!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`.
+//!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`; from the
+//!   start ([`expert::trajectory`]) or from the middle, with a fixed past
+//!   ([`expert::continue_from`], what a DAgger loop calls).
+//! - [`dataset`]: expert and recovery records, sharded and resumable, the same bytes on any
+//!   machine.
 //!
 //! ```
 //! use pastel_export::{expert, scenario::Scenario};
@@ -53,8 +57,12 @@ pub enum Error {
     /// A program past the compiler's size limits ([`micp::MAX_VARIABLES`],
     /// [`micp::MAX_NONZEROS`]).
     TooLarge(String),
-    /// The solver failed (not infeasibility or a time-out, which are [`expert::Failure`]s).
+    /// The solver failed (not infeasibility or a node cap, which are [`expert::Failure`]s).
     Solver(String),
+    /// The wall-clock safety net (`expert.time_limit_s`) fired: the run stops here instead of
+    /// writing something that depends on the machine's speed. The message names the stage,
+    /// and, from the dataset generator, the trajectory.
+    TimeLimit(String),
 }
 
 impl fmt::Display for Error {
@@ -67,6 +75,7 @@ impl fmt::Display for Error {
             Error::Unsupported(m) => write!(f, "unsupported: {m}"),
             Error::TooLarge(m) => write!(f, "too large: {m}"),
             Error::Solver(m) => write!(f, "solver: {m}"),
+            Error::TimeLimit(m) => write!(f, "time limit: {m}"),
         }
     }
 }

@@ -17,9 +17,11 @@
 
 #![deny(missing_docs)]
 
+pub mod batch;
 pub mod dataset;
 pub mod expert;
 pub mod micp;
+pub mod model;
 pub mod qp;
 pub mod scenario;
 
@@ -55,6 +57,9 @@ pub enum Error {
     TooLarge(String),
     /// The solver failed (not infeasibility or a time-out, which are [`expert::Failure`]s).
     Solver(String),
+    /// The model: a checkpoint that does not load, a tensor that cannot be read, a loss that is
+    /// not finite.
+    Model(String),
 }
 
 impl fmt::Display for Error {
@@ -67,6 +72,7 @@ impl fmt::Display for Error {
             Error::Unsupported(m) => write!(f, "unsupported: {m}"),
             Error::TooLarge(m) => write!(f, "too large: {m}"),
             Error::Solver(m) => write!(f, "solver: {m}"),
+            Error::Model(m) => write!(f, "model: {m}"),
         }
     }
 }

@@ -1,0 +1,315 @@
+//! Training data for the model: dataset files → examples (f32 steps, a loss mask, spec tokens) →
+//! batches of tensors.
+//!
+//! Every record's spec is its full text (its own boxes, [`Dataset::spec_text`]) parsed,
+//! tokenized by [`pastel_stl::tokens`] and turned into [`SPEC_FEATURES`] numbers per token
+//! ([`Scale::features`] over the workspace and horizon, then a one-hot of the token kind). Equal
+//! texts share one token matrix.
+//!
+//! The loss mask: a dataset file may hold a `mask` tensor `[N, T]` (1 = learn this step, 0 =
+//! skip it; recovery records mask the steps that lead into the perturbation). Without it every
+//! step counts.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use burn::tensor::{Bool, Device, Tensor, TensorData};
+use pastel_stl::tokens::{Scale, Tokens, feature_len};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use safetensors::{Dtype, SafeTensors};
+
+use crate::Error;
+use crate::dataset::{self, Dataset};
+use crate::model::{ACTION_DIM, Input, SPEC_FEATURES, STATE_DIM};
+use crate::scenario::{CHANNELS, Scenario, SpecFormula};
+
+/// One spec's tokens, [`SPEC_FEATURES`] numbers each.
+pub type SpecTokens = Vec<[f32; SPEC_FEATURES]>;
+
+/// The tokenizer's capacity (`Tokens<64, 6>`).
+const TOKEN_CAPACITY: usize = pastel_stl::tokens::DEFAULT_TOKENS;
+
+/// One trajectory, ready to batch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Example {
+    /// `T` states.
+    pub states: Vec<[f32; STATE_DIM]>,
+    /// `T` actions (the last one moves nothing).
+    pub actions: Vec<[f32; ACTION_DIM]>,
+    /// `T` loss weights in [0, 1].
+    pub mask: Vec<f32>,
+    /// Index into [`Data::specs`].
+    pub spec: usize,
+    /// Index into [`Data::spec_names`].
+    pub spec_name: usize,
+}
+
+/// Everything training reads from the dataset files.
+#[derive(Clone, Debug)]
+pub struct Data {
+    /// The trajectories, file after file.
+    pub examples: Vec<Example>,
+    /// Distinct spec token matrices.
+    pub specs: Vec<SpecTokens>,
+    /// Spec names, in the files' index order (the same in every file).
+    pub spec_names: Vec<String>,
+    /// The first file's scenario (TOML text): dynamics, bounds and specs for evaluation.
+    pub scenario_text: String,
+    /// Samples per trajectory.
+    pub steps: usize,
+}
+
+/// The spec tokens of `formula` as the model reads them.
+///
+/// # Errors
+/// [`Error::Config`] if the formula needs more than 64 tokens or its numbers overflow.
+pub fn spec_tokens(scenario: &Scenario, formula: &SpecFormula) -> Result<SpecTokens, Error> {
+    let bad = |e: pastel_stl::tokens::TokenError| Error::Config(format!("spec tokens: {e}"));
+    let tokens: Tokens<TOKEN_CAPACITY, { CHANNELS.len() }> =
+        Tokens::encode(formula).map_err(bad)?;
+    let bounds = scenario.dynamics.channel_bounds();
+    let scale = Scale::new(
+        scenario.dynamics.horizon,
+        bounds.map(|b| b.0),
+        bounds.map(|b| b.1),
+    )
+    .map_err(bad)?;
+    let fixed = feature_len(CHANNELS.len());
+    tokens
+        .iter()
+        .map(|token| {
+            let mut row = [0.0_f32; SPEC_FEATURES];
+            scale.features(token, &mut row[..fixed]).map_err(bad)?;
+            row[fixed + token.kind as usize] = 1.0;
+            Ok(row)
+        })
+        .collect()
+}
+
+/// Reads the optional `mask` tensor `[N, T]` of a dataset file: `None` if absent.
+///
+/// # Errors
+/// [`Error::Scenario`] for a mask of the wrong shape or type, or with a value outside [0, 1].
+pub fn read_mask(path: &Path, n: usize, steps: usize) -> Result<Option<Vec<f32>>, Error> {
+    let bytes = std::fs::read(path).map_err(|source| Error::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let bad = |m: String| Error::Scenario(format!("{}: mask: {m}", path.display()));
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let Ok(t) = st.tensor("mask") else {
+        return Ok(None);
+    };
+    if t.shape() != [n, steps] {
+        return Err(bad(format!("shape {:?}, need [{n}, {steps}]", t.shape())));
+    }
+    let d = t.data();
+    let values: Vec<f32> = match t.dtype() {
+        Dtype::F64 => d
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+            .collect(),
+        Dtype::F32 => d
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])))
+            .collect(),
+        Dtype::I64 => d
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+            .collect(),
+        Dtype::U8 | Dtype::BOOL => d.iter().map(|&b| f32::from(b)).collect(),
+        other => {
+            return Err(bad(format!(
+                "dtype {other:?}, need F64, F32, I64, U8 or BOOL"
+            )));
+        }
+    };
+    if values.len() != n * steps {
+        return Err(bad("length disagrees with the shape".into()));
+    }
+    if let Some(v) = values.iter().find(|v| !(0.0..=1.0).contains(*v)) {
+        return Err(bad(format!("value {v}: weights must be in [0, 1]")));
+    }
+    Ok(Some(values))
+}
+
+/// Reads dataset files (as [`dataset::read_file`]) into examples.
+///
+/// # Errors
+/// [`Error::Config`] for no files, files whose spec names, horizons or dynamics disagree, or a
+/// spec that does not tokenize; the errors of [`dataset::read_file`] and [`read_mask`].
+pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
+    let Some(first) = paths.first() else {
+        return Err(Error::Config("data: give at least one dataset file".into()));
+    };
+    let head = dataset::read_file(first)?;
+    let scenario = Scenario::from_toml(&head.scenario)?;
+    let mut data = Data {
+        examples: Vec::new(),
+        specs: Vec::new(),
+        spec_names: head.specs.iter().map(|(n, _)| n.clone()).collect(),
+        scenario_text: head.scenario.clone(),
+        steps: scenario.dynamics.horizon as usize + 1,
+    };
+    let mut by_text: HashMap<String, usize> = HashMap::new();
+    let mut file = Some(head);
+    for path in paths {
+        let file = match file.take() {
+            Some(head) => head,
+            None => dataset::read_file(path)?,
+        };
+        let this = Scenario::from_toml(&file.scenario)?;
+        let names: Vec<String> = file.specs.iter().map(|(n, _)| n.clone()).collect();
+        if names != data.spec_names || this.dynamics != scenario.dynamics {
+            return Err(Error::Config(format!(
+                "data: {} has specs {names:?} and dynamics {:?}; the first file has {:?} and {:?}",
+                path.display(),
+                this.dynamics,
+                data.spec_names,
+                scenario.dynamics
+            )));
+        }
+        add_file(&mut data, &mut by_text, &scenario, &file, path)?;
+    }
+    Ok(data)
+}
+
+/// Appends one file's records to `data`.
+fn add_file(
+    data: &mut Data,
+    by_text: &mut HashMap<String, usize>,
+    scenario: &Scenario,
+    file: &Dataset,
+    path: &Path,
+) -> Result<(), Error> {
+    let steps = data.steps;
+    let mask = read_mask(path, file.records.len(), steps)?;
+    for (r, record) in file.records.iter().enumerate() {
+        let t = &record.trajectory;
+        let at = |m: String| Error::Config(format!("data: {} record {r}: {m}", path.display()));
+        if t.states.len() != steps || t.actions.len() != steps {
+            return Err(at(format!(
+                "{} samples, the horizon needs {steps}",
+                t.states.len()
+            )));
+        }
+        let Some(name) = data.spec_names.get(record.spec) else {
+            return Err(at(format!("spec index {} past the names", record.spec)));
+        };
+        let text = file.spec_text(record);
+        let spec = match by_text.get(&text) {
+            Some(&i) => i,
+            None => {
+                let formula = SpecFormula::parse(&text, &CHANNELS).map_err(|e| Error::Spec {
+                    name: name.clone(),
+                    rendered: e.with_source(&text).to_string(),
+                })?;
+                data.specs.push(spec_tokens(scenario, &formula)?);
+                by_text.insert(text, data.specs.len() - 1);
+                data.specs.len() - 1
+            }
+        };
+        let example = Example {
+            states: t
+                .states
+                .iter()
+                .map(|s| [s[0] as f32, s[1] as f32, s[2] as f32, s[3] as f32])
+                .collect(),
+            actions: t
+                .actions
+                .iter()
+                .map(|a| [a[0] as f32, a[1] as f32])
+                .collect(),
+            mask: match &mask {
+                Some(m) => m[r * steps..(r + 1) * steps].to_vec(),
+                None => vec![1.0; steps],
+            },
+            spec,
+            spec_name: record.spec,
+        };
+        let finite = example.states.iter().flatten().all(|x| x.is_finite())
+            && example.actions.iter().flatten().all(|x| x.is_finite());
+        if !finite {
+            return Err(at("a state or action is not finite in f32".into()));
+        }
+        data.examples.push(example);
+    }
+    Ok(())
+}
+
+/// Splits `0..n` by trajectory into (train, held-out), fixed by `seed`: `ceil(fraction · n)`
+/// held out (at least one and at most `n − 1` when `n >= 2`; none when `n < 2`).
+pub fn split(n: usize, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut order: Vec<usize> = (0..n).collect();
+    // The salt keeps the split's stream apart from the other uses of the seed.
+    order.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_5011_7000_0001));
+    let held = if n < 2 {
+        0
+    } else {
+        ((fraction.clamp(0.0, 1.0) * n as f64).ceil() as usize).clamp(1, n - 1)
+    };
+    let mut heldout = order.split_off(n - held);
+    order.sort_unstable();
+    heldout.sort_unstable();
+    (order, heldout)
+}
+
+/// `specs` padded to the longest: `(b, s, SPEC_FEATURES)` and the padding `(b, s)`.
+pub fn spec_tensors(specs: &[&SpecTokens], device: &Device) -> (Tensor<3>, Tensor<2, Bool>) {
+    let b = specs.len();
+    let s = specs.iter().map(|t| t.len()).max().unwrap_or(0).max(1);
+    let mut values = vec![0.0_f32; b * s * SPEC_FEATURES];
+    let mut pad = vec![true; b * s];
+    for (i, tokens) in specs.iter().enumerate() {
+        for (j, row) in tokens.iter().enumerate() {
+            let at = (i * s + j) * SPEC_FEATURES;
+            values[at..at + SPEC_FEATURES].copy_from_slice(row);
+            pad[i * s + j] = false;
+        }
+    }
+    (
+        Tensor::from_data(TensorData::new(values, [b, s, SPEC_FEATURES]), device),
+        Tensor::from_data(TensorData::new(pad, [b, s]), device),
+    )
+}
+
+/// The examples at `indices` as one batch: the model's input and the loss mask `(b, T)`.
+///
+/// # Errors
+/// [`Error::Config`] for an empty batch or an index out of range.
+pub fn batch(data: &Data, indices: &[usize], device: &Device) -> Result<(Input, Tensor<2>), Error> {
+    let examples = indices
+        .iter()
+        .map(|&i| data.examples.get(i))
+        .collect::<Option<Vec<_>>>()
+        .filter(|e| !e.is_empty())
+        .ok_or_else(|| {
+            Error::Config(format!("batch: indices {indices:?} empty or out of range"))
+        })?;
+    let specs = examples
+        .iter()
+        .map(|e| data.specs.get(e.spec))
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| Error::Config("batch: spec index out of range".into()))?;
+    let (b, t) = (examples.len(), data.steps);
+    let mut states: Vec<f32> = Vec::with_capacity(b * t * STATE_DIM);
+    let mut actions: Vec<f32> = Vec::with_capacity(b * t * ACTION_DIM);
+    let mut mask: Vec<f32> = Vec::with_capacity(b * t);
+    for e in &examples {
+        states.extend(e.states.iter().flatten());
+        actions.extend(e.actions.iter().flatten());
+        mask.extend(&e.mask);
+    }
+    let (spec, spec_pad) = spec_tensors(&specs, device);
+    Ok((
+        Input {
+            states: Tensor::from_data(TensorData::new(states, [b, t, STATE_DIM]), device),
+            actions: Tensor::from_data(TensorData::new(actions, [b, t, ACTION_DIM]), device),
+            spec,
+            spec_pad,
+        },
+        Tensor::from_data(TensorData::new(mask, [b, t]), device),
+    ))
+}

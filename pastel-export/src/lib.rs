@@ -19,11 +19,13 @@
 
 pub mod batch;
 pub mod dataset;
+pub mod evaluate;
 pub mod expert;
 pub mod micp;
 pub mod model;
 pub mod qp;
 pub mod scenario;
+pub mod train;
 
 use std::fmt;
 use std::path::PathBuf;
@@ -43,6 +45,9 @@ pub enum Error {
     Scenario(String),
     /// Run settings (trajectories per spec, threads, shard size, output file) out of range.
     Config(String),
+    /// The model: a checkpoint that does not load, a tensor that cannot be read, a loss that is
+    /// not finite.
+    Model(String),
     /// A spec that does not parse, rendered with a caret.
     Spec {
         /// The spec's name.
@@ -57,9 +62,6 @@ pub enum Error {
     TooLarge(String),
     /// The solver failed (not infeasibility or a time-out, which are [`expert::Failure`]s).
     Solver(String),
-    /// The model: a checkpoint that does not load, a tensor that cannot be read, a loss that is
-    /// not finite.
-    Model(String),
 }
 
 impl fmt::Display for Error {
@@ -68,11 +70,11 @@ impl fmt::Display for Error {
             Error::Io { path, source } => write!(f, "cannot read {}: {source}", path.display()),
             Error::Scenario(m) => write!(f, "scenario: {m}"),
             Error::Config(m) => write!(f, "{m}"),
+            Error::Model(m) => write!(f, "model: {m}"),
             Error::Spec { name, rendered } => write!(f, "spec {name}: {rendered}"),
             Error::Unsupported(m) => write!(f, "unsupported: {m}"),
             Error::TooLarge(m) => write!(f, "too large: {m}"),
             Error::Solver(m) => write!(f, "solver: {m}"),
-            Error::Model(m) => write!(f, "model: {m}"),
         }
     }
 }

@@ -7,6 +7,15 @@
 //! Generates N verified expert trajectories per spec into FILE (safetensors), on all cores by
 //! default, with a progress bar. Interrupted runs resume from `FILE.shards/`. Every value is
 //! range-checked before anything runs; `--help` lists the ranges. Errors exit with status 2.
+//!
+//! ```text
+//! pastel-export train --data FILE... --model pastel|pact --out DIR [--epochs N] [--minutes M]
+//!                     [--seed S] [...]
+//! pastel-export train --out DIR --resume [--minutes M]
+//! pastel-export evaluate --checkpoint DIR [--n 100] [--seed S] [--layout fixed|random]
+//! ```
+//! `train` trains PASTEL or the PACT baseline with a checkpoint per epoch (resumable) and a CSV
+//! log; `evaluate` rolls a checkpoint out in closed loop and prints satisfaction per spec.
 
 use std::ffi::OsStr;
 use std::path::PathBuf;
@@ -22,7 +31,7 @@ use pastel_export::scenario::Scenario;
 #[command(
     name = "pastel-export",
     version,
-    about = "PASTEL's companion: verified expert datasets from a scenario file"
+    about = "PASTEL's companion: verified expert datasets, training and closed-loop evaluation"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -33,6 +42,10 @@ struct Cli {
 enum Command {
     /// Generate N verified expert trajectories per spec into FILE (safetensors), resumably
     Dataset(DatasetArgs),
+    /// Train PASTEL or the PACT baseline on dataset files (checkpoint per epoch, resumable)
+    Train(TrainArgs),
+    /// Roll a checkpoint out in closed loop and print satisfaction per spec
+    Evaluate(EvaluateArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -74,6 +87,186 @@ fn path(text: &str) -> Result<PathBuf, String> {
     } else {
         Ok(PathBuf::from(text))
     }
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum ModelKind {
+    /// Spec token, spec encoder, cross-attention and spec loss
+    Pastel,
+    /// The same decoder without any of them
+    Pact,
+}
+
+#[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
+// The settings of a new run: --resume reads the saved ones and refuses these.
+#[command(group(clap::ArgGroup::new("fresh").multiple(true)))]
+struct TrainArgs {
+    /// Dataset files (pastel-dataset/1); with --resume, the run's own
+    #[arg(long, value_name = "FILE", num_args = 1.., value_parser = path, required_unless_present = "resume", group = "fresh")]
+    data: Vec<PathBuf>,
+    /// The model
+    #[arg(long, value_enum, default_value_t = ModelKind::Pastel, group = "fresh")]
+    model: ModelKind,
+    /// The run folder (settings, log.csv, checkpoints)
+    #[arg(long, value_name = "DIR", value_parser = path)]
+    out: PathBuf,
+    /// Continue the run in --out with its saved settings
+    #[arg(long, conflicts_with = "fresh")]
+    resume: bool,
+    /// Epochs (the learning-rate schedule spans them), 1..=1000000
+    #[arg(long, value_name = "N", default_value_t = 200, value_parser = count(1_000_000), group = "fresh")]
+    epochs: usize,
+    /// Stop after M minutes of this session (a checkpoint is written; --resume continues)
+    #[arg(long, value_name = "M", value_parser = minutes)]
+    minutes: Option<f64>,
+    /// Seed of the split, weights, batch order and dropout
+    #[arg(long, value_name = "S", default_value_t = 0, group = "fresh")]
+    seed: u64,
+    /// Trajectories per step, 1..=65536
+    #[arg(long, value_name = "B", default_value_t = 64, value_parser = count(65_536), group = "fresh")]
+    batch: usize,
+    /// Peak learning rate
+    #[arg(long, value_name = "LR", default_value_t = 5e-4, group = "fresh")]
+    lr: f64,
+    /// Width d, 1..=4096
+    #[arg(long, value_name = "D", default_value_t = 128, value_parser = count(4096), group = "fresh")]
+    d_model: usize,
+    /// Decoder blocks, 1..=64
+    #[arg(long, value_name = "L", default_value_t = 4, value_parser = count(64), group = "fresh")]
+    layers: usize,
+    /// Attention heads (divides d), 1..=64
+    #[arg(long, value_name = "H", default_value_t = 4, value_parser = count(64), group = "fresh")]
+    heads: usize,
+    /// Dropout in training, [0, 1)
+    #[arg(long, value_name = "P", default_value_t = 0.1, group = "fresh")]
+    dropout: f64,
+    /// Weight of the spec-relevance loss (PASTEL)
+    #[arg(long, value_name = "W", default_value_t = 0.1, group = "fresh")]
+    spec_weight: f32,
+    /// Closed-loop rollouts per spec at each evaluated epoch (0: none)
+    #[arg(long, value_name = "N", default_value_t = 10, group = "fresh")]
+    eval_n: usize,
+    /// Evaluate every E epochs (and after the last), 1..=1000000
+    #[arg(long, value_name = "E", default_value_t = 1, value_parser = count(1_000_000), group = "fresh")]
+    eval_every: usize,
+}
+
+#[derive(clap::Args, Debug)]
+#[command(allow_negative_numbers = true)]
+struct EvaluateArgs {
+    /// A checkpoint folder, or a run folder (its latest checkpoint)
+    #[arg(long, value_name = "DIR", value_parser = path)]
+    checkpoint: PathBuf,
+    /// Rollouts per spec, 1..=1000000
+    #[arg(long, value_name = "N", default_value_t = 100, value_parser = count(1_000_000))]
+    n: usize,
+    /// Seed of the initial states (and layouts)
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// The scenario's own boxes, or a layout drawn per rollout
+    #[arg(long, value_enum, default_value_t = LayoutKind::Fixed)]
+    layout: LayoutKind,
+}
+
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum LayoutKind {
+    /// The scenario's boxes
+    Fixed,
+    /// Boxes drawn per rollout (the scenario's [layout], or sides 1.5..2.5 at least 0.5 apart)
+    Random,
+}
+
+/// A positive, finite number of minutes.
+fn minutes(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(m) if m.is_finite() && m > 0.0 => Ok(m),
+        _ => Err(format!("`{text}` is not a positive number of minutes")),
+    }
+}
+
+fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
+    use pastel_export::model::Config;
+    use pastel_export::train::{self, Session, Settings};
+    let base = if args.model == ModelKind::Pastel {
+        Config::default()
+    } else {
+        Config::pact()
+    };
+    let settings = Settings {
+        data: args.data.clone(),
+        model: Config {
+            d_model: args.d_model,
+            n_layers: args.layers,
+            n_heads: args.heads,
+            dropout: args.dropout,
+            ..base
+        },
+        seed: args.seed,
+        epochs: args.epochs,
+        batch: args.batch,
+        lr: args.lr,
+        spec_weight: args.spec_weight,
+        eval_n: args.eval_n,
+        eval_every: args.eval_every,
+        ..Settings::default()
+    };
+    let session = Session {
+        resume: args.resume,
+        minutes: args.minutes,
+        max_steps: None,
+        progress: true,
+    };
+    let summary = train::run(&settings, &args.out, &session)?;
+    let m = &summary.meta;
+    eprintln!(
+        "{} after {} steps ({} epochs, {:.0} s in all); this session {} steps at {:.2} steps/s -> {}",
+        if summary.finished {
+            "finished"
+        } else {
+            "stopped (resume with --resume)"
+        },
+        m.step,
+        m.epoch,
+        m.seconds,
+        summary.session_steps,
+        summary.session_steps as f64 / summary.session_step_seconds.max(1e-9),
+        args.out.display()
+    );
+    if let Some(report) = &summary.report {
+        eprint!("{report}");
+    }
+    Ok(())
+}
+
+fn evaluate(args: &EvaluateArgs) -> Result<(), pastel_export::Error> {
+    use pastel_export::evaluate::{self, Options};
+    let device = burn::tensor::Device::flex();
+    let (model, meta, scenario) = pastel_export::train::load_checkpoint(&args.checkpoint, &device)?;
+    let options = Options {
+        n: args.n,
+        seed: args.seed,
+        random_layout: args.layout == LayoutKind::Random,
+        ..Options::default()
+    };
+    let started = Instant::now();
+    let report = evaluate::evaluate(&model, &scenario, &meta.spec_names, &options)?;
+    println!(
+        "{} at step {} (epoch {}), {} rollouts per spec, seed {}, {} layout, {:.1} s",
+        if meta.model.spec { "PASTEL" } else { "PACT" },
+        meta.step,
+        meta.epoch,
+        args.n,
+        args.seed,
+        if options.random_layout {
+            "random"
+        } else {
+            "fixed"
+        },
+        started.elapsed().as_secs_f64()
+    );
+    print!("{report}");
+    Ok(())
 }
 
 fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
@@ -119,10 +312,12 @@ fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
 
 fn main() -> ExitCode {
     // Usage errors print clap's message and exit with status 2; --help and --version with 0.
-    let Cli {
-        command: Command::Dataset(args),
-    } = Cli::parse();
-    match run(&args) {
+    let result = match Cli::parse().command {
+        Command::Dataset(args) => run(&args),
+        Command::Train(args) => train(&args),
+        Command::Evaluate(args) => evaluate(&args),
+    };
+    match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");

@@ -1,8 +1,11 @@
 //! The model: causality, save and load, a training step that learns, resume.
 
+use burn::module::Module;
+use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 use pastel_export::batch;
 use pastel_export::model::{Config, Model, Normalization};
+use pastel_export::train::{self, Session, Settings};
 
 fn tiny(spec: bool) -> Config {
     Config {
@@ -59,4 +62,231 @@ fn changing_a_future_token_changes_no_earlier_output() {
             }
         }
     }
+}
+
+fn settings(spec: bool) -> Settings {
+    Settings {
+        data: vec![concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors").into()],
+        model: Config {
+            dropout: 0.1,
+            ..tiny(spec)
+        },
+        epochs: 2,
+        batch: 64,
+        lr: 3e-3,
+        eval_n: 1,
+        ..Settings::default()
+    }
+}
+
+#[test]
+fn two_optimiser_steps_lower_the_loss_on_a_fixed_batch() {
+    let data = paper();
+    let device = Device::flex().autodiff();
+    let indices: Vec<usize> = (0..300).step_by(10).collect();
+    for spec in [true, false] {
+        let mut s = settings(spec);
+        s.model.dropout = 0.0;
+        let norm = Normalization {
+            state_mean: [5.0, 5.0, 0.0, 0.0],
+            state_scale: [2.5, 2.5, 0.3, 0.3],
+            action_mean: [0.0; 2],
+            action_scale: [0.07; 2],
+        };
+        let mut model = Model::new(&s.model, &norm, 3, &device).unwrap();
+        let mut optim = train::optimizer(&s);
+        let (input, mask) = batch::batch(&data, &indices, &device).unwrap();
+        let mut losses = Vec::new();
+        for k in 0..3 {
+            let (m, loss) = train::step(model, &mut optim, &input, &mask, &s, 3e-3, k).unwrap();
+            model = m;
+            losses.push(loss.total);
+        }
+        assert!(
+            losses[2] < losses[1] && losses[1] < losses[0],
+            "spec {spec}: {losses:?}"
+        );
+        // The normalisation is part of the weights but never trained.
+        let mean = model.state_mean.val().try_into_vec_as::<f32>().unwrap();
+        assert_eq!(mean, norm.state_mean, "spec {spec}");
+    }
+}
+
+#[test]
+fn masked_steps_contribute_no_loss() {
+    let data = paper();
+    let device = Device::flex();
+    let model = Model::new(&tiny(true), &Normalization::identity(), 5, &device).unwrap();
+    let (input, _) = batch::batch(&data, &[3, 200], &device).unwrap();
+    // Mask steps 10.. of the first trajectory.
+    let mut m = vec![1.0_f32; 62];
+    m[10..31].fill(0.0);
+    let mask = Tensor::<2>::from_data(TensorData::new(m, [2, 31]), &device);
+    let loss = |input: &pastel_export::model::Input| {
+        let l = model.loss(input, &mask, 0.1).unwrap();
+        l.prediction.try_into_scalar::<f32>().unwrap()
+    };
+    let base = loss(&input);
+    // The action at a masked step is a target no one learns; so is the state it leads to
+    // (s_{t+1} for masked t >= 10). s_11 is both the target of a masked step and an input to
+    // later, masked predictions only.
+    let mut changed = input.clone();
+    let mut a = values(input.actions.clone());
+    a[20 * 2] += 1.0;
+    changed.actions = Tensor::from_data(TensorData::new(a, [2, 31, 2]), &device);
+    assert_eq!(loss(&changed), base);
+    // An unmasked step's target does count.
+    let mut a = values(input.actions.clone());
+    a[5 * 2] += 1.0;
+    changed.actions = Tensor::from_data(TensorData::new(a, [2, 31, 2]), &device);
+    assert_ne!(loss(&changed), base);
+}
+
+#[test]
+fn save_then_load_gives_identical_outputs() {
+    let data = paper();
+    let device = Device::flex();
+    let dir = tempfile::tempdir().unwrap();
+    for spec in [true, false] {
+        let norm = Normalization {
+            state_mean: [4.0, 6.0, 0.1, -0.1],
+            state_scale: [2.0, 2.0, 0.3, 0.25],
+            action_mean: [0.01, -0.02],
+            action_scale: [0.06, 0.07],
+        };
+        let model = Model::new(&tiny(spec), &norm, 11, &device).unwrap();
+        let (input, _) = batch::batch(&data, &[1, 101, 201], &device).unwrap();
+        let before = model.forward(&input).unwrap();
+        let path = dir.path().join(format!("model-{spec}.bpk"));
+        model.save_file(&path).unwrap();
+        // Other weights and another normalisation: the file must replace all of them.
+        let other = Model::new(&tiny(spec), &Normalization::identity(), 12, &device).unwrap();
+        let loaded = other
+            .try_load_record(ModuleRecord::load(&path).unwrap())
+            .unwrap();
+        let after = loaded.forward(&input).unwrap();
+        assert_eq!(values(before.action), values(after.action), "spec {spec}");
+        assert_eq!(values(before.next_state), values(after.next_state));
+    }
+}
+
+#[test]
+fn a_resumed_run_is_identical_to_an_uninterrupted_one() {
+    let device = Device::flex();
+    let data = paper();
+    let (input, _) = batch::batch(&data, &[0, 77, 154, 231], &device).unwrap();
+    for spec in [true, false] {
+        let s = settings(spec);
+        let whole = tempfile::tempdir().unwrap();
+        let session = Session::default();
+        let a = train::run(&s, whole.path(), &session).unwrap();
+        assert!(a.finished);
+        // Interrupted mid-epoch (5 steps an epoch), then twice more.
+        let parts = tempfile::tempdir().unwrap();
+        let stop = |n| Session {
+            max_steps: Some(n),
+            ..Session::default()
+        };
+        let first = train::run(&s, parts.path(), &stop(3)).unwrap();
+        assert!(!first.finished);
+        assert_eq!((first.meta.step, first.meta.batch_in_epoch), (3, 3));
+        let resume = |n| Session {
+            resume: true,
+            ..stop(n)
+        };
+        let second = train::run(&Settings::default(), parts.path(), &resume(4)).unwrap();
+        assert_eq!((second.meta.step, second.meta.epoch), (7, 1));
+        let third = train::run(&Settings::default(), parts.path(), &resume(100)).unwrap();
+        assert!(third.finished);
+        assert_eq!(third.meta.step, a.meta.step);
+        let (ma, meta_a) =
+            train::load_model(&train::checkpoint_dir(whole.path()).unwrap(), &device).unwrap();
+        let (mb, meta_b) =
+            train::load_model(&train::checkpoint_dir(parts.path()).unwrap(), &device).unwrap();
+        assert_eq!(meta_a.step, meta_b.step);
+        assert_eq!(meta_a.best, meta_b.best, "the same closed-loop evaluations");
+        let (oa, ob) = (ma.forward(&input).unwrap(), mb.forward(&input).unwrap());
+        assert_eq!(values(oa.action), values(ob.action), "spec {spec}");
+        assert_eq!(values(oa.next_state), values(ob.next_state));
+        // A run folder that holds a run is not overwritten by a new one.
+        assert!(train::run(&s, whole.path(), &session).is_err());
+    }
+}
+
+#[test]
+fn closed_loop_evaluation_is_seeded_and_survives_nan_actions() {
+    use burn::module::Param;
+    use pastel_export::evaluate::{self, Options};
+    use pastel_export::scenario::Scenario;
+    let data = paper();
+    let scenario = Scenario::from_toml(&data.scenario_text).unwrap();
+    let device = Device::flex();
+    let mut model = Model::new(&tiny(true), &Normalization::identity(), 2, &device).unwrap();
+    let options = Options {
+        n: 3,
+        seed: 9,
+        batch: 4, // chunks that cut across specs
+        ..Options::default()
+    };
+    let run =
+        |m: &Model, o: &Options| evaluate::evaluate(m, &scenario, &data.spec_names, o).unwrap();
+    let report = run(&model, &options);
+    assert_eq!(report, run(&model, &options));
+    assert_eq!(report.specs.len(), 3);
+    for s in &report.specs {
+        assert_eq!((s.n, s.steps, s.samples, s.non_finite), (3, 90, 93, 0));
+        assert!(s.mean_robustness.is_finite());
+    }
+    let random = Options {
+        random_layout: true,
+        ..options.clone()
+    };
+    assert_ne!(run(&model, &random), report);
+    // A model that outputs NaN: every rollout fails, nothing panics.
+    model.action_head.bias = Some(Param::from_tensor(Tensor::from_data(
+        TensorData::new(vec![f32::NAN, 0.0], [2]),
+        &device,
+    )));
+    let report = run(&model, &options);
+    for s in &report.specs {
+        assert_eq!((s.non_finite, s.satisfied), (3, 0), "{s:?}");
+    }
+}
+
+/// paper-300 with an extra `mask` tensor of F64 values.
+fn with_mask(mask: &[f64], dir: &std::path::Path) -> std::path::PathBuf {
+    use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors");
+    let bytes = std::fs::read(path).unwrap();
+    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let mask_bytes: Vec<u8> = mask.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let mut tensors: Vec<(String, TensorView)> = st.tensors();
+    tensors.push((
+        "mask".into(),
+        TensorView::new(Dtype::F64, vec![300, 31], &mask_bytes).unwrap(),
+    ));
+    let out = dir.join("masked.safetensors");
+    let file = safetensors::serialize(tensors, meta.metadata().clone()).unwrap();
+    std::fs::write(&out, file).unwrap();
+    out
+}
+
+#[test]
+fn a_mask_tensor_in_the_dataset_weights_the_steps() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut mask = vec![1.0; 300 * 31];
+    mask[5..31].fill(0.0);
+    let data = batch::load(&[with_mask(&mask, dir.path())]).unwrap();
+    assert_eq!(data.examples[0].mask[..6], [1.0, 1.0, 1.0, 1.0, 1.0, 0.0]);
+    assert!(data.examples[1].mask.iter().all(|&m| m == 1.0));
+    assert_eq!(data.examples.len(), 300);
+    assert_eq!(
+        data.specs.len(),
+        3,
+        "one token matrix per distinct spec text"
+    );
+    mask[7] = 2.0;
+    let err = batch::load(&[with_mask(&mask, dir.path())]).unwrap_err();
+    assert!(err.to_string().contains("mask"), "{err}");
 }

@@ -1,0 +1,405 @@
+//! Closed-loop evaluation: the model drives the scenario's true dynamics and `pastel-stl` judges
+//! the executed trajectory.
+//!
+//! Rollout `i` draws its layout (with `--layout random`) and its initial state from its own
+//! generator, seeded by `(seed, i)`, exactly as the dataset draws them
+//! ([`Scenario::draw_layout`], [`Scenario::sample_initial_in`]: outside every region, at rest).
+//! Every spec gets the same initial states, so specs, and models evaluated with the same seed,
+//! are compared on paired draws.
+//!
+//! At step `t` the model reads the spec, `s_0..=s_t` and `a_0..a_t` (the prefix is recomputed
+//! each step; a KV cache is the runtime's job) and its action at `s_t` is executed:
+//!
+//! - an action outside `±max_accel` is clipped to the bound (actuators saturate) and counted as
+//!   an excursion; a non-finite action makes the rollout fail (it is counted, its remaining
+//!   actions are zero, and it never counts as satisfied);
+//! - the state advances by [`Dynamics::step`](crate::scenario::Dynamics::step); a speed past
+//!   `max_speed` is counted (the double integrator does not clip it);
+//! - the last action, which moves nothing, is zero, as in the dataset.
+//!
+//! A rollout satisfies its spec iff ρ(φ, 0) > 0 (`shared/STL.md`). It hits an obstacle if a
+//! sample lies in the closed box of a region the spec negates (`!O1`).
+
+use std::fmt;
+
+use burn::module::Module;
+use burn::tensor::{Tensor, TensorData};
+use pastel_stl::{Trace, robustness};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::Error;
+use crate::batch::{SpecTokens, spec_tensors, spec_tokens};
+use crate::model::{ACTION_DIM, Model, STATE_DIM};
+use crate::scenario::{CHANNELS, Layout, LayoutConfig, Region, Scenario, SpecFormula};
+
+/// Largest `n` per spec.
+pub const MAX_ROLLOUTS: usize = 1_000_000;
+
+/// How to evaluate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Options {
+    /// Rollouts per spec (1..=[`MAX_ROLLOUTS`]).
+    pub n: usize,
+    /// Seed of the initial states (and layouts).
+    pub seed: u64,
+    /// Draw a layout per rollout ([`Options::layout`], or the scenario's `[layout]`).
+    pub random_layout: bool,
+    /// Rollouts per forward pass (memory, not results).
+    pub batch: usize,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            n: 100,
+            seed: 0,
+            random_layout: false,
+            batch: 256,
+        }
+    }
+}
+
+/// The layout distribution `--layout random` uses when the scenario has no `[layout]` table: the
+/// README's (sides in [1.5, 2.5], at least 0.5 apart).
+pub fn default_layout() -> LayoutConfig {
+    LayoutConfig {
+        random: true,
+        side: [1.5, 2.5],
+        gap: 0.5,
+    }
+}
+
+/// One spec's results.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SpecReport {
+    /// The spec's name.
+    pub name: String,
+    /// Rollouts.
+    pub n: usize,
+    /// Rollouts with ρ(φ, 0) > 0 (and finite actions throughout).
+    pub satisfied: usize,
+    /// Mean ρ(φ, 0) over the rollouts.
+    pub mean_robustness: f64,
+    /// Rollouts with a sample inside a region the spec negates.
+    pub obstacle_hits: usize,
+    /// Executed steps whose action left `±max_accel` before clipping.
+    pub accel_excursions: usize,
+    /// Samples whose speed component exceeds `max_speed`.
+    pub speed_excursions: usize,
+    /// Rollouts in which the model gave a non-finite action.
+    pub non_finite: usize,
+    /// Executed steps (for the rates).
+    pub steps: usize,
+    /// Samples (for the rates).
+    pub samples: usize,
+}
+
+impl SpecReport {
+    /// Fraction satisfied, in [0, 1].
+    pub fn satisfaction(&self) -> f64 {
+        self.satisfied as f64 / self.n.max(1) as f64
+    }
+}
+
+/// Every spec's results, in the order asked.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Report {
+    /// Per spec.
+    pub specs: Vec<SpecReport>,
+}
+
+impl Report {
+    /// Mean satisfaction over the specs.
+    pub fn mean_satisfaction(&self) -> f64 {
+        let n = self.specs.len().max(1) as f64;
+        self.specs.iter().map(SpecReport::satisfaction).sum::<f64>() / n
+    }
+
+    /// Mean of the specs' mean ρ(φ, 0).
+    pub fn mean_robustness(&self) -> f64 {
+        let n = self.specs.len().max(1) as f64;
+        self.specs.iter().map(|s| s.mean_robustness).sum::<f64>() / n
+    }
+}
+
+impl fmt::Display for Report {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{:<8} {:>6} {:>10} {:>9} {:>10} {:>12} {:>12} {:>10}",
+            "spec", "n", "satisfied", "mean ρ", "obstacle", "|u|>u_max", "|v|>v_max", "non-finite"
+        )?;
+        let pct = |a: usize, b: usize| 100.0 * a as f64 / b.max(1) as f64;
+        for s in &self.specs {
+            writeln!(
+                f,
+                "{:<8} {:>6} {:>9.1}% {:>9.3} {:>10} {:>11.2}% {:>11.2}% {:>10}",
+                s.name,
+                s.n,
+                100.0 * s.satisfaction(),
+                s.mean_robustness,
+                s.obstacle_hits,
+                pct(s.accel_excursions, s.steps),
+                pct(s.speed_excursions, s.samples),
+                s.non_finite
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// SplitMix64 of `(seed, i)`: rollout `i`'s own stream.
+fn rollout_seed(seed: u64, i: usize) -> u64 {
+    let mut z = seed ^ 0xE7A1_0000_0000_0000;
+    z = (z ^ i as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Names of the regions that `formula` (a spec's text without its `let`s) negates: `!NAME` or
+/// `!(NAME)`, whitespace allowed.
+pub fn negated_regions<'a>(
+    formula: &str,
+    regions: impl Iterator<Item = &'a String>,
+) -> Vec<String> {
+    let compact: String = formula.chars().filter(|c| !c.is_whitespace()).collect();
+    let ident = |c: char| c.is_ascii_alphanumeric() || c == '_';
+    regions
+        .filter(|name| {
+            ["!", "!("].iter().any(|prefix| {
+                let needle = format!("{prefix}{name}");
+                compact.match_indices(&needle).any(|(at, _)| {
+                    !compact[at + needle.len()..]
+                        .chars()
+                        .next()
+                        .is_some_and(ident)
+                })
+            })
+        })
+        .cloned()
+        .collect()
+}
+
+/// One rollout to run: its spec, layout and initial state.
+struct Job {
+    spec: usize,
+    formula: SpecFormula,
+    tokens: SpecTokens,
+    layout: Layout,
+    initial: [f64; 4],
+}
+
+/// What one rollout did.
+struct Outcome {
+    robustness: f64,
+    non_finite: bool,
+    obstacle: bool,
+    accel_excursions: usize,
+    speed_excursions: usize,
+}
+
+/// Rolls `model` out `options.n` times per spec of `spec_names` in `scenario`.
+///
+/// # Errors
+/// [`Error::Config`] for options out of range or an unknown spec, [`Error::Scenario`] if no
+/// layout or initial state can be drawn, [`Error::Model`] if the model's output cannot be read,
+/// and the model's own errors (a scenario horizon past its `max_steps`).
+pub fn evaluate(
+    model: &Model,
+    scenario: &Scenario,
+    spec_names: &[String],
+    options: &Options,
+) -> Result<Report, Error> {
+    if !(1..=MAX_ROLLOUTS).contains(&options.n) || options.batch == 0 {
+        return Err(Error::Config(format!(
+            "evaluate: n = {} must be in 1..={MAX_ROLLOUTS} and batch = {} positive",
+            options.n, options.batch
+        )));
+    }
+    let mut scenario = scenario.clone();
+    if options.random_layout {
+        let mut layout = scenario.layout.clone().unwrap_or_else(default_layout);
+        layout.random = true;
+        scenario.layout = Some(layout);
+        scenario.validate()?;
+    }
+    let steps = scenario.dynamics.horizon as usize + 1;
+    if steps > model.max_steps() {
+        return Err(Error::Config(format!(
+            "evaluate: the scenario has {steps} samples, the model at most {}",
+            model.max_steps()
+        )));
+    }
+    let mut fixed = Vec::with_capacity(spec_names.len());
+    let mut negated = Vec::with_capacity(spec_names.len());
+    for name in spec_names {
+        let text = scenario
+            .specs
+            .get(name)
+            .ok_or_else(|| Error::Config(format!("evaluate: the scenario has no spec {name}")))?;
+        negated.push(negated_regions(text, scenario.regions.keys()));
+        let formula = scenario.formula(name)?;
+        let tokens = spec_tokens(&scenario, &formula)?;
+        fixed.push((formula, tokens));
+    }
+    let model = model.valid();
+    let mut reports: Vec<SpecReport> = spec_names
+        .iter()
+        .map(|name| SpecReport {
+            name: name.clone(),
+            ..SpecReport::default()
+        })
+        .collect();
+    let mut robustness_sum = vec![0.0_f64; spec_names.len()];
+    // Rollouts i = 0..n, each for every spec, in chunks of `batch`.
+    let total = options.n * spec_names.len();
+    let mut next = 0;
+    while next < total {
+        let chunk = (next..total.min(next + options.batch))
+            .map(|job| {
+                let (i, spec) = (job / spec_names.len(), job % spec_names.len());
+                let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed(options.seed, i));
+                let layout = scenario.draw_layout(&mut rng)?;
+                let initial = scenario.sample_initial_in(&layout, &mut rng)?;
+                let (formula, tokens) = if scenario.random_layout() {
+                    let formula = scenario.formula_in(&spec_names[spec], &layout)?;
+                    let tokens = spec_tokens(&scenario, &formula)?;
+                    (formula, tokens)
+                } else {
+                    fixed[spec].clone()
+                };
+                Ok(Job {
+                    spec,
+                    formula,
+                    tokens,
+                    layout,
+                    initial,
+                })
+            })
+            .collect::<Result<Vec<Job>, Error>>()?;
+        next += chunk.len();
+        for (job, outcome) in chunk
+            .iter()
+            .zip(rollouts(&model, &scenario, &chunk, &negated)?)
+        {
+            let r = &mut reports[job.spec];
+            r.n += 1;
+            r.satisfied += usize::from(outcome.robustness > 0.0 && !outcome.non_finite);
+            robustness_sum[job.spec] += outcome.robustness;
+            r.obstacle_hits += usize::from(outcome.obstacle);
+            r.accel_excursions += outcome.accel_excursions;
+            r.speed_excursions += outcome.speed_excursions;
+            r.non_finite += usize::from(outcome.non_finite);
+            r.steps += steps - 1;
+            r.samples += steps;
+        }
+    }
+    for (r, sum) in reports.iter_mut().zip(robustness_sum) {
+        r.mean_robustness = sum / r.n.max(1) as f64;
+    }
+    Ok(Report { specs: reports })
+}
+
+/// Runs a chunk of rollouts in one batch.
+fn rollouts(
+    model: &Model,
+    scenario: &Scenario,
+    jobs: &[Job],
+    negated: &[Vec<String>],
+) -> Result<Vec<Outcome>, Error> {
+    let device = model.device();
+    let dynamics = &scenario.dynamics;
+    let steps = dynamics.horizon as usize + 1;
+    let b = jobs.len();
+    let specs: Vec<&SpecTokens> = jobs.iter().map(|j| &j.tokens).collect();
+    let (spec, pad) = spec_tensors(&specs, &device);
+    let embedding = model.encode_spec(spec, pad); // (b, d) for PASTEL
+    let mut states: Vec<Vec<[f64; STATE_DIM]>> = jobs.iter().map(|j| vec![j.initial]).collect();
+    let mut actions: Vec<Vec<[f64; ACTION_DIM]>> = vec![Vec::with_capacity(steps); b];
+    let mut outcomes: Vec<Outcome> = (0..b)
+        .map(|_| Outcome {
+            robustness: f64::NEG_INFINITY,
+            non_finite: false,
+            obstacle: false,
+            accel_excursions: 0,
+            speed_excursions: 0,
+        })
+        .collect();
+    let (u_max, v_max) = (dynamics.max_accel, dynamics.max_speed);
+    for t in 0..steps - 1 {
+        // The prefix s_0..=s_t, a_0..a_t; a_t's slot holds zero and cannot reach s_t's output.
+        let n = t + 1;
+        let mut s = Vec::with_capacity(b * n * STATE_DIM);
+        let mut a = Vec::with_capacity(b * n * ACTION_DIM);
+        for i in 0..b {
+            s.extend(states[i].iter().flatten().map(|&v| v as f32));
+            a.extend(actions[i].iter().flatten().map(|&v| v as f32));
+            a.extend([0.0_f32; ACTION_DIM]);
+        }
+        let s = Tensor::<3>::from_data(TensorData::new(s, [b, n, STATE_DIM]), &device);
+        let a = Tensor::<3>::from_data(TensorData::new(a, [b, n, ACTION_DIM]), &device);
+        let out = model.decode(&s, &a, embedding.clone())?;
+        let u = model
+            .denormalize_actions(out.action.narrow(1, t, 1))
+            .try_into_vec_as::<f32>()
+            .map_err(|e| Error::Model(format!("reading the actions: {e:?}")))?;
+        for i in 0..b {
+            let raw = [f64::from(u[i * 2]), f64::from(u[i * 2 + 1])];
+            let o = &mut outcomes[i];
+            let action = if raw.iter().all(|v| v.is_finite()) && !o.non_finite {
+                if raw.iter().any(|v| v.abs() > u_max) {
+                    o.accel_excursions += 1;
+                }
+                raw.map(|v| v.clamp(-u_max, u_max))
+            } else {
+                o.non_finite = true;
+                [0.0; ACTION_DIM]
+            };
+            let next = dynamics.step(states[i][t], action);
+            actions[i].push(action);
+            states[i].push(next);
+        }
+    }
+    for (i, o) in outcomes.iter_mut().enumerate() {
+        actions[i].push([0.0; ACTION_DIM]);
+        let job = &jobs[i];
+        let boxes: Vec<&Region> = negated[job.spec]
+            .iter()
+            .filter_map(|name| job.layout.get(name))
+            .collect();
+        o.obstacle = states[i]
+            .iter()
+            .any(|s| boxes.iter().any(|r| r.contains(s[0], s[1])));
+        o.speed_excursions = states[i]
+            .iter()
+            .filter(|s| s[2].abs() > v_max || s[3].abs() > v_max)
+            .count();
+        let signal: Vec<f64> = states[i]
+            .iter()
+            .zip(&actions[i])
+            .flat_map(|(s, a)| [s[0], s[1], s[2], s[3], a[0], a[1]])
+            .collect();
+        let trace =
+            Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Model(format!("trace: {e}")))?;
+        let rho = robustness::evaluate_vec(&job.formula, &trace)
+            .map_err(|e| Error::Model(format!("robustness: {e}")))?;
+        o.robustness = rho.first().copied().unwrap_or(f64::NEG_INFINITY);
+    }
+    Ok(outcomes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn negated_regions_are_found_by_name() {
+        let names = ["O1", "O10", "R1"].map(String::from);
+        let found = |f: &str| negated_regions(f, names.iter());
+        assert_eq!(found("F[0,15] G[0,10] R1 & G[0,30] !O1"), ["O1"]);
+        assert_eq!(found("G ! ( O10 )"), ["O10"]);
+        assert!(found("F R1 & !R1x").is_empty());
+    }
+}

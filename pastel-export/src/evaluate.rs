@@ -149,13 +149,19 @@ impl fmt::Display for Report {
     }
 }
 
-/// SplitMix64 of `(seed, i)`: rollout `i`'s own stream.
-fn rollout_seed(seed: u64, i: usize) -> u64 {
-    let mut z = seed ^ 0xE7A1_0000_0000_0000;
-    z = (z ^ i as u64).wrapping_add(0x9E37_79B9_7F4A_7C15);
+/// SplitMix64's finaliser: a bijection of `u64` that scatters every bit.
+pub(crate) fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// Rollout `i`'s own stream: the seed is scattered before `i` enters, so that no two
+/// `(seed, i)` pairs of nearby seeds share a stream (`seed ^ i` would pair seed 1's rollouts
+/// with seed 0's).
+fn rollout_seed(seed: u64, i: usize) -> u64 {
+    splitmix(splitmix(seed ^ 0xE7A1_0000_0000_0000) ^ i as u64)
 }
 
 /// Names of the regions that `formula` (a spec's text without its `let`s) negates: `!NAME` or

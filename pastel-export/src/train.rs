@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::batch::{self, Data};
-use crate::evaluate::{self, Options, Report};
+use crate::evaluate::{self, Options, Report, splitmix};
 use crate::model::{Config, Input, Model, Normalization, rng_lock};
 use crate::scenario::Scenario;
 
@@ -607,17 +607,14 @@ fn normalization(data: &Data, train: &[usize]) -> Result<Normalization, Error> {
 /// Epoch `epoch`'s order of the training trajectories.
 fn epoch_order(train: &[usize], seed: u64, epoch: usize) -> Vec<usize> {
     let mut order = train.to_vec();
-    let stream = seed ^ 0x0BA7_C400_0000_0000 ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let stream = splitmix(splitmix(seed ^ 0x0BA7_C400_0000_0000) ^ epoch as u64);
     order.shuffle(&mut ChaCha8Rng::seed_from_u64(stream));
     order
 }
 
 /// The dropout seed of step `step`.
 fn step_seed(seed: u64, step: u64) -> u64 {
-    let mut z = seed ^ 0xD50F_0000_0000_0000 ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    splitmix(splitmix(seed ^ 0xD50F_0000_0000_0000) ^ step)
 }
 
 fn scalar(t: Tensor<1>) -> Result<f64, Error> {

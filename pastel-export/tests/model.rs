@@ -232,6 +232,14 @@ fn closed_loop_evaluation_is_seeded_and_survives_nan_actions() {
         |m: &Model, o: &Options| evaluate::evaluate(m, &scenario, &data.spec_names, o).unwrap();
     let report = run(&model, &options);
     assert_eq!(report, run(&model, &options));
+    // Nearby seeds draw other initial states (not the same ones in another order).
+    for seed in [8, 10, 11] {
+        let other = Options {
+            seed,
+            ..options.clone()
+        };
+        assert_ne!(run(&model, &other), report, "seed {seed}");
+    }
     assert_eq!(report.specs.len(), 3);
     for s in &report.specs {
         assert_eq!((s.n, s.steps, s.samples, s.non_finite), (3, 90, 93, 0));

@@ -181,7 +181,8 @@ fn a_resumed_run_is_identical_to_an_uninterrupted_one() {
         let session = Session::default();
         let a = train::run(&s, whole.path(), &session).unwrap();
         assert!(a.finished);
-        // Interrupted mid-epoch (5 steps an epoch), then twice more.
+        // Interrupted mid-epoch (540 training records of the committed 600: 9 steps an epoch),
+        // then twice more, the second time past the end of an epoch.
         let parts = tempfile::tempdir().unwrap();
         let stop = |n| Session {
             max_steps: Some(n),
@@ -194,8 +195,8 @@ fn a_resumed_run_is_identical_to_an_uninterrupted_one() {
             resume: true,
             ..stop(n)
         };
-        let second = train::run(&Settings::default(), parts.path(), &resume(4)).unwrap();
-        assert_eq!((second.meta.step, second.meta.epoch), (7, 1));
+        let second = train::run(&Settings::default(), parts.path(), &resume(7)).unwrap();
+        assert_eq!((second.meta.step, second.meta.epoch), (10, 1));
         let third = train::run(&Settings::default(), parts.path(), &resume(100)).unwrap();
         assert!(third.finished);
         assert_eq!(third.meta.step, a.meta.step);
@@ -261,40 +262,26 @@ fn closed_loop_evaluation_is_seeded_and_survives_nan_actions() {
     }
 }
 
-/// paper-300 with an extra `mask` tensor of F64 values.
-fn with_mask(mask: &[f64], dir: &std::path::Path) -> std::path::PathBuf {
-    use safetensors::{Dtype, SafeTensors, tensor::TensorView};
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors");
-    let bytes = std::fs::read(path).unwrap();
-    let (_, meta) = SafeTensors::read_metadata(&bytes).unwrap();
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let mask_bytes: Vec<u8> = mask.iter().flat_map(|v| v.to_le_bytes()).collect();
-    let mut tensors: Vec<(String, TensorView)> = st.tensors();
-    tensors.push((
-        "mask".into(),
-        TensorView::new(Dtype::F64, vec![300, 31], &mask_bytes).unwrap(),
-    ));
-    let out = dir.join("masked.safetensors");
-    let file = safetensors::serialize(tensors, meta.metadata().clone()).unwrap();
-    std::fs::write(&out, file).unwrap();
-    out
-}
-
 #[test]
 fn a_mask_tensor_in_the_dataset_weights_the_steps() {
-    let dir = tempfile::tempdir().unwrap();
-    let mut mask = vec![1.0; 300 * 31];
-    mask[5..31].fill(0.0);
-    let data = batch::load(&[with_mask(&mask, dir.path())]).unwrap();
-    assert_eq!(data.examples[0].mask[..6], [1.0, 1.0, 1.0, 1.0, 1.0, 0.0]);
-    assert!(data.examples[1].mask.iter().all(|&m| m == 1.0));
-    assert_eq!(data.examples.len(), 300);
+    // The committed file's own masks: experts learn every step, a recovery only the steps
+    // after its perturbed one.
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors");
+    let file = pastel_export::dataset::read_file(std::path::Path::new(path)).unwrap();
+    let data = batch::load(&[path.into()]).unwrap();
+    assert_eq!(data.examples.len(), 600);
+    for (example, record) in data.examples.iter().zip(&file.records) {
+        let expected: Vec<f32> = record
+            .mask()
+            .iter()
+            .map(|&m| f32::from(u8::from(m)))
+            .collect();
+        assert_eq!(example.mask, expected);
+    }
+    assert!(file.records.iter().any(|r| r.perturbed.is_some()));
     assert_eq!(
         data.specs.len(),
         3,
         "one token matrix per distinct spec text"
     );
-    mask[7] = 2.0;
-    let err = batch::load(&[with_mask(&mask, dir.path())]).unwrap_err();
-    assert!(err.to_string().contains("mask"), "{err}");
 }

@@ -24,7 +24,8 @@ fn main() {
     let data = batch::load(&[path.into()]).unwrap();
     let scenario = Scenario::from_toml(&data.scenario_text).unwrap();
     let device = Device::flex().autodiff();
-    let indices: Vec<usize> = (0..64).map(|i| i * 300 / 64).collect();
+    let n = data.examples.len();
+    let indices: Vec<usize> = (0..64).map(|i| i * n / 64).collect();
     let (input, mask) = batch::batch(&data, &indices, &device).unwrap();
     println!(
         "| model | parameters | tokens | steps/s (batch 64) | s / evaluation (3 × 10 rollouts) |"

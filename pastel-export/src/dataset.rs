@@ -268,7 +268,7 @@ impl Discards {
         self.rejected += other.rejected;
     }
 
-    fn count(&mut self, failure: &Failure) {
+    pub(crate) fn count(&mut self, failure: &Failure) {
         match failure {
             Failure::Infeasible => self.infeasible += 1,
             Failure::Capped => self.capped += 1,
@@ -657,6 +657,13 @@ pub fn generate(
         source,
     })?;
     let per_expert = 1 + config.recoveries;
+    let layout = config.layout();
+    let provenance = Provenance {
+        seed: config.seed,
+        layout: &layout,
+        recoveries: config.recoveries,
+        precision: config.precision,
+    };
 
     let done = AtomicUsize::new(0);
     // One shard: reused if a previous run finished it, else generated and written.
@@ -685,13 +692,16 @@ pub fn generate(
             )?);
             progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
         }
+        let provenance = Provenance {
+            precision: Precision::F64,
+            ..provenance
+        };
         write_file(
             &path,
             &records,
             scenario,
             scenario_text,
-            config,
-            Precision::F64,
+            &provenance,
             &summary,
         )
     };
@@ -717,8 +727,7 @@ pub fn generate(
         &records,
         scenario,
         scenario_text,
-        config,
-        config.precision,
+        &provenance,
         &summary,
     )?;
     // Remove our shards, then the folder unless something else was put in it.
@@ -868,15 +877,24 @@ fn serialize(mut tensors: Vec<Tensor>, metadata: &BTreeMap<&str, String>) -> Vec
     bytes
 }
 
+/// Header facts of a written file beside its records and scenario.
+#[derive(Clone, Copy)]
+struct Provenance<'a> {
+    seed: u64,
+    layout: &'a str,
+    recoveries: usize,
+    precision: Precision,
+}
+
 fn write_file(
     path: &Path,
     records: &[Record],
     scenario: &Scenario,
     scenario_text: &str,
-    config: &Config,
-    precision: Precision,
+    provenance: &Provenance<'_>,
     summary: &Summary,
 ) -> Result<(), Error> {
+    let precision = provenance.precision;
     let n = records.len();
     let steps = scenario.dynamics.horizon as usize + 1;
     let real = |name, shape, values: Vec<f64>| {
@@ -1028,10 +1046,10 @@ fn write_file(
             )),
         ),
         ("region_boxes", json(serde_json::json!(boxes))),
-        ("seed", config.seed.to_string()),
-        ("layout", config.layout()),
+        ("seed", provenance.seed.to_string()),
+        ("layout", provenance.layout.to_owned()),
         ("dtype", precision.name().to_owned()),
-        ("recoveries", config.recoveries.to_string()),
+        ("recoveries", provenance.recoveries.to_string()),
         ("infeasible", e.infeasible.to_string()),
         ("capped", e.capped.to_string()),
         ("rejected", e.rejected.to_string()),
@@ -1070,6 +1088,46 @@ fn write_file(
         path: path.to_owned(),
         source,
     })
+}
+
+/// Writes `data` as a `pastel-dataset/2` file at `path` (through a temporary file and a
+/// rename): what [`generate`] writes, for records made elsewhere (the DAgger labels of
+/// [`train`](crate::train)). [`read_file`] gives back the same records, rounded to
+/// `data.precision`.
+///
+/// # Errors
+/// [`Error::Scenario`] if `data.scenario` does not load, [`Error::Config`] if a record's
+/// trajectory has the wrong length or a field past I32, [`Error::Io`] for file trouble.
+pub fn write(path: &Path, data: &Dataset) -> Result<(), Error> {
+    let scenario = Scenario::from_toml(&data.scenario)?;
+    let steps = scenario.dynamics.horizon as usize + 1;
+    let regions = scenario.regions.len();
+    if let Some(r) = data.records.iter().position(|r| {
+        r.trajectory.states.len() != steps
+            || r.trajectory.actions.len() != steps
+            || r.spec >= scenario.specs.len()
+            || (scenario.random_layout() && r.regions.len() != regions)
+    }) {
+        return Err(Error::Config(format!(
+            "record {r}: needs {steps} states and actions, a spec index below {} and, with \
+             random layouts, {regions} regions",
+            scenario.specs.len()
+        )));
+    }
+    let provenance = Provenance {
+        seed: data.seed,
+        layout: &data.layout,
+        recoveries: data.recoveries,
+        precision: data.precision,
+    };
+    write_file(
+        path,
+        &data.records,
+        &scenario,
+        &data.scenario,
+        &provenance,
+        &data.summary,
+    )
 }
 
 /// Reads a dataset (or shard) file written by [`generate`] (format `pastel-dataset/2`; an

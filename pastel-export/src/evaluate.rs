@@ -188,8 +188,9 @@ pub fn negated_regions<'a>(
         .collect()
 }
 
-/// One rollout to run: its spec, layout and initial state.
+/// One rollout to run: its number, spec, layout and initial state.
 struct Job {
+    index: usize,
     spec: usize,
     formula: SpecFormula,
     tokens: SpecTokens,
@@ -197,27 +198,41 @@ struct Job {
     initial: [f64; 4],
 }
 
-/// What one rollout did.
-struct Outcome {
-    robustness: f64,
-    non_finite: bool,
-    obstacle: bool,
-    accel_excursions: usize,
-    speed_excursions: usize,
+/// One closed-loop rollout: what the model did from one initial state, through the true
+/// dynamics (what [`evaluate`] judges and the DAgger rounds of [`train`](crate::train) label).
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    /// Its number `i` in `0..options.n` (paired across specs and models).
+    pub index: usize,
+    /// Its spec, as an index into the names asked for.
+    pub spec: usize,
+    /// The spec's formula in this rollout's layout.
+    pub formula: SpecFormula,
+    /// The region boxes.
+    pub layout: Layout,
+    /// `horizon + 1` executed states, the initial one first.
+    pub states: Vec<[f64; STATE_DIM]>,
+    /// `horizon + 1` executed actions (clipped to the actuator box; the last is zero).
+    pub actions: Vec<[f64; ACTION_DIM]>,
+    /// Whether the model gave a non-finite action (from then on the actions are zero).
+    pub non_finite: bool,
+    /// Executed steps whose action left `±max_accel` before clipping.
+    pub accel_excursions: usize,
 }
 
-/// Rolls `model` out `options.n` times per spec of `spec_names` in `scenario`.
+/// Rolls `model` out `options.n` times per spec of `spec_names` in `scenario` and hands each
+/// rollout to `each`, in the order (i, spec); rollouts are computed `options.batch` at a time,
+/// so memory does not grow with `n`.
 ///
 /// # Errors
-/// [`Error::Config`] for options out of range or an unknown spec, [`Error::Scenario`] if no
-/// layout or initial state can be drawn, [`Error::Model`] if the model's output cannot be read,
-/// and the model's own errors (a scenario horizon past its `max_steps`).
-pub fn evaluate(
+/// As [`evaluate`], and whatever `each` returns.
+pub fn roll_out(
     model: &Model,
     scenario: &Scenario,
     spec_names: &[String],
     options: &Options,
-) -> Result<Report, Error> {
+    mut each: impl FnMut(Rollout) -> Result<(), Error>,
+) -> Result<(), Error> {
     if !(1..=MAX_ROLLOUTS).contains(&options.n) || options.batch == 0 {
         return Err(Error::Config(format!(
             "evaluate: n = {} must be in 1..={MAX_ROLLOUTS} and batch = {} positive",
@@ -239,26 +254,17 @@ pub fn evaluate(
         )));
     }
     let mut fixed = Vec::with_capacity(spec_names.len());
-    let mut negated = Vec::with_capacity(spec_names.len());
     for name in spec_names {
-        let text = scenario
-            .specs
-            .get(name)
-            .ok_or_else(|| Error::Config(format!("evaluate: the scenario has no spec {name}")))?;
-        negated.push(negated_regions(text, scenario.regions.keys()));
+        if !scenario.specs.contains_key(name) {
+            return Err(Error::Config(format!(
+                "evaluate: the scenario has no spec {name}"
+            )));
+        }
         let formula = scenario.formula(name)?;
         let tokens = spec_tokens(&scenario, &formula)?;
         fixed.push((formula, tokens));
     }
     let model = model.valid();
-    let mut reports: Vec<SpecReport> = spec_names
-        .iter()
-        .map(|name| SpecReport {
-            name: name.clone(),
-            ..SpecReport::default()
-        })
-        .collect();
-    let mut robustness_sum = vec![0.0_f64; spec_names.len()];
     // Rollouts i = 0..n, each for every spec, in chunks of `batch`.
     let total = options.n * spec_names.len();
     let mut next = 0;
@@ -277,6 +283,7 @@ pub fn evaluate(
                     fixed[spec].clone()
                 };
                 Ok(Job {
+                    index: i,
                     spec,
                     formula,
                     tokens,
@@ -286,35 +293,87 @@ pub fn evaluate(
             })
             .collect::<Result<Vec<Job>, Error>>()?;
         next += chunk.len();
-        for (job, outcome) in chunk
-            .iter()
-            .zip(rollouts(&model, &scenario, &chunk, &negated)?)
-        {
-            let r = &mut reports[job.spec];
-            r.n += 1;
-            r.satisfied += usize::from(outcome.robustness > 0.0 && !outcome.non_finite);
-            robustness_sum[job.spec] += outcome.robustness;
-            r.obstacle_hits += usize::from(outcome.obstacle);
-            r.accel_excursions += outcome.accel_excursions;
-            r.speed_excursions += outcome.speed_excursions;
-            r.non_finite += usize::from(outcome.non_finite);
-            r.steps += steps - 1;
-            r.samples += steps;
+        for rollout in drive(&model, &scenario, chunk)? {
+            each(rollout)?;
         }
     }
+    Ok(())
+}
+
+/// Rolls `model` out `options.n` times per spec of `spec_names` in `scenario` and judges each
+/// executed trajectory with `pastel-stl`.
+///
+/// # Errors
+/// [`Error::Config`] for options out of range or an unknown spec, [`Error::Scenario`] if no
+/// layout or initial state can be drawn, [`Error::Model`] if the model's output cannot be read,
+/// and the model's own errors (a scenario horizon past its `max_steps`).
+pub fn evaluate(
+    model: &Model,
+    scenario: &Scenario,
+    spec_names: &[String],
+    options: &Options,
+) -> Result<Report, Error> {
+    let mut negated = Vec::with_capacity(spec_names.len());
+    for name in spec_names {
+        let text = scenario
+            .specs
+            .get(name)
+            .ok_or_else(|| Error::Config(format!("evaluate: the scenario has no spec {name}")))?;
+        negated.push(negated_regions(text, scenario.regions.keys()));
+    }
+    let dynamics = &scenario.dynamics;
+    let v_max = dynamics.max_speed;
+    let mut reports: Vec<SpecReport> = spec_names
+        .iter()
+        .map(|name| SpecReport {
+            name: name.clone(),
+            ..SpecReport::default()
+        })
+        .collect();
+    let mut robustness_sum = vec![0.0_f64; spec_names.len()];
+    roll_out(model, scenario, spec_names, options, |rollout| {
+        let boxes: Vec<&Region> = negated[rollout.spec]
+            .iter()
+            .filter_map(|name| rollout.layout.get(name))
+            .collect();
+        let states = &rollout.states;
+        let signal: Vec<f64> = states
+            .iter()
+            .zip(&rollout.actions)
+            .flat_map(|(s, a)| [s[0], s[1], s[2], s[3], a[0], a[1]])
+            .collect();
+        let trace =
+            Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Model(format!("trace: {e}")))?;
+        let rho = robustness::evaluate_vec(&rollout.formula, &trace)
+            .map_err(|e| Error::Model(format!("robustness: {e}")))?;
+        let rho = rho.first().copied().unwrap_or(f64::NEG_INFINITY);
+        let r = &mut reports[rollout.spec];
+        r.n += 1;
+        r.satisfied += usize::from(rho > 0.0 && !rollout.non_finite);
+        robustness_sum[rollout.spec] += rho;
+        r.obstacle_hits += usize::from(
+            states
+                .iter()
+                .any(|s| boxes.iter().any(|b| b.contains(s[0], s[1]))),
+        );
+        r.accel_excursions += rollout.accel_excursions;
+        r.speed_excursions += states
+            .iter()
+            .filter(|s| s[2].abs() > v_max || s[3].abs() > v_max)
+            .count();
+        r.non_finite += usize::from(rollout.non_finite);
+        r.steps += states.len() - 1;
+        r.samples += states.len();
+        Ok(())
+    })?;
     for (r, sum) in reports.iter_mut().zip(robustness_sum) {
         r.mean_robustness = sum / r.n.max(1) as f64;
     }
     Ok(Report { specs: reports })
 }
 
-/// Runs a chunk of rollouts in one batch.
-fn rollouts(
-    model: &Model,
-    scenario: &Scenario,
-    jobs: &[Job],
-    negated: &[Vec<String>],
-) -> Result<Vec<Outcome>, Error> {
+/// Drives a chunk of rollouts in one batch.
+fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollout>, Error> {
     let device = model.device();
     let dynamics = &scenario.dynamics;
     let steps = dynamics.horizon as usize + 1;
@@ -322,26 +381,28 @@ fn rollouts(
     let specs: Vec<&SpecTokens> = jobs.iter().map(|j| &j.tokens).collect();
     let (spec, pad) = spec_tensors(&specs, &device);
     let embedding = model.encode_spec(spec, pad); // (b, d) for PASTEL
-    let mut states: Vec<Vec<[f64; STATE_DIM]>> = jobs.iter().map(|j| vec![j.initial]).collect();
-    let mut actions: Vec<Vec<[f64; ACTION_DIM]>> = vec![Vec::with_capacity(steps); b];
-    let mut outcomes: Vec<Outcome> = (0..b)
-        .map(|_| Outcome {
-            robustness: f64::NEG_INFINITY,
+    let mut rollouts: Vec<Rollout> = jobs
+        .into_iter()
+        .map(|j| Rollout {
+            index: j.index,
+            spec: j.spec,
+            formula: j.formula,
+            layout: j.layout,
+            states: vec![j.initial],
+            actions: Vec::with_capacity(steps),
             non_finite: false,
-            obstacle: false,
             accel_excursions: 0,
-            speed_excursions: 0,
         })
         .collect();
-    let (u_max, v_max) = (dynamics.max_accel, dynamics.max_speed);
+    let u_max = dynamics.max_accel;
     for t in 0..steps - 1 {
         // The prefix s_0..=s_t, a_0..a_t; a_t's slot holds zero and cannot reach s_t's output.
         let n = t + 1;
         let mut s = Vec::with_capacity(b * n * STATE_DIM);
         let mut a = Vec::with_capacity(b * n * ACTION_DIM);
-        for i in 0..b {
-            s.extend(states[i].iter().flatten().map(|&v| v as f32));
-            a.extend(actions[i].iter().flatten().map(|&v| v as f32));
+        for r in &rollouts {
+            s.extend(r.states.iter().flatten().map(|&v| v as f32));
+            a.extend(r.actions.iter().flatten().map(|&v| v as f32));
             a.extend([0.0_f32; ACTION_DIM]);
         }
         let s = Tensor::<3>::from_data(TensorData::new(s, [b, n, STATE_DIM]), &device);
@@ -351,49 +412,26 @@ fn rollouts(
             .denormalize_actions(out.action.narrow(1, t, 1))
             .try_into_vec_as::<f32>()
             .map_err(|e| Error::Model(format!("reading the actions: {e:?}")))?;
-        for i in 0..b {
+        for (i, r) in rollouts.iter_mut().enumerate() {
             let raw = [f64::from(u[i * 2]), f64::from(u[i * 2 + 1])];
-            let o = &mut outcomes[i];
-            let action = if raw.iter().all(|v| v.is_finite()) && !o.non_finite {
+            let action = if raw.iter().all(|v| v.is_finite()) && !r.non_finite {
                 if raw.iter().any(|v| v.abs() > u_max) {
-                    o.accel_excursions += 1;
+                    r.accel_excursions += 1;
                 }
                 raw.map(|v| v.clamp(-u_max, u_max))
             } else {
-                o.non_finite = true;
+                r.non_finite = true;
                 [0.0; ACTION_DIM]
             };
-            let next = dynamics.step(states[i][t], action);
-            actions[i].push(action);
-            states[i].push(next);
+            let next = dynamics.step(r.states[t], action);
+            r.actions.push(action);
+            r.states.push(next);
         }
     }
-    for (i, o) in outcomes.iter_mut().enumerate() {
-        actions[i].push([0.0; ACTION_DIM]);
-        let job = &jobs[i];
-        let boxes: Vec<&Region> = negated[job.spec]
-            .iter()
-            .filter_map(|name| job.layout.get(name))
-            .collect();
-        o.obstacle = states[i]
-            .iter()
-            .any(|s| boxes.iter().any(|r| r.contains(s[0], s[1])));
-        o.speed_excursions = states[i]
-            .iter()
-            .filter(|s| s[2].abs() > v_max || s[3].abs() > v_max)
-            .count();
-        let signal: Vec<f64> = states[i]
-            .iter()
-            .zip(&actions[i])
-            .flat_map(|(s, a)| [s[0], s[1], s[2], s[3], a[0], a[1]])
-            .collect();
-        let trace =
-            Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Model(format!("trace: {e}")))?;
-        let rho = robustness::evaluate_vec(&job.formula, &trace)
-            .map_err(|e| Error::Model(format!("robustness: {e}")))?;
-        o.robustness = rho.first().copied().unwrap_or(f64::NEG_INFINITY);
+    for r in &mut rollouts {
+        r.actions.push([0.0; ACTION_DIM]);
     }
-    Ok(outcomes)
+    Ok(rollouts)
 }
 
 #[cfg(test)]

@@ -22,6 +22,7 @@
 #![deny(missing_docs)]
 
 pub mod batch;
+pub mod dagger;
 pub mod dataset;
 pub mod evaluate;
 pub mod expert;

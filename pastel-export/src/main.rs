@@ -10,7 +10,7 @@
 //! range-checked before anything runs; `--help` lists the ranges. Errors exit with status 2.
 //!
 //! ```text
-//! pastel-export train --data FILE... --model pastel|pact --out DIR [--epochs N] [--minutes M]
+//! pastel-export train --data FILE... --model pastel|pact --out DIR [--epochs N] [--minutes M] [--dagger R]
 //!                     [--seed S] [...]
 //! pastel-export train --out DIR --resume [--minutes M]
 //! pastel-export evaluate --checkpoint DIR [--n 100] [--seed S] [--layout fixed|random]
@@ -169,6 +169,21 @@ struct TrainArgs {
     /// Evaluate every E epochs (and after the last), 1..=1000000
     #[arg(long, value_name = "E", default_value_t = 1, value_parser = count(1_000_000), group = "fresh")]
     eval_every: usize,
+    /// DAgger rounds: roll the policy out, label its states with the expert, train on them too
+    #[arg(long, value_name = "ROUNDS", default_value_t = 0, group = "fresh")]
+    dagger: usize,
+    /// The first DAgger round follows this epoch (then one every --dagger-every epochs)
+    #[arg(long, value_name = "E", default_value_t = 1, group = "fresh")]
+    dagger_start: usize,
+    /// Epochs between DAgger rounds
+    #[arg(long, value_name = "E", default_value_t = 1, group = "fresh")]
+    dagger_every: usize,
+    /// Rollouts per spec in a DAgger round
+    #[arg(long, value_name = "N", default_value_t = 200, group = "fresh")]
+    dagger_rollouts: usize,
+    /// Labelled steps per DAgger rollout
+    #[arg(long, value_name = "K", default_value_t = 2, group = "fresh")]
+    dagger_labels: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -205,6 +220,7 @@ fn minutes(text: &str) -> Result<f64, String> {
 }
 
 fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
+    use pastel_export::dagger::Dagger;
     use pastel_export::model::Config;
     use pastel_export::train::{self, Session, Settings};
     let base = if args.model == ModelKind::Pastel {
@@ -228,6 +244,13 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
         spec_weight: args.spec_weight,
         eval_n: args.eval_n,
         eval_every: args.eval_every,
+        dagger: Dagger {
+            rounds: args.dagger,
+            start: args.dagger_start,
+            every: args.dagger_every,
+            rollouts: args.dagger_rollouts,
+            labels: args.dagger_labels,
+        },
         ..Settings::default()
     };
     let session = Session {

@@ -335,14 +335,22 @@ impl Attention {
                 .reshape([b, n, h, dk])
                 .swap_dims(1, 2) // (b, h, n, dk)
         };
-        let (q, k, v) = (head(0), head(1), head(2));
-        let scores = q.matmul(k.transpose()).div_scalar((dk as f32).sqrt()); // (b, h, n, n)
-        let weights = self
-            .attn_drop
-            .forward(softmax(scores.mask_fill(mask, MASKED), 3));
-        let y = weights.matmul(v).swap_dims(1, 2).reshape([b, n, d]); // (b, n, d)
+        let scores = head(0).matmul(head(1).transpose()); // (b, h, n, n)
+        let y = attend(scores, mask, head(2), &self.attn_drop); // (b, n, d)
         self.resid_drop.forward(self.proj.forward(y))
     }
+}
+
+/// The tail both attentions share: `scores` `(b, h, n, n)` (unscaled q·k) masked where `mask`
+/// is true, scaled by 1/√dk, softmax over the keys, dropout on the weights, times the values
+/// `v` `(b, h, n, dk)`, heads merged back → `(b, n, h · dk)`.
+fn attend(scores: Tensor<4>, mask: Tensor<4, Bool>, v: Tensor<4>, drop: &Dropout) -> Tensor<3> {
+    let [b, h, n, dk] = v.dims();
+    let scores = scores
+        .div_scalar((dk as f32).sqrt())
+        .mask_fill(mask, MASKED);
+    let weights = drop.forward(softmax(scores, 3));
+    weights.matmul(v).swap_dims(1, 2).reshape([b, n, h * dk])
 }
 
 /// The feed-forward branch: d → 4d → GELU (exact, erf) → d.
@@ -508,15 +516,10 @@ impl CrossAttention {
                 .reshape([b, n, h, dk])
                 .swap_dims(1, 2) // (b, h, n, dk)
         };
-        let (k, v) = (part(0), part(1));
         // One query, the same at every position; row i keeps keys 0..=i.
-        let scores = q.matmul(k.transpose()).div_scalar((dk as f32).sqrt()); // (b, h, 1, n)
-        let scores = scores.expand([b, h, n, n]); // (b, h, n, n)
+        let scores = q.matmul(part(0).transpose()).expand([b, h, n, n]); // (b, h, n, n)
         let mask = expand_mask(causal_mask(n, &x.device()), b, h);
-        let weights = self
-            .attn_drop
-            .forward(softmax(scores.mask_fill(mask, MASKED), 3));
-        let y = weights.matmul(v).swap_dims(1, 2).reshape([b, n, d]); // (b, n, d)
+        let y = attend(scores, mask, part(1), &self.attn_drop); // (b, n, d)
         self.resid_drop.forward(self.proj.forward(y))
     }
 }

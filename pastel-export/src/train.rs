@@ -34,6 +34,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 use crate::batch::{self, Data};
+use crate::dagger::{self, Dagger};
+use crate::dataset;
 use crate::evaluate::{self, Options, Report, splitmix};
 use crate::model::{Config, Input, Model, Normalization, rng_lock};
 use crate::scenario::Scenario;
@@ -83,6 +85,9 @@ pub struct Settings {
     pub eval_every: usize,
     /// Step checkpoints kept (older ones are deleted; `best/` is kept apart). 2.
     pub keep: usize,
+    /// DAgger rounds between epochs ([`dagger`](crate::dagger)); none by default.
+    #[serde(default)]
+    pub dagger: Dagger,
 }
 
 impl Default for Settings {
@@ -104,6 +109,7 @@ impl Default for Settings {
             eval_n: 10,
             eval_every: 1,
             keep: 2,
+            dagger: Dagger::default(),
         }
     }
 }
@@ -115,6 +121,7 @@ impl Settings {
     /// [`Error::Config`] naming the field and its range.
     pub fn validate(&self) -> Result<(), Error> {
         self.model.validate()?;
+        self.dagger.validate()?;
         let bad = |m: String| Err(Error::Config(m));
         if self.data.is_empty() {
             return bad("data: give at least one dataset file".into());
@@ -160,14 +167,16 @@ impl Settings {
         Ok(())
     }
 
-    /// The learning rate of step `step` of `total`: linear warm-up, then cosine decay.
-    pub fn learning_rate(&self, step: u64, total: u64) -> f64 {
-        let warmup = ((self.warmup_fraction * total as f64).ceil() as u64).max(1);
+    /// The learning rate at step `step` of `total`: linear warm-up, then cosine decay. The
+    /// step may be fractional: a run whose epochs grow (DAgger adds data) counts its place
+    /// as epochs done plus the fraction of this one, times the steps per epoch of its first.
+    pub fn learning_rate(&self, step: f64, total: f64) -> f64 {
+        let warmup = (self.warmup_fraction * total).ceil().max(1.0);
         if step < warmup {
-            return self.lr * (step + 1) as f64 / warmup as f64;
+            return self.lr * (step + 1.0).min(warmup) / warmup;
         }
-        let span = total.saturating_sub(warmup).max(1) as f64;
-        let progress = ((step - warmup) as f64 / span).min(1.0);
+        let span = (total - warmup).max(1.0);
+        let progress = ((step - warmup) / span).min(1.0);
         let min = self.lr * self.min_lr_fraction;
         min + (self.lr - min) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
     }
@@ -197,6 +206,9 @@ pub struct Meta {
     pub seconds: f64,
     /// Best (mean closed-loop satisfaction, mean ρ) so far, compared in that order.
     pub best: Option<[f64; 2]>,
+    /// DAgger rounds done (their records are `dagger-RRR.safetensors` in the run folder).
+    #[serde(default)]
+    pub dagger_rounds: usize,
 }
 
 /// What [`run`] did.
@@ -255,13 +267,15 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     fs::create_dir_all(out).map_err(io(out))?;
     write_atomic(&settings_path, &json(&settings)?)?;
 
-    // Data, split by trajectory.
-    let data = batch::load(&settings.data)?;
+    // Data, split by trajectory; DAgger's records (all for training) after the files'.
+    let mut data = batch::load(&settings.data)?;
     let scenario = Scenario::from_toml(&data.scenario_text)?;
-    let (train, heldout) = batch::split(data.examples.len(), settings.heldout, settings.seed);
+    let base = data.examples.len();
+    let (mut train, heldout) = batch::split(base, settings.heldout, settings.seed);
     if train.is_empty() {
         return Err(Error::Config("data: no trajectory left to train on".into()));
     }
+    // The schedule is laid out in the first epoch's steps; later epochs may be longer.
     let steps_per_epoch = train.len().div_ceil(settings.batch);
     let total_steps = (settings.epochs * steps_per_epoch) as u64;
 
@@ -301,10 +315,15 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
                 step: 0,
                 seconds: 0.0,
                 best: None,
+                dagger_rounds: 0,
             };
             (model, optimizer(&settings), meta)
         }
     };
+    if meta.dagger_rounds > 0 {
+        data = with_dagger(&settings, out, meta.dagger_rounds)?;
+        train.extend(base..data.examples.len());
+    }
     let log_path = out.join("log.csv");
     if !log_path.exists() {
         write_atomic(&log_path, &log_header(&data.spec_names))?;
@@ -349,7 +368,8 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
             }
             bar.set_message(format!("{}/{}", meta.epoch + 1, settings.epochs));
             let t0 = Instant::now();
-            let lr = settings.learning_rate(meta.step, total_steps);
+            let place = meta.epoch as f64 + meta.batch_in_epoch as f64 / batches.len() as f64;
+            let lr = settings.learning_rate(place * steps_per_epoch as f64, total_steps as f64);
             let (input, mask) = batch::batch(&data, batches[meta.batch_in_epoch], &device)?;
             let (m, loss) = step(model, &mut optim, &input, &mask, &settings, lr, meta.step)?;
             model = m;
@@ -410,7 +430,8 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
             &LogRow {
                 epoch,
                 step: meta.step,
-                lr: settings.learning_rate(meta.step.saturating_sub(1), total_steps),
+                lr: settings
+                    .learning_rate((epoch * steps_per_epoch) as f64 - 1.0, total_steps as f64),
                 train_loss: (epoch_batches > 0).then_some(epoch_loss / batches_seen),
                 train_spec: (epoch_batches > 0).then_some(epoch_spec / batches_seen),
                 heldout_loss: held_loss,
@@ -433,6 +454,42 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
             ))
         ));
         (epoch_loss, epoch_spec, epoch_batches) = (0.0, 0.0, 0);
+        if settings.dagger.due(epoch, meta.dagger_rounds) {
+            let round = meta.dagger_rounds;
+            bar.println(format!(
+                "DAgger round {}: rolling out and labelling",
+                round + 1
+            ));
+            let (labels, stats) = dagger::round(
+                &model.valid(),
+                &data.scenario_text,
+                &data.spec_names,
+                &settings.dagger,
+                settings.seed,
+                round,
+            )?;
+            dataset::write(&dagger_path(out, round), &labels)?;
+            bar.println(format!(
+                "DAgger round {}: {} rollouts, {} labels asked, {} kept ({} infeasible, {} \
+                 capped, {} rejected, {} outside the bounds), {} solver nodes",
+                round + 1,
+                stats.rollouts,
+                stats.asked,
+                stats.kept,
+                stats.failed.infeasible,
+                stats.failed.capped,
+                stats.failed.rejected,
+                stats.out_of_bounds,
+                stats.cost.nodes
+            ));
+            meta.dagger_rounds += 1;
+            let mut saved = meta.clone();
+            saved.seconds = meta.seconds + started.elapsed().as_secs_f64();
+            save(out, &settings, &data, &model, &optim, &saved)?;
+            let old = data.examples.len();
+            data = with_dagger(&settings, out, meta.dagger_rounds)?;
+            train.extend(old..data.examples.len());
+        }
     }
     bar.finish();
     meta.seconds += started.elapsed().as_secs_f64();
@@ -443,6 +500,18 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
         session_step_seconds: step_seconds,
         report,
     })
+}
+
+/// The file of DAgger round `round` (0-based) in run folder `out`.
+pub fn dagger_path(out: &Path, round: usize) -> PathBuf {
+    out.join(format!("dagger-{round:03}.safetensors"))
+}
+
+/// The run's data: its files, then the records of its first `rounds` DAgger rounds.
+fn with_dagger(settings: &Settings, out: &Path, rounds: usize) -> Result<Data, Error> {
+    let mut paths = settings.data.clone();
+    paths.extend((0..rounds).map(|r| dagger_path(out, r)));
+    batch::load(&paths)
 }
 
 /// AdamW as `settings` say (ε = 1e-8, PyTorch's; burn's default is 1e-5).

@@ -25,8 +25,51 @@ use crate::dataset::{self, Dataset};
 use crate::model::{ACTION_DIM, Input, SPEC_FEATURES, STATE_DIM};
 use crate::scenario::{CHANNELS, Scenario, SpecFormula};
 
-/// One spec's tokens, [`SPEC_FEATURES`] numbers each.
-pub type SpecTokens = Vec<[f32; SPEC_FEATURES]>;
+/// One spec's tokens, [`SPEC_FEATURES`] numbers each, and the edges of its syntax graph (what
+/// a graph encoder passes messages along).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SpecTokens {
+    /// Per token, in the tokenizer's prefix order.
+    pub features: Vec<[f32; SPEC_FEATURES]>,
+    /// `(operator, operand)` for every operand of every operator, and `(reference, target)`
+    /// for every reference to a shared subformula; token indices.
+    pub edges: Vec<(usize, usize)>,
+}
+
+impl SpecTokens {
+    /// Tokens.
+    pub fn len(&self) -> usize {
+        self.features.len()
+    }
+
+    /// Whether there is no token (never, for a parsed formula).
+    pub fn is_empty(&self) -> bool {
+        self.features.is_empty()
+    }
+}
+
+/// The syntax graph of a token sequence in prefix order: each token is an operand of the
+/// nearest operator before it that still misses operands; a reference also links to its target.
+fn edges<const C: usize>(tokens: &[pastel_stl::tokens::Token<C>]) -> Vec<(usize, usize)> {
+    let mut edges = Vec::with_capacity(tokens.len());
+    let mut open: Vec<(usize, u16)> = Vec::new(); // (operator, operands still to come)
+    for (i, token) in tokens.iter().enumerate() {
+        if let Some((parent, missing)) = open.last_mut() {
+            edges.push((*parent, i));
+            *missing -= 1;
+        }
+        if token.kind == pastel_stl::tokens::Kind::Reference {
+            edges.push((i, usize::from(token.target)));
+        }
+        if token.arity > 0 {
+            open.push((i, token.arity));
+        }
+        while open.last().is_some_and(|&(_, missing)| missing == 0) {
+            open.pop();
+        }
+    }
+    edges
+}
 
 /// The tokenizer's capacity (`Tokens<64, 6>`).
 const TOKEN_CAPACITY: usize = pastel_stl::tokens::DEFAULT_TOKENS;
@@ -77,7 +120,7 @@ pub fn spec_tokens(scenario: &Scenario, formula: &SpecFormula) -> Result<SpecTok
     )
     .map_err(bad)?;
     let fixed = feature_len(CHANNELS.len());
-    tokens
+    let features = tokens
         .iter()
         .map(|token| {
             let mut row = [0.0_f32; SPEC_FEATURES];
@@ -85,7 +128,11 @@ pub fn spec_tokens(scenario: &Scenario, formula: &SpecFormula) -> Result<SpecTok
             row[fixed + token.kind as usize] = 1.0;
             Ok(row)
         })
-        .collect()
+        .collect::<Result<_, Error>>()?;
+    Ok(SpecTokens {
+        features,
+        edges: edges(tokens.as_slice()),
+    })
 }
 
 /// Reads the optional `mask` tensor `[N, T]` of a dataset file: `None` if absent.
@@ -256,23 +303,55 @@ pub fn split(n: usize, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
     (order, heldout)
 }
 
-/// `specs` padded to the longest: `(b, s, SPEC_FEATURES)` and the padding `(b, s)`.
-pub fn spec_tensors(specs: &[&SpecTokens], device: &Device) -> (Tensor<3>, Tensor<2, Bool>) {
+/// A batch of specs as the spec encoder reads them.
+#[derive(Clone, Debug)]
+pub struct SpecBatch {
+    /// `(b, s, SPEC_FEATURES)`, padded with zeros to the longest spec.
+    pub tokens: Tensor<3>,
+    /// `(b, s)`, true on padding.
+    pub pad: Tensor<2, Bool>,
+    /// `(b, s, s)`: the syntax graph with self-loops, undirected, normalised as a GCN's
+    /// `D^-1/2 (A + I) D^-1/2`; a padding token has only its self-loop.
+    pub adjacency: Tensor<3>,
+}
+
+/// `specs` padded to the longest, with their graphs.
+pub fn spec_tensors(specs: &[&SpecTokens], device: &Device) -> SpecBatch {
     let b = specs.len();
     let s = specs.iter().map(|t| t.len()).max().unwrap_or(0).max(1);
     let mut values = vec![0.0_f32; b * s * SPEC_FEATURES];
     let mut pad = vec![true; b * s];
+    let mut adjacency = vec![0.0_f32; b * s * s];
     for (i, tokens) in specs.iter().enumerate() {
-        for (j, row) in tokens.iter().enumerate() {
+        for (j, row) in tokens.features.iter().enumerate() {
             let at = (i * s + j) * SPEC_FEATURES;
             values[at..at + SPEC_FEATURES].copy_from_slice(row);
             pad[i * s + j] = false;
         }
+        let a = &mut adjacency[i * s * s..(i + 1) * s * s];
+        for j in 0..s {
+            a[j * s + j] = 1.0;
+        }
+        for &(u, v) in tokens
+            .edges
+            .iter()
+            .filter(|&&(u, v)| u < s && v < s && u != v)
+        {
+            a[u * s + v] = 1.0;
+            a[v * s + u] = 1.0;
+        }
+        let degree: Vec<f32> = (0..s).map(|j| a[j * s..(j + 1) * s].iter().sum()).collect();
+        for u in 0..s {
+            for v in 0..s {
+                a[u * s + v] /= (degree[u] * degree[v]).sqrt();
+            }
+        }
     }
-    (
-        Tensor::from_data(TensorData::new(values, [b, s, SPEC_FEATURES]), device),
-        Tensor::from_data(TensorData::new(pad, [b, s]), device),
-    )
+    SpecBatch {
+        tokens: Tensor::from_data(TensorData::new(values, [b, s, SPEC_FEATURES]), device),
+        pad: Tensor::from_data(TensorData::new(pad, [b, s]), device),
+        adjacency: Tensor::from_data(TensorData::new(adjacency, [b, s, s]), device),
+    }
 }
 
 /// The examples at `indices` as one batch: the model's input and the loss mask `(b, T)`.
@@ -302,14 +381,49 @@ pub fn batch(data: &Data, indices: &[usize], device: &Device) -> Result<(Input, 
         actions.extend(e.actions.iter().flatten());
         mask.extend(&e.mask);
     }
-    let (spec, spec_pad) = spec_tensors(&specs, device);
     Ok((
         Input {
             states: Tensor::from_data(TensorData::new(states, [b, t, STATE_DIM]), device),
             actions: Tensor::from_data(TensorData::new(actions, [b, t, ACTION_DIM]), device),
-            spec,
-            spec_pad,
+            spec: spec_tensors(&specs, device),
         },
         Tensor::from_data(TensorData::new(mask, [b, t]), device),
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_syntax_graph_links_operators_operands_and_references() {
+        // `a` is large enough for the tokenizer to write it once and refer to it after.
+        let text = "let a = G[0,2] (x >= 1 & y <= 3 & vx >= 0 & vy <= 1 & ux >= 0 & uy <= 0);\n\
+                    F[0,15] (a & F[0,15] (y >= 2 | a))";
+        let formula = SpecFormula::parse(text, &CHANNELS).unwrap();
+        let tokens: Tokens<TOKEN_CAPACITY, { CHANNELS.len() }> = Tokens::encode(&formula).unwrap();
+        use pastel_stl::tokens::Kind;
+        let kinds: Vec<Kind> = tokens.iter().map(|t| t.kind).collect();
+        let n = kinds.len();
+        let references = kinds.iter().filter(|&&k| k == Kind::Reference).count();
+        assert_eq!(references, 1, "{kinds:?}");
+        let e = edges(tokens.as_slice());
+        // An operand edge into every token but the root, and one edge per reference.
+        assert_eq!(e.len(), n - 1 + references, "{e:?}");
+        let mut parent = vec![None; n];
+        for &(u, v) in &e {
+            if kinds[u] == Kind::Reference {
+                assert_eq!(kinds[v], Kind::Always, "a reference links to its target");
+            } else {
+                assert!(u < v && parent[v].is_none(), "{e:?}");
+                parent[v] = Some(u);
+            }
+        }
+        assert!(parent[0].is_none() && parent[1..].iter().all(Option::is_some));
+        // Every operator has exactly its arity of operands.
+        for (i, t) in tokens.iter().enumerate() {
+            let operands = parent.iter().filter(|&&p| p == Some(i)).count();
+            assert_eq!(operands, usize::from(t.arity), "token {i} {:?}", t.kind);
+        }
+    }
 }

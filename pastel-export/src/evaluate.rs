@@ -379,8 +379,7 @@ fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollo
     let steps = dynamics.horizon as usize + 1;
     let b = jobs.len();
     let specs: Vec<&SpecTokens> = jobs.iter().map(|j| &j.tokens).collect();
-    let (spec, pad) = spec_tensors(&specs, &device);
-    let embedding = model.encode_spec(spec, pad); // (b, d) for PASTEL
+    let embedding = model.encode_spec(&spec_tensors(&specs, &device)); // (b, d) for PASTEL
     let mut rollouts: Vec<Rollout> = jobs
         .into_iter()
         .map(|j| Rollout {

@@ -116,6 +116,14 @@ enum ModelKind {
     Pact,
 }
 
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum EncoderKind {
+    /// Bidirectional transformer blocks over the spec's tokens
+    Transformer,
+    /// Graph convolutions over the formula's syntax graph
+    Gcn,
+}
+
 #[derive(clap::Args, Debug)]
 #[command(allow_negative_numbers = true)]
 // The settings of a new run: --resume reads the saved ones and refuses these.
@@ -157,6 +165,12 @@ struct TrainArgs {
     /// Attention heads (divides d), 1..=64
     #[arg(long, value_name = "H", default_value_t = 4, value_parser = count(64), group = "fresh")]
     heads: usize,
+    /// The spec encoder (PASTEL)
+    #[arg(long, value_enum, default_value_t = EncoderKind::Transformer, group = "fresh")]
+    encoder: EncoderKind,
+    /// Spec-encoder layers (blocks or graph convolutions), 0..=64
+    #[arg(long, value_name = "L", default_value_t = 2, group = "fresh")]
+    encoder_layers: usize,
     /// Dropout in training, [0, 1)
     #[arg(long, value_name = "P", default_value_t = 0.1, group = "fresh")]
     dropout: f64,
@@ -221,7 +235,7 @@ fn minutes(text: &str) -> Result<f64, String> {
 
 fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
     use pastel_export::dagger::Dagger;
-    use pastel_export::model::Config;
+    use pastel_export::model::{Config, Encoder};
     use pastel_export::train::{self, Session, Settings};
     let base = if args.model == ModelKind::Pastel {
         Config::default()
@@ -234,6 +248,11 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
             d_model: args.d_model,
             n_layers: args.layers,
             n_heads: args.heads,
+            encoder_layers: args.encoder_layers,
+            encoder: match args.encoder {
+                EncoderKind::Transformer => Encoder::Transformer,
+                EncoderKind::Gcn => Encoder::Gcn,
+            },
             dropout: args.dropout,
             ..base
         },

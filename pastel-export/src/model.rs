@@ -34,6 +34,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
+use crate::batch::SpecBatch;
 use crate::scenario::CHANNELS;
 
 /// Numbers per state: (x, y, vx, vy).
@@ -63,6 +64,10 @@ pub struct Config {
     /// Spec-encoder blocks. 2: the paper's specs are under 30 tokens in prefix order, and two
     /// rounds of attention let every predicate reach its operator and the operator's siblings.
     pub encoder_layers: usize,
+    /// What the spec encoder is: a transformer over the tokens (default) or a graph network
+    /// over the formula's syntax graph (TeLoGraF's best encoder).
+    #[serde(default)]
+    pub encoder: Encoder,
     /// Dropout in training (embeddings, attention weights, residual branches). 0.1: minGPT's and
     /// PACT's value for a data set this small.
     pub dropout: f64,
@@ -70,6 +75,20 @@ pub struct Config {
     pub max_steps: usize,
     /// Most spec tokens. [`DEFAULT_TOKENS`] (64), the tokenizer's capacity.
     pub max_spec_tokens: usize,
+}
+
+/// The spec encoder's kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Encoder {
+    /// Bidirectional pre-LN transformer blocks over the tokens in prefix order, with learned
+    /// positions: a token sees every other token at once.
+    #[default]
+    Transformer,
+    /// Residual graph convolutions (Kipf and Welling's `D^-1/2 (A + I) D^-1/2` over the
+    /// syntax graph's operator–operand and reference edges), with the same learned positions:
+    /// a token hears its operator and operands, one hop per layer.
+    Gcn,
 }
 
 impl Default for Config {
@@ -80,6 +99,7 @@ impl Default for Config {
             n_layers: 4,
             n_heads: 4,
             encoder_layers: 2,
+            encoder: Encoder::Transformer,
             dropout: 0.1,
             max_steps: 31,
             max_spec_tokens: DEFAULT_TOKENS,
@@ -422,8 +442,10 @@ pub struct SpecEncoder {
     pub pos: Param<Tensor<2>>,
     /// On the embeddings.
     pub drop: Dropout,
-    /// Encoder blocks.
+    /// Encoder blocks (transformer encoder).
     pub blocks: Vec<Block>,
+    /// Graph convolutions (graph encoder).
+    pub graph: Vec<GraphLayer>,
     /// After the blocks.
     pub ln: LayerNorm,
     /// `(d, d)`, GELU, then `out`.
@@ -441,7 +463,18 @@ impl SpecEncoder {
             embed: init.linear(SPEC_FEATURES, d, STD),
             pos: init.matrix(c.max_spec_tokens, d, STD),
             drop: dropout(c.dropout),
-            blocks: (0..c.encoder_layers).map(|_| Block::new(init, c)).collect(),
+            blocks: match c.encoder {
+                Encoder::Transformer => {
+                    (0..c.encoder_layers).map(|_| Block::new(init, c)).collect()
+                }
+                Encoder::Gcn => Vec::new(),
+            },
+            graph: match c.encoder {
+                Encoder::Transformer => Vec::new(),
+                Encoder::Gcn => (0..c.encoder_layers)
+                    .map(|_| GraphLayer::new(init, c))
+                    .collect(),
+            },
             ln: init.layer_norm(d),
             fc: init.linear(d, d, STD),
             out: init.linear(d, d, STD),
@@ -449,8 +482,9 @@ impl SpecEncoder {
         }
     }
 
-    /// `tokens` `(b, s, SPEC_FEATURES)`, `pad` `(b, s)` true on padding → `(b, d)`.
-    pub fn forward(&self, tokens: Tensor<3>, pad: Tensor<2, Bool>) -> Tensor<2> {
+    /// A batch of specs → `(b, d)`.
+    pub fn forward(&self, spec: &SpecBatch) -> Tensor<2> {
+        let (tokens, pad) = (spec.tokens.clone(), spec.pad.clone());
         let [b, s, _] = tokens.dims();
         let device = tokens.device();
         let pos = self.pos.val().narrow(0, 0, s).unsqueeze::<3>(); // (1, s, d)
@@ -464,12 +498,48 @@ impl SpecEncoder {
         for block in &self.blocks {
             x = block.forward(x, mask.clone());
         }
+        for layer in &self.graph {
+            x = layer.forward(x, spec.adjacency.clone());
+        }
         let x = self.ln.forward(x);
         // Mean over the real tokens.
         let keep = Tensor::<2>::ones([b, s], &device).mask_fill(pad, 0.0); // (b, s)
         let count = keep.clone().sum_dim(1).clamp_min(1.0); // (b, 1)
         let pooled = (x * keep.reshape([b, s, 1])).sum_dim(1).reshape([b, d]) / count; // (b, d)
         self.out.forward(gelu(self.fc.forward(pooled)))
+    }
+}
+
+/// One residual graph convolution: `x + proj(GELU(Â · fc(LN(x))))`, `Â` the normalised
+/// adjacency `(b, s, s)` of [`SpecBatch`]. A padding token has only its self-loop, so it
+/// never reaches a real one.
+#[derive(Module, Debug)]
+pub struct GraphLayer {
+    /// Before the convolution.
+    pub ln: LayerNorm,
+    /// `(d, d)`: the message of each token.
+    pub fc: Linear,
+    /// `(d, d)`: back to the residual stream.
+    pub proj: Linear,
+    /// On the output.
+    pub drop: Dropout,
+}
+
+impl GraphLayer {
+    fn new(init: &mut Init, c: &Config) -> Self {
+        let d = c.d_model;
+        GraphLayer {
+            ln: init.layer_norm(d),
+            fc: init.linear(d, d, STD),
+            proj: init.linear(d, d, STD / (2.0 * c.encoder_layers.max(1) as f32).sqrt()),
+            drop: dropout(c.dropout),
+        }
+    }
+
+    /// `(b, s, d)` with `adjacency` `(b, s, s)` → `(b, s, d)`.
+    pub fn forward(&self, x: Tensor<3>, adjacency: Tensor<3>) -> Tensor<3> {
+        let messages = adjacency.matmul(self.fc.forward(self.ln.forward(x.clone())));
+        x + self.drop.forward(self.proj.forward(gelu(messages)))
     }
 }
 
@@ -577,10 +647,8 @@ pub struct Input {
     pub states: Tensor<3>,
     /// `(b, t, 2)`; `a_t` may be anything where only the action at `s_t` is wanted (causality).
     pub actions: Tensor<3>,
-    /// `(b, s, SPEC_FEATURES)` spec tokens (PASTEL only; PACT ignores them).
-    pub spec: Tensor<3>,
-    /// `(b, s)` true on padding.
-    pub spec_pad: Tensor<2, Bool>,
+    /// The specs (PASTEL only; PACT ignores them).
+    pub spec: SpecBatch,
 }
 
 /// What [`Model::forward`] returns, in normalised units.
@@ -676,9 +744,9 @@ impl Model {
         a * self.action_scale.val().unsqueeze::<3>() + self.action_mean.val().unsqueeze::<3>()
     }
 
-    /// The spec embedding `(b, d)` of `spec` `(b, s, SPEC_FEATURES)`, or `None` for PACT.
-    pub fn encode_spec(&self, spec: Tensor<3>, pad: Tensor<2, Bool>) -> Option<Tensor<2>> {
-        self.spec_encoder.as_ref().map(|e| e.forward(spec, pad))
+    /// The spec embedding `(b, d)` of `spec`, or `None` for PACT.
+    pub fn encode_spec(&self, spec: &SpecBatch) -> Option<Tensor<2>> {
+        self.spec_encoder.as_ref().map(|e| e.forward(spec))
     }
 
     /// The whole model on one batch.
@@ -687,18 +755,20 @@ impl Model {
     /// [`Error::Config`] if the batch has more timesteps than `max_steps`, more spec tokens
     /// than the encoder's positions, or shapes that disagree.
     pub fn forward(&self, input: &Input) -> Result<Output, Error> {
-        let [b, _, s_dim] = input.spec.dims();
-        let [pb, ps] = input.spec_pad.dims();
+        let spec = &input.spec;
+        let [b, s, s_dim] = spec.tokens.dims();
         if self.is_pastel() {
             let max = self
                 .spec_encoder
                 .as_ref()
                 .map_or(0, |e| e.pos.val().dims()[0]);
-            if input.spec.dims()[1] > max || [pb, ps] != [b, input.spec.dims()[1]] {
+            if s > max || spec.pad.dims() != [b, s] || spec.adjacency.dims() != [b, s, s] {
                 return Err(Error::Config(format!(
-                    "spec tokens {:?} with padding {:?}: at most {max} tokens, shapes must agree",
-                    input.spec.dims(),
-                    input.spec_pad.dims()
+                    "spec tokens {:?} with padding {:?} and adjacency {:?}: at most {max} \
+                     tokens, shapes must agree",
+                    spec.tokens.dims(),
+                    spec.pad.dims(),
+                    spec.adjacency.dims()
                 )));
             }
             if s_dim != SPEC_FEATURES {
@@ -707,8 +777,7 @@ impl Model {
                 )));
             }
         }
-        let spec = self.encode_spec(input.spec.clone(), input.spec_pad.clone());
-        self.decode(&input.states, &input.actions, spec)
+        self.decode(&input.states, &input.actions, self.encode_spec(spec))
     }
 
     /// The decoder (and cross-attention) given the spec embedding `spec` `(b, d)` (PASTEL).

@@ -87,8 +87,8 @@ fn a_round_labels_the_policys_own_prefix_with_a_verified_continuation() {
             &scenario.formula(&data.spec_names[record.spec]).unwrap(),
         )
         .unwrap();
-        let (spec, pad) = batch::spec_tensors(&[&tokens], &device);
-        let out = model.decode(&s, &a, model.encode_spec(spec, pad)).unwrap();
+        let spec = batch::spec_tensors(&[&tokens], &device);
+        let out = model.decode(&s, &a, model.encode_spec(&spec)).unwrap();
         let u = model
             .denormalize_actions(out.action)
             .try_into_vec_as::<f32>()

@@ -4,7 +4,7 @@ use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 use pastel_export::batch;
-use pastel_export::model::{Config, Model, Normalization};
+use pastel_export::model::{Config, Encoder, Model, Normalization};
 use pastel_export::train::{self, Session, Settings};
 
 fn tiny(spec: bool) -> Config {
@@ -17,6 +17,7 @@ fn tiny(spec: bool) -> Config {
         dropout: 0.0,
         max_steps: 31,
         max_spec_tokens: 64,
+        encoder: Encoder::Transformer,
     }
 }
 
@@ -33,8 +34,12 @@ fn values(t: Tensor<3>) -> Vec<f32> {
 fn changing_a_future_token_changes_no_earlier_output() {
     let data = paper();
     let device = Device::flex();
-    for spec in [true, false] {
-        let model = Model::new(&tiny(spec), &Normalization::identity(), 1, &device).unwrap();
+    let gcn = Config {
+        encoder: Encoder::Gcn,
+        ..tiny(true)
+    };
+    for (spec, config) in [(true, tiny(true)), (false, tiny(false)), (true, gcn)] {
+        let model = Model::new(&config, &Normalization::identity(), 1, &device).unwrap();
         let (input, _) = batch::batch(&data, &[0, 150, 299], &device).unwrap();
         let base = model.forward(&input).unwrap();
         for t in [0usize, 7, 29] {
@@ -84,9 +89,14 @@ fn two_optimiser_steps_lower_the_loss_on_a_fixed_batch() {
     let data = paper();
     let device = Device::flex().autodiff();
     let indices: Vec<usize> = (0..300).step_by(10).collect();
-    for spec in [true, false] {
+    for (spec, encoder) in [
+        (true, Encoder::Transformer),
+        (false, Encoder::Transformer),
+        (true, Encoder::Gcn),
+    ] {
         let mut s = settings(spec);
         s.model.dropout = 0.0;
+        s.model.encoder = encoder;
         let norm = Normalization {
             state_mean: [5.0, 5.0, 0.0, 0.0],
             state_scale: [2.5, 2.5, 0.3, 0.3],
@@ -284,4 +294,39 @@ fn a_mask_tensor_in_the_dataset_weights_the_steps() {
         3,
         "one token matrix per distinct spec text"
     );
+}
+
+#[test]
+fn padding_changes_no_spec_embedding() {
+    // A spec encoded alone and beside a longer one (so padded) gives the same embedding, for
+    // both encoders.
+    let data = paper();
+    let device = Device::flex();
+    let (long, short) = (&data.specs[0], &data.specs[2]);
+    assert!(long.len() > short.len());
+    for encoder in [Encoder::Transformer, Encoder::Gcn] {
+        let config = Config {
+            encoder,
+            ..tiny(true)
+        };
+        let model = Model::new(&config, &Normalization::identity(), 8, &device).unwrap();
+        let embed = |specs: &[&batch::SpecTokens]| {
+            model
+                .encode_spec(&batch::spec_tensors(specs, &device))
+                .unwrap()
+                .try_into_vec_as::<f32>()
+                .unwrap()
+        };
+        let alone = embed(&[short]);
+        let padded = embed(&[long, short]);
+        let d = alone.len();
+        for (a, b) in alone.iter().zip(&padded[d..]) {
+            assert!((a - b).abs() < 1e-5, "{encoder:?}: {a} vs {b}");
+        }
+        assert_ne!(
+            alone,
+            padded[..d],
+            "{encoder:?}: another spec, another embedding"
+        );
+    }
 }

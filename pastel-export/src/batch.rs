@@ -188,6 +188,18 @@ pub fn read_mask(path: &Path, n: usize, steps: usize) -> Result<Option<Vec<f32>>
 /// [`Error::Config`] for no files, files whose spec names, horizons or dynamics disagree, or a
 /// spec that does not tokenize; the errors of [`dataset::read_file`] and [`read_mask`].
 pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
+    load_where(paths, |_, _| true)
+}
+
+/// [`load`], keeping only the records for which `keep(file number, record)` holds (a learning
+/// curve on one file: the first N trajectories per spec).
+///
+/// # Errors
+/// As [`load`].
+pub fn load_where(
+    paths: &[PathBuf],
+    keep: impl Fn(usize, &dataset::Record) -> bool,
+) -> Result<Data, Error> {
     let Some(first) = paths.first() else {
         return Err(Error::Config("data: give at least one dataset file".into()));
     };
@@ -202,7 +214,7 @@ pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
     };
     let mut by_text: HashMap<String, usize> = HashMap::new();
     let mut file = Some(head);
-    for path in paths {
+    for (number, path) in paths.iter().enumerate() {
         let file = match file.take() {
             Some(head) => head,
             None => dataset::read_file(path)?,
@@ -218,7 +230,9 @@ pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
                 scenario.dynamics
             )));
         }
-        add_file(&mut data, &mut by_text, &scenario, &file, path)?;
+        add_file(&mut data, &mut by_text, &scenario, &file, path, |r| {
+            keep(number, r)
+        })?;
     }
     Ok(data)
 }
@@ -230,10 +244,14 @@ fn add_file(
     scenario: &Scenario,
     file: &Dataset,
     path: &Path,
+    keep: impl Fn(&dataset::Record) -> bool,
 ) -> Result<(), Error> {
     let steps = data.steps;
     let mask = read_mask(path, file.records.len(), steps)?;
     for (r, record) in file.records.iter().enumerate() {
+        if !keep(record) {
+            continue;
+        }
         let t = &record.trajectory;
         let at = |m: String| Error::Config(format!("data: {} record {r}: {m}", path.display()));
         if t.states.len() != steps || t.actions.len() != steps {

@@ -183,6 +183,9 @@ struct TrainArgs {
     /// Evaluate every E epochs (and after the last), 1..=1000000
     #[arg(long, value_name = "E", default_value_t = 1, value_parser = count(1_000_000), group = "fresh")]
     eval_every: usize,
+    /// Train on the first N expert trajectories per spec of the files (with their recoveries)
+    #[arg(long, value_name = "N", group = "fresh")]
+    per_spec: Option<usize>,
     /// DAgger rounds: roll the policy out, label its states with the expert, train on them too
     #[arg(long, value_name = "ROUNDS", default_value_t = 0, group = "fresh")]
     dagger: usize,
@@ -263,6 +266,7 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
         spec_weight: args.spec_weight,
         eval_n: args.eval_n,
         eval_every: args.eval_every,
+        per_spec: args.per_spec,
         dagger: Dagger {
             rounds: args.dagger,
             start: args.dagger_start,

@@ -85,6 +85,10 @@ pub struct Settings {
     pub eval_every: usize,
     /// Step checkpoints kept (older ones are deleted; `best/` is kept apart). 2.
     pub keep: usize,
+    /// Train on the first N expert trajectories per spec of the data files (with their
+    /// recoveries) only: a learning curve on one file. `None` (default): all of them.
+    #[serde(default)]
+    pub per_spec: Option<usize>,
     /// DAgger rounds between epochs ([`dagger`](crate::dagger)); none by default.
     #[serde(default)]
     pub dagger: Dagger,
@@ -109,6 +113,7 @@ impl Default for Settings {
             eval_n: 10,
             eval_every: 1,
             keep: 2,
+            per_spec: None,
             dagger: Dagger::default(),
         }
     }
@@ -135,6 +140,9 @@ impl Settings {
             if !(1..=max).contains(&v) {
                 return bad(format!("{name} = {v}: must be in 1..={max}"));
             }
+        }
+        if self.per_spec == Some(0) {
+            return bad("per_spec = 0: keep at least one trajectory per spec".into());
         }
         if self.eval_n > evaluate::MAX_ROLLOUTS {
             return bad(format!(
@@ -268,7 +276,7 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     write_atomic(&settings_path, &json(&settings)?)?;
 
     // Data, split by trajectory; DAgger's records (all for training) after the files'.
-    let mut data = batch::load(&settings.data)?;
+    let mut data = with_dagger(&settings, out, 0)?;
     let scenario = Scenario::from_toml(&data.scenario_text)?;
     let base = data.examples.len();
     let (mut train, heldout) = batch::split(base, settings.heldout, settings.seed);
@@ -507,11 +515,15 @@ pub fn dagger_path(out: &Path, round: usize) -> PathBuf {
     out.join(format!("dagger-{round:03}.safetensors"))
 }
 
-/// The run's data: its files, then the records of its first `rounds` DAgger rounds.
+/// The run's data: its files (the first `per_spec` trajectories per spec, if set), then the
+/// records of its first `rounds` DAgger rounds.
 fn with_dagger(settings: &Settings, out: &Path, rounds: usize) -> Result<Data, Error> {
     let mut paths = settings.data.clone();
     paths.extend((0..rounds).map(|r| dagger_path(out, r)));
-    batch::load(&paths)
+    let files = settings.data.len();
+    batch::load_where(&paths, |file, record| {
+        file >= files || settings.per_spec.is_none_or(|n| record.index < n)
+    })
 }
 
 /// AdamW as `settings` say (ε = 1e-8, PyTorch's; burn's default is 1e-5).

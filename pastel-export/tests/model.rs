@@ -330,3 +330,25 @@ fn padding_changes_no_spec_embedding() {
         );
     }
 }
+
+#[test]
+fn per_spec_trains_on_the_first_trajectories_of_each_spec() {
+    // 10 per spec of the committed 100, with their recoveries: 60 records, 54 after the
+    // held-out tenth, 7 steps of 8.
+    let s = Settings {
+        epochs: 1,
+        batch: 8,
+        eval_n: 0,
+        per_spec: Some(10),
+        ..settings(false)
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let run = train::run(&s, dir.path(), &Session::default()).unwrap();
+    assert_eq!(run.meta.step, 7);
+    let bad = Settings {
+        per_spec: Some(0),
+        ..s
+    };
+    let other = tempfile::tempdir().unwrap();
+    assert!(train::run(&bad, other.path(), &Session::default()).is_err());
+}

@@ -402,3 +402,39 @@ fn a_file_that_is_not_a_dataset_is_rejected() {
     assert!(dataset::read_file(&path).is_err());
     assert!(dataset::read_file(&dir.path().join("missing")).is_err());
 }
+
+/// The committed training set (`data/paper-20k.safetensors`, f32): every record keeps every
+/// promise of the format, and records from each spec, the last ones included, regenerate from
+/// the seed and scenario it carries to the stored values rounded to f32.
+#[test]
+fn committed_training_set_is_valid_and_regenerates() {
+    let path = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../data/paper-20k.safetensors"
+    ));
+    let text = include_str!("../../scenarios/paper.toml");
+    let data = verify_file(path, text, 0, 6667);
+    assert_eq!((data.recoveries, data.precision), (1, Precision::F32));
+    let s = Scenario::from_toml(&data.scenario).unwrap();
+    let config = Config {
+        recoveries: 1,
+        precision: Precision::F32,
+        ..Config::new(6667, 0)
+    };
+    let rounded = |v: f64| f64::from(v as f32).to_bits();
+    for (spec, index) in [(0, 6666), (1, 3333), (2, 5000)] {
+        let fresh = dataset::regenerate(&s, &config, spec, index).unwrap();
+        let at = (spec * 6667 + index) * 2;
+        for (a, b) in fresh.iter().zip(&data.records[at..at + 2]) {
+            let (x, y) = (&a.trajectory, &b.trajectory);
+            let xs = x.states.iter().flatten().chain(x.actions.iter().flatten());
+            let ys = y.states.iter().flatten().chain(y.actions.iter().flatten());
+            assert!(xs.zip(ys).all(|(u, v)| rounded(*u) == v.to_bits()));
+            assert_eq!(rounded(x.robustness), y.robustness.to_bits());
+            assert_eq!(
+                (a.spec, a.index, a.recovery, a.perturbed, a.cost),
+                (b.spec, b.index, b.recovery, b.perturbed, b.cost)
+            );
+        }
+    }
+}

@@ -448,26 +448,29 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
                 report: report.as_ref(),
             },
         )?;
-        bar.println(format!(
-            "epoch {epoch}: train {:.4}, held-out {}{}",
-            epoch_loss / batches_seen,
-            held_loss.map_or("-".into(), |l| format!("{l:.4}")),
-            report.as_ref().map_or(String::new(), |r| format!(
-                ", satisfied {}",
-                r.specs
-                    .iter()
-                    .map(|s| format!("{} {:.0}%", s.name, 100.0 * s.satisfaction()))
-                    .collect::<Vec<_>>()
-                    .join(" ")
-            ))
-        ));
+        say(
+            &bar,
+            format!(
+                "epoch {epoch}: train {:.4}, held-out {}{}",
+                epoch_loss / batches_seen,
+                held_loss.map_or("-".into(), |l| format!("{l:.4}")),
+                report.as_ref().map_or(String::new(), |r| format!(
+                    ", satisfied {}",
+                    r.specs
+                        .iter()
+                        .map(|s| format!("{} {:.0}%", s.name, 100.0 * s.satisfaction()))
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                ))
+            ),
+        );
         (epoch_loss, epoch_spec, epoch_batches) = (0.0, 0.0, 0);
         if settings.dagger.due(epoch, meta.dagger_rounds) {
             let round = meta.dagger_rounds;
-            bar.println(format!(
-                "DAgger round {}: rolling out and labelling",
-                round + 1
-            ));
+            say(
+                &bar,
+                format!("DAgger round {}: rolling out and labelling", round + 1),
+            );
             let (labels, stats) = dagger::round(
                 &model.valid(),
                 &data.scenario_text,
@@ -477,19 +480,22 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
                 round,
             )?;
             dataset::write(&dagger_path(out, round), &labels)?;
-            bar.println(format!(
-                "DAgger round {}: {} rollouts, {} labels asked, {} kept ({} infeasible, {} \
+            say(
+                &bar,
+                format!(
+                    "DAgger round {}: {} rollouts, {} labels asked, {} kept ({} infeasible, {} \
                  capped, {} rejected, {} outside the bounds), {} solver nodes",
-                round + 1,
-                stats.rollouts,
-                stats.asked,
-                stats.kept,
-                stats.failed.infeasible,
-                stats.failed.capped,
-                stats.failed.rejected,
-                stats.out_of_bounds,
-                stats.cost.nodes
-            ));
+                    round + 1,
+                    stats.rollouts,
+                    stats.asked,
+                    stats.kept,
+                    stats.failed.infeasible,
+                    stats.failed.capped,
+                    stats.failed.rejected,
+                    stats.out_of_bounds,
+                    stats.cost.nodes
+                ),
+            );
             meta.dagger_rounds += 1;
             let mut saved = meta.clone();
             saved.seconds = meta.seconds + started.elapsed().as_secs_f64();
@@ -508,6 +514,16 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
         session_step_seconds: step_seconds,
         report,
     })
+}
+
+/// A line above the progress bar, or on stderr when there is no bar (a log file, a pipe: the
+/// bar is hidden there and would swallow the line).
+fn say(bar: &ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
 }
 
 /// The file of DAgger round `round` (0-based) in run folder `out`.

@@ -119,6 +119,32 @@ fn verify_named(path: &Path, text: &str, seed: u64, per_spec: usize, expected: &
     data
 }
 
+/// `stored` is `exact` with every real rounded once to the nearest f32 (an `--dtype f32` file).
+fn assert_rounded(exact: &Record, stored: &Record) {
+    let rounded = |v: f64| f64::from(v as f32).to_bits();
+    let (x, y) = (&exact.trajectory, &stored.trajectory);
+    let xs = x.states.iter().flatten().chain(x.actions.iter().flatten());
+    let ys = y.states.iter().flatten().chain(y.actions.iter().flatten());
+    assert!(xs.zip(ys).all(|(u, v)| rounded(*u) == v.to_bits()));
+    assert_eq!(rounded(x.robustness), y.robustness.to_bits());
+    assert_eq!(
+        (
+            exact.spec,
+            exact.index,
+            exact.recovery,
+            exact.perturbed,
+            exact.cost
+        ),
+        (
+            stored.spec,
+            stored.index,
+            stored.recovery,
+            stored.perturbed,
+            stored.cost
+        )
+    );
+}
+
 /// Bit-exact equality of records (`==` on f64 would let −0.0 equal 0.0).
 fn same_bits(a: &Record, b: &Record) -> bool {
     let bits = |r: &Record| -> Vec<u64> {
@@ -286,20 +312,8 @@ fn an_f32_file_holds_the_f64_values_rounded() {
     let data = verify_file(&narrow, &text, 11, 1);
     assert_eq!(data.precision, Precision::F32);
     let exact = dataset::read_file(&wide).unwrap();
-    let rounded = |v: f64| f64::from(v as f32);
     for (a, b) in exact.records.iter().zip(&data.records) {
-        let (x, y) = (&a.trajectory, &b.trajectory);
-        let xs = x.states.iter().flatten().chain(x.actions.iter().flatten());
-        let ys = y.states.iter().flatten().chain(y.actions.iter().flatten());
-        assert!(
-            xs.zip(ys)
-                .all(|(u, v)| rounded(*u).to_bits() == v.to_bits())
-        );
-        assert_eq!(rounded(x.robustness), y.robustness);
-        assert_eq!(
-            (a.spec, a.index, a.recovery, a.perturbed, a.cost),
-            (b.spec, b.index, b.recovery, b.perturbed, b.cost)
-        );
+        assert_rounded(a, b);
     }
     let (big, small) = (
         std::fs::metadata(&wide).unwrap().len(),
@@ -421,20 +435,11 @@ fn committed_training_set_is_valid_and_regenerates() {
         precision: Precision::F32,
         ..Config::new(6667, 0)
     };
-    let rounded = |v: f64| f64::from(v as f32).to_bits();
     for (spec, index) in [(0, 6666), (1, 3333), (2, 5000)] {
         let fresh = dataset::regenerate(&s, &config, spec, index).unwrap();
         let at = (spec * 6667 + index) * 2;
         for (a, b) in fresh.iter().zip(&data.records[at..at + 2]) {
-            let (x, y) = (&a.trajectory, &b.trajectory);
-            let xs = x.states.iter().flatten().chain(x.actions.iter().flatten());
-            let ys = y.states.iter().flatten().chain(y.actions.iter().flatten());
-            assert!(xs.zip(ys).all(|(u, v)| rounded(*u) == v.to_bits()));
-            assert_eq!(rounded(x.robustness), y.robustness.to_bits());
-            assert_eq!(
-                (a.spec, a.index, a.recovery, a.perturbed, a.cost),
-                (b.spec, b.index, b.recovery, b.perturbed, b.cost)
-            );
+            assert_rounded(a, b);
         }
     }
 }

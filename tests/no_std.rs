@@ -1,6 +1,6 @@
 //! The no_std core stays no_std: builds `nostd-check/` (a `#![no_std] #![no_main]` binary with
 //! its own panic handler and no allocator) and runs it. The build fails with E0152 if `std`
-//! leaks into `pastel-stl`, and with "no global memory allocator found" if `alloc` does.
+//! leaks into `pastel-stl` or `pastel-rt`, and with "no global memory allocator found" if `alloc` does.
 
 use std::path::Path;
 use std::process::Command;

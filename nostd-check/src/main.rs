@@ -1,5 +1,5 @@
 //! Exercises the no_std API end to end: parse, evaluate offline and online in `f32`, in
-//! fixed memory.
+//! fixed memory; read a weight file's header.
 //! Exit status 0 means every value came out as expected.
 
 #![no_std]
@@ -47,8 +47,18 @@ fn check() -> Result<(), u8> {
     }
     // Errors still work without `std`: an unknown channel is positioned.
     match pastel_stl::parse("G[0,5] (x > 0 & z < 1)", &channels) {
-        Err(e) if e.offset == 16 => Ok(()),
-        _ => Err(5),
+        Err(e) if e.offset == 16 => {}
+        _ => return Err(5),
+    }
+    // The runtime's weight reader: a header of the right magic, version and length whose
+    // checksum is wrong is refused by the checksum, without an allocator.
+    let mut file = [0_u8; 256];
+    file[..8].copy_from_slice(&pastel_rt::weights::MAGIC);
+    file[8] = 1;
+    file[16..24].copy_from_slice(&256_u64.to_le_bytes());
+    match pastel_rt::weights::Weights::parse(&file) {
+        Err(pastel_rt::weights::WeightsError::Checksum { stored: 0, .. }) => Ok(()),
+        _ => Err(9),
     }
 }
 

@@ -1,0 +1,1281 @@
+//! The native weight file: one flat little-endian blob that the decoder reads in place.
+//!
+//! A file is a header of fixed fields, a table of tensors and the tensors' data, each tensor
+//! 64-byte aligned so that a blob placed at an aligned address (a `static` with
+//! `#[repr(align(64))]`, a page from the loader) is read as `&[f32]` without a copy. Which
+//! tensors a file holds, with which shapes, follows from the header alone ([`Header::layout`]):
+//! the reader checks the table against it, so a decoder that got a [`Weights`] can index
+//! tensors by position and never meets a surprise shape.
+//!
+//! | offset | bytes | field |
+//! |---|---|---|
+//! | 0 | 8 | magic [`MAGIC`] (`PASTELW` and a zero byte) |
+//! | 8 | 4 | format [`VERSION`] |
+//! | 12 | 4 | header length `H` in bytes, table included (a multiple of 64) |
+//! | 16 | 8 | file length in bytes |
+//! | 24 | 4 | CRC-32 (IEEE) of the whole file, this field read as zero |
+//! | 28 | 4 | model kind: 0 PACT, 1 PASTEL |
+//! | 32 | 4 | spec encoder: 0 none (PACT), 1 transformer, 2 graph network |
+//! | 36 | 4 × 9 | `d_model`, `n_layers`, `n_heads`, `encoder_layers`, `max_steps`, `max_spec_tokens`, `spec_features`, `state_dim`, `action_dim` |
+//! | 72 | 4 × 3 | tokenizer version, token kinds (its vocabulary), channels |
+//! | 84 | 4 | LayerNorm epsilon (f32) |
+//! | 88 | 4 × 12 | normalisation (f32): state mean (4), state scale (4), action mean (2), action scale (2) |
+//! | 136 | 4 | tensor count `n` |
+//! | 140 | 52 | reserved, zero |
+//! | 192 | 96 × `n` | the table: per tensor its name (64 bytes, ASCII, zero-padded), rank (4), dims (4 × 4, unused ones zero), data offset from the file's start (8, a multiple of 64), reserved (4, zero) |
+//! | `H` | … | data: each tensor's f32 values, row-major, at its offset; zero bytes between |
+//!
+//! Every integer is an unsigned little-endian `u32` unless the table says 8 bytes (`u64`).
+//!
+//! Reading validates everything and returns a [`WeightsError`] for each violation: magic,
+//! version, every length against the header, every hyper-parameter's range, offsets in range,
+//! aligned, in order and not overlapping, the table against [`Header::layout`], the checksum,
+//! and no NaN or infinity in any weight. It never panics, whatever the bytes.
+
+use core::fmt;
+
+use heapless::String;
+
+/// The first eight bytes of every weight file.
+pub const MAGIC: [u8; 8] = *b"PASTELW\0";
+/// The format version this crate reads and writes.
+pub const VERSION: u32 = 1;
+/// Alignment of the header length and of every tensor's data, in bytes.
+pub const ALIGN: usize = 64;
+/// Bytes of a tensor name field (the name is at most one byte shorter).
+pub const NAME_BYTES: usize = 64;
+/// Most dimensions of a tensor.
+pub const MAX_RANK: usize = 4;
+
+/// Bytes of the fixed header fields, before the table.
+const FIXED: usize = 192;
+/// Bytes of one table entry.
+const ENTRY: usize = 96;
+/// Offset of the checksum field.
+const CHECKSUM_AT: usize = 24;
+
+/// Width of a tensor's name.
+pub type Name = String<NAME_BYTES>;
+
+/// PASTEL or the PACT baseline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelKind {
+    /// The decoder alone: tokens `[s_t, a_t]`.
+    Pact,
+    /// Spec token, spec encoder, cross-attention: tokens `[spec, s_t, a_t]`.
+    Pastel,
+}
+
+/// What turns spec tokens into the spec embedding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SpecEncoder {
+    /// PACT has none.
+    None,
+    /// Bidirectional pre-LN transformer blocks over the tokens.
+    Transformer,
+    /// Residual graph convolutions over the formula's syntax graph.
+    Gcn,
+}
+
+/// The dataset's per-channel means and scales: the model works in `(v - mean) / scale`, and
+/// callers pass and get physical units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Normalization {
+    /// Mean of each state channel.
+    pub state_mean: [f32; 4],
+    /// Scale (positive) of each state channel.
+    pub state_scale: [f32; 4],
+    /// Mean of each action channel.
+    pub action_mean: [f32; 2],
+    /// Scale (positive) of each action channel.
+    pub action_scale: [f32; 2],
+}
+
+/// Everything the decoder needs besides the tensors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Header {
+    /// PASTEL or PACT.
+    pub kind: ModelKind,
+    /// The spec encoder ([`SpecEncoder::None`] exactly for PACT).
+    pub encoder: SpecEncoder,
+    /// Width `d`.
+    pub d_model: u32,
+    /// Decoder blocks.
+    pub n_layers: u32,
+    /// Attention heads (divides `d_model`).
+    pub n_heads: u32,
+    /// Spec-encoder blocks or graph convolutions (0 for PACT).
+    pub encoder_layers: u32,
+    /// Most timesteps of a sequence (the KV cache holds `max_steps × tokens_per_step` rows).
+    pub max_steps: u32,
+    /// Most spec tokens (0 for PACT).
+    pub max_spec_tokens: u32,
+    /// Numbers per spec token: the tokenizer's features, then a one-hot of the kind (0 for PACT).
+    pub spec_features: u32,
+    /// Numbers per state (4: x, y, vx, vy).
+    pub state_dim: u32,
+    /// Numbers per action (2: ux, uy).
+    pub action_dim: u32,
+    /// `pastel_stl::tokens::VERSION` of the tokenizer the model was trained with (0 for PACT).
+    pub tokenizer_version: u32,
+    /// Token kinds of that tokenizer (its vocabulary; 0 for PACT).
+    pub token_kinds: u32,
+    /// Signal channels the spec's predicates read (0 for PACT).
+    pub channels: u32,
+    /// Epsilon of every LayerNorm.
+    pub layer_norm_eps: f32,
+    /// Means and scales of states and actions.
+    pub norm: Normalization,
+}
+
+/// Why a weight file was refused.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum WeightsError {
+    /// Fewer bytes than a part of the file needs.
+    Truncated {
+        /// What was being read.
+        part: &'static str,
+        /// Bytes it needs, counted from the file's start.
+        needed: u64,
+        /// Bytes there are.
+        got: u64,
+    },
+    /// The first eight bytes are not [`MAGIC`]: not a weight file.
+    BadMagic,
+    /// A format version this reader does not know.
+    UnsupportedVersion {
+        /// The file's.
+        found: u32,
+        /// This reader's ([`VERSION`]).
+        supported: u32,
+    },
+    /// A length field disagrees with the file or with what the header implies.
+    LengthMismatch {
+        /// The field.
+        field: &'static str,
+        /// What it should be.
+        expected: u64,
+        /// What it is.
+        got: u64,
+    },
+    /// The stored checksum is not the file's.
+    Checksum {
+        /// Stored in the header.
+        stored: u32,
+        /// Computed over the bytes.
+        computed: u32,
+    },
+    /// A header field outside its range.
+    BadField {
+        /// The field.
+        field: &'static str,
+        /// Its value (a float as its bits; for padding, the byte offset where it starts).
+        value: u64,
+        /// The rule it breaks.
+        rule: &'static str,
+    },
+    /// A table entry that is not the tensor the header's layout puts there.
+    TensorMismatch {
+        /// Position in the table.
+        index: u32,
+        /// The tensor the layout expects there.
+        expected: Name,
+        /// What is wrong with the entry.
+        problem: &'static str,
+    },
+    /// A weight is NaN or infinite.
+    NonFinite {
+        /// The tensor.
+        tensor: Name,
+        /// Flat index of the value.
+        element: u64,
+    },
+    /// The tensor data do not start at a 4-byte aligned address, so they cannot be borrowed
+    /// as `f32` (copy the file into aligned memory, e.g. a `#[repr(align(64))]` static).
+    Misaligned {
+        /// The address modulo 64.
+        address_mod_64: u32,
+    },
+    /// This build runs on a big-endian target, where the little-endian data cannot be
+    /// borrowed as `f32`.
+    BigEndian,
+    /// No tensor of that name in the layout.
+    UnknownTensor,
+    /// Writing: a tensor was given with the wrong number of values, or not given at all.
+    MissingOrWrongTensor {
+        /// The tensor of the layout.
+        expected: Name,
+    },
+}
+
+impl fmt::Display for WeightsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            WeightsError::Truncated { part, needed, got } => write!(
+                f,
+                "weight file truncated: the {part} needs {needed} bytes, the file has {got}"
+            ),
+            WeightsError::BadMagic => write!(
+                f,
+                "not a PASTEL weight file (the first 8 bytes are not \"PASTELW\\0\")"
+            ),
+            WeightsError::UnsupportedVersion { found, supported } => write!(
+                f,
+                "weight file format version {found}; this reader knows version {supported}"
+            ),
+            WeightsError::LengthMismatch {
+                field,
+                expected,
+                got,
+            } => write!(
+                f,
+                "weight file {field} is {got}, expected {expected} (truncated or corrupted)"
+            ),
+            WeightsError::Checksum { stored, computed } => write!(
+                f,
+                "weight file checksum mismatch: stored {stored:#010x}, computed {computed:#010x} \
+                 (the file is corrupted)"
+            ),
+            WeightsError::BadField { field, value, rule } => {
+                write!(f, "weight file header: {field} = {value}: {rule}")
+            }
+            WeightsError::TensorMismatch {
+                index,
+                expected,
+                problem,
+            } => write!(f, "weight file tensor {index} (`{expected}`): {problem}"),
+            WeightsError::NonFinite { tensor, element } => write!(
+                f,
+                "weight file tensor `{tensor}` holds a NaN or infinity at element {element}"
+            ),
+            WeightsError::Misaligned { address_mod_64 } => write!(
+                f,
+                "weight file bytes start at an address {address_mod_64} mod 64: they must be \
+                 4-byte aligned to be read in place (place the file in aligned memory)"
+            ),
+            WeightsError::BigEndian => write!(
+                f,
+                "weight files are little-endian and cannot be read in place on a big-endian target"
+            ),
+            WeightsError::UnknownTensor => write!(f, "no tensor of that name in this model"),
+            WeightsError::MissingOrWrongTensor { expected } => write!(
+                f,
+                "tensor `{expected}` is missing or has the wrong number of values"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for WeightsError {}
+
+// ---------------------------------------------------------------------------------------------
+// The layout: which tensors a header implies.
+
+/// One tensor of a model: its name and shape.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TensorSpec {
+    /// Module path, e.g. `layer2.attn.qkv.weight`.
+    pub name: Name,
+    /// Dimensions (the first `rank`).
+    pub dims: [u32; MAX_RANK],
+    /// Number of dimensions.
+    pub rank: u32,
+}
+
+impl TensorSpec {
+    /// The dimensions in use.
+    pub fn shape(&self) -> &[u32] {
+        &self.dims[..self.rank as usize]
+    }
+
+    /// Number of values (saturating: a layout that overflows is refused before use).
+    pub fn len(&self) -> u64 {
+        self.shape()
+            .iter()
+            .fold(1_u64, |n, &d| n.saturating_mul(u64::from(d)))
+    }
+
+    /// Whether it holds no values (never, for a valid header).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// Builds a name from parts without allocating; names of a valid header always fit.
+fn name(parts: &[&dyn fmt::Display]) -> Name {
+    use fmt::Write;
+    let mut s = Name::new();
+    for p in parts {
+        // A name longer than the field cannot come from a valid header (at most 64 layers).
+        let _ = write!(s, "{p}");
+    }
+    s
+}
+
+fn spec(n: Name, shape: &[u32]) -> TensorSpec {
+    let mut dims = [0; MAX_RANK];
+    dims[..shape.len()].copy_from_slice(shape);
+    TensorSpec {
+        name: n,
+        dims,
+        rank: shape.len() as u32,
+    }
+}
+
+/// The tensors of a header's model, in file order.
+#[derive(Clone, Debug)]
+pub struct Layout {
+    header: Header,
+    next: usize,
+}
+
+/// What one pre-LN block holds, for the decoder (`layer{i}`) and the spec encoder
+/// (`spec.layer{i}`).
+const BLOCK: [(&str, u32, u32); 12] = [
+    // (suffix, rows as a multiple of d (0 = vector), columns as a multiple of d)
+    ("ln_1.weight", 0, 1),
+    ("ln_1.bias", 0, 1),
+    ("attn.qkv.weight", 1, 3),
+    ("attn.qkv.bias", 0, 3),
+    ("attn.proj.weight", 1, 1),
+    ("attn.proj.bias", 0, 1),
+    ("ln_2.weight", 0, 1),
+    ("ln_2.bias", 0, 1),
+    ("mlp.fc.weight", 1, 4),
+    ("mlp.fc.bias", 0, 4),
+    ("mlp.proj.weight", 4, 1),
+    ("mlp.proj.bias", 0, 1),
+];
+
+/// What one graph convolution holds (`spec.graph{i}`).
+const GRAPH: [(&str, u32, u32); 6] = [
+    ("ln.weight", 0, 1),
+    ("ln.bias", 0, 1),
+    ("fc.weight", 1, 1),
+    ("fc.bias", 0, 1),
+    ("proj.weight", 1, 1),
+    ("proj.bias", 0, 1),
+];
+
+impl Layout {
+    fn item(&self, mut i: usize) -> Option<TensorSpec> {
+        let h = &self.header;
+        let d = h.d_model;
+        let k = h.tokens_per_step();
+        let dxd = |prefix: &dyn fmt::Display, (suffix, rows, cols): (&str, u32, u32)| {
+            let n = name(&[prefix, &suffix]);
+            if rows == 0 {
+                spec(n, &[cols * d])
+            } else {
+                spec(n, &[rows * d, cols * d])
+            }
+        };
+        // Embeddings and positions.
+        let head: [(&str, [u32; 2], u32); 6] = [
+            ("state_embed.weight", [h.state_dim, d], 2),
+            ("state_embed.bias", [d, 0], 1),
+            ("action_embed.weight", [h.action_dim, d], 2),
+            ("action_embed.bias", [d, 0], 1),
+            ("pos_token", [h.max_steps * k, d], 2),
+            ("pos_step", [h.max_steps, d], 2),
+        ];
+        if let Some((n, dims, rank)) = head.get(i) {
+            return Some(spec(name(&[n]), &dims[..*rank as usize]));
+        }
+        i -= head.len();
+        // Decoder blocks.
+        let blocks = h.n_layers as usize * BLOCK.len();
+        if i < blocks {
+            let prefix = Prefix("layer", i / BLOCK.len());
+            return Some(dxd(&prefix, BLOCK[i % BLOCK.len()]));
+        }
+        i -= blocks;
+        if i < 2 {
+            return Some(spec(name(&[&["ln_f.weight", "ln_f.bias"][i]]), &[d]));
+        }
+        i -= 2;
+        if h.kind == ModelKind::Pastel {
+            // The spec encoder.
+            let pre: [(&str, [u32; 2], u32); 3] = [
+                ("spec.embed.weight", [h.spec_features, d], 2),
+                ("spec.embed.bias", [d, 0], 1),
+                ("spec.pos", [h.max_spec_tokens, d], 2),
+            ];
+            if let Some((n, dims, rank)) = pre.get(i) {
+                return Some(spec(name(&[n]), &dims[..*rank as usize]));
+            }
+            i -= pre.len();
+            let (per, table, word): (usize, &[(&str, u32, u32)], &str) = match h.encoder {
+                SpecEncoder::Gcn => (GRAPH.len(), &GRAPH, "spec.graph"),
+                _ => (BLOCK.len(), &BLOCK, "spec.layer"),
+            };
+            let layers = h.encoder_layers as usize * per;
+            if i < layers {
+                let prefix = Prefix(word, i / per);
+                return Some(dxd(&prefix, table[i % per]));
+            }
+            i -= layers;
+            let post: [(&str, u32, u32); 14] = [
+                ("spec.ln.weight", 0, 1),
+                ("spec.ln.bias", 0, 1),
+                ("spec.fc.weight", 1, 1),
+                ("spec.fc.bias", 0, 1),
+                ("spec.out.weight", 1, 1),
+                ("spec.out.bias", 0, 1),
+                // The cross-attention and the LayerNorm after its residual.
+                ("cross.query.weight", 1, 1),
+                ("cross.query.bias", 0, 1),
+                ("cross.kv.weight", 1, 2),
+                ("cross.kv.bias", 0, 2),
+                ("cross.proj.weight", 1, 1),
+                ("cross.proj.bias", 0, 1),
+                ("ln_cross.weight", 0, 1),
+                ("ln_cross.bias", 0, 1),
+            ];
+            if let Some(&entry) = post.get(i) {
+                return Some(dxd(&"", entry));
+            }
+            i -= post.len();
+        }
+        let tail: [(&str, [u32; 2], u32); 4] = [
+            ("action_head.weight", [d, h.action_dim], 2),
+            ("action_head.bias", [h.action_dim, 0], 1),
+            ("state_head.weight", [d, h.state_dim], 2),
+            ("state_head.bias", [h.state_dim, 0], 1),
+        ];
+        tail.get(i)
+            .map(|(n, dims, rank)| spec(name(&[n]), &dims[..*rank as usize]))
+    }
+}
+
+/// `layer3.` and the like.
+struct Prefix(&'static str, usize);
+
+impl fmt::Display for Prefix {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}{}.", self.0, self.1)
+    }
+}
+
+impl Iterator for Layout {
+    type Item = TensorSpec;
+
+    fn next(&mut self) -> Option<TensorSpec> {
+        let item = self.item(self.next)?;
+        self.next += 1;
+        Some(item)
+    }
+}
+
+impl Header {
+    /// Tokens per timestep: 3 for PASTEL (`spec, s_t, a_t`), 2 for PACT.
+    pub fn tokens_per_step(&self) -> u32 {
+        match self.kind {
+            ModelKind::Pastel => 3,
+            ModelKind::Pact => 2,
+        }
+    }
+
+    /// Rows of the self-attention cache: `max_steps × tokens_per_step`.
+    pub fn max_tokens(&self) -> u32 {
+        self.max_steps * self.tokens_per_step()
+    }
+
+    /// The tensors this header's model holds, in file order.
+    pub fn layout(&self) -> Layout {
+        Layout {
+            header: *self,
+            next: 0,
+        }
+    }
+
+    /// Checks every field's range (the same ranges as training's model configuration).
+    ///
+    /// # Errors
+    /// [`WeightsError::BadField`] naming the first field out of range.
+    pub fn validate(&self) -> Result<(), WeightsError> {
+        let bad = |field, value: u32, rule| {
+            Err(WeightsError::BadField {
+                field,
+                value: value.into(),
+                rule,
+            })
+        };
+        for (field, value, max, rule) in [
+            ("d_model", self.d_model, 4096, "must be in 1..=4096"),
+            ("n_layers", self.n_layers, 64, "must be in 1..=64"),
+            ("n_heads", self.n_heads, 64, "must be in 1..=64"),
+            ("max_steps", self.max_steps, 4096, "must be in 1..=4096"),
+        ] {
+            if !(1..=max).contains(&value) {
+                return bad(field, value, rule);
+            }
+        }
+        if !self.d_model.is_multiple_of(self.n_heads) {
+            return bad("n_heads", self.n_heads, "must divide d_model");
+        }
+        if self.state_dim != 4 {
+            return bad("state_dim", self.state_dim, "must be 4 (x, y, vx, vy)");
+        }
+        if self.action_dim != 2 {
+            return bad("action_dim", self.action_dim, "must be 2 (ux, uy)");
+        }
+        match self.kind {
+            ModelKind::Pact => {
+                for (field, value) in [
+                    ("encoder_layers", self.encoder_layers),
+                    ("max_spec_tokens", self.max_spec_tokens),
+                    ("spec_features", self.spec_features),
+                    ("tokenizer_version", self.tokenizer_version),
+                    ("token_kinds", self.token_kinds),
+                    ("channels", self.channels),
+                ] {
+                    if value != 0 {
+                        return bad(field, value, "must be 0 for PACT");
+                    }
+                }
+                if self.encoder != SpecEncoder::None {
+                    return bad("encoder", 1, "PACT has no spec encoder");
+                }
+            }
+            ModelKind::Pastel => {
+                for (field, value, max, rule) in [
+                    (
+                        "max_spec_tokens",
+                        self.max_spec_tokens,
+                        4096,
+                        "must be in 1..=4096",
+                    ),
+                    (
+                        "spec_features",
+                        self.spec_features,
+                        4096,
+                        "must be in 1..=4096",
+                    ),
+                    (
+                        "tokenizer_version",
+                        self.tokenizer_version,
+                        65535,
+                        "must be in 1..=65535",
+                    ),
+                    ("token_kinds", self.token_kinds, 4096, "must be in 1..=4096"),
+                    ("channels", self.channels, 4096, "must be in 1..=4096"),
+                ] {
+                    if !(1..=max).contains(&value) {
+                        return bad(field, value, rule);
+                    }
+                }
+                if self.encoder_layers > 64 {
+                    return bad("encoder_layers", self.encoder_layers, "must be in 0..=64");
+                }
+                if self.encoder == SpecEncoder::None {
+                    return bad("encoder", 0, "PASTEL needs a spec encoder");
+                }
+            }
+        }
+        let eps = self.layer_norm_eps;
+        if !(eps.is_finite() && eps > 0.0 && eps < 1.0) {
+            return Err(WeightsError::BadField {
+                field: "layer_norm_eps",
+                value: eps.to_bits().into(),
+                rule: "must be in (0, 1)",
+            });
+        }
+        let n = &self.norm;
+        let finite = n
+            .state_mean
+            .iter()
+            .chain(&n.action_mean)
+            .all(|v| v.is_finite());
+        let positive = n
+            .state_scale
+            .iter()
+            .chain(&n.action_scale)
+            .all(|v| v.is_finite() && *v > 0.0);
+        if !(finite && positive) {
+            return Err(WeightsError::BadField {
+                field: "normalization",
+                value: 0,
+                rule: "means must be finite and scales positive and finite",
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of tensors and bytes of the whole file this header implies: the table, then each
+    /// tensor at the next 64-byte boundary.
+    fn sizes(&self) -> (usize, u64, u64) {
+        let mut count = 0;
+        let mut data = 0_u64;
+        for t in self.layout() {
+            count += 1;
+            data = align(data).saturating_add(t.len().saturating_mul(4));
+        }
+        let header = align((FIXED + ENTRY * count) as u64);
+        (count, header, header.saturating_add(align(data)))
+    }
+}
+
+fn align(n: u64) -> u64 {
+    n.saturating_add(ALIGN as u64 - 1) / ALIGN as u64 * ALIGN as u64
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reading.
+
+/// A validated weight file, borrowed: the header and every tensor as `&[f32]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Weights<'a> {
+    header: Header,
+    bytes: &'a [u8],
+    count: usize,
+}
+
+/// One tensor of a [`Weights`].
+#[derive(Clone, Copy, Debug)]
+pub struct Tensor<'a> {
+    /// Its dimensions (first `rank`) and rank.
+    pub dims: [u32; MAX_RANK],
+    /// Number of dimensions.
+    pub rank: u32,
+    /// Row-major values.
+    pub data: &'a [f32],
+}
+
+/// Reads little-endian fields at fixed offsets of a slice known to be long enough.
+struct Fields<'a>(&'a [u8]);
+
+impl Fields<'_> {
+    fn u32(&self, at: usize) -> u32 {
+        let mut b = [0; 4];
+        b.copy_from_slice(&self.0[at..at + 4]);
+        u32::from_le_bytes(b)
+    }
+    fn u64(&self, at: usize) -> u64 {
+        let mut b = [0; 8];
+        b.copy_from_slice(&self.0[at..at + 8]);
+        u64::from_le_bytes(b)
+    }
+    fn f32(&self, at: usize) -> f32 {
+        f32::from_bits(self.u32(at))
+    }
+    fn f32s<const N: usize>(&self, at: usize) -> [f32; N] {
+        core::array::from_fn(|i| self.f32(at + 4 * i))
+    }
+}
+
+fn truncated(part: &'static str, needed: u64, got: usize) -> WeightsError {
+    WeightsError::Truncated {
+        part,
+        needed,
+        got: got as u64,
+    }
+}
+
+impl<'a> Weights<'a> {
+    /// Validates `bytes` as a weight file and borrows its tensors.
+    ///
+    /// # Errors
+    /// A [`WeightsError`] for the first violation found, in the order of the module's list.
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_rt::weights::{Weights, WeightsError};
+    ///
+    /// assert_eq!(Weights::parse(b"PASTELW").err(), Some(WeightsError::Truncated {
+    ///     part: "header", needed: 192, got: 7,
+    /// }));
+    /// ```
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, WeightsError> {
+        let len = bytes.len();
+        if len < FIXED {
+            return Err(truncated("header", FIXED as u64, len));
+        }
+        let f = Fields(bytes);
+        if bytes[..8] != MAGIC {
+            return Err(WeightsError::BadMagic);
+        }
+        let version = f.u32(8);
+        if version != VERSION {
+            return Err(WeightsError::UnsupportedVersion {
+                found: version,
+                supported: VERSION,
+            });
+        }
+        let stated = f.u64(16);
+        if stated != len as u64 {
+            return Err(WeightsError::LengthMismatch {
+                field: "file length",
+                expected: stated,
+                got: len as u64,
+            });
+        }
+        let stored = f.u32(CHECKSUM_AT);
+        let computed = checksum(bytes);
+        if stored != computed {
+            return Err(WeightsError::Checksum { stored, computed });
+        }
+        let header = read_header(&f)?;
+        header.validate()?;
+        let (count, header_len, file_len) = header.sizes();
+        let listed = f.u32(136);
+        if listed as usize != count {
+            return Err(WeightsError::LengthMismatch {
+                field: "tensor count",
+                expected: count as u64,
+                got: listed.into(),
+            });
+        }
+        if u64::from(f.u32(12)) != header_len {
+            return Err(WeightsError::LengthMismatch {
+                field: "header length",
+                expected: header_len,
+                got: f.u32(12).into(),
+            });
+        }
+        if file_len != len as u64 {
+            return Err(WeightsError::LengthMismatch {
+                field: "file length implied by the header",
+                expected: file_len,
+                got: len as u64,
+            });
+        }
+        if bytes[140..FIXED].iter().any(|&b| b != 0) {
+            return Err(WeightsError::BadField {
+                field: "reserved header bytes",
+                value: 0,
+                rule: "must be zero",
+            });
+        }
+        if cfg!(target_endian = "big") {
+            return Err(WeightsError::BigEndian);
+        }
+        let address_mod_64 = (bytes.as_ptr() as usize % ALIGN) as u32;
+        if !address_mod_64.is_multiple_of(4) {
+            return Err(WeightsError::Misaligned { address_mod_64 });
+        }
+        let weights = Weights {
+            header,
+            bytes,
+            count,
+        };
+        weights.check_zero(FIXED + ENTRY * count, header_len, "the table's padding")?;
+        let mut end = header_len;
+        for (index, expected) in header.layout().enumerate() {
+            let (start, stop) = weights.check_entry(index, &expected, end)?;
+            weights.check_finite(&expected, start)?;
+            end = align(stop);
+            weights.check_zero(stop as usize, end, "the padding after a tensor")?;
+        }
+        Ok(weights)
+    }
+
+    /// Checks table entry `index` against the layout's `expected`, its data after `end`;
+    /// returns its data range.
+    fn check_entry(
+        &self,
+        index: usize,
+        expected: &TensorSpec,
+        end: u64,
+    ) -> Result<(usize, u64), WeightsError> {
+        let at = FIXED + ENTRY * index;
+        let f = Fields(&self.bytes[at..at + ENTRY]);
+        let wrong = |problem| WeightsError::TensorMismatch {
+            index: index as u32,
+            expected: expected.name.clone(),
+            problem,
+        };
+        let stored = &self.bytes[at..at + NAME_BYTES];
+        let n = expected.name.len();
+        if &stored[..n] != expected.name.as_bytes() || stored[n..].iter().any(|&b| b != 0) {
+            return Err(wrong("the name differs"));
+        }
+        if f.u32(NAME_BYTES) != expected.rank {
+            return Err(wrong("the rank differs"));
+        }
+        let dims: [u32; MAX_RANK] = core::array::from_fn(|i| f.u32(NAME_BYTES + 4 + 4 * i));
+        if dims != expected.dims {
+            return Err(wrong("the shape differs"));
+        }
+        if f.u32(ENTRY - 4) != 0 {
+            return Err(wrong("the reserved field is not zero"));
+        }
+        let offset = f.u64(NAME_BYTES + 4 + 4 * MAX_RANK);
+        if offset != end {
+            return Err(wrong(
+                "the data offset is not the next 64-byte boundary after the previous tensor",
+            ));
+        }
+        // `sizes` already bounded every tensor by the file length.
+        Ok((offset as usize, offset + expected.len() * 4))
+    }
+
+    /// Padding is zero, so that a file is exactly what [`write`] makes of its contents.
+    fn check_zero(&self, from: usize, to: u64, part: &'static str) -> Result<(), WeightsError> {
+        match self.bytes[from..to as usize].iter().all(|&b| b == 0) {
+            true => Ok(()),
+            false => Err(WeightsError::BadField {
+                field: part,
+                value: from as u64,
+                rule: "padding bytes must be zero",
+            }),
+        }
+    }
+
+    fn check_finite(&self, expected: &TensorSpec, start: usize) -> Result<(), WeightsError> {
+        let values = self.slice(start, expected.len() as usize);
+        match values.iter().position(|v| !v.is_finite()) {
+            Some(element) => Err(WeightsError::NonFinite {
+                tensor: expected.name.clone(),
+                element: element as u64,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// The `n` values at byte `start` (validated in range and aligned by `parse`).
+    fn slice(&self, start: usize, n: usize) -> &'a [f32] {
+        let bytes = &self.bytes[start..start + 4 * n];
+        // `parse` checked the base address and `start` are 4-byte aligned, so this cannot fail;
+        // an empty slice keeps the no-panic promise if it ever did.
+        bytemuck::try_cast_slice(bytes).unwrap_or(&[])
+    }
+
+    /// The header.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// Number of tensors.
+    pub fn len(&self) -> usize {
+        self.count
+    }
+
+    /// Whether the file holds no tensor (never, for a valid file).
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// Tensor `index` in file order ([`Header::layout`]'s order), or `None` past the end.
+    pub fn get(&self, index: usize) -> Option<Tensor<'a>> {
+        if index >= self.count {
+            return None;
+        }
+        let at = FIXED + ENTRY * index;
+        let f = Fields(&self.bytes[at..at + ENTRY]);
+        let rank = f.u32(NAME_BYTES);
+        let dims: [u32; MAX_RANK] = core::array::from_fn(|i| f.u32(NAME_BYTES + 4 + 4 * i));
+        let n = dims[..rank as usize].iter().product::<u32>() as usize;
+        let offset = f.u64(NAME_BYTES + 4 + 4 * MAX_RANK) as usize;
+        Some(Tensor {
+            dims,
+            rank,
+            data: self.slice(offset, n),
+        })
+    }
+
+    /// The tensor called `name`.
+    ///
+    /// # Errors
+    /// [`WeightsError::UnknownTensor`] if the model has none of that name.
+    pub fn tensor(&self, name: &str) -> Result<Tensor<'a>, WeightsError> {
+        let index = (0..self.count)
+            .find(|&i| {
+                let at = FIXED + ENTRY * i;
+                let stored = &self.bytes[at..at + NAME_BYTES];
+                stored.starts_with(name.as_bytes()) && stored[name.len()..].iter().all(|&b| b == 0)
+            })
+            .ok_or(WeightsError::UnknownTensor)?;
+        self.get(index).ok_or(WeightsError::UnknownTensor)
+    }
+
+    /// The file's bytes.
+    pub fn as_bytes(&self) -> &'a [u8] {
+        self.bytes
+    }
+}
+
+impl Tensor<'_> {
+    /// The dimensions in use.
+    pub fn shape(&self) -> &[u32] {
+        &self.dims[..self.rank as usize]
+    }
+}
+
+fn read_header(f: &Fields<'_>) -> Result<Header, WeightsError> {
+    let kind = match f.u32(28) {
+        0 => ModelKind::Pact,
+        1 => ModelKind::Pastel,
+        other => {
+            return Err(WeightsError::BadField {
+                field: "model kind",
+                value: other.into(),
+                rule: "must be 0 (PACT) or 1 (PASTEL)",
+            });
+        }
+    };
+    let encoder = match f.u32(32) {
+        0 => SpecEncoder::None,
+        1 => SpecEncoder::Transformer,
+        2 => SpecEncoder::Gcn,
+        other => {
+            return Err(WeightsError::BadField {
+                field: "spec encoder",
+                value: other.into(),
+                rule: "must be 0 (none), 1 (transformer) or 2 (graph network)",
+            });
+        }
+    };
+    Ok(Header {
+        kind,
+        encoder,
+        d_model: f.u32(36),
+        n_layers: f.u32(40),
+        n_heads: f.u32(44),
+        encoder_layers: f.u32(48),
+        max_steps: f.u32(52),
+        max_spec_tokens: f.u32(56),
+        spec_features: f.u32(60),
+        state_dim: f.u32(64),
+        action_dim: f.u32(68),
+        tokenizer_version: f.u32(72),
+        token_kinds: f.u32(76),
+        channels: f.u32(80),
+        layer_norm_eps: f.f32(84),
+        norm: Normalization {
+            state_mean: f.f32s(88),
+            state_scale: f.f32s(104),
+            action_mean: f.f32s(120),
+            action_scale: f.f32s(128),
+        },
+    })
+}
+
+/// The CRC-32 a file's checksum field must hold: over every byte, the field itself read as
+/// zero. `bytes` shorter than the field give the CRC of what there is.
+pub fn checksum_of(bytes: &[u8]) -> u32 {
+    if bytes.len() < CHECKSUM_AT + 4 {
+        return crc32fast::hash(bytes);
+    }
+    checksum(bytes)
+}
+
+/// CRC-32 of `bytes` with the checksum field read as zero (`bytes` holds at least the fixed
+/// header).
+fn checksum(bytes: &[u8]) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    h.update(&bytes[..CHECKSUM_AT]);
+    h.update(&[0; 4]);
+    h.update(&bytes[CHECKSUM_AT + 4..]);
+    h.finalize()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Writing (with `alloc`).
+
+/// Writes a weight file: `header` and, for every tensor of [`Header::layout`], its values
+/// looked up by name in `tensors` (any order).
+///
+/// # Errors
+/// [`WeightsError::BadField`] for a header out of range, [`WeightsError::MissingOrWrongTensor`]
+/// for a tensor missing or of the wrong length, [`WeightsError::NonFinite`] for a NaN or
+/// infinite value, [`WeightsError::UnknownTensor`] for a name the layout does not hold.
+#[cfg(feature = "alloc")]
+pub fn write(
+    header: &Header,
+    tensors: &[(&str, &[f32])],
+) -> Result<alloc::vec::Vec<u8>, WeightsError> {
+    header.validate()?;
+    let (count, header_len, file_len) = header.sizes();
+    let too_large = WeightsError::BadField {
+        field: "d_model",
+        value: header.d_model.into(),
+        rule: "the model is too large for a weight file on this machine",
+    };
+    let (Ok(file_bytes), true) = (usize::try_from(file_len), header_len <= u64::from(u32::MAX))
+    else {
+        return Err(too_large);
+    };
+    if let Some(_extra) = tensors
+        .iter()
+        .find(|(n, _)| !header.layout().any(|t| t.name.as_str() == *n))
+    {
+        return Err(WeightsError::UnknownTensor);
+    }
+    let mut out = alloc::vec![0_u8; file_bytes];
+    let put =
+        |out: &mut [u8], at: usize, bytes: &[u8]| out[at..at + bytes.len()].copy_from_slice(bytes);
+    put(&mut out, 0, &MAGIC);
+    put(&mut out, 8, &VERSION.to_le_bytes());
+    put(&mut out, 12, &(header_len as u32).to_le_bytes());
+    put(&mut out, 16, &file_len.to_le_bytes());
+    let kind = match header.kind {
+        ModelKind::Pact => 0_u32,
+        ModelKind::Pastel => 1,
+    };
+    let encoder = match header.encoder {
+        SpecEncoder::None => 0_u32,
+        SpecEncoder::Transformer => 1,
+        SpecEncoder::Gcn => 2,
+    };
+    let h = header;
+    let words = [
+        kind,
+        encoder,
+        h.d_model,
+        h.n_layers,
+        h.n_heads,
+        h.encoder_layers,
+        h.max_steps,
+        h.max_spec_tokens,
+        h.spec_features,
+        h.state_dim,
+        h.action_dim,
+        h.tokenizer_version,
+        h.token_kinds,
+        h.channels,
+        h.layer_norm_eps.to_bits(),
+    ];
+    for (i, w) in words.iter().enumerate() {
+        put(&mut out, 28 + 4 * i, &w.to_le_bytes());
+    }
+    let n = &h.norm;
+    let norm = n
+        .state_mean
+        .iter()
+        .chain(&n.state_scale)
+        .chain(&n.action_mean)
+        .chain(&n.action_scale);
+    for (i, v) in norm.enumerate() {
+        put(&mut out, 88 + 4 * i, &v.to_le_bytes());
+    }
+    put(&mut out, 136, &(count as u32).to_le_bytes());
+    let mut offset = header_len;
+    for (index, t) in header.layout().enumerate() {
+        let values = tensors
+            .iter()
+            .find(|(name, _)| *name == t.name.as_str())
+            .map(|(_, v)| *v)
+            .filter(|v| v.len() as u64 == t.len())
+            .ok_or_else(|| WeightsError::MissingOrWrongTensor {
+                expected: t.name.clone(),
+            })?;
+        if let Some(element) = values.iter().position(|v| !v.is_finite()) {
+            return Err(WeightsError::NonFinite {
+                tensor: t.name.clone(),
+                element: element as u64,
+            });
+        }
+        let at = FIXED + ENTRY * index;
+        put(&mut out, at, t.name.as_bytes());
+        put(&mut out, at + NAME_BYTES, &t.rank.to_le_bytes());
+        for (i, d) in t.dims.iter().enumerate() {
+            put(&mut out, at + NAME_BYTES + 4 + 4 * i, &d.to_le_bytes());
+        }
+        put(
+            &mut out,
+            at + NAME_BYTES + 4 + 4 * MAX_RANK,
+            &offset.to_le_bytes(),
+        );
+        for (i, v) in values.iter().enumerate() {
+            put(&mut out, offset as usize + 4 * i, &v.to_le_bytes());
+        }
+        offset = align(offset + 4 * t.len());
+    }
+    let crc = checksum(&out);
+    put(&mut out, CHECKSUM_AT, &crc.to_le_bytes());
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use alloc::vec::Vec;
+
+    pub(crate) fn header(kind: ModelKind, encoder: SpecEncoder) -> Header {
+        let pastel = kind == ModelKind::Pastel;
+        let on = |v: u32| if pastel { v } else { 0 };
+        Header {
+            kind,
+            encoder,
+            d_model: 8,
+            n_layers: 2,
+            n_heads: 2,
+            encoder_layers: on(1),
+            max_steps: 5,
+            max_spec_tokens: on(6),
+            spec_features: on(7),
+            state_dim: 4,
+            action_dim: 2,
+            tokenizer_version: on(1),
+            token_kinds: on(11),
+            channels: on(6),
+            layer_norm_eps: 1e-5,
+            norm: Normalization {
+                state_mean: [5.0, 5.0, 0.0, 0.0],
+                state_scale: [3.0, 3.0, 0.5, 0.5],
+                action_mean: [0.0, 0.0],
+                action_scale: [0.3, 0.3],
+            },
+        }
+    }
+
+    /// Every tensor of the layout, filled with distinct small values.
+    fn file(h: &Header) -> Vec<u8> {
+        let owned: Vec<(Name, Vec<f32>)> = h
+            .layout()
+            .enumerate()
+            .map(|(k, t)| {
+                let v = (0..t.len()).map(|i| (k as f32) + i as f32 * 1e-3).collect();
+                (t.name, v)
+            })
+            .collect();
+        let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, v)| (n.as_str(), &v[..])).collect();
+        write(h, &refs).expect("writes")
+    }
+
+    /// The bytes in 64-byte aligned memory.
+    fn aligned(bytes: &[u8]) -> Vec<u8> {
+        // A Vec<u8> from the system allocator is at least 16-byte aligned here; the reader
+        // needs 4.
+        bytes.to_vec()
+    }
+
+    #[test]
+    fn round_trip_for_every_kind() {
+        for (kind, encoder) in [
+            (ModelKind::Pact, SpecEncoder::None),
+            (ModelKind::Pastel, SpecEncoder::Transformer),
+            (ModelKind::Pastel, SpecEncoder::Gcn),
+        ] {
+            let h = header(kind, encoder);
+            let bytes = aligned(&file(&h));
+            let w = Weights::parse(&bytes).expect("reads");
+            assert_eq!(*w.header(), h);
+            assert_eq!(w.len(), h.layout().count());
+            for (k, t) in h.layout().enumerate() {
+                let got = w.tensor(&t.name).expect("present");
+                assert_eq!(got.shape(), t.shape(), "{}", t.name);
+                assert_eq!(got.data.len() as u64, t.len());
+                assert_eq!(got.data[0], k as f32);
+                let offset = got.data.as_ptr() as usize - bytes.as_ptr() as usize;
+                assert_eq!(offset % ALIGN, 0, "{} is aligned", t.name);
+            }
+            assert_eq!(
+                w.tensor("layer9.attn.qkv.weight").err(),
+                Some(WeightsError::UnknownTensor)
+            );
+        }
+    }
+
+    #[test]
+    fn names_are_unique_and_fit() {
+        let mut h = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        h.n_layers = 64;
+        h.encoder_layers = 64;
+        let names: Vec<Name> = h.layout().map(|t| t.name).collect();
+        for (i, a) in names.iter().enumerate() {
+            assert!(a.len() < NAME_BYTES && !a.is_empty());
+            assert!(!names[..i].contains(a), "{a} twice");
+        }
+        assert!(names.iter().any(|n| n == "spec.layer63.mlp.proj.bias"));
+    }
+
+    #[test]
+    fn every_single_byte_flip_is_refused() {
+        let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
+        for i in (0..bytes.len()).step_by(7) {
+            let mut bad = aligned(&bytes);
+            bad[i] ^= 0x10;
+            assert!(Weights::parse(&bad).is_err(), "flip at {i} accepted");
+        }
+    }
+
+    #[test]
+    fn every_truncation_is_refused() {
+        let bytes = file(&header(ModelKind::Pastel, SpecEncoder::Gcn));
+        for n in (0..bytes.len()).step_by(13) {
+            assert!(
+                Weights::parse(&aligned(&bytes[..n])).is_err(),
+                "{n} bytes accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn wrong_version_and_magic_say_so() {
+        let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
+        let mut v2 = aligned(&bytes);
+        v2[8] = 2;
+        assert_eq!(
+            Weights::parse(&v2).err(),
+            Some(WeightsError::UnsupportedVersion {
+                found: 2,
+                supported: 1
+            })
+        );
+        let mut onnx = aligned(&bytes);
+        onnx[..4].copy_from_slice(b"\x08\x07\x12\x04");
+        assert_eq!(Weights::parse(&onnx).err(), Some(WeightsError::BadMagic));
+    }
+
+    #[test]
+    fn non_finite_weights_are_refused_with_the_checksum_fixed() {
+        let h = header(ModelKind::Pact, SpecEncoder::None);
+        let mut bytes = aligned(&file(&h));
+        // The first value of `pos_step` becomes NaN, and the checksum is recomputed, so only
+        // the finiteness check can catch it.
+        let w = Weights::parse(&bytes).unwrap();
+        let at = w.tensor("pos_step").unwrap().data.as_ptr() as usize - bytes.as_ptr() as usize;
+        bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let crc = checksum(&bytes);
+        bytes[CHECKSUM_AT..CHECKSUM_AT + 4].copy_from_slice(&crc.to_le_bytes());
+        let err = Weights::parse(&bytes).unwrap_err();
+        assert!(
+            matches!(&err, WeightsError::NonFinite { tensor, element: 0 } if tensor == "pos_step"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn header_fields_out_of_range_are_refused_by_the_writer() {
+        let mut h = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        h.n_heads = 3;
+        assert!(matches!(
+            write(&h, &[]),
+            Err(WeightsError::BadField {
+                field: "n_heads",
+                ..
+            })
+        ));
+        let mut h = header(ModelKind::Pact, SpecEncoder::None);
+        h.norm.state_scale[2] = 0.0;
+        assert!(matches!(
+            write(&h, &[]),
+            Err(WeightsError::BadField {
+                field: "normalization",
+                ..
+            })
+        ));
+        let h = header(ModelKind::Pact, SpecEncoder::None);
+        assert!(matches!(
+            write(&h, &[]),
+            Err(WeightsError::MissingOrWrongTensor { .. })
+        ));
+        assert_eq!(
+            write(&h, &[("nope", &[1.0])]).err(),
+            Some(WeightsError::UnknownTensor)
+        );
+    }
+
+    #[test]
+    fn misaligned_bytes_are_refused_not_copied() {
+        let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
+        let mut shifted = Vec::with_capacity(bytes.len() + 1);
+        shifted.push(0);
+        shifted.extend_from_slice(&bytes);
+        let err = Weights::parse(&shifted[1..]).unwrap_err();
+        assert!(matches!(err, WeightsError::Misaligned { .. }), "{err}");
+    }
+}

@@ -333,6 +333,29 @@ pub struct SpecBatch {
     pub adjacency: Tensor<3>,
 }
 
+/// The syntax graph of `tokens` padded to `s` tokens, with self-loops, undirected, normalised
+/// as a GCN's `D^-1/2 (A + I) D^-1/2`, into `a` (`s × s`, row-major, zero on entry): a
+/// padding token has only its self-loop.
+pub fn normalized_adjacency(tokens: &SpecTokens, s: usize, a: &mut [f32]) {
+    for j in 0..s {
+        a[j * s + j] = 1.0;
+    }
+    for &(u, v) in tokens
+        .edges
+        .iter()
+        .filter(|&&(u, v)| u < s && v < s && u != v)
+    {
+        a[u * s + v] = 1.0;
+        a[v * s + u] = 1.0;
+    }
+    let degree: Vec<f32> = (0..s).map(|j| a[j * s..(j + 1) * s].iter().sum()).collect();
+    for u in 0..s {
+        for v in 0..s {
+            a[u * s + v] /= (degree[u] * degree[v]).sqrt();
+        }
+    }
+}
+
 /// `specs` padded to the longest, with their graphs.
 pub fn spec_tensors(specs: &[&SpecTokens], device: &Device) -> SpecBatch {
     let b = specs.len();
@@ -346,24 +369,7 @@ pub fn spec_tensors(specs: &[&SpecTokens], device: &Device) -> SpecBatch {
             values[at..at + SPEC_FEATURES].copy_from_slice(row);
             pad[i * s + j] = false;
         }
-        let a = &mut adjacency[i * s * s..(i + 1) * s * s];
-        for j in 0..s {
-            a[j * s + j] = 1.0;
-        }
-        for &(u, v) in tokens
-            .edges
-            .iter()
-            .filter(|&&(u, v)| u < s && v < s && u != v)
-        {
-            a[u * s + v] = 1.0;
-            a[v * s + u] = 1.0;
-        }
-        let degree: Vec<f32> = (0..s).map(|j| a[j * s..(j + 1) * s].iter().sum()).collect();
-        for u in 0..s {
-            for v in 0..s {
-                a[u * s + v] /= (degree[u] * degree[v]).sqrt();
-            }
-        }
+        normalized_adjacency(tokens, s, &mut adjacency[i * s * s..(i + 1) * s * s]);
     }
     SpecBatch {
         tokens: Tensor::from_data(TensorData::new(values, [b, s, SPEC_FEATURES]), device),

@@ -9,6 +9,10 @@
 //!   ([`expert::continue_from`], what a DAgger loop calls).
 //! - [`dataset`]: expert and recovery records, sharded and resumable, the same bytes on any
 //!   machine.
+//! - [`model`], [`train`], [`dagger`], [`evaluate`]: PASTEL and PACT in burn, trained, and judged
+//!   in closed loop.
+//! - [`export`]: the decode step with its fixed-size KV cache and the spec encoder as ONNX, and
+//!   the native weight file of `pastel-rt`.
 //!
 //! ```
 //! use pastel_export::{expert, scenario::Scenario};
@@ -26,6 +30,7 @@ pub mod dagger;
 pub mod dataset;
 pub mod evaluate;
 pub mod expert;
+pub mod export;
 pub mod micp;
 pub mod model;
 pub mod qp;
@@ -41,6 +46,13 @@ use std::path::PathBuf;
 pub enum Error {
     /// A file could not be read.
     Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A file could not be written.
+    Write {
         /// The file.
         path: PathBuf,
         /// Why.
@@ -77,6 +89,9 @@ impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Error::Io { path, source } => write!(f, "cannot read {}: {source}", path.display()),
+            Error::Write { path, source } => {
+                write!(f, "cannot write {}: {source}", path.display())
+            }
             Error::Scenario(m) => write!(f, "scenario: {m}"),
             Error::Config(m) => write!(f, "{m}"),
             Error::Model(m) => write!(f, "model: {m}"),

@@ -49,6 +49,18 @@ enum Command {
     Train(TrainArgs),
     /// Roll a checkpoint out in closed loop and print satisfaction per spec
     Evaluate(EvaluateArgs),
+    /// Export a checkpoint: the decode step and spec encoder as ONNX, and the native weight file
+    Export(ExportArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ExportArgs {
+    /// A checkpoint folder, or a run folder (its latest checkpoint)
+    #[arg(long, value_name = "DIR", value_parser = path)]
+    checkpoint: PathBuf,
+    /// Path prefix of the files: PREFIX.onnx, PREFIX-spec.onnx (PASTEL) and PREFIX.pstw
+    #[arg(long, value_name = "PREFIX", value_parser = path)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -397,12 +409,25 @@ fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
     Ok(())
 }
 
+fn export(args: &ExportArgs) -> Result<(), pastel_export::Error> {
+    let files = pastel_export::export::export(&args.checkpoint, &args.out)?;
+    let size = |p: &std::path::Path| std::fs::metadata(p).map_or(0, |m| m.len());
+    for path in std::iter::once(&files.decode)
+        .chain(&files.spec)
+        .chain(std::iter::once(&files.weights))
+    {
+        eprintln!("{} ({} bytes)", path.display(), size(path));
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     // Usage errors print clap's message and exit with status 2; --help and --version with 0.
     let result = match Cli::parse().command {
         Command::Dataset(args) => run(&args),
         Command::Train(args) => train(&args),
         Command::Evaluate(args) => evaluate(&args),
+        Command::Export(args) => export(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

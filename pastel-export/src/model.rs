@@ -45,6 +45,9 @@ pub const ACTION_DIM: usize = 2;
 /// one-hot of the token's kind (a one-hot through a linear layer is an embedding of the kind).
 pub const SPEC_FEATURES: usize = feature_len(CHANNELS.len()) + KINDS;
 
+/// Epsilon of every LayerNorm (burn's default, written into exported files).
+pub const LAYER_NORM_EPS: f32 = 1e-5;
+
 /// Masked attention scores get this instead of `-inf` (burn's convention, and it keeps f16 and
 /// exported graphs finite); `exp(-1e4)` is exactly 0 in f32, so masking is exact.
 const MASKED: f32 = -1.0e4;
@@ -284,7 +287,9 @@ impl Init {
 
     fn layer_norm(&self, d: usize) -> LayerNorm {
         // Ones and zeros: no draw from any generator.
-        LayerNormConfig::new(d).init(&self.device)
+        LayerNormConfig::new(d)
+            .with_epsilon(f64::from(LAYER_NORM_EPS))
+            .init(&self.device)
     }
 
     fn constant<const C: usize>(&self, values: [f32; C]) -> Param<Tensor<1>> {

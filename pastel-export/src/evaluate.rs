@@ -36,6 +36,19 @@ use crate::scenario::{CHANNELS, Layout, LayoutConfig, Region, Scenario, SpecForm
 /// Largest `n` per spec.
 pub const MAX_ROLLOUTS: usize = 1_000_000;
 
+/// Which boxes evaluation rollouts see.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Layouts {
+    /// What the scenario says: its `[regions]`, or a layout per rollout if its `[layout]` table
+    /// says `random = true` (what training's per-epoch evaluation uses).
+    #[default]
+    Scenario,
+    /// The scenario's `[regions]` boxes, even for a randomised-layout scenario.
+    Fixed,
+    /// A layout drawn per rollout: the scenario's `[layout]`, or [`default_layout`].
+    Random,
+}
+
 /// How to evaluate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Options {
@@ -43,8 +56,8 @@ pub struct Options {
     pub n: usize,
     /// Seed of the initial states (and layouts).
     pub seed: u64,
-    /// Draw a layout per rollout ([`Options::layout`], or the scenario's `[layout]`).
-    pub random_layout: bool,
+    /// Which boxes the rollouts see.
+    pub layout: Layouts,
     /// Rollouts per forward pass (memory, not results).
     pub batch: usize,
 }
@@ -54,7 +67,7 @@ impl Default for Options {
         Options {
             n: 100,
             seed: 0,
-            random_layout: false,
+            layout: Layouts::Scenario,
             batch: 256,
         }
     }
@@ -240,11 +253,19 @@ pub fn roll_out(
         )));
     }
     let mut scenario = scenario.clone();
-    if options.random_layout {
-        let mut layout = scenario.layout.clone().unwrap_or_else(default_layout);
-        layout.random = true;
-        scenario.layout = Some(layout);
-        scenario.validate()?;
+    match options.layout {
+        Layouts::Scenario => {}
+        Layouts::Fixed => {
+            if let Some(layout) = scenario.layout.as_mut() {
+                layout.random = false;
+            }
+        }
+        Layouts::Random => {
+            let mut layout = scenario.layout.clone().unwrap_or_else(default_layout);
+            layout.random = true;
+            scenario.layout = Some(layout);
+            scenario.validate()?;
+        }
     }
     let steps = scenario.dynamics.horizon as usize + 1;
     if steps > model.max_steps() {

@@ -227,14 +227,15 @@ struct EvaluateArgs {
     /// Seed of the initial states (and layouts)
     #[arg(long, value_name = "S", default_value_t = 0)]
     seed: u64,
-    /// The scenario's own boxes, or a layout drawn per rollout
-    #[arg(long, value_enum, default_value_t = LayoutKind::Fixed)]
-    layout: LayoutKind,
+    /// The boxes: the scenario's [regions], or a layout drawn per rollout [default: what the
+    /// checkpoint's scenario says]
+    #[arg(long, value_enum)]
+    layout: Option<LayoutKind>,
 }
 
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum LayoutKind {
-    /// The scenario's boxes
+    /// The scenario's [regions] boxes (the paper layout), also for a randomised-layout scenario
     Fixed,
     /// Boxes drawn per rollout (the scenario's [layout], or sides 1.5..2.5 at least 0.5 apart)
     Random,
@@ -317,13 +318,22 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
 }
 
 fn evaluate(args: &EvaluateArgs) -> Result<(), pastel_export::Error> {
-    use pastel_export::evaluate::{self, Options};
+    use pastel_export::evaluate::{self, Layouts, Options};
     let device = burn::tensor::Device::flex();
     let (model, meta, scenario) = pastel_export::train::load_checkpoint(&args.checkpoint, &device)?;
+    let layout = match args.layout {
+        None => Layouts::Scenario,
+        Some(LayoutKind::Fixed) => Layouts::Fixed,
+        Some(LayoutKind::Random) => Layouts::Random,
+    };
+    let random = match layout {
+        Layouts::Scenario => scenario.random_layout(),
+        other => other == Layouts::Random,
+    };
     let options = Options {
         n: args.n,
         seed: args.seed,
-        random_layout: args.layout == LayoutKind::Random,
+        layout,
         ..Options::default()
     };
     let started = Instant::now();
@@ -335,11 +345,7 @@ fn evaluate(args: &EvaluateArgs) -> Result<(), pastel_export::Error> {
         meta.epoch,
         args.n,
         args.seed,
-        if options.random_layout {
-            "random"
-        } else {
-            "fixed"
-        },
+        if random { "random" } else { "fixed" },
         started.elapsed().as_secs_f64()
     );
     print!("{report}");

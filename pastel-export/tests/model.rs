@@ -257,10 +257,25 @@ fn closed_loop_evaluation_is_seeded_and_survives_nan_actions() {
         assert!(s.mean_robustness.is_finite());
     }
     let random = Options {
-        random_layout: true,
+        layout: evaluate::Layouts::Random,
         ..options.clone()
     };
     assert_ne!(run(&model, &random), report);
+    // `Fixed` gives a randomised-layout scenario its `[regions]` boxes back.
+    let mut randomised = scenario.clone();
+    randomised.layout = Some(evaluate::default_layout());
+    let fixed = Options {
+        layout: evaluate::Layouts::Fixed,
+        ..options.clone()
+    };
+    let on =
+        |s: &Scenario, o: &Options| evaluate::evaluate(&model, s, &data.spec_names, o).unwrap();
+    assert_eq!(on(&randomised, &fixed), report);
+    assert_ne!(
+        on(&randomised, &options),
+        report,
+        "the scenario's own layouts are random"
+    );
     // A model that outputs NaN: every rollout fails, nothing panics.
     model.action_head.bias = Some(Param::from_tensor(Tensor::from_data(
         TensorData::new(vec![f32::NAN, 0.0], [2]),

@@ -344,6 +344,15 @@ fn value_info(name: &str, elem: DataType, dims: &[usize]) -> ValueInfoProto {
     }
 }
 
+/// An empty tensor of shape `dims` and type `elem`.
+fn proto(dims: &[usize], elem: DataType) -> TensorProto {
+    TensorProto {
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: elem as i32,
+        ..Default::default()
+    }
+}
+
 /// A graph under construction: nodes in order, the initializers they read, named values.
 struct Graph<'a> {
     weights: &'a Tensors,
@@ -364,16 +373,13 @@ impl<'a> Graph<'a> {
         }
     }
 
-    /// The model tensor `name` as an initializer (added on first use).
-    fn w(&mut self, name: &str) -> String {
+    /// Adds the initializer `name` that `make` builds, once (later uses share it).
+    fn initializer(&mut self, name: &str, make: impl FnOnce() -> Option<TensorProto>) -> String {
         if self.names.insert(name.to_owned()) {
-            match self.weights.get(name) {
-                Some((dims, data)) => self.initializers.push(TensorProto {
+            match make() {
+                Some(t) => self.initializers.push(TensorProto {
                     name: name.into(),
-                    dims: dims.iter().map(|&d| d as i64).collect(),
-                    data_type: DataType::Float as i32,
-                    float_data: data.clone(),
-                    ..Default::default()
+                    ..t
                 }),
                 None => self.missing = Some(name.to_owned()),
             }
@@ -381,32 +387,36 @@ impl<'a> Graph<'a> {
         name.to_owned()
     }
 
+    /// The model tensor `name` as an initializer.
+    fn w(&mut self, name: &str) -> String {
+        let weights = self.weights;
+        self.initializer(name, || {
+            let (dims, data) = weights.get(name)?;
+            Some(TensorProto {
+                float_data: data.clone(),
+                ..proto(dims, DataType::Float)
+            })
+        })
+    }
+
     /// A float constant of shape `dims`.
     fn f32s(&mut self, name: &str, dims: &[usize], data: Vec<f32>) -> String {
-        if self.names.insert(name.to_owned()) {
-            self.initializers.push(TensorProto {
-                name: name.into(),
-                dims: dims.iter().map(|&d| d as i64).collect(),
-                data_type: DataType::Float as i32,
+        self.initializer(name, || {
+            Some(TensorProto {
                 float_data: data,
-                ..Default::default()
-            });
-        }
-        name.to_owned()
+                ..proto(dims, DataType::Float)
+            })
+        })
     }
 
     /// An i64 constant of shape `dims` (`[]` for a scalar).
     fn i64s(&mut self, name: &str, dims: &[usize], data: Vec<i64>) -> String {
-        if self.names.insert(name.to_owned()) {
-            self.initializers.push(TensorProto {
-                name: name.into(),
-                dims: dims.iter().map(|&d| d as i64).collect(),
-                data_type: DataType::Int64 as i32,
+        self.initializer(name, || {
+            Some(TensorProto {
                 int64_data: data,
-                ..Default::default()
-            });
-        }
-        name.to_owned()
+                ..proto(dims, DataType::Int64)
+            })
+        })
     }
 
     /// Node `name` of type `op` reading `inputs`; its one output is also called `name`.

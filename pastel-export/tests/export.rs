@@ -236,13 +236,29 @@ fn max_diff(a: &Predictions, b: &Predictions) -> f32 {
 // ---------------------------------------------------------------------------------------------
 // tract
 
-struct Tract {
-    decode: std::sync::Arc<TypedRunnableModel>,
-    spec: Option<std::sync::Arc<TypedRunnableModel>>,
+/// What a runtime carries between decode steps: the caches, zero at the start.
+struct Caches {
     dims: Dims,
     cache: Vec<f32>,
     cross: Vec<f32>,
     pastel: bool,
+}
+
+impl Caches {
+    fn new(dims: Dims, pastel: bool) -> Self {
+        Caches {
+            dims,
+            cache: vec![0.0; dims.cache().iter().product()],
+            cross: vec![0.0; dims.cross().iter().product()],
+            pastel,
+        }
+    }
+}
+
+struct Tract {
+    decode: std::sync::Arc<TypedRunnableModel>,
+    spec: Option<std::sync::Arc<TypedRunnableModel>>,
+    state: Caches,
 }
 
 fn tract_load(bytes: &[u8]) -> Result<std::sync::Arc<TypedRunnableModel>, String> {
@@ -258,10 +274,7 @@ impl Tract {
         Tract {
             decode: tract_load(decode).unwrap(),
             spec: spec.map(|s| tract_load(s).unwrap()),
-            dims,
-            cache: vec![0.0; dims.cache().iter().product()],
-            cross: vec![0.0; dims.cross().iter().product()],
-            pastel,
+            state: Caches::new(dims, pastel),
         }
     }
 }
@@ -280,7 +293,7 @@ fn plain(t: &tract_onnx::prelude::TValue) -> Vec<f32> {
 
 impl Runtime for Tract {
     fn embed(&mut self, tokens: &[f32], padding: &[bool], adjacency: Option<&[f32]>) -> Vec<f32> {
-        let d = self.dims;
+        let d = self.state.dims;
         let s = d.spec_tokens;
         let mut inputs = tvec![
             tensor(&[1, s, d.features], tokens).into_tvalue(),
@@ -300,25 +313,25 @@ impl Runtime for Tract {
         features: [f32; 4],
         spec: Option<&[f32]>,
     ) -> ([f32; 2], [f32; 4]) {
-        let d = self.dims;
+        let d = self.state.dims;
         let mut inputs = tvec![
             tensor(&[1], &[kind]).into_tvalue(),
             tensor(&[1], &[position]).into_tvalue(),
             tensor(&[1, 4], &features).into_tvalue(),
         ];
-        if self.pastel {
+        if self.state.pastel {
             inputs.push(tensor(&[1, d.d], spec.unwrap()).into_tvalue());
         }
-        inputs.push(tensor(&d.cache(), &self.cache).into_tvalue());
-        if self.pastel {
-            inputs.push(tensor(&d.cross(), &self.cross).into_tvalue());
+        inputs.push(tensor(&d.cache(), &self.state.cache).into_tvalue());
+        if self.state.pastel {
+            inputs.push(tensor(&d.cross(), &self.state.cross).into_tvalue());
         }
         let out = self.decode.run(inputs).unwrap();
         let a = plain(&out[0]);
         let n = plain(&out[1]);
-        self.cache = plain(&out[2]);
-        if self.pastel {
-            self.cross = plain(&out[3]);
+        self.state.cache = plain(&out[2]);
+        if self.state.pastel {
+            self.state.cross = plain(&out[3]);
         }
         ([a[0], a[1]], [n[0], n[1], n[2], n[3]])
     }
@@ -344,10 +357,7 @@ fn ort_env() -> &'static ort::environment::Environment {
 struct Ort {
     decode: ort::session::Session,
     spec: Option<ort::session::Session>,
-    dims: Dims,
-    cache: Vec<f32>,
-    cross: Vec<f32>,
-    pastel: bool,
+    state: Caches,
 }
 
 fn ort_load(bytes: &[u8]) -> Result<ort::session::Session, String> {
@@ -364,10 +374,7 @@ impl Ort {
         Ort {
             decode: ort_load(decode).unwrap(),
             spec: spec.map(|s| ort_load(s).unwrap()),
-            dims,
-            cache: vec![0.0; dims.cache().iter().product()],
-            cross: vec![0.0; dims.cross().iter().product()],
-            pastel,
+            state: Caches::new(dims, pastel),
         }
     }
 }
@@ -383,7 +390,7 @@ fn ort_tensor<T: ort::value::PrimitiveTensorElementType + Copy + std::fmt::Debug
 
 impl Runtime for Ort {
     fn embed(&mut self, tokens: &[f32], padding: &[bool], adjacency: Option<&[f32]>) -> Vec<f32> {
-        let d = self.dims;
+        let d = self.state.dims;
         let s = d.spec_tokens;
         let mut inputs = vec![
             ("spec_tokens", ort_tensor(&[1, s, d.features], tokens)),
@@ -408,24 +415,24 @@ impl Runtime for Ort {
         features: [f32; 4],
         spec: Option<&[f32]>,
     ) -> ([f32; 2], [f32; 4]) {
-        let d = self.dims;
+        let d = self.state.dims;
         let mut inputs = vec![
             ("kind", ort_tensor(&[1], &[kind])),
             ("position", ort_tensor(&[1], &[position])),
             ("features", ort_tensor(&[1, 4], &features)),
-            ("past_key_values", ort_tensor(&d.cache(), &self.cache)),
+            ("past_key_values", ort_tensor(&d.cache(), &self.state.cache)),
         ];
-        if self.pastel {
+        if self.state.pastel {
             inputs.push(("spec_embedding", ort_tensor(&[1, d.d], spec.unwrap())));
-            inputs.push(("past_cross", ort_tensor(&d.cross(), &self.cross)));
+            inputs.push(("past_cross", ort_tensor(&d.cross(), &self.state.cross)));
         }
         let out = self.decode.run(inputs).unwrap();
         let get = |name: &str| out[name].try_extract_tensor::<f32>().unwrap().1.to_vec();
         let a = get("action");
         let n = get("next_state");
-        self.cache = get("present_key_values");
-        if self.pastel {
-            self.cross = get("present_cross");
+        self.state.cache = get("present_key_values");
+        if self.state.pastel {
+            self.state.cross = get("present_cross");
         }
         ([a[0], a[1]], [n[0], n[1], n[2], n[3]])
     }

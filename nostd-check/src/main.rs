@@ -1,5 +1,5 @@
 //! Exercises the no_std API end to end: parse, evaluate offline and online in `f32`, in
-//! fixed memory; read a weight file's header.
+//! fixed memory; read a weight file and decode with it.
 //! Exit status 0 means every value came out as expected.
 
 #![no_std]
@@ -57,8 +57,47 @@ fn check() -> Result<(), u8> {
     file[8] = 1;
     file[16..24].copy_from_slice(&256_u64.to_le_bytes());
     match pastel_rt::weights::Weights::parse(&file) {
-        Err(pastel_rt::weights::WeightsError::Checksum { stored: 0, .. }) => Ok(()),
-        _ => Err(9),
+        Err(pastel_rt::weights::WeightsError::Checksum { stored: 0, .. }) => {}
+        _ => return Err(9),
+    }
+    decode()
+}
+
+/// A weight file in flash, aligned so that its tensors are read in place: a tiny PASTEL
+/// (d = 4, 2 layers, 3 steps; a seed of the weights fuzz corpus).
+#[repr(C, align(64))]
+struct Aligned<T: ?Sized>(T);
+
+static TINY_PASTEL: &Aligned<[u8]> = &Aligned(*include_bytes!("../tiny-pastel.pstw"));
+
+/// The native decoder without `std` or a heap: a tiny PASTEL's spec and three steps of
+/// tokens, the cache on the stack; every prediction finite, the full cache refused.
+fn decode() -> Result<(), u8> {
+    use pastel_rt::{Decoder, KvCache, Token, weights::Weights};
+    let weights = Weights::parse(&TINY_PASTEL.0).map_err(|_| 10)?;
+    let decoder = Decoder::new(weights);
+    let mut storage = [0.0_f32; 1024];
+    let n = KvCache::required_len(decoder.header());
+    let mut cache =
+        KvCache::new(decoder.header(), storage.get_mut(..n).ok_or(11)?).map_err(|_| 12)?;
+    decoder
+        .set_spec(&mut cache, &[0.1, -0.2, 0.3, 0.05])
+        .map_err(|_| 13)?;
+    for t in 0..3 {
+        decoder.step(&mut cache, Token::Spec).map_err(|_| 14)?;
+        let p = decoder
+            .step(&mut cache, Token::State([t as f32, 2.0, 0.0, 0.0]))
+            .map_err(|_| 15)?;
+        let q = decoder
+            .step(&mut cache, Token::Action(p.action))
+            .map_err(|_| 16)?;
+        if !p.action.iter().chain(&q.next_state).all(|v| v.is_finite()) {
+            return Err(17);
+        }
+    }
+    match decoder.step(&mut cache, Token::Spec) {
+        Err(pastel_rt::DecodeError::CacheFull { capacity: 9 }) => Ok(()),
+        _ => Err(18),
     }
 }
 

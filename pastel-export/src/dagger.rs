@@ -4,8 +4,10 @@
 //! ([`evaluate::roll_out`]), picks [`Dagger::labels`] steps `k` of each rollout, and asks the
 //! expert from the middle ([`expert::continue_from`]) to finish the trajectory from the
 //! learner's own prefix `s_0..=s_k`, `a_0..a_k` so that the whole of it satisfies the spec with
-//! ρ(φ, 0) ≥ `recovery.min_robustness` (the margin of the dataset's recoveries: the prefix is
-//! the learner's, so the expert's 0.25 may already be out of reach). Each answer is a record
+//! ρ(φ, 0) ≥ `expert.min_robustness`, the data's own margin, or, where the learner's prefix has
+//! put that out of reach, with the recoveries' smaller `recovery.min_robustness` (measured:
+//! labels at the smaller margin alone teach the learner to pass nearer the faces than the data
+//! do, and cost satisfaction). Each answer is a record
 //! whose steps t ≥ k are the expert's labels (its `mask`); the learner's own steps before k are
 //! context, never imitated. A prefix from which the spec has become impossible (the learner
 //! touched the obstacle, or can no longer reach a region in time) gives no label and is counted.
@@ -107,7 +109,9 @@ pub struct Stats {
     /// Steps not asked: the prefix left the workspace or the speed limit (the expert's program
     /// cannot start there), or the policy gave a non-finite action.
     pub out_of_bounds: usize,
-    /// Failed labels, by reason.
+    /// Labels kept at the recoveries' margin because the expert's was out of reach.
+    pub at_fallback: usize,
+    /// Failed labels (at both margins), by reason.
     pub failed: Discards,
     /// The solver's work for all of them.
     pub cost: Cost,
@@ -179,33 +183,49 @@ pub fn round(
         }
     }
     stats.asked = asks.len();
-    let margin = scenario.recovery.min_robustness;
+    // The data's margin first; the recoveries' only where the first is out of reach.
+    let (wanted, fallback) = (
+        scenario.expert.min_robustness,
+        scenario.recovery.min_robustness,
+    );
+    let margins: &[f64] = if fallback < wanted {
+        &[wanted, fallback]
+    } else {
+        &[fallback]
+    };
     let answers = asks
         .par_iter()
         .map(|&(n, k)| {
             let r: &Rollout = &rollouts[n];
             let mut cost = Cost::default();
-            let answer = expert::continue_from(
-                &scenario,
-                &r.formula,
-                &r.states[..=k],
-                &r.actions[..k],
-                margin,
-                &solver,
-                &mut cost,
-            )
-            .map_err(|e| {
-                Error::Solver(format!(
-                    "DAgger round {round}, rollout {} of {}, step {k}: {e}",
-                    r.index, spec_names[r.spec]
-                ))
-            })?;
-            Ok((answer, cost))
+            let mut answer = Err(expert::Failure::Infeasible);
+            for (i, &margin) in margins.iter().enumerate() {
+                answer = expert::continue_from(
+                    &scenario,
+                    &r.formula,
+                    &r.states[..=k],
+                    &r.actions[..k],
+                    margin,
+                    &solver,
+                    &mut cost,
+                )
+                .map_err(|e| {
+                    Error::Solver(format!(
+                        "DAgger round {round}, rollout {} of {}, step {k}, margin {margin}: {e}",
+                        r.index, spec_names[r.spec]
+                    ))
+                })?;
+                if answer.is_ok() {
+                    return Ok((answer, cost, i > 0));
+                }
+            }
+            Ok((answer, cost, false))
         })
         .collect::<Result<Vec<_>, Error>>()?;
     let mut records = Vec::with_capacity(answers.len());
-    for (&(n, k), (answer, cost)) in asks.iter().zip(answers) {
+    for (&(n, k), (answer, cost, at_fallback)) in asks.iter().zip(answers) {
         stats.cost += cost;
+        stats.at_fallback += usize::from(at_fallback && answer.is_ok());
         let r = &rollouts[n];
         match answer {
             Ok(trajectory) => records.push(Record {

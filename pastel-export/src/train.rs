@@ -483,12 +483,14 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
             say(
                 &bar,
                 format!(
-                    "DAgger round {}: {} rollouts, {} labels asked, {} kept ({} infeasible, {} \
-                 capped, {} rejected, {} outside the bounds), {} solver nodes",
+                    "DAgger round {}: {} rollouts, {} labels asked, {} kept ({} of them at the \
+                 recoveries' margin; {} infeasible, {} capped, {} rejected, {} outside the \
+                 bounds), {} solver nodes",
                     round + 1,
                     stats.rollouts,
                     stats.asked,
                     stats.kept,
+                    stats.at_fallback,
                     stats.failed.infeasible,
                     stats.failed.capped,
                     stats.failed.rejected,

@@ -69,6 +69,8 @@ fn a_round_labels_the_policys_own_prefix_with_a_verified_continuation() {
 
     let u_max = scenario.dynamics.max_accel;
     let margin = scenario.recovery.min_robustness;
+    // The data's margin first: the labels kept only at the recoveries' margin are counted.
+    let mut at_expert_margin = 0;
     for record in &labels.records {
         let t = &record.trajectory;
         let k = record.perturbed.unwrap() + 1;
@@ -111,7 +113,13 @@ fn a_round_labels_the_policys_own_prefix_with_a_verified_continuation() {
         let formula = scenario.formula(&data.spec_names[record.spec]).unwrap();
         let rho = robustness::evaluate_vec(&formula, &trace).unwrap()[0];
         assert!(rho >= margin - 1e-6 && rho == t.robustness, "ρ = {rho}");
+        at_expert_margin += usize::from(rho >= scenario.expert.min_robustness - 1e-6);
     }
+    assert!(scenario.expert.min_robustness > margin);
+    assert!(
+        at_expert_margin >= stats.kept - stats.at_fallback,
+        "{at_expert_margin} labels at the expert's margin, {stats:?}"
+    );
 
     // The written file reads back: the same records, rounded to f32, and batch loads it.
     let dir = tempfile::tempdir().unwrap();

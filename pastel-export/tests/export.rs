@@ -439,6 +439,104 @@ impl Runtime for Ort {
 }
 
 // ---------------------------------------------------------------------------------------------
+// pastel-rt's native decoder over the weight file.
+
+/// `bytes` in 8-byte aligned memory (the reader borrows `f32`s in place).
+fn aligned(bytes: &[u8]) -> Vec<u64> {
+    let mut words = vec![0_u64; bytes.len().div_ceil(8)];
+    bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+    words
+}
+
+/// The spec embedding on board: `pastel_stl`'s tokenizer, `pastel_rt::spec_encoder`'s
+/// features (and graph), its encoder; checked against what training fed the model.
+fn native_embedding(
+    file: &[u8],
+    formula: &pastel_export::scenario::SpecFormula,
+    tokens: &SpecTokens,
+    gcn: bool,
+) -> Vec<f32> {
+    use pastel_rt::spec_encoder;
+    let words = aligned(file);
+    let weights = Weights::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..file.len()]).unwrap();
+    let encoded: pastel_stl::tokens::Tokens<64, 6> =
+        pastel_stl::tokens::Tokens::encode(formula).unwrap();
+    let bounds = scenario().dynamics.channel_bounds();
+    let scale =
+        pastel_stl::tokens::Scale::new(30, bounds.map(|b| b.0), bounds.map(|b| b.1)).unwrap();
+    let n = encoded.len();
+    let mut features = vec![0.0; n * spec_encoder::features_per_token(6)];
+    spec_encoder::features(encoded.as_slice(), &scale, &mut features).unwrap();
+    let trained: Vec<f32> = tokens.features.iter().flatten().copied().collect();
+    assert_eq!(
+        features, trained,
+        "on-board features are the training features"
+    );
+    let adjacency = gcn.then(|| {
+        let mut a = vec![0.0; n * n];
+        spec_encoder::adjacency(encoded.as_slice(), &mut a).unwrap();
+        let mut trained = vec![0.0; n * n];
+        batch::normalized_adjacency(tokens, n, &mut trained);
+        let diff = a
+            .iter()
+            .zip(&trained)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max);
+        assert!(diff <= 1e-6, "on-board graph |Δ| = {diff}");
+        a
+    });
+    let mut scratch = vec![0.0; pastel_rt::spec_encoder::scratch_len(weights.header())];
+    let mut out = vec![0.0; weights.header().d_model as usize];
+    pastel_rt::spec_encoder::encode(
+        &weights,
+        &features,
+        adjacency.as_deref(),
+        &mut scratch,
+        &mut out,
+    )
+    .unwrap();
+    out
+}
+
+fn native_loop(
+    file: &[u8],
+    spec_embedding: Option<&[f32]>,
+    states: &[[f32; 4]],
+    actions: &[[f32; 2]],
+) -> Predictions {
+    use pastel_rt::{Decoder, KvCache, Token};
+    let words = aligned(file);
+    let weights = Weights::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..file.len()]).unwrap();
+    let decoder = Decoder::new(weights);
+    let mut storage = vec![0.0_f32; KvCache::required_len(decoder.header())];
+    let mut cache = KvCache::new(decoder.header(), &mut storage).unwrap();
+    if let Some(e) = spec_embedding {
+        decoder.set_spec(&mut cache, e).unwrap();
+    }
+    let mut out = Predictions {
+        actions: vec![],
+        next_states: vec![],
+    };
+    for (s, a) in states.iter().zip(actions) {
+        if spec_embedding.is_some() {
+            decoder.step(&mut cache, Token::Spec).unwrap();
+        }
+        out.actions
+            .push(decoder.step(&mut cache, Token::State(*s)).unwrap().action);
+        let next = decoder
+            .step(&mut cache, Token::Action(*a))
+            .unwrap()
+            .next_state;
+        out.next_states.push(next);
+    }
+    // Full: one more token is refused, and changes nothing.
+    let at = cache.position();
+    assert!(decoder.step(&mut cache, Token::State(states[0])).is_err());
+    assert_eq!(cache.position(), at);
+    out
+}
+
+// ---------------------------------------------------------------------------------------------
 // The checks.
 
 /// Exports `model` in memory and compares both runtimes with burn on one sequence per spec;
@@ -494,8 +592,38 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
             );
             worst = worst.max(diff);
         }
+        // The native spec encoder and decoder, from the weight file alone.
+        let native = export::weight_file(model, meta).unwrap();
+        let embedding = pastel.then(|| {
+            native_embedding(
+                &native,
+                &formula,
+                &tokens,
+                meta.model.encoder == Encoder::Gcn,
+            )
+        });
+        if let (Some(e), Some(b)) = (&embedding, &burn_spec) {
+            let diff = e
+                .iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max);
+            assert!(
+                diff <= TOLERANCE,
+                "{label} {name} native: spec embedding |Δ| = {diff}"
+            );
+        }
+        let got = native_loop(&native, embedding.as_deref(), &states, &actions);
+        let diff = max_diff(&got, &expected);
+        assert!(
+            diff <= TOLERANCE,
+            "{label} {name} native: |Δ| = {diff} over 31 steps"
+        );
+        worst = worst.max(diff);
     }
-    eprintln!("{label}: max |Δ| {worst:.2e} (tract and ort against burn, 3 specs × 31 steps)");
+    eprintln!(
+        "{label}: max |Δ| {worst:.2e} (tract, ort and native against burn, 3 specs × 31 steps)"
+    );
     worst
 }
 

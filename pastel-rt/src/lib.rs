@@ -1,10 +1,12 @@
 //! PASTEL's on-board runtime: what a controller links to plan with a trained model, in memory
 //! the caller owns, without `std` or a heap.
 //!
-//! This release holds the native weight file ([`weights`]): a flat little-endian blob with a
-//! versioned, checksummed header, every tensor 64-byte aligned, read in place as `&[f32]`
-//! (`include_bytes!` into an aligned static works) and validated to the last byte. The
-//! decoder with its fixed-size KV cache comes next, on top of it.
+//! - [`weights`]: the native weight file, a flat little-endian blob with a versioned,
+//!   checksummed header, every tensor 64-byte aligned, read in place as `&[f32]`
+//!   (`include_bytes!` into an aligned static works) and validated to the last byte.
+//! - [`Decoder`] and [`KvCache`]: one decoding step of PASTEL or PACT over the borrowed
+//!   weights, the sequence's keys and values in a buffer the caller owns, no allocation, O(t)
+//!   work for the token at position t.
 //!
 //! # Example
 //! ```
@@ -28,4 +30,11 @@
 #[cfg(feature = "alloc")]
 extern crate alloc;
 
+pub mod decoder;
+mod kernels;
+pub mod kv_cache;
+pub mod spec_encoder;
 pub mod weights;
+
+pub use decoder::{DecodeError, Decoder, Prediction, Token};
+pub use kv_cache::{CacheError, KvCache};

@@ -1089,7 +1089,7 @@ pub fn write(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use alloc::vec::Vec;
 
@@ -1122,12 +1122,14 @@ mod tests {
     }
 
     /// Every tensor of the layout, filled with distinct small values.
-    fn file(h: &Header) -> Vec<u8> {
+    pub(crate) fn file(h: &Header) -> Vec<u8> {
         let owned: Vec<(Name, Vec<f32>)> = h
             .layout()
             .enumerate()
             .map(|(k, t)| {
-                let v = (0..t.len()).map(|i| (k as f32) + i as f32 * 1e-3).collect();
+                let v = (0..t.len())
+                    .map(|i| ((k as u64 * 7 + i) % 13) as f32 * 0.05 - 0.3)
+                    .collect();
                 (t.name, v)
             })
             .collect();
@@ -1158,7 +1160,7 @@ mod tests {
                 let got = w.tensor(&t.name).expect("present");
                 assert_eq!(got.shape(), t.shape(), "{}", t.name);
                 assert_eq!(got.data.len() as u64, t.len());
-                assert_eq!(got.data[0], k as f32);
+                assert_eq!(got.data[0], ((k * 7) % 13) as f32 * 0.05 - 0.3);
                 let offset = got.data.as_ptr() as usize - bytes.as_ptr() as usize;
                 assert_eq!(offset % ALIGN, 0, "{} is aligned", t.name);
             }

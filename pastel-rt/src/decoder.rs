@@ -1,0 +1,469 @@
+//! One decoding step of PASTEL or PACT, as llama2.c's `forward`: the weights borrowed from the
+//! file, the sequence's state in a [`KvCache`], no allocation, O(t) work for the token at
+//! position t.
+//!
+//! The recipe is the exported ONNX decode step's (and burn's forward pass at that position):
+//! embed the token (state, action or spec), add its position and timestep embeddings; per
+//! pre-LN block write its key and value into row t and attend over rows `0..=t`; final
+//! LayerNorm; for PASTEL the spec embedding's query attends over the causal outputs so far
+//! (the cross cache) and a LayerNorm closes the residual; the heads give the action and the
+//! next state in physical units.
+
+use libm::sqrtf;
+
+use crate::kernels::{add, attend, dense, gelu, layer_norm};
+use crate::kv_cache::{KvCache, Parts};
+use crate::weights::{Header, ModelKind, Weights};
+
+/// A token of the sequence, physical units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Token {
+    /// PASTEL's spec token (the embedding set with [`Decoder::set_spec`]).
+    Spec,
+    /// A state `(x, y, vx, vy)`.
+    State([f32; 4]),
+    /// An action `(ux, uy)`.
+    Action([f32; 2]),
+}
+
+/// What the heads say at a token, physical units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Prediction {
+    /// The action `a_t` (meaningful at a state token). May be NaN or out of the actuator
+    /// bounds: the caller (the shield) decides.
+    pub action: [f32; 2],
+    /// The next state `s_{t+1}` (meaningful at an action token).
+    pub next_state: [f32; 4],
+}
+
+/// Why a step was refused; the cache is unchanged.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum DecodeError {
+    /// Every position is written.
+    CacheFull {
+        /// The positions the model has.
+        capacity: usize,
+    },
+    /// A state or action value is NaN or infinite.
+    NonFinite,
+    /// The cache was made for a model of another shape.
+    CacheMismatch,
+    /// A PASTEL token came before [`Decoder::set_spec`], or a spec token went to PACT.
+    NoSpec,
+    /// A spec embedding of the wrong length or with a NaN or infinity.
+    BadSpec,
+}
+
+impl core::fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            DecodeError::CacheFull { capacity } => write!(
+                f,
+                "the sequence is full: all {capacity} positions are decoded (reset the cache)"
+            ),
+            DecodeError::NonFinite => write!(f, "a state or action value is NaN or infinite"),
+            DecodeError::CacheMismatch => {
+                write!(f, "the KV cache was made for a model of another shape")
+            }
+            DecodeError::NoSpec => write!(
+                f,
+                "PASTEL needs a spec embedding (Decoder::set_spec) before its first token, \
+                 and PACT has no spec token"
+            ),
+            DecodeError::BadSpec => write!(
+                f,
+                "the spec embedding has the wrong length or a NaN or infinity"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for DecodeError {}
+
+/// Tensor indices in the file's layout (`Header::layout`), by section.
+#[derive(Clone, Copy, Debug)]
+struct Index {
+    /// `layer0.ln_1.weight`.
+    blocks: usize,
+    /// `ln_f.weight`.
+    ln_f: usize,
+    /// `cross.query.weight` (PASTEL).
+    cross: usize,
+    /// `action_head.weight`.
+    heads: usize,
+}
+
+/// Tensors per decoder block, in the layout's order.
+const BLOCK: usize = 12;
+
+impl Index {
+    fn of(h: &Header) -> Self {
+        let blocks = 6;
+        let ln_f = blocks + BLOCK * h.n_layers as usize;
+        let after = ln_f + 2;
+        let (cross, heads) = match h.kind {
+            ModelKind::Pact => (0, after),
+            ModelKind::Pastel => {
+                let per = match h.encoder {
+                    crate::weights::SpecEncoder::Gcn => 6,
+                    _ => BLOCK,
+                };
+                // spec.embed (2), spec.pos, the encoder's layers, spec.ln/fc/out (6).
+                let cross = after + 3 + per * h.encoder_layers as usize + 6;
+                (cross, cross + 8)
+            }
+        };
+        Index {
+            blocks,
+            ln_f,
+            cross,
+            heads,
+        }
+    }
+}
+
+/// The decoder of a validated weight file.
+#[derive(Clone, Copy, Debug)]
+pub struct Decoder<'w> {
+    weights: Weights<'w>,
+    index: Index,
+    parts: Parts,
+}
+
+impl<'w> Decoder<'w> {
+    /// The decoder of `weights`.
+    pub fn new(weights: Weights<'w>) -> Self {
+        let h = weights.header();
+        Decoder {
+            index: Index::of(h),
+            parts: Parts::of(h),
+            weights,
+        }
+    }
+
+    /// The model's header.
+    pub fn header(&self) -> &Header {
+        self.weights.header()
+    }
+
+    /// Tensor `i`'s values (the layout guarantees it exists for a validated file).
+    fn t(&self, i: usize) -> &'w [f32] {
+        self.weights.get(i).map_or(&[], |t| t.data)
+    }
+
+    /// Sets the sequence's spec embedding (PASTEL; from the spec encoder) and resets the
+    /// cache: a new spec is a new sequence.
+    ///
+    /// # Errors
+    /// [`DecodeError::NoSpec`] for PACT, [`DecodeError::BadSpec`] for an embedding of the
+    /// wrong length or not finite, [`DecodeError::CacheMismatch`].
+    pub fn set_spec(&self, cache: &mut KvCache<'_>, embedding: &[f32]) -> Result<(), DecodeError> {
+        let p = self.parts;
+        if cache.parts != p {
+            return Err(DecodeError::CacheMismatch);
+        }
+        if !p.pastel {
+            return Err(DecodeError::NoSpec);
+        }
+        if embedding.len() != p.d || !embedding.iter().all(|v| v.is_finite()) {
+            return Err(DecodeError::BadSpec);
+        }
+        cache.reset();
+        let (spec, query) = cache.buf[p.spec_at..p.spec_at + 2 * p.d].split_at_mut(p.d);
+        spec.copy_from_slice(embedding);
+        // The cross-attention's query depends on the spec alone: once per sequence.
+        let c = self.index.cross;
+        dense(query, spec, self.t(c), self.t(c + 1));
+        cache.has_spec = true;
+        Ok(())
+    }
+
+    /// Decodes `token` at the cache's next position and writes its keys and values.
+    ///
+    /// # Errors
+    /// [`DecodeError`]; the cache is unchanged on error.
+    pub fn step(&self, cache: &mut KvCache<'_>, token: Token) -> Result<Prediction, DecodeError> {
+        let p = self.parts;
+        let h = self.weights.header();
+        if cache.parts != p {
+            return Err(DecodeError::CacheMismatch);
+        }
+        let pos = cache.len;
+        if pos >= p.rows {
+            return Err(DecodeError::CacheFull { capacity: p.rows });
+        }
+        if p.pastel != cache.has_spec || (!p.pastel && token == Token::Spec) {
+            return Err(DecodeError::NoSpec);
+        }
+        let finite = match token {
+            Token::State(s) => s.iter().all(|v| v.is_finite()),
+            Token::Action(a) => a.iter().all(|v| v.is_finite()),
+            Token::Spec => true,
+        };
+        if !finite {
+            return Err(DecodeError::NonFinite);
+        }
+        let (d, eps) = (p.d, h.layer_norm_eps);
+        let (caches, scratch) = cache.buf.split_at_mut(p.scratch_at);
+        let (x, rest) = scratch.split_at_mut(d);
+        let (xn, rest) = rest.split_at_mut(d);
+        let (y, rest) = rest.split_at_mut(d);
+        let (z, rest) = rest.split_at_mut(d);
+        let (qkv, rest) = rest.split_at_mut(3 * d);
+        let (hidden, rest) = rest.split_at_mut(4 * d);
+        let scores = &mut rest[..p.rows];
+
+        // The token's embedding and its positions.
+        let n = &h.norm;
+        match token {
+            Token::Spec => x.copy_from_slice(&caches[p.spec_at..p.spec_at + d]),
+            Token::State(s) => {
+                let v: [f32; 4] =
+                    core::array::from_fn(|i| (s[i] - n.state_mean[i]) / n.state_scale[i]);
+                dense(x, &v, self.t(0), self.t(1));
+            }
+            Token::Action(a) => {
+                let v: [f32; 2] =
+                    core::array::from_fn(|i| (a[i] - n.action_mean[i]) / n.action_scale[i]);
+                dense(x, &v, self.t(2), self.t(3));
+            }
+        }
+        let step = pos / h.tokens_per_step() as usize;
+        let (pos_token, pos_step) = (self.t(4), self.t(5));
+        for ((v, a), b) in x
+            .iter_mut()
+            .zip(&pos_token[pos * d..(pos + 1) * d])
+            .zip(&pos_step[step * d..(step + 1) * d])
+        {
+            *v += a + b;
+        }
+
+        // The decoder blocks.
+        let scale = 1.0 / sqrtf(p.head_dim as f32);
+        for layer in 0..p.layers {
+            let w = self.index.blocks + BLOCK * layer;
+            layer_norm(xn, x, self.t(w), self.t(w + 1), eps);
+            dense(qkv, xn, self.t(w + 2), self.t(w + 3));
+            for head in 0..p.heads {
+                let hd = p.head_dim;
+                let (q, k, v) = (
+                    &qkv[head * hd..(head + 1) * hd],
+                    &qkv[d + head * hd..d + (head + 1) * hd],
+                    &qkv[2 * d + head * hd..2 * d + (head + 1) * hd],
+                );
+                let ko = p.kv(layer, 0, head, 0);
+                let vo = p.kv(layer, 1, head, 0);
+                caches[ko + pos * hd..ko + (pos + 1) * hd].copy_from_slice(k);
+                caches[vo + pos * hd..vo + (pos + 1) * hd].copy_from_slice(v);
+                attend(
+                    &mut y[head * hd..(head + 1) * hd],
+                    q,
+                    &caches[ko..ko + (pos + 1) * hd],
+                    &caches[vo..vo + (pos + 1) * hd],
+                    &mut scores[..=pos],
+                    scale,
+                );
+            }
+            dense(z, y, self.t(w + 4), self.t(w + 5));
+            add(x, z);
+            layer_norm(xn, x, self.t(w + 6), self.t(w + 7), eps);
+            dense(hidden, xn, self.t(w + 8), self.t(w + 9));
+            gelu(hidden);
+            dense(z, hidden, self.t(w + 10), self.t(w + 11));
+            add(x, z);
+        }
+        let f = self.index.ln_f;
+        layer_norm(xn, x, self.t(f), self.t(f + 1), eps); // xn = h, the causal output
+
+        // PASTEL: the spec's query over the causal outputs so far, then LayerNorm(h + c).
+        let out: &[f32] = if p.pastel {
+            let c = self.index.cross;
+            dense(&mut qkv[..2 * d], xn, self.t(c + 2), self.t(c + 3)); // (keys | values) of h
+            let query_at = p.spec_at + d;
+            for head in 0..p.heads {
+                let hd = p.head_dim;
+                let ko = p.cross(0, head, 0);
+                let vo = p.cross(1, head, 0);
+                caches[ko + pos * hd..ko + (pos + 1) * hd]
+                    .copy_from_slice(&qkv[head * hd..(head + 1) * hd]);
+                caches[vo + pos * hd..vo + (pos + 1) * hd]
+                    .copy_from_slice(&qkv[d + head * hd..d + (head + 1) * hd]);
+                let (front, back) = caches.split_at(query_at);
+                attend(
+                    &mut y[head * hd..(head + 1) * hd],
+                    &back[head * hd..(head + 1) * hd],
+                    &front[ko..ko + (pos + 1) * hd],
+                    &front[vo..vo + (pos + 1) * hd],
+                    &mut scores[..=pos],
+                    scale,
+                );
+            }
+            dense(z, y, self.t(c + 4), self.t(c + 5));
+            add(z, xn);
+            layer_norm(x, z, self.t(c + 6), self.t(c + 7), eps);
+            x
+        } else {
+            xn
+        };
+
+        // The heads, back to physical units.
+        let t = self.index.heads;
+        let mut action = [0.0_f32; 2];
+        let mut next_state = [0.0_f32; 4];
+        dense(&mut action, out, self.t(t), self.t(t + 1));
+        dense(&mut next_state, out, self.t(t + 2), self.t(t + 3));
+        let physical = |v: &mut [f32], scale: &[f32], mean: &[f32]| {
+            for ((v, s), m) in v.iter_mut().zip(scale).zip(mean) {
+                *v = *v * s + m;
+            }
+        };
+        physical(&mut action, &n.action_scale, &n.action_mean);
+        physical(&mut next_state, &n.state_scale, &n.state_mean);
+        cache.len = pos + 1;
+        Ok(Prediction { action, next_state })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::SpecEncoder;
+    use crate::weights::tests::{file, header};
+    use alloc::vec;
+    use alloc::vec::Vec;
+
+    fn words(bytes: &[u8]) -> Vec<u64> {
+        let mut w = vec![0_u64; bytes.len().div_ceil(8)];
+        bytemuck::cast_slice_mut::<u64, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
+        w
+    }
+
+    #[test]
+    fn refused_tokens_leave_the_cache_unchanged() {
+        for (kind, encoder) in [
+            (ModelKind::Pact, SpecEncoder::None),
+            (ModelKind::Pastel, SpecEncoder::Transformer),
+        ] {
+            let h = header(kind, encoder);
+            let bytes = file(&h);
+            let w = words(&bytes);
+            let weights = Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap();
+            let decoder = Decoder::new(weights);
+            let mut storage = vec![0.0; KvCache::required_len(&h)];
+            assert!(KvCache::new(&h, &mut storage[1..]).is_err());
+            let mut cache = KvCache::new(&h, &mut storage).unwrap();
+            let pastel = kind == ModelKind::Pastel;
+            if pastel {
+                assert_eq!(
+                    decoder.step(&mut cache, Token::Spec),
+                    Err(DecodeError::NoSpec)
+                );
+                let d = h.d_model as usize;
+                assert_eq!(
+                    decoder.set_spec(&mut cache, &vec![0.1; d - 1]),
+                    Err(DecodeError::BadSpec)
+                );
+                assert_eq!(
+                    decoder.set_spec(&mut cache, &vec![f32::NAN; d]),
+                    Err(DecodeError::BadSpec)
+                );
+                decoder.set_spec(&mut cache, &vec![0.1; d]).unwrap();
+                decoder.step(&mut cache, Token::Spec).unwrap();
+            } else {
+                assert_eq!(
+                    decoder.step(&mut cache, Token::Spec),
+                    Err(DecodeError::NoSpec)
+                );
+                assert_eq!(
+                    decoder.set_spec(&mut cache, &[0.0; 8]),
+                    Err(DecodeError::NoSpec)
+                );
+            }
+            let first = decoder
+                .step(&mut cache, Token::State([2.0, 3.0, 0.1, -0.1]))
+                .unwrap();
+            let at = cache.position();
+            let before: Vec<f32> = cache.buf.to_vec();
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                assert_eq!(
+                    decoder.step(&mut cache, Token::State([bad, 0.0, 0.0, 0.0])),
+                    Err(DecodeError::NonFinite)
+                );
+                assert_eq!(
+                    decoder.step(&mut cache, Token::Action([0.0, bad])),
+                    Err(DecodeError::NonFinite)
+                );
+            }
+            assert_eq!(cache.position(), at);
+            assert_eq!(cache.buf[..], before[..], "a refused token writes nothing");
+            // Fill every row; then the cache is full and says so.
+            while cache.position() < cache.capacity() {
+                decoder.step(&mut cache, Token::Action([0.1, 0.2])).unwrap();
+            }
+            assert_eq!(
+                decoder.step(&mut cache, Token::Action([0.1, 0.2])),
+                Err(DecodeError::CacheFull {
+                    capacity: cache.capacity()
+                })
+            );
+            // Reset: the same first token gives the same prediction.
+            cache.reset();
+            if pastel {
+                decoder
+                    .set_spec(&mut cache, &vec![0.1; h.d_model as usize])
+                    .unwrap();
+                decoder.step(&mut cache, Token::Spec).unwrap();
+            }
+            assert_eq!(
+                decoder
+                    .step(&mut cache, Token::State([2.0, 3.0, 0.1, -0.1]))
+                    .unwrap(),
+                first
+            );
+        }
+    }
+
+    #[test]
+    fn a_copied_cache_decodes_as_the_original() {
+        let h = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        let bytes = file(&h);
+        let w = words(&bytes);
+        let decoder =
+            Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+        let (mut a, mut b) = (
+            vec![0.0; KvCache::required_len(&h)],
+            vec![0.0; KvCache::required_len(&h)],
+        );
+        let mut cache = KvCache::new(&h, &mut a).unwrap();
+        let mut copy = KvCache::new(&h, &mut b).unwrap();
+        decoder
+            .set_spec(&mut cache, &vec![0.2; h.d_model as usize])
+            .unwrap();
+        for token in [
+            Token::Spec,
+            Token::State([1.0, 2.0, 0.0, 0.0]),
+            Token::Action([0.3, -0.2]),
+        ] {
+            decoder.step(&mut cache, token).unwrap();
+        }
+        cache.copy_into(&mut copy).unwrap();
+        let next = Token::Spec;
+        assert_eq!(
+            decoder.step(&mut copy, next),
+            decoder.step(&mut cache, next)
+        );
+        let mut other = header(ModelKind::Pact, SpecEncoder::None);
+        other.max_steps = 2;
+        let mut c = vec![0.0; KvCache::required_len(&other)];
+        let mut wrong = KvCache::new(&other, &mut c).unwrap();
+        assert_eq!(
+            cache.copy_into(&mut wrong),
+            Err(crate::CacheError::ShapeMismatch)
+        );
+        assert_eq!(
+            decoder.step(&mut wrong, Token::State([0.0; 4])),
+            Err(DecodeError::CacheMismatch)
+        );
+    }
+}

@@ -1,0 +1,194 @@
+//! The decoder's state for one sequence, in memory the caller owns.
+//!
+//! One `&mut [f32]` of [`KvCache::required_len`] values holds everything a sequence changes:
+//! the self-attention keys and values of every layer (`(layers, 2, heads, T, head_dim)`, the
+//! ONNX graph's `past_key_values`), PASTEL's cross-attention keys and values
+//! (`(2, heads, T, head_dim)`), the spec embedding and its cross-attention query, and the
+//! decoder's scratch. `T` = `max_steps × tokens_per_step`. Nothing is allocated; a copy for a
+//! look-ahead is [`KvCache::copy_into`] another buffer of the same length.
+
+use crate::weights::{Header, ModelKind};
+
+/// Why a cache cannot be made or used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum CacheError {
+    /// The buffer's length is not [`KvCache::required_len`] of the header.
+    WrongLength {
+        /// What the header needs.
+        expected: usize,
+        /// What was given.
+        got: usize,
+    },
+    /// Every row is written: the sequence is as long as the model's positions.
+    Full {
+        /// Rows of the cache.
+        rows: usize,
+    },
+    /// The two caches belong to models of different shapes.
+    ShapeMismatch,
+}
+
+impl core::fmt::Display for CacheError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            CacheError::WrongLength { expected, got } => write!(
+                f,
+                "KV cache buffer of {got} values; this model needs exactly {expected} \
+                 (KvCache::required_len)"
+            ),
+            CacheError::Full { rows } => {
+                write!(
+                    f,
+                    "KV cache full: all {rows} positions are written (reset it)"
+                )
+            }
+            CacheError::ShapeMismatch => write!(f, "the caches belong to models of other shapes"),
+        }
+    }
+}
+
+impl core::error::Error for CacheError {}
+
+/// Offsets of the parts of a cache buffer, from a header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Parts {
+    pub d: usize,
+    pub heads: usize,
+    pub head_dim: usize,
+    pub layers: usize,
+    pub rows: usize,
+    pub pastel: bool,
+    /// `(layers, 2, heads, rows, head_dim)` at 0.
+    pub kv_len: usize,
+    /// `(2, heads, rows, head_dim)` after the self-attention cache (PASTEL; else 0 long).
+    pub cross_at: usize,
+    /// `spec (d), cross query (d)` after the cross cache (PASTEL; else 0 long).
+    pub spec_at: usize,
+    /// Scratch: `x, xn, y, z (d each), qkv (3d), hidden (4d), scores (rows)`.
+    pub scratch_at: usize,
+    pub len: usize,
+}
+
+impl Parts {
+    pub(crate) fn of(h: &Header) -> Self {
+        let d = h.d_model as usize;
+        let heads = h.n_heads as usize;
+        let head_dim = d / heads.max(1);
+        let layers = h.n_layers as usize;
+        let rows = h.max_tokens() as usize;
+        let pastel = h.kind == ModelKind::Pastel;
+        let kv_len = layers * 2 * heads * rows * head_dim;
+        let cross_len = if pastel {
+            2 * heads * rows * head_dim
+        } else {
+            0
+        };
+        let spec_len = if pastel { 2 * d } else { 0 };
+        let scratch_len = 4 * d + 3 * d + 4 * d + rows;
+        let cross_at = kv_len;
+        let spec_at = cross_at + cross_len;
+        let scratch_at = spec_at + spec_len;
+        Parts {
+            d,
+            heads,
+            head_dim,
+            layers,
+            rows,
+            pastel,
+            kv_len,
+            cross_at,
+            spec_at,
+            scratch_at,
+            len: scratch_at + scratch_len,
+        }
+    }
+
+    /// Offset of row `row` of head `head`'s keys (`which` = 0) or values (1) in layer `layer`.
+    pub(crate) fn kv(&self, layer: usize, which: usize, head: usize, row: usize) -> usize {
+        (((layer * 2 + which) * self.heads + head) * self.rows + row) * self.head_dim
+    }
+
+    /// The same in the cross-attention cache.
+    pub(crate) fn cross(&self, which: usize, head: usize, row: usize) -> usize {
+        self.cross_at + ((which * self.heads + head) * self.rows + row) * self.head_dim
+    }
+}
+
+/// One sequence's state: caches, spec embedding, position, scratch.
+#[derive(Debug)]
+pub struct KvCache<'a> {
+    pub(crate) buf: &'a mut [f32],
+    pub(crate) parts: Parts,
+    /// Tokens written (the next token's position).
+    pub(crate) len: usize,
+    /// Whether a spec embedding is set (PASTEL).
+    pub(crate) has_spec: bool,
+}
+
+impl<'a> KvCache<'a> {
+    /// Values a cache buffer for a model with `header` must hold.
+    ///
+    /// ```
+    /// # use pastel_rt::{KvCache, weights::Header};
+    /// # fn f(header: &Header) {
+    /// let mut storage = vec![0.0_f32; KvCache::required_len(header)];
+    /// let cache = KvCache::new(header, &mut storage).unwrap();
+    /// # }
+    /// ```
+    pub fn required_len(header: &Header) -> usize {
+        Parts::of(header).len
+    }
+
+    /// A cache over `buf`, empty.
+    ///
+    /// # Errors
+    /// [`CacheError::WrongLength`] if `buf` is not [`KvCache::required_len`] long.
+    pub fn new(header: &Header, buf: &'a mut [f32]) -> Result<Self, CacheError> {
+        let parts = Parts::of(header);
+        if buf.len() != parts.len {
+            return Err(CacheError::WrongLength {
+                expected: parts.len,
+                got: buf.len(),
+            });
+        }
+        Ok(KvCache {
+            buf,
+            parts,
+            len: 0,
+            has_spec: false,
+        })
+    }
+
+    /// Forgets the sequence (and the spec): the next token is at position 0. O(1): rows are
+    /// overwritten before they are read.
+    pub fn reset(&mut self) {
+        self.len = 0;
+        self.has_spec = false;
+    }
+
+    /// Tokens written so far: the next token's position.
+    pub fn position(&self) -> usize {
+        self.len
+    }
+
+    /// Positions this cache holds (`max_steps × tokens_per_step`).
+    pub fn capacity(&self) -> usize {
+        self.parts.rows
+    }
+
+    /// Copies this sequence's state into `other` (a look-ahead on a copy, as the shield does).
+    ///
+    /// # Errors
+    /// [`CacheError::ShapeMismatch`] if `other` belongs to a model of another shape.
+    pub fn copy_into(&self, other: &mut KvCache<'_>) -> Result<(), CacheError> {
+        if other.parts != self.parts {
+            return Err(CacheError::ShapeMismatch);
+        }
+        // Only what is live: the written rows of every cache, the spec, no scratch.
+        other.buf[..self.parts.scratch_at].copy_from_slice(&self.buf[..self.parts.scratch_at]);
+        other.len = self.len;
+        other.has_spec = self.has_spec;
+        Ok(())
+    }
+}

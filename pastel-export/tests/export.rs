@@ -778,6 +778,16 @@ fn bad_files_give_clear_errors_from_every_reader() {
     let e = Weights::parse(&onnx).unwrap_err().to_string();
     assert!(e.contains("not a PASTEL weight file"), "{e}");
     assert!(tract_load(&native).is_err() && ort_load(&native).is_err());
+    // A model with a NaN weight is refused by every writer, with the tensor's name.
+    let mut broken = Model::new(&config, &norm(), 5, &device).unwrap();
+    let nan = Tensor::from_data(TensorData::new(vec![f32::NAN, 0.0], [2]), &device);
+    broken.action_head.bias = Some(Param::from_tensor(nan));
+    let e = export::decode_graph(&broken, &meta)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("action_head.bias") && e.contains("NaN"), "{e}");
+    let e = export::weight_file(&broken, &meta).unwrap_err().to_string();
+    assert!(e.contains("action_head.bias") && e.contains("NaN"), "{e}");
 }
 
 #[test]

@@ -362,3 +362,120 @@ pub fn encode(
     dense(out, fc, t(w + 4), t(w + 5));
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::tests::{file, header};
+    use alloc::vec;
+    use alloc::vec::Vec;
+
+    fn words(bytes: &[u8]) -> Vec<u64> {
+        let mut w = vec![0_u64; bytes.len().div_ceil(8)];
+        bytemuck::cast_slice_mut::<u64, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
+        w
+    }
+
+    #[test]
+    fn bad_inputs_are_refused_and_leave_the_output_alone() {
+        for encoder in [SpecEncoder::Transformer, SpecEncoder::Gcn] {
+            let h = header(ModelKind::Pastel, encoder);
+            let bytes = file(&h);
+            let w = words(&bytes);
+            let weights = Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap();
+            let (f, d, max) = (
+                h.spec_features as usize,
+                h.d_model as usize,
+                h.max_spec_tokens as usize,
+            );
+            let mut scratch = vec![0.0; scratch_len(&h)];
+            let mut out = vec![7.0; d];
+            let gcn = encoder == SpecEncoder::Gcn;
+            let eye = |n: usize| {
+                (0..n * n)
+                    .map(|i| f32::from(i % (n + 1) == 0))
+                    .collect::<Vec<_>>()
+            };
+            let adj = |n: usize| gcn.then(|| eye(n));
+            let run =
+                |features: &[f32], a: Option<&[f32]>, scratch: &mut [f32], out: &mut [f32]| {
+                    encode(&weights, features, a, scratch, out)
+                };
+            let two = vec![0.1; 2 * f];
+            assert!(matches!(
+                run(&[], adj(0).as_deref(), &mut scratch, &mut out),
+                Err(SpecError::TokenCount { got: 0, .. })
+            ));
+            let many = vec![0.1; (max + 1) * f];
+            assert!(matches!(
+                run(&many, adj(max + 1).as_deref(), &mut scratch, &mut out),
+                Err(SpecError::TokenCount { .. })
+            ));
+            assert!(matches!(
+                run(&two[1..], adj(2).as_deref(), &mut scratch, &mut out),
+                Err(SpecError::TokenCount { .. })
+            ));
+            assert!(matches!(
+                run(&two, adj(2).as_deref(), &mut scratch[1..], &mut out),
+                Err(SpecError::Length {
+                    buffer: "scratch",
+                    ..
+                })
+            ));
+            let wrong = if gcn { None } else { Some(&eye(2)[..]) };
+            assert_eq!(
+                run(&two, wrong, &mut scratch, &mut out),
+                Err(SpecError::Adjacency)
+            );
+            let mut nan = two.clone();
+            nan[3] = f32::NAN;
+            assert_eq!(
+                run(&nan, adj(2).as_deref(), &mut scratch, &mut out),
+                Err(SpecError::NonFinite)
+            );
+            assert!(out.iter().all(|&v| v == 7.0), "refusals write nothing");
+            run(&two, adj(2).as_deref(), &mut scratch, &mut out).unwrap();
+            assert!(out.iter().all(|v| v.is_finite() && *v != 7.0));
+        }
+        let h = header(ModelKind::Pact, SpecEncoder::None);
+        let bytes = file(&h);
+        let w = words(&bytes);
+        let weights = Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap();
+        assert_eq!(
+            encode(&weights, &[0.0; 7], None, &mut [], &mut []),
+            Err(SpecError::NotPastel)
+        );
+    }
+
+    #[test]
+    fn the_graph_of_malformed_sequences_is_refused() {
+        use pastel_stl::tokens::{Token, Tokens};
+        let phi = pastel_stl::parse("F[0,5] (x > 1 & y < 2)", &["x", "y"]).unwrap();
+        let tokens: Tokens<16, 2> = Tokens::encode(&phi).unwrap();
+        let all: &[Token<2>] = tokens.as_slice();
+        let n = all.len();
+        let mut a = vec![0.0; n * n];
+        adjacency(all, &mut a).unwrap();
+        // Rows sum to more than zero, the matrix is symmetric, the self-loops are 1/degree.
+        for i in 0..n {
+            for j in 0..n {
+                assert_eq!(a[i * n + j], a[j * n + i]);
+            }
+            assert!(a[i * n + i] > 0.0 && a[i * n + i] <= 1.0);
+        }
+        // An operand missing, an operand too many, a buffer of the wrong length.
+        let mut short = vec![0.0; (n - 1) * (n - 1)];
+        assert_eq!(
+            adjacency(&all[..n - 1], &mut short),
+            Err(SpecError::Malformed)
+        );
+        let mut twice: Vec<Token<2>> = all.to_vec();
+        twice.extend_from_slice(all);
+        let mut b = vec![0.0; 4 * n * n];
+        assert_eq!(adjacency(&twice, &mut b), Err(SpecError::Malformed));
+        assert!(matches!(
+            adjacency(all, &mut b),
+            Err(SpecError::Length { .. })
+        ));
+    }
+}

@@ -329,15 +329,9 @@ impl<'w> Decoder<'w> {
 mod tests {
     use super::*;
     use crate::weights::SpecEncoder;
-    use crate::weights::tests::{file, header};
+    use crate::weights::tests::{file, header, words};
     use alloc::vec;
     use alloc::vec::Vec;
-
-    fn words(bytes: &[u8]) -> Vec<u64> {
-        let mut w = vec![0_u64; bytes.len().div_ceil(8)];
-        bytemuck::cast_slice_mut::<u64, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
-        w
-    }
 
     #[test]
     fn refused_tokens_leave_the_cache_unchanged() {

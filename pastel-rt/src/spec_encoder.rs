@@ -182,6 +182,28 @@ pub fn scratch_len(header: &Header) -> usize {
     s * 6 * d + s + 4 * d
 }
 
+/// Per token `i` of the rows of `x` (`d` wide): `xn[i] = LN(x[i])`, then
+/// `out[i] = xn[i] · W + b` (`out`'s rows as wide as `W` has columns).
+fn norm_dense(
+    x: &[f32],
+    xn: &mut [f32],
+    out: &mut [f32],
+    d: usize,
+    (g, beta): (&[f32], &[f32]),
+    (w, b): (&[f32], &[f32]),
+    eps: f32,
+) {
+    let width = b.len();
+    for ((xi, xni), oi) in x
+        .chunks_exact(d)
+        .zip(xn.chunks_exact_mut(d))
+        .zip(out.chunks_exact_mut(width))
+    {
+        layer_norm(xni, xi, g, beta, eps);
+        dense(oi, xni, w, b);
+    }
+}
+
 /// Encodes the `n` tokens whose features (`n × spec_features`, row-major) are `features` into
 /// `out` (`d_model` values). `adjacency` (`n × n`, the normalised syntax graph) is for the
 /// graph encoder only.
@@ -258,21 +280,7 @@ pub fn encode(
         // x + proj(GELU(Â · fc(LN(x)))), every token at once.
         for _ in 0..layers {
             let msg = &mut qkv[..n * d];
-            for i in 0..n {
-                layer_norm(
-                    &mut xn[i * d..(i + 1) * d],
-                    &x[i * d..(i + 1) * d],
-                    t(w),
-                    t(w + 1),
-                    eps,
-                );
-                dense(
-                    &mut msg[i * d..(i + 1) * d],
-                    &xn[i * d..(i + 1) * d],
-                    t(w + 2),
-                    t(w + 3),
-                );
-            }
+            norm_dense(x, xn, msg, d, (t(w), t(w + 1)), (t(w + 2), t(w + 3)), eps);
             for i in 0..n {
                 let yi = &mut y[i * d..(i + 1) * d];
                 yi.fill(0.0);
@@ -295,21 +303,7 @@ pub fn encode(
         let scale = 1.0 / sqrtf(hd as f32);
         let qkv = &mut qkv[..n * 3 * d];
         for _ in 0..layers {
-            for i in 0..n {
-                layer_norm(
-                    &mut xn[i * d..(i + 1) * d],
-                    &x[i * d..(i + 1) * d],
-                    t(w),
-                    t(w + 1),
-                    eps,
-                );
-                dense(
-                    &mut qkv[i * 3 * d..(i + 1) * 3 * d],
-                    &xn[i * d..(i + 1) * d],
-                    t(w + 2),
-                    t(w + 3),
-                );
-            }
+            norm_dense(x, xn, qkv, d, (t(w), t(w + 1)), (t(w + 2), t(w + 3)), eps);
             for i in 0..n {
                 for head in 0..heads {
                     let q = &qkv[i * 3 * d + head * hd..i * 3 * d + (head + 1) * hd];
@@ -366,15 +360,9 @@ pub fn encode(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::weights::tests::{file, header};
+    use crate::weights::tests::{file, header, words};
     use alloc::vec;
     use alloc::vec::Vec;
-
-    fn words(bytes: &[u8]) -> Vec<u64> {
-        let mut w = vec![0_u64; bytes.len().div_ceil(8)];
-        bytemuck::cast_slice_mut::<u64, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
-        w
-    }
 
     #[test]
     fn bad_inputs_are_refused_and_leave_the_output_alone() {

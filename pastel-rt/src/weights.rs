@@ -1137,6 +1137,14 @@ pub(crate) mod tests {
         write(h, &refs).expect("writes")
     }
 
+    /// `bytes` in 8-byte aligned words, for `Weights::parse` (cast back with
+    /// `bytemuck::cast_slice(&w)[..bytes.len()]`).
+    pub(crate) fn words(bytes: &[u8]) -> Vec<u64> {
+        let mut w = alloc::vec![0_u64; bytes.len().div_ceil(8)];
+        bytemuck::cast_slice_mut::<u64, u8>(&mut w)[..bytes.len()].copy_from_slice(bytes);
+        w
+    }
+
     /// The bytes in 64-byte aligned memory.
     fn aligned(bytes: &[u8]) -> Vec<u8> {
         // A Vec<u8> from the system allocator is at least 16-byte aligned here; the reader

@@ -252,15 +252,14 @@ impl<'w> Decoder<'w> {
                     &qkv[d + head * hd..d + (head + 1) * hd],
                     &qkv[2 * d + head * hd..2 * d + (head + 1) * hd],
                 );
-                let ko = p.kv(layer, 0, head, 0);
-                let vo = p.kv(layer, 1, head, 0);
-                caches[ko + pos * hd..ko + (pos + 1) * hd].copy_from_slice(k);
-                caches[vo + pos * hd..vo + (pos + 1) * hd].copy_from_slice(v);
-                attend(
-                    &mut y[head * hd..(head + 1) * hd],
-                    q,
-                    &caches[ko..ko + (pos + 1) * hd],
-                    &caches[vo..vo + (pos + 1) * hd],
+                let rows = (p.kv(layer, 0, head, 0), p.kv(layer, 1, head, 0));
+                let out = &mut y[head * hd..(head + 1) * hd];
+                cache_and_attend(
+                    caches,
+                    rows,
+                    pos,
+                    (q, k, v),
+                    out,
                     &mut scores[..=pos],
                     scale,
                 );
@@ -279,25 +278,18 @@ impl<'w> Decoder<'w> {
         // PASTEL: the spec's query over the causal outputs so far, then LayerNorm(h + c).
         let out: &[f32] = if p.pastel {
             let c = self.index.cross;
-            dense(&mut qkv[..2 * d], xn, self.t(c + 2), self.t(c + 3)); // (keys | values) of h
-            let query_at = p.spec_at + d;
+            // Keys and values of h, then the spec's query (set once per sequence) beside them,
+            // laid out as the self-attention's (q | k | v) is read below.
+            let (kv, query) = qkv.split_at_mut(2 * d);
+            dense(kv, xn, self.t(c + 2), self.t(c + 3));
+            query.copy_from_slice(&caches[p.spec_at + d..p.spec_at + 2 * d]);
             for head in 0..p.heads {
                 let hd = p.head_dim;
-                let ko = p.cross(0, head, 0);
-                let vo = p.cross(1, head, 0);
-                caches[ko + pos * hd..ko + (pos + 1) * hd]
-                    .copy_from_slice(&qkv[head * hd..(head + 1) * hd]);
-                caches[vo + pos * hd..vo + (pos + 1) * hd]
-                    .copy_from_slice(&qkv[d + head * hd..d + (head + 1) * hd]);
-                let (front, back) = caches.split_at(query_at);
-                attend(
-                    &mut y[head * hd..(head + 1) * hd],
-                    &back[head * hd..(head + 1) * hd],
-                    &front[ko..ko + (pos + 1) * hd],
-                    &front[vo..vo + (pos + 1) * hd],
-                    &mut scores[..=pos],
-                    scale,
-                );
+                let head_of = |at: usize| &qkv[at + head * hd..at + (head + 1) * hd];
+                let qkv_head = (head_of(2 * d), head_of(0), head_of(d));
+                let rows = (p.cross(0, head, 0), p.cross(1, head, 0));
+                let out = &mut y[head * hd..(head + 1) * hd];
+                cache_and_attend(caches, rows, pos, qkv_head, out, &mut scores[..=pos], scale);
             }
             dense(z, y, self.t(c + 4), self.t(c + 5));
             add(z, xn);
@@ -323,6 +315,32 @@ impl<'w> Decoder<'w> {
         cache.len = pos + 1;
         Ok(Prediction { action, next_state })
     }
+}
+
+/// One head at position `pos`: writes its key and value into row `pos` of the cache regions
+/// starting at `rows` = (keys, values) offsets of `caches`, then attends with its query over
+/// rows `0..=pos` into `out`.
+fn cache_and_attend(
+    caches: &mut [f32],
+    (keys, values): (usize, usize),
+    pos: usize,
+    (q, k, v): (&[f32], &[f32], &[f32]),
+    out: &mut [f32],
+    scores: &mut [f32],
+    scale: f32,
+) {
+    let hd = q.len();
+    caches[keys + pos * hd..keys + (pos + 1) * hd].copy_from_slice(k);
+    caches[values + pos * hd..values + (pos + 1) * hd].copy_from_slice(v);
+    let seen = (pos + 1) * hd;
+    attend(
+        out,
+        q,
+        &caches[keys..keys + seen],
+        &caches[values..values + seen],
+        scores,
+        scale,
+    );
 }
 
 #[cfg(test)]

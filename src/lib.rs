@@ -4,6 +4,8 @@
 //! tools share: reading signals from CSV and turning errors into messages.
 //!
 //! - [`stl`]: the `no_std` STL parser and exact robustness (`pastel-stl`).
+//! - [`rt`]: the `no_std` runtime: weights, decoder, policy backends, dynamics, rollout
+//!   (`pastel-rt`).
 //! - [`signal`]: CSV signals whose header names the channels.
 //!
 //! ```
@@ -18,6 +20,7 @@ pub mod error;
 pub mod signal;
 
 pub use error::Error;
+pub use pastel_rt as rt;
 pub use pastel_stl as stl;
 
 use signal::Signal;

@@ -393,26 +393,16 @@ fn build(
         c.signal.push([s[0], s[1], s[2], s[3], s[4], s[5]]);
     }
     c.bounds = bounds;
-    // Dynamics: p(t+1) = p(t) + v(t), v(t+1) = v(t) + u(t); the prefix's own steps (every
+    // Dynamics: state(t+1)[i] = Σ A[i][j] state(t)[j] + Σ B[i][k] u(t)[k] (for the double
+    // integrator p(t+1) = p(t) + v(t), v(t+1) = v(t) + u(t)); the prefix's own steps (every
     // variable fixed, consistency checked above) need no row.
+    let rows = dynamics.rows();
     for t in k..n - 1 {
         let (now, next) = (c.signal[t], c.signal[t + 1]);
-        for axis in 0..2 {
-            let eq = ComparisonOp::Eq;
-            c.row(
-                [(next[axis], 1.0), (now[axis], -1.0), (now[axis + 2], -1.0)],
-                eq,
-                0.0,
-            )?;
-            c.row(
-                [
-                    (next[axis + 2], 1.0),
-                    (now[axis + 2], -1.0),
-                    (now[axis + 4], -1.0),
-                ],
-                eq,
-                0.0,
-            )?;
+        for (i, terms) in &rows {
+            let row =
+                std::iter::once((next[*i], 1.0)).chain(terms.iter().map(|&(ch, a)| (now[ch], -a)));
+            c.row(row, ComparisonOp::Eq, 0.0)?;
         }
     }
     // L1 effort: e >= |u|, minimise Σ e (the prefix's fixed actions are a constant).

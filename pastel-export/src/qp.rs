@@ -72,19 +72,13 @@ pub fn smooth_from(
             row(&[(var(t, c + 4), 1.0)], u, &mut b);
         }
     }
+    // Dynamics rows from the runtime's A and B: state(t+1)[i] − Σ coefficient · channel(t) = 0.
+    let dynamics_rows = dynamics.rows();
     for t in 0..steps - 1 {
-        for axis in 0..2 {
-            let (p, v, u) = (axis, axis + 2, axis + 4);
-            row(
-                &[(var(t + 1, p), 1.0), (var(t, p), -1.0), (var(t, v), -1.0)],
-                0.0,
-                &mut b,
-            );
-            row(
-                &[(var(t + 1, v), 1.0), (var(t, v), -1.0), (var(t, u), -1.0)],
-                0.0,
-                &mut b,
-            );
+        for (i, terms) in &dynamics_rows {
+            let mut entries = vec![(var(t + 1, *i), 1.0)];
+            entries.extend(terms.iter().map(|&(ch, a)| (var(t, ch), -a)));
+            row(&entries, 0.0, &mut b);
         }
     }
     let equalities = b.len();

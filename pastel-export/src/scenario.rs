@@ -11,6 +11,7 @@ use std::fmt::{self, Write as _};
 use std::io::Read as _;
 use std::path::Path;
 
+use pastel_rt::dynamics::{DoubleIntegrator, linear_step};
 use pastel_stl::Formula;
 use rand::Rng;
 use serde::Deserialize;
@@ -154,10 +155,42 @@ impl Dynamics {
         ]
     }
 
-    /// One step: `p ← p + v`, `v ← v + u`.
+    /// One step, `p ← p + v`, `v ← v + u`: the runtime's `A·x + B·u`
+    /// ([`pastel_rt::dynamics`], the one definition) with the double integrator's matrices.
     pub fn step(&self, state: [f64; 4], action: [f64; 2]) -> [f64; 4] {
-        let [x, y, vx, vy] = state;
-        [x + vx, y + vy, vx + action[0], vy + action[1]]
+        let (a, b) = DoubleIntegrator::double_integrator_matrices();
+        linear_step(&a, &b, &state, &action)
+    }
+
+    /// The dynamics as rows over one sample's six channels `(x, y, vx, vy, ux, uy)`: each is
+    /// `(i, terms)` with `state(t + 1)[i] = Σ coefficient · channel(t)` over the
+    /// `(channel, coefficient)` terms, nonzero coefficients only, from the runtime's `A` and
+    /// `B`. The MILP and the QP write their equality rows from these, in this order: per axis
+    /// the position, then the velocity (x, vx, y, vy), the order the committed datasets were
+    /// generated with; a solver's path depends on the order of its rows, so it is fixed.
+    pub fn rows(&self) -> [(usize, Vec<(usize, f64)>); 4] {
+        let (a, b) = DoubleIntegrator::double_integrator_matrices();
+        [0, 2, 1, 3].map(|i| {
+            let state = (0..4).map(|j| (j, a[(i, j)]));
+            let action = (0..2).map(|k| (4 + k, b[(i, k)]));
+            (i, state.chain(action).filter(|&(_, c)| c != 0.0).collect())
+        })
+    }
+
+    /// The robot these fields describe, as the runtime's linear system (for rollouts through
+    /// `pastel-rt`).
+    ///
+    /// # Errors
+    /// [`Error::Scenario`] for fields [`Dynamics::validate`] refuses.
+    pub fn system(&self) -> Result<DoubleIntegrator, Error> {
+        self.validate()?;
+        let w = self.workspace;
+        DoubleIntegrator::double_integrator(
+            [w.x0, w.x1, w.y0, w.y1],
+            self.max_speed,
+            self.max_accel,
+        )
+        .map_err(|e| Error::Scenario(format!("dynamics: {e}")))
     }
 
     /// Checks the rules of each field (see the field docs).

@@ -10,10 +10,12 @@
 //! next state in physical units.
 
 use libm::sqrtf;
+use pastel_stl::tokens::{KINDS, Scale, Tokens, VERSION as TOKENIZER_VERSION, feature_len};
 
 use crate::kernels::{add, attend, dense, gelu, layer_norm};
 use crate::kv_cache::{KvCache, Parts};
-use crate::weights::{Header, ModelKind, Weights};
+use crate::spec_encoder::{self, SpecError};
+use crate::weights::{Header, ModelKind, SpecEncoder, Weights};
 
 /// A token of the sequence, physical units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -80,6 +82,48 @@ impl core::fmt::Display for DecodeError {
 }
 
 impl core::error::Error for DecodeError {}
+
+/// Why [`Decoder::load_spec`] refused a spec.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum LoadSpecError {
+    /// The model was trained with another tokenizer version (or vocabulary).
+    Tokenizer {
+        /// The model's `tokenizer_version`.
+        model: u32,
+    },
+    /// The tokens have another number of signal channels than the model's predicates.
+    Channels {
+        /// The model's.
+        model: usize,
+        /// The tokens'.
+        given: usize,
+    },
+    /// The spec encoder refused the tokens (PACT, too many, non-finite numbers).
+    Encode(SpecError),
+    /// The cache belongs to another model, or the embedding came out non-finite.
+    Decode(DecodeError),
+}
+
+impl core::fmt::Display for LoadSpecError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            LoadSpecError::Tokenizer { model } => write!(
+                f,
+                "the model was trained with spec tokenizer version {model}; this is version \
+                 {TOKENIZER_VERSION}"
+            ),
+            LoadSpecError::Channels { model, given } => write!(
+                f,
+                "the spec tokens have {given} channels; the model's predicates read {model}"
+            ),
+            LoadSpecError::Encode(e) => write!(f, "spec encoder: {e}"),
+            LoadSpecError::Decode(e) => e.fmt(f),
+        }
+    }
+}
+
+impl core::error::Error for LoadSpecError {}
 
 /// Tensor indices in the file's layout (`Header::layout`), by section.
 #[derive(Clone, Copy, Debug)]
@@ -173,6 +217,96 @@ impl<'w> Decoder<'w> {
         let (spec, query) = cache.buf[p.spec_at..p.spec_at + 2 * p.d].split_at_mut(p.d);
         spec.copy_from_slice(embedding);
         // The cross-attention's query depends on the spec alone: once per sequence.
+        let c = self.index.cross;
+        dense(query, spec, self.t(c), self.t(c + 1));
+        cache.has_spec = true;
+        Ok(())
+    }
+
+    /// Encodes `tokens` with the model's own spec encoder, on board, and sets the embedding
+    /// ([`Decoder::set_spec`]): a new spec is a new sequence. The encoder works inside the
+    /// cache's buffer (which the new sequence overwrites anyway), so no other memory is needed.
+    ///
+    /// `scale` must be the one the model was trained with (the scenario's horizon and channel
+    /// bounds), or the embedding means another spec.
+    ///
+    /// # Errors
+    /// [`LoadSpecError`]: PACT, a tokenizer or channel count other than the model's, more
+    /// tokens than it reads, or numbers that overflow. Every check runs before the cache is
+    /// touched, so then the cache is unchanged; only an embedding that comes out non-finite
+    /// (which a validated file cannot cause for finite inputs) leaves it reset, without a spec.
+    pub fn load_spec<const T: usize, const C: usize>(
+        &self,
+        cache: &mut KvCache<'_>,
+        tokens: &Tokens<T, C>,
+        scale: &Scale<C>,
+    ) -> Result<(), LoadSpecError> {
+        let p = self.parts;
+        let h = self.weights.header();
+        if cache.parts != p {
+            return Err(LoadSpecError::Decode(DecodeError::CacheMismatch));
+        }
+        if !p.pastel {
+            return Err(LoadSpecError::Encode(SpecError::NotPastel));
+        }
+        if h.tokenizer_version != u32::from(TOKENIZER_VERSION) || h.token_kinds != KINDS as u32 {
+            return Err(LoadSpecError::Tokenizer {
+                model: h.tokenizer_version,
+            });
+        }
+        if h.channels as usize != C {
+            return Err(LoadSpecError::Channels {
+                model: h.channels as usize,
+                given: C,
+            });
+        }
+        let (n, max) = (tokens.len(), h.max_spec_tokens as usize);
+        if n == 0 || n > max {
+            return Err(LoadSpecError::Encode(SpecError::TokenCount { got: n, max }));
+        }
+        // Every token's numbers finite, before anything is written.
+        let mut row = [0.0_f32; 64];
+        let fixed = feature_len(C);
+        if fixed > row.len() {
+            return Err(LoadSpecError::Channels {
+                model: h.channels as usize,
+                given: C,
+            });
+        }
+        for token in tokens.iter() {
+            scale
+                .features(token, &mut row[..fixed])
+                .map_err(|_| LoadSpecError::Encode(SpecError::NonFinite))?;
+            if !row[..fixed].iter().all(|v| v.is_finite()) {
+                return Err(LoadSpecError::Encode(SpecError::NonFinite));
+            }
+        }
+
+        cache.reset();
+        let f = h.spec_features as usize;
+        let gcn = h.encoder == SpecEncoder::Gcn;
+        let (head, work) = cache.buf.split_at_mut(p.encoder_at);
+        let embedding = &mut head[p.spec_at..p.spec_at + p.d];
+        let (features, work) = work.split_at_mut(n * f);
+        let (graph, work) = work.split_at_mut(if gcn { n * n } else { 0 });
+        let scratch = &mut work[..spec_encoder::scratch_len(h)];
+        let encoded = spec_encoder::features(tokens.as_slice(), scale, features)
+            .and_then(|()| {
+                if gcn {
+                    spec_encoder::adjacency(tokens.as_slice(), graph)
+                } else {
+                    Ok(())
+                }
+            })
+            .and_then(|()| {
+                let graph = if gcn { Some(&*graph) } else { None };
+                spec_encoder::encode(&self.weights, features, graph, scratch, embedding)
+            });
+        encoded.map_err(LoadSpecError::Encode)?;
+        let (spec, query) = cache.buf[p.spec_at..p.spec_at + 2 * p.d].split_at_mut(p.d);
+        if !spec.iter().all(|v| v.is_finite()) {
+            return Err(LoadSpecError::Decode(DecodeError::BadSpec));
+        }
         let c = self.index.cross;
         dense(query, spec, self.t(c), self.t(c + 1));
         cache.has_spec = true;

@@ -1,11 +1,15 @@
 //! The decoder's state for one sequence, in memory the caller owns.
 //!
 //! One `&mut [f32]` of [`KvCache::required_len`] values holds everything a sequence changes:
-//! the self-attention keys and values of every layer (`(layers, 2, heads, T, head_dim)`, the
-//! ONNX graph's `past_key_values`), PASTEL's cross-attention keys and values
-//! (`(2, heads, T, head_dim)`), the spec embedding and its cross-attention query, and the
-//! decoder's scratch. `T` = `max_steps × tokens_per_step`. Nothing is allocated; a copy for a
+//! PASTEL's spec embedding and its cross-attention query, the self-attention keys and values
+//! of every layer (`(layers, 2, heads, T, head_dim)`, the ONNX graph's `past_key_values`),
+//! PASTEL's cross-attention keys and values (`(2, heads, T, head_dim)`), and the decoder's
+//! scratch. `T` = `max_steps × tokens_per_step`. Nothing is allocated; a copy for a
 //! look-ahead is [`KvCache::copy_into`] another buffer of the same length.
+//!
+//! A new spec starts a new sequence, so while [`Decoder::load_spec`](crate::Decoder::load_spec)
+//! encodes one on board, everything after the spec embedding is its working memory: the
+//! buffer is as long as the larger of the two needs, never their sum.
 
 use crate::weights::{Header, ModelKind};
 
@@ -59,14 +63,16 @@ pub(crate) struct Parts {
     pub layers: usize,
     pub rows: usize,
     pub pastel: bool,
-    /// `(layers, 2, heads, rows, head_dim)` at 0.
-    pub kv_len: usize,
+    /// `spec (d), cross query (d)` at 0 (PASTEL; else 0 long).
+    pub spec_at: usize,
+    /// `(layers, 2, heads, rows, head_dim)` after the spec.
+    pub kv_at: usize,
     /// `(2, heads, rows, head_dim)` after the self-attention cache (PASTEL; else 0 long).
     pub cross_at: usize,
-    /// `spec (d), cross query (d)` after the cross cache (PASTEL; else 0 long).
-    pub spec_at: usize,
     /// Scratch: `x, xn, y, z (d each), qkv (3d), hidden (4d), scores (rows)`.
     pub scratch_at: usize,
+    /// Where the on-board spec encoder's working memory starts (after the spec embedding).
+    pub encoder_at: usize,
     pub len: usize,
 }
 
@@ -86,9 +92,17 @@ impl Parts {
         };
         let spec_len = if pastel { 2 * d } else { 0 };
         let scratch_len = 4 * d + 3 * d + 4 * d + rows;
-        let cross_at = kv_len;
-        let spec_at = cross_at + cross_len;
-        let scratch_at = spec_at + spec_len;
+        let spec_at = 0;
+        let kv_at = spec_at + spec_len;
+        let cross_at = kv_at + kv_len;
+        let scratch_at = cross_at + cross_len;
+        let decoding = scratch_at + scratch_len;
+        let encoder_at = spec_at + spec_len;
+        let encoding = if pastel {
+            encoder_at + crate::spec_encoder::working_len(h)
+        } else {
+            0
+        };
         Parts {
             d,
             heads,
@@ -96,17 +110,18 @@ impl Parts {
             layers,
             rows,
             pastel,
-            kv_len,
-            cross_at,
             spec_at,
+            kv_at,
+            cross_at,
             scratch_at,
-            len: scratch_at + scratch_len,
+            encoder_at,
+            len: decoding.max(encoding),
         }
     }
 
     /// Offset of row `row` of head `head`'s keys (`which` = 0) or values (1) in layer `layer`.
     pub(crate) fn kv(&self, layer: usize, which: usize, head: usize, row: usize) -> usize {
-        (((layer * 2 + which) * self.heads + head) * self.rows + row) * self.head_dim
+        self.kv_at + (((layer * 2 + which) * self.heads + head) * self.rows + row) * self.head_dim
     }
 
     /// The same in the cross-attention cache.
@@ -170,6 +185,12 @@ impl<'a> KvCache<'a> {
     /// Tokens written so far: the next token's position.
     pub fn position(&self) -> usize {
         self.len
+    }
+
+    /// The spec embedding of the sequence (PASTEL, once set).
+    pub fn spec_embedding(&self) -> Option<&[f32]> {
+        let p = self.parts;
+        self.has_spec.then(|| &self.buf[p.spec_at..p.spec_at + p.d])
     }
 
     /// Positions this cache holds (`max_steps × tokens_per_step`).

@@ -1,12 +1,22 @@
 //! PASTEL's on-board runtime: what a controller links to plan with a trained model, in memory
 //! the caller owns, without `std` or a heap.
 //!
+//! Data flows one way: a spec's tokens ([`pastel_stl::tokens`]) → the [`spec_encoder`] → the
+//! [`Decoder`] with its [`KvCache`] → a [`policy::Policy`] → the [`rollout`] through the
+//! [`dynamics`].
+//!
 //! - [`weights`]: the native weight file, a flat little-endian blob with a versioned,
 //!   checksummed header, every tensor 64-byte aligned, read in place as `&[f32]`
 //!   (`include_bytes!` into an aligned static works) and validated to the last byte.
 //! - [`Decoder`] and [`KvCache`]: one decoding step of PASTEL or PACT over the borrowed
 //!   weights, the sequence's keys and values in a buffer the caller owns, no allocation, O(t)
-//!   work for the token at position t.
+//!   work for the token at position t; [`Decoder::load_spec`] encodes a new spec on board.
+//! - [`policy`]: the [`policy::Policy`] trait a controller calls each tick, and the
+//!   [`policy::Planner`] of a model over three backends: [`policy::Native`] (this crate's
+//!   decoder), `policy::tract::Tract` and `policy::ort::Ort` (the exported ONNX files).
+//! - [`dynamics`]: the robot as `x' = A·x + B·u` with state and actuator boxes, the one
+//!   definition the dataset generator uses too.
+//! - [`rollout`]: the closed loop, the executed states fed back to the policy.
 //!
 //! # Example
 //! ```
@@ -18,8 +28,12 @@
 //! ```
 //!
 //! # Features
-//! - `alloc`: [`weights::write`], which returns the file as a `Vec<u8>`.
-//! - `std` (default): implies `alloc`. The reader never needs it.
+//! - `alloc`: [`weights::write`], which returns the file as a `Vec<u8>`, and
+//!   [`weights::AlignedBytes`] for files read from disk.
+//! - `std` (default): implies `alloc`. Nothing else needs it.
+//! - `tract`: the `policy::tract::Tract` backend over the exported ONNX files (implies `std`).
+//! - `ort`: the `policy::ort::Ort` backend, ONNX Runtime loaded at run time from a shared
+//!   library you point it to (implies `std`).
 //!
 //! Minimum Rust version: 1.95.
 
@@ -31,10 +45,13 @@
 extern crate alloc;
 
 pub mod decoder;
+pub mod dynamics;
 mod kernels;
 pub mod kv_cache;
+pub mod policy;
+pub mod rollout;
 pub mod spec_encoder;
 pub mod weights;
 
-pub use decoder::{DecodeError, Decoder, Prediction, Token};
+pub use decoder::{DecodeError, Decoder, LoadSpecError, Prediction, Token};
 pub use kv_cache::{CacheError, KvCache};

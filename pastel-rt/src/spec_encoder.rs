@@ -182,6 +182,19 @@ pub fn scratch_len(header: &Header) -> usize {
     s * 6 * d + s + 4 * d
 }
 
+/// Values [`Decoder::load_spec`](crate::Decoder::load_spec) needs to encode a spec inside a
+/// [`KvCache`](crate::KvCache): the features (`S × spec_features`), the graph (`S × S`, graph
+/// encoder only) and [`scratch_len`].
+pub(crate) fn working_len(header: &Header) -> usize {
+    let s = header.max_spec_tokens as usize;
+    let graph = if header.encoder == SpecEncoder::Gcn {
+        s * s
+    } else {
+        0
+    };
+    s * header.spec_features as usize + graph + scratch_len(header)
+}
+
 /// Per token `i` of the rows of `x` (`d` wide): `xn[i] = LN(x[i])`, then
 /// `out[i] = xn[i] · W + b` (`out`'s rows as wide as `W` has columns).
 fn norm_dense(

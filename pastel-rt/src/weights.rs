@@ -1088,6 +1088,42 @@ pub fn write(
     Ok(out)
 }
 
+/// A weight file's bytes copied into memory aligned for reading in place (`alloc`): what a
+/// host program that reads the file from disk hands to [`Weights::parse`] (a `Vec<u8>` has
+/// no alignment guarantee; firmware puts `include_bytes!` in an aligned static instead).
+///
+/// ```
+/// # let file = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pact.pstw")).unwrap();
+/// use pastel_rt::weights::{AlignedBytes, Weights};
+/// let bytes = AlignedBytes::new(&file); // e.g. std::fs::read("models/pact.pstw")?
+/// let weights = Weights::parse(bytes.as_bytes()).unwrap();
+/// assert_eq!(weights.header().d_model, 128);
+/// ```
+#[cfg(feature = "alloc")]
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AlignedBytes {
+    words: alloc::vec::Vec<u64>,
+    len: usize,
+}
+
+#[cfg(feature = "alloc")]
+impl AlignedBytes {
+    /// A copy of `bytes`, 8-byte aligned.
+    pub fn new(bytes: &[u8]) -> Self {
+        let mut words = alloc::vec![0_u64; bytes.len().div_ceil(8)];
+        bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+        AlignedBytes {
+            words,
+            len: bytes.len(),
+        }
+    }
+
+    /// The bytes.
+    pub fn as_bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice::<u64, u8>(&self.words)[..self.len]
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;

@@ -1,0 +1,299 @@
+//! What a controller calls every tick: [`Policy::reset`] with a spec, then [`Policy::act`]
+//! with the measured state for the next action, and [`Policy::executed`] with what the
+//! actuators really did.
+//!
+//! [`Planner`] is the policy of a trained PASTEL or PACT model over any [`Backend`] that
+//! decodes one token at a time: [`Native`] (this crate's decoder, no_std, no heap),
+//! [`Tract`](tract::Tract) (feature `tract`) and [`Ort`](ort::Ort) (feature `ort`, ONNX
+//! Runtime loaded at run time) over the exported ONNX files. The token protocol lives in
+//! `Planner` once, so the three backends cannot disagree on it: per timestep PASTEL reads
+//! `[spec, s_t, a_t]` and PACT `[s_t, a_t]`; the action is read at `s_t`, and `a_t` is the
+//! *executed* action, decoded lazily at the next `act` (so a clamp or a shield between the
+//! model and the actuators is what the model sees, as in training's closed-loop evaluation).
+//!
+//! ```
+//! use pastel_rt::dynamics::DoubleIntegrator;
+//! use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+//! use pastel_rt::weights::{AlignedBytes, Weights};
+//! use pastel_rt::KvCache;
+//! # let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pastel.pstw");
+//! let file = AlignedBytes::new(&std::fs::read(path).unwrap()); // models/pastel.pstw
+//! let weights = Weights::parse(file.as_bytes()).unwrap();
+//! let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+//! let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
+//! let mut policy = Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+//!
+//! let spec = "F[0,15] (x >= 1 & x <= 3 & y >= 7 & y <= 9)";
+//! let phi: pastel_stl::Formula = pastel_stl::Formula::parse(spec, &CHANNEL_NAMES).unwrap();
+//! policy.reset(&SpecTokens::encode(&phi).unwrap()).unwrap();
+//! let action = policy.act([5.0, 1.0, 0.0, 0.0]).unwrap();
+//! policy.executed(action.map(|u| u.clamp(-0.5, 0.5))).unwrap();
+//! // A NaN state is refused and changes nothing.
+//! assert!(policy.act([f32::NAN, 1.0, 0.0, 0.0]).is_err());
+//! assert!(policy.act([5.0, 1.0, 0.0, 0.5]).is_ok());
+//! ```
+
+use pastel_stl::tokens::{DEFAULT_TOKENS, Scale, Tokens};
+
+use crate::decoder::{Prediction, Token};
+use crate::dynamics::DoubleIntegrator;
+use crate::weights::ModelKind;
+
+mod native;
+#[cfg(any(feature = "tract", feature = "ort"))]
+mod onnx;
+#[cfg(feature = "ort")]
+pub mod ort;
+#[cfg(feature = "tract")]
+pub mod tract;
+
+pub use native::{Native, NativeError};
+#[cfg(any(feature = "tract", feature = "ort"))]
+pub use onnx::OnnxError;
+
+/// Numbers in a state `(x, y, vx, vy)`.
+pub const STATE_DIM: usize = 4;
+/// Numbers in an action `(ux, uy)`.
+pub const ACTION_DIM: usize = 2;
+/// Signal channels a spec's predicates read: the state's, then the action's.
+pub const CHANNELS: usize = STATE_DIM + ACTION_DIM;
+/// Their names in spec text, in channel order (as `pastel_stl::Formula::parse` takes them).
+pub const CHANNEL_NAMES: [&str; CHANNELS] = ["x", "y", "vx", "vy", "ux", "uy"];
+
+/// A tokenized spec as the models read it: at most 64 tokens over the six channels.
+pub type SpecTokens = Tokens<DEFAULT_TOKENS, CHANNELS>;
+
+/// A closed-loop controller: a spec, then one action per measured state.
+pub trait Policy {
+    /// Why a call was refused.
+    type Error: core::fmt::Debug + core::fmt::Display;
+
+    /// Starts a new episode that must satisfy `spec`.
+    ///
+    /// # Errors
+    /// The policy cannot plan for this spec (too long, or its backend failed).
+    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error>;
+
+    /// The action to take at `state`, physical units. The value is the model's, unclamped:
+    /// it may be NaN or out of the actuator bounds, for the caller (a clamp, the shield) to
+    /// handle.
+    ///
+    /// # Errors
+    /// A non-finite state, an episode longer than the model plans, or a backend failure;
+    /// the policy's state is unchanged then (save for a backend failure, after which it
+    /// must be reset).
+    fn act(&mut self, state: [f32; STATE_DIM]) -> Result<[f32; ACTION_DIM], Self::Error>;
+
+    /// Tells the policy which action was executed after the last [`Policy::act`] (clamped,
+    /// shielded). A policy without memory ignores it; without the call a [`Planner`]
+    /// assumes its own action was executed.
+    ///
+    /// # Errors
+    /// A non-finite action, or no `act` to answer.
+    fn executed(&mut self, action: [f32; ACTION_DIM]) -> Result<(), Self::Error> {
+        let _ = action;
+        Ok(())
+    }
+}
+
+/// A model that decodes one token at a time over its own sequence state.
+pub trait Backend {
+    /// Why a call failed.
+    type Error: core::fmt::Debug + core::fmt::Display;
+
+    /// PASTEL or PACT.
+    fn kind(&self) -> ModelKind;
+
+    /// Positions of the sequence (`max_steps × tokens_per_step`).
+    fn capacity(&self) -> usize;
+
+    /// Tokens decoded since the last [`Backend::start`].
+    fn position(&self) -> usize;
+
+    /// Starts a new sequence; PASTEL's spec embedding is computed from `spec` (features
+    /// normalised by `scale`), PACT ignores it.
+    ///
+    /// # Errors
+    /// The spec cannot be encoded; the backend has no sequence then.
+    fn start(&mut self, spec: &SpecTokens, scale: &Scale<CHANNELS>) -> Result<(), Self::Error>;
+
+    /// Decodes `token` at the next position.
+    ///
+    /// # Errors
+    /// A full sequence, a non-finite token, or a runtime failure.
+    fn decode(&mut self, token: Token) -> Result<Prediction, Self::Error>;
+}
+
+/// Why a [`Planner`] refused a call.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum PolicyError<E> {
+    /// `act` before `reset`, or after a backend failure.
+    NoEpisode,
+    /// A state component is NaN or infinite.
+    NonFiniteState,
+    /// The executed action (or, without [`Policy::executed`], the model's own) is NaN or
+    /// infinite: the model cannot read it.
+    NonFiniteAction,
+    /// `executed` without an `act` to answer.
+    NothingToExecute,
+    /// Every timestep of the model is planned: reset for a new episode.
+    EpisodeFull {
+        /// Timesteps the model plans.
+        steps: usize,
+    },
+    /// The spec tokenizer's scale could not be made from the dynamics and horizon.
+    Scale,
+    /// The backend failed.
+    Backend(E),
+}
+
+impl<E: core::fmt::Display> core::fmt::Display for PolicyError<E> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            PolicyError::NoEpisode => f.write_str("no episode: call reset with a spec first"),
+            PolicyError::NonFiniteState => f.write_str("a state value is NaN or infinite"),
+            PolicyError::NonFiniteAction => f.write_str(
+                "the executed action is NaN or infinite (report a finite one with `executed`)",
+            ),
+            PolicyError::NothingToExecute => f.write_str("`executed` without an `act` to answer"),
+            PolicyError::EpisodeFull { steps } => write!(
+                f,
+                "the model plans {steps} timesteps and all are used: reset for a new episode"
+            ),
+            PolicyError::Scale => f.write_str(
+                "the spec scale needs a positive horizon and bounded channels with lo < hi",
+            ),
+            PolicyError::Backend(e) => e.fmt(f),
+        }
+    }
+}
+
+impl<E: core::fmt::Debug + core::fmt::Display> core::error::Error for PolicyError<E> {}
+
+/// The policy of a trained model over a decoding [`Backend`].
+#[derive(Debug)]
+pub struct Planner<B> {
+    backend: B,
+    scale: Scale<CHANNELS>,
+    episode: bool,
+    /// The action of the last `act`, until the next `act` decodes it.
+    pending: Option<[f32; ACTION_DIM]>,
+    /// What the heads said at the last token.
+    last: Option<Prediction>,
+}
+
+impl<B: Backend> Planner<B> {
+    /// The policy of `backend` for a robot with `dynamics` over episodes of `horizon` steps:
+    /// the spec's numbers are normalised by the dynamics' channel bounds and the horizon, as
+    /// in training (the scenario's `dynamics`).
+    ///
+    /// # Errors
+    /// [`PolicyError::Scale`] for a zero horizon or an empty channel bound.
+    pub fn new(
+        backend: B,
+        dynamics: &DoubleIntegrator,
+        horizon: u32,
+    ) -> Result<Self, PolicyError<B::Error>> {
+        let bounds = dynamics.channel_bounds();
+        let scale = Scale::new(horizon, bounds.map(|b| b.0), bounds.map(|b| b.1))
+            .map_err(|_| PolicyError::Scale)?;
+        Ok(Planner {
+            backend,
+            scale,
+            episode: false,
+            pending: None,
+            last: None,
+        })
+    }
+
+    /// The backend.
+    pub fn backend(&self) -> &B {
+        &self.backend
+    }
+
+    /// The backend, mutably (a caller that changes its sequence must [`Policy::reset`]).
+    pub fn backend_mut(&mut self) -> &mut B {
+        &mut self.backend
+    }
+
+    /// What the heads said at the last decoded token: after an `act`, the action at `s_t` and
+    /// (from the action token before it) the model's guess of `s_t` itself.
+    pub fn last_prediction(&self) -> Option<Prediction> {
+        self.last
+    }
+
+    /// Tokens one timestep takes.
+    fn tokens_per_step(&self) -> usize {
+        match self.backend.kind() {
+            ModelKind::Pastel => 3,
+            ModelKind::Pact => 2,
+        }
+    }
+
+    fn decode(&mut self, token: Token) -> Result<Prediction, PolicyError<B::Error>> {
+        self.backend.decode(token).map_err(|e| {
+            // The sequence may be half written: the episode is over.
+            self.episode = false;
+            PolicyError::Backend(e)
+        })
+    }
+}
+
+impl<B: Backend> Policy for Planner<B> {
+    type Error = PolicyError<B::Error>;
+
+    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+        self.episode = false;
+        self.pending = None;
+        self.last = None;
+        self.backend
+            .start(spec, &self.scale)
+            .map_err(PolicyError::Backend)?;
+        self.episode = true;
+        Ok(())
+    }
+
+    fn act(&mut self, state: [f32; STATE_DIM]) -> Result<[f32; ACTION_DIM], Self::Error> {
+        if !self.episode {
+            return Err(PolicyError::NoEpisode);
+        }
+        if !state.iter().all(|v| v.is_finite()) {
+            return Err(PolicyError::NonFiniteState);
+        }
+        if self
+            .pending
+            .is_some_and(|a| !a.iter().all(|v| v.is_finite()))
+        {
+            return Err(PolicyError::NonFiniteAction);
+        }
+        let per = self.tokens_per_step();
+        let needed = usize::from(self.pending.is_some()) + per - 1;
+        if self.backend.position() + needed > self.backend.capacity() {
+            return Err(PolicyError::EpisodeFull {
+                steps: self.backend.capacity() / per,
+            });
+        }
+        if let Some(action) = self.pending.take() {
+            self.last = Some(self.decode(Token::Action(action))?);
+        }
+        if self.backend.kind() == ModelKind::Pastel {
+            self.decode(Token::Spec)?;
+        }
+        let prediction = self.decode(Token::State(state))?;
+        self.last = Some(prediction);
+        self.pending = Some(prediction.action);
+        Ok(prediction.action)
+    }
+
+    fn executed(&mut self, action: [f32; ACTION_DIM]) -> Result<(), Self::Error> {
+        if !self.episode || self.pending.is_none() {
+            return Err(PolicyError::NothingToExecute);
+        }
+        if !action.iter().all(|v| v.is_finite()) {
+            return Err(PolicyError::NonFiniteAction);
+        }
+        self.pending = Some(action);
+        Ok(())
+    }
+}

@@ -1,0 +1,272 @@
+//! What the two ONNX backends share: the decode step's shapes, read from the graphs' inputs;
+//! the sequence state a general runtime passes in and out each step; the spec encoder's padded
+//! inputs, computed by this crate's own tokenizer features, as on board.
+
+use std::string::{String, ToString};
+use std::vec;
+use std::vec::Vec;
+
+use pastel_stl::tokens::Scale;
+
+use super::{CHANNELS, SpecTokens};
+use crate::decoder::Token;
+use crate::spec_encoder::{self, SpecError};
+use crate::weights::ModelKind;
+
+/// Why an ONNX backend refused a call.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum OnnxError {
+    /// The runtime could not load or optimise a graph.
+    Load(String),
+    /// A graph is not the export's: an input is missing or has an unexpected shape.
+    Graph(String),
+    /// The runtime failed to run a step.
+    Run(String),
+    /// The spec could not be turned into the encoder's inputs.
+    Spec(SpecError),
+    /// Every position is decoded.
+    Full {
+        /// Positions of the sequence.
+        capacity: usize,
+    },
+    /// A state or action value is NaN or infinite.
+    NonFinite,
+    /// A token before the spec is set, a spec token for PACT, or PASTEL without its spec
+    /// encoder graph.
+    NoSpec,
+}
+
+impl core::fmt::Display for OnnxError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            OnnxError::Load(e) => write!(f, "cannot load the ONNX graph: {e}"),
+            OnnxError::Graph(e) => write!(f, "not an exported PASTEL/PACT graph: {e}"),
+            OnnxError::Run(e) => write!(f, "the ONNX runtime failed: {e}"),
+            OnnxError::Spec(e) => write!(f, "spec encoder input: {e}"),
+            OnnxError::Full { capacity } => write!(
+                f,
+                "the sequence is full: all {capacity} positions are decoded (start a new one)"
+            ),
+            OnnxError::NonFinite => f.write_str("a state or action value is NaN or infinite"),
+            OnnxError::NoSpec => f.write_str(
+                "PASTEL needs its spec (and the spec encoder graph) before its first token, \
+                 and PACT has no spec token",
+            ),
+        }
+    }
+}
+
+impl core::error::Error for OnnxError {}
+
+/// The shapes of an exported decode step (and spec encoder), from their inputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Shapes {
+    pub kind: ModelKind,
+    /// `past_key_values`: `[layers, 2, heads, T, head_dim]`.
+    pub cache: [usize; 5],
+    /// `past_cross`: `[2, heads, T, head_dim]` (PASTEL).
+    pub cross: [usize; 4],
+    /// `d_model` (the spec embedding's width; PASTEL).
+    pub d: usize,
+    /// `spec_tokens`: `[1, S, F]` (PASTEL).
+    pub spec_tokens: usize,
+    pub spec_features: usize,
+    /// Whether the spec encoder reads `spec_adjacency` (the graph encoder).
+    pub graph: bool,
+}
+
+/// `name`'s shape among `inputs`.
+fn shape<'a>(inputs: &'a [(String, Vec<usize>)], name: &str) -> Option<&'a [usize]> {
+    inputs
+        .iter()
+        .find(|(n, _)| n == name)
+        .map(|(_, s)| s.as_slice())
+}
+
+impl Shapes {
+    /// From the decode step's inputs (name, concrete shape) and, for PASTEL, the spec
+    /// encoder's.
+    pub(crate) fn of(
+        decode: &[(String, Vec<usize>)],
+        spec: Option<&[(String, Vec<usize>)]>,
+    ) -> Result<Self, OnnxError> {
+        let bad = |what: &str| OnnxError::Graph(what.to_string());
+        for name in ["kind", "position", "features"] {
+            shape(decode, name).ok_or_else(|| bad(&format!("the decode step has no `{name}`")))?;
+        }
+        let cache: [usize; 5] = shape(decode, "past_key_values")
+            .and_then(|s| s.try_into().ok())
+            .ok_or_else(|| bad("`past_key_values` missing or not of rank 5"))?;
+        if cache[1] != 2 || cache.contains(&0) {
+            return Err(bad(
+                "`past_key_values` is not [layers, 2, heads, T, head_dim]",
+            ));
+        }
+        let kind = if shape(decode, "spec_embedding").is_some() {
+            ModelKind::Pastel
+        } else {
+            ModelKind::Pact
+        };
+        let mut shapes = Shapes {
+            kind,
+            cache,
+            cross: [0; 4],
+            d: cache[2] * cache[4],
+            spec_tokens: 0,
+            spec_features: 0,
+            graph: false,
+        };
+        if kind == ModelKind::Pastel {
+            let cross: [usize; 4] = shape(decode, "past_cross")
+                .and_then(|s| s.try_into().ok())
+                .ok_or_else(|| bad("PASTEL's `past_cross` missing or not of rank 4"))?;
+            if cross != [2, cache[2], cache[3], cache[4]] {
+                return Err(bad("`past_cross` does not match `past_key_values`"));
+            }
+            shapes.cross = cross;
+            let spec = spec.ok_or(OnnxError::NoSpec)?;
+            let tokens = shape(spec, "spec_tokens")
+                .filter(|s| s.len() == 3 && s[0] == 1 && s[1] > 0)
+                .ok_or_else(|| bad("the spec encoder has no `spec_tokens` [1, S, F]"))?;
+            shapes.spec_tokens = tokens[1];
+            shapes.spec_features = tokens[2];
+            if tokens[2] != spec_encoder::features_per_token(CHANNELS) {
+                return Err(bad(
+                    "`spec_tokens` has another feature width than the tokenizer's",
+                ));
+            }
+            shapes.graph = shape(spec, "spec_adjacency").is_some();
+        }
+        Ok(shapes)
+    }
+
+    /// Tokens per timestep.
+    pub(crate) fn tokens_per_step(&self) -> usize {
+        match self.kind {
+            ModelKind::Pastel => 3,
+            ModelKind::Pact => 2,
+        }
+    }
+}
+
+/// The spec encoder's inputs: features `[S, F]` (zero rows after the spec), padding `[S]`,
+/// and the normalised syntax graph `[S, S]` (a padding token has only its self-loop).
+pub(crate) struct SpecInput {
+    pub tokens: Vec<f32>,
+    pub padding: Vec<bool>,
+    pub adjacency: Option<Vec<f32>>,
+}
+
+impl SpecInput {
+    pub(crate) fn new(
+        spec: &SpecTokens,
+        scale: &Scale<CHANNELS>,
+        shapes: &Shapes,
+    ) -> Result<Self, OnnxError> {
+        let (s, f, n) = (shapes.spec_tokens, shapes.spec_features, spec.len());
+        if n == 0 || n > s {
+            return Err(OnnxError::Spec(SpecError::TokenCount { got: n, max: s }));
+        }
+        let mut tokens = vec![0.0_f32; s * f];
+        spec_encoder::features(spec.as_slice(), scale, &mut tokens[..n * f])
+            .map_err(OnnxError::Spec)?;
+        let padding = (0..s).map(|i| i >= n).collect();
+        let adjacency = if shapes.graph {
+            let mut graph = vec![0.0_f32; n * n];
+            spec_encoder::adjacency(spec.as_slice(), &mut graph).map_err(OnnxError::Spec)?;
+            let mut padded = vec![0.0_f32; s * s];
+            for i in 0..s {
+                if i < n {
+                    padded[i * s..i * s + n].copy_from_slice(&graph[i * n..(i + 1) * n]);
+                } else {
+                    padded[i * s + i] = 1.0;
+                }
+            }
+            Some(padded)
+        } else {
+            None
+        };
+        Ok(SpecInput {
+            tokens,
+            padding,
+            adjacency,
+        })
+    }
+}
+
+/// What a general runtime carries between decode steps: the caches (zero at the start), the
+/// spec embedding, the position.
+pub(crate) struct Sequence {
+    pub shapes: Shapes,
+    pub cache: Vec<f32>,
+    pub cross: Vec<f32>,
+    pub embedding: Option<Vec<f32>>,
+    pub position: usize,
+    /// Whether a sequence is started (PASTEL: with its embedding).
+    pub started: bool,
+}
+
+impl Sequence {
+    pub(crate) fn new(shapes: Shapes) -> Self {
+        let cross = if shapes.kind == ModelKind::Pastel {
+            shapes.cross.iter().product()
+        } else {
+            0
+        };
+        Sequence {
+            shapes,
+            cache: vec![0.0; shapes.cache.iter().product()],
+            cross: vec![0.0; cross],
+            embedding: None,
+            position: 0,
+            started: false,
+        }
+    }
+
+    /// Positions of the sequence.
+    pub(crate) fn capacity(&self) -> usize {
+        self.shapes.cache[3]
+    }
+
+    /// A new sequence (with PASTEL's embedding): the caches back to zero.
+    pub(crate) fn start(&mut self, embedding: Option<Vec<f32>>) {
+        self.cache.fill(0.0);
+        self.cross.fill(0.0);
+        self.embedding = embedding;
+        self.position = 0;
+        self.started = true;
+    }
+
+    /// The decode step's `kind` and `features` for `token`, after the checks a step needs.
+    pub(crate) fn input(&self, token: Token) -> Result<(i64, [f32; 4]), OnnxError> {
+        if self.position >= self.capacity() {
+            return Err(OnnxError::Full {
+                capacity: self.capacity(),
+            });
+        }
+        let pastel = self.shapes.kind == ModelKind::Pastel;
+        if !self.started
+            || (pastel && self.embedding.is_none())
+            || (!pastel && token == Token::Spec)
+        {
+            return Err(OnnxError::NoSpec);
+        }
+        let (kind, features) = match token {
+            Token::Spec => (0, [0.0; 4]),
+            Token::State(s) => (1, s),
+            Token::Action([ux, uy]) => (2, [ux, uy, 0.0, 0.0]),
+        };
+        if !features.iter().all(|v| v.is_finite()) {
+            return Err(OnnxError::NonFinite);
+        }
+        Ok((kind, features))
+    }
+}
+
+/// The first `N` values of `v`, or an error naming the output.
+pub(crate) fn first<const N: usize>(v: &[f32], name: &str) -> Result<[f32; N], OnnxError> {
+    v.get(..N)
+        .and_then(|s| s.try_into().ok())
+        .ok_or_else(|| OnnxError::Run(format!("output `{name}` has fewer than {N} values")))
+}

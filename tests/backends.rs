@@ -111,7 +111,7 @@ fn backends_agree(name: &str) {
                 // The spec embeddings: on board against each runtime's spec encoder graph.
                 let e = tract.backend().spec_embedding().unwrap();
                 let f = ort.backend().spec_embedding().unwrap();
-                let g = native.backend().cache().spec_embedding().unwrap();
+                let g = native.backend().spec_embedding().unwrap();
                 let de = e
                     .iter()
                     .zip(g)
@@ -237,7 +237,7 @@ fn specs_the_model_cannot_read_are_refused_before_the_sequence_changes() {
         .map(|i| format!("x >= {i}"))
         .collect::<Vec<_>>()
         .join(" | ");
-    let long: pastel_stl::Formula =
+    let long: pastel_stl::Formula<512> =
         pastel_stl::Formula::parse(&long, &pastel_rt::policy::CHANNEL_NAMES).unwrap();
     assert!(SpecTokens::encode(&long).is_err());
 }

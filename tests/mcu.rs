@@ -16,7 +16,15 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use cases::{CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, SPECS, TRAJECTORIES, WIDTH};
+use cases::{
+    CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, ROLLOUT_START, ROLLOUT_STEPS, SPECS, TRAJECTORIES,
+    WIDTH,
+};
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::policy::{Native, Planner, SpecTokens};
+use pastel_rt::weights::{
+    AlignedBytes, Header, ModelKind, Normalization, SpecEncoder, Weights, write,
+};
 use pastel_stl::{Formula, Monitor, ParseErrorKind, Trace, robustness};
 
 const INSTALL: &str = "apt-get update && apt-get install -y rustc-web rust-web-src cargo-web \
@@ -45,6 +53,10 @@ fn budget(call: &str) -> usize {
         // `push`: 200; offline `evaluate` (the scratch is the caller's): 784.
         ("push", _) => 512,
         ("evaluate", _) => 1024,
+        // The runtime, tiny PASTEL: tokenizing a spec, `reset` (the on-board spec encoder
+        // into the static cache), one `act` (three decode steps), a whole rollout.
+        ("tokens", _) => 8 * 1024,
+        ("reset", _) | ("act", _) | ("rollout", _) => 4 * 1024,
         _ => panic!("unknown call in the firmware's stack report: {call}"),
     }
 }
@@ -90,6 +102,39 @@ fn the_board_computes_exactly_what_the_host_computes() {
         over.is_empty(),
         "stack over budget (bytes used; see `budget` in tests/mcu.rs): {over:?}"
     );
+
+    // The closed-loop rollouts: every executed action within 1e-4 of the host's.
+    let board: Vec<&str> = output
+        .lines()
+        .filter(|l| l.starts_with("rollout "))
+        .collect();
+    let host = host_rollouts();
+    assert_eq!(board.len(), host.len(), "rollout lines: board, host");
+    let action = |line: &str| -> [f64; 2] {
+        let f: Vec<&str> = line.split(' ').collect();
+        let bits = |i: usize| f64::from_bits(u64::from_str_radix(f[i], 16).expect("hex bits"));
+        [bits(3), bits(4)]
+    };
+    let mut worst = 0.0_f64;
+    for (b, h) in board.iter().zip(&host) {
+        assert_eq!(
+            b.split(' ').take(3).collect::<Vec<_>>(),
+            h.split(' ').take(3).collect::<Vec<_>>()
+        );
+        let (x, y) = (action(b), action(h));
+        worst = worst.max((x[0] - y[0]).abs()).max((x[1] - y[1]).abs());
+    }
+    let same = board.iter().zip(&host).filter(|(b, h)| b == h).count();
+    println!(
+        "mcu-check: {} executed actions, {same} bit for bit as on the host, largest |Δ| {worst:e}",
+        board.len()
+    );
+    assert!(
+        worst <= 1e-4,
+        "the board's rollouts leave the host's by {worst:e}"
+    );
+    // The tiny model moves the robot: not every action is zero.
+    assert!(host.iter().any(|l| action(l) != [0.0, 0.0]));
 
     // Values: the board's lines, in order, against the host's.
     let board: Vec<&str> = output
@@ -218,6 +263,92 @@ fn run_in_qemu(firmware: &Path) -> String {
         ),
     }
     stdout
+}
+
+/// The firmware's tiny PASTEL: d = 4, one block, two heads, a one-block spec encoder, 31
+/// steps and 32 spec tokens (the paper's specs take 27, 15 and 13), deterministic small weights. The
+/// committed `mcu-check/tiny-rollout.pstw` must be exactly this.
+fn tiny_model() -> Vec<u8> {
+    let header = Header {
+        kind: ModelKind::Pastel,
+        encoder: SpecEncoder::Transformer,
+        d_model: 4,
+        n_layers: 1,
+        n_heads: 2,
+        encoder_layers: 1,
+        max_steps: 31,
+        max_spec_tokens: 32,
+        spec_features: pastel_rt::spec_encoder::features_per_token(6) as u32,
+        state_dim: 4,
+        action_dim: 2,
+        tokenizer_version: u32::from(pastel_stl::tokens::VERSION),
+        token_kinds: pastel_stl::tokens::KINDS as u32,
+        channels: 6,
+        layer_norm_eps: 1e-5,
+        norm: Normalization {
+            state_mean: [5.0, 5.0, 0.0, 0.0],
+            state_scale: [3.0, 3.0, 0.5, 0.5],
+            action_mean: [0.0, 0.0],
+            action_scale: [0.3, 0.3],
+        },
+    };
+    let owned: Vec<(String, Vec<f32>)> = header
+        .layout()
+        .enumerate()
+        .map(|(k, t)| {
+            let v = (0..t.len())
+                .map(|i| ((k as u64 * 7 + i * 3) % 17) as f32 * 0.04 - 0.32)
+                .collect();
+            (t.name.to_string(), v)
+        })
+        .collect();
+    let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, v)| (n.as_str(), &v[..])).collect();
+    write(&header, &refs).expect("a valid tiny model")
+}
+
+#[test]
+fn the_committed_tiny_model_is_the_generated_one() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-check/tiny-rollout.pstw");
+    let generated = tiny_model();
+    if std::env::var_os("PASTEL_WRITE_TINY").is_some() {
+        std::fs::write(&path, &generated).expect("writes the tiny model");
+    }
+    let committed = std::fs::read(&path).expect("mcu-check/tiny-rollout.pstw");
+    assert!(
+        committed == generated,
+        "mcu-check/tiny-rollout.pstw is not tiny_model(); regenerate it with          PASTEL_WRITE_TINY=1 cargo test --release --test mcu the_committed_tiny_model"
+    );
+}
+
+/// The firmware's rollout lines, computed here with the same model, specs and start.
+fn host_rollouts() -> Vec<String> {
+    let file = AlignedBytes::new(&tiny_model());
+    let weights = Weights::parse(file.as_bytes()).expect("the tiny model parses");
+    let mut storage = vec![0.0_f32; pastel_rt::KvCache::required_len(weights.header())];
+    assert_eq!(storage.len(), 1_633, "the firmware's CACHE_LEN");
+    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
+    let native = Native::new(weights, &mut storage).unwrap();
+    let mut policy = Planner::new(native, &robot, 30).unwrap();
+    let mut lines = Vec::new();
+    for (s, (_, text)) in SPECS.iter().enumerate() {
+        let phi: Formula = Formula::parse(text, &CHANNELS).unwrap();
+        let spec = SpecTokens::encode(&phi).unwrap();
+        let mut states = [[0.0; 4]; ROLLOUT_STEPS + 1];
+        let mut actions = [[0.0; 2]; ROLLOUT_STEPS];
+        pastel_rt::rollout::rollout(
+            &mut policy,
+            &robot,
+            &spec,
+            ROLLOUT_START,
+            &mut states,
+            &mut actions,
+        )
+        .unwrap();
+        for (t, &action) in actions.iter().enumerate() {
+            lines.push(cases::RolloutLine { spec: s, t, action }.to_string());
+        }
+    }
+    lines
 }
 
 /// The lines the firmware prints for its results, computed here (x86-64, the same `f32`).

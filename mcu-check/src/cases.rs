@@ -253,3 +253,33 @@ impl fmt::Display for NestLine<'_> {
         }
     }
 }
+
+/// The closed-loop rollouts: a tiny PASTEL (`tiny-rollout.pstw`, d = 4, one block,
+/// deterministic weights, 31 steps, 32 spec tokens) plans each spec from this start for [`ROLLOUT_STEPS`]
+/// steps through the paper's double integrator.
+pub const ROLLOUT_START: [f64; 4] = [5.0, 1.0, 0.0, 0.0];
+/// Steps of each rollout (the model's whole horizon).
+pub const ROLLOUT_STEPS: usize = 30;
+
+/// `rollout SPEC T UX UY` (the executed action, f64 bit patterns in hex).
+pub struct RolloutLine {
+    /// Index into [`SPECS`].
+    pub spec: usize,
+    /// Step.
+    pub t: usize,
+    /// The executed action.
+    pub action: [f64; 2],
+}
+
+impl fmt::Display for RolloutLine {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "rollout {} {} {:016x} {:016x}",
+            SPECS[self.spec].0,
+            self.t,
+            self.action[0].to_bits(),
+            self.action[1].to_bits()
+        )
+    }
+}

@@ -22,7 +22,13 @@ use pastel_stl::{
 
 mod cases;
 
-use cases::{CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, SPECS, TRAJECTORIES, WIDTH};
+use cases::{
+    CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, ROLLOUT_START, ROLLOUT_STEPS, SPECS, TRAJECTORIES,
+    WIDTH,
+};
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::policy::{Native, Planner, Policy, SpecTokens};
+use pastel_rt::weights::Weights;
 
 /// The library's defaults: `Formula` (128 nodes) and `Monitor<f32>` (128 nodes, 512 scalars),
 /// both in statics, filled in place by `load` (nothing large is built on the stack).
@@ -35,11 +41,21 @@ type Deep = Formula<64>;
 /// three more, over the longest trajectory.
 const SCRATCH: usize = (32 + 3) * MAX_LEN;
 
+/// The tiny PASTEL of the rollouts, in flash, aligned so that its tensors are read in place.
+#[repr(C, align(64))]
+struct Aligned<T: ?Sized>(T);
+
+static TINY: &Aligned<[u8]> = &Aligned(*include_bytes!("../tiny-rollout.pstw"));
+
+/// `KvCache::required_len` of the tiny model (checked at run time).
+const CACHE_LEN: usize = 1_633;
+
 /// A call that returned an error, with the spec's name.
 enum Failure {
     Parse(&'static str, ParseError),
     Monitor(&'static str, MonitorError),
     Eval(&'static str, EvalError),
+    Rollout(&'static str),
 }
 
 impl core::fmt::Display for Failure {
@@ -48,6 +64,7 @@ impl core::fmt::Display for Failure {
             Failure::Parse(spec, e) => write!(f, "{spec}: parse: {e}"),
             Failure::Monitor(spec, e) => write!(f, "{spec}: monitor: {e}"),
             Failure::Eval(spec, e) => write!(f, "{spec}: evaluate: {e}"),
+            Failure::Rollout(what) => write!(f, "rollout: {what}"),
         }
     }
 }
@@ -60,6 +77,9 @@ fn main() -> ! {
     static mut PHI: Phi = Formula::empty();
     static mut MONITOR: Mon = Monitor::empty();
     static mut DEEP: Deep = Formula::empty();
+    static mut CACHE: [f32; CACHE_LEN] = [0.0; CACHE_LEN];
+    static mut STATES: [[f64; 4]; ROLLOUT_STEPS + 1] = [[0.0; 4]; ROLLOUT_STEPS + 1];
+    static mut ACTIONS: [[f64; 2]; ROLLOUT_STEPS] = [[0.0; 2]; ROLLOUT_STEPS];
 
     hprintln!("size Formula<64> {}", size_of::<Deep>());
     hprintln!("size Formula<128> {}", size_of::<Formula>());
@@ -75,6 +95,7 @@ fn main() -> ! {
     }
     if result.is_ok() {
         nestings(TEXT, DEEP);
+        result = rollouts(PHI, CACHE, STATES, ACTIONS);
     }
     let code = match result {
         Ok(()) => debug::EXIT_SUCCESS,
@@ -86,6 +107,52 @@ fn main() -> ! {
     hprintln!("done");
     debug::exit(code);
     loop {}
+}
+
+/// Each spec planned by the tiny PASTEL through the double integrator, the KV cache in a
+/// static: prints every executed action and the stack of `reset` (the on-board spec encoder)
+/// and of the deepest `act`.
+#[inline(never)]
+fn rollouts(
+    phi: &mut Phi,
+    cache: &mut [f32; CACHE_LEN],
+    states: &mut [[f64; 4]; ROLLOUT_STEPS + 1],
+    actions: &mut [[f64; 2]; ROLLOUT_STEPS],
+) -> Result<(), Failure> {
+    let weights = Weights::parse(&TINY.0).map_err(|_| Failure::Rollout("weights"))?;
+    if pastel_rt::KvCache::required_len(weights.header()) != CACHE_LEN {
+        return Err(Failure::Rollout("CACHE_LEN is not the model's required_len"));
+    }
+    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5)
+        .map_err(|_| Failure::Rollout("dynamics"))?;
+    let native = Native::new(weights, cache).map_err(|_| Failure::Rollout("cache"))?;
+    let mut policy =
+        Planner::new(native, &robot, 30).map_err(|_| Failure::Rollout("planner"))?;
+    hprintln!("size Planner<Native> {}", size_of::<Planner<Native<'_, '_>>>());
+    for (s, (name, text)) in SPECS.iter().enumerate() {
+        phi.load(text, &CHANNELS).map_err(|e| Failure::Parse(name, e))?;
+        let (spec, used) = measure(|| SpecTokens::encode(&*phi));
+        let spec = spec.map_err(|_| Failure::Rollout("tokens"))?;
+        hprintln!("stack tokens-{} {}", name, used);
+        let (reset, used) = measure(|| policy.reset(&spec));
+        reset.map_err(|_| Failure::Rollout("reset"))?;
+        hprintln!("stack reset-{} {}", name, used);
+        // One tick alone, for its stack; then the whole rollout from the same start.
+        policy.reset(&spec).map_err(|_| Failure::Rollout("reset"))?;
+        let x0 = ROLLOUT_START.map(|v| v as f32);
+        let (act, used) = measure(|| policy.act(x0));
+        act.map_err(|_| Failure::Rollout("act"))?;
+        hprintln!("stack act-{} {}", name, used);
+        let (done, used) = measure(|| {
+            pastel_rt::rollout::rollout(&mut policy, &robot, &spec, ROLLOUT_START, states, actions)
+        });
+        done.map_err(|_| Failure::Rollout("rollout"))?;
+        hprintln!("stack rollout-{} {}", name, used);
+        for (t, &action) in actions.iter().enumerate() {
+            hprintln!("{}", cases::RolloutLine { spec: s, t, action });
+        }
+    }
+    Ok(())
 }
 
 /// Deep nesting: the deepest accepted, one more, far more: an error, never a crash.

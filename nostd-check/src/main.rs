@@ -1,5 +1,5 @@
 //! Exercises the no_std API end to end: parse, evaluate offline and online in `f32`, in
-//! fixed memory; read a weight file and decode with it.
+//! fixed memory; read a weight file and decode with it; plan a closed-loop rollout.
 //! Exit status 0 means every value came out as expected.
 
 #![no_std]
@@ -96,9 +96,51 @@ fn decode() -> Result<(), u8> {
         }
     }
     match decoder.step(&mut cache, Token::Spec) {
-        Err(pastel_rt::DecodeError::CacheFull { capacity: 9 }) => Ok(()),
-        _ => Err(18),
+        Err(pastel_rt::DecodeError::CacheFull { capacity: 9 }) => {}
+        _ => return Err(18),
     }
+    rollout()
+}
+
+/// The microcontroller check's tiny PASTEL (d = 4, 31 steps, 32 spec tokens).
+static TINY_ROLLOUT: &Aligned<[u8]> = &Aligned(*include_bytes!("../../mcu-check/tiny-rollout.pstw"));
+
+/// A full closed-loop rollout through the native decoder without `std` or a heap: the spec
+/// tokenized and encoded on board, 30 ticks of the planner through the double integrator,
+/// every executed state finite and inside the workspace.
+fn rollout() -> Result<(), u8> {
+    use pastel_rt::dynamics::DoubleIntegrator;
+    use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, SpecTokens};
+    let weights = pastel_rt::weights::Weights::parse(&TINY_ROLLOUT.0).map_err(|_| 20)?;
+    let mut storage = [0.0_f32; 1_633];
+    let native = Native::new(weights, &mut storage).map_err(|_| 21)?;
+    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5)
+        .map_err(|_| 22)?;
+    let mut policy = Planner::new(native, &robot, 30).map_err(|_| 23)?;
+    let phi: Formula<64> = Formula::parse(
+        "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
+         let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
+         F[0,15] G[0,10] R1 & G[0,30] !O1",
+        &CHANNEL_NAMES,
+    )
+    .map_err(|_| 24)?;
+    let spec = SpecTokens::encode(&phi).map_err(|_| 25)?;
+    let (mut states, mut actions) = ([[0.0_f64; 4]; 31], [[0.0_f64; 2]; 30]);
+    let outcome = pastel_rt::rollout::rollout(
+        &mut policy,
+        &robot,
+        &spec,
+        [5.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .map_err(|_| 26)?;
+    let moved = actions.iter().any(|a| a != &[0.0, 0.0]);
+    let finite = states.iter().flatten().all(|v| v.is_finite());
+    if outcome.non_finite_at.is_some() || !moved || !finite {
+        return Err(27);
+    }
+    Ok(())
 }
 
 // SAFETY: called once by the C runtime with the usual `argc`/`argv`; we read neither.

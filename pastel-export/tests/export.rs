@@ -4,7 +4,6 @@
 //! weight file holds exactly the model's tensors; bad files give clear errors from every reader.
 
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 use burn::module::{Module, Param};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -13,14 +12,14 @@ use pastel_export::export;
 use pastel_export::model::{Config, Encoder, Input, Model, Normalization};
 use pastel_export::scenario::Scenario;
 use pastel_export::train::{self, FORMAT, Meta};
-use pastel_rt::weights::Weights;
+use pastel_rt::policy::ort::Ort;
+use pastel_rt::policy::tract::Tract;
+use pastel_rt::policy::{Backend, Native};
+use pastel_rt::weights::{AlignedBytes, Weights};
+use pastel_rt::{KvCache, Token};
 use prost::Message;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use tract_onnx::prelude::{
-    Framework, InferenceModelExt, IntoRunnable, IntoTValue, Tensor as TractTensor,
-    TypedRunnableModel, tvec,
-};
 
 /// Largest |Δ| allowed between burn and an ONNX runtime, physical units.
 const TOLERANCE: f32 = 1e-4;
@@ -150,76 +149,47 @@ fn burn_reference(
     }
 }
 
-/// One decode step's inputs and the spec encoder's, as an ONNX runtime takes them.
-trait Runtime {
-    fn embed(&mut self, tokens: &[f32], padding: &[bool], adjacency: Option<&[f32]>) -> Vec<f32>;
-    fn step(
-        &mut self,
-        kind: i64,
-        position: i64,
-        features: [f32; 4],
-        spec: Option<&[f32]>,
-    ) -> ([f32; 2], [f32; 4]);
-}
-
-/// Shapes of the caches.
-#[derive(Clone, Copy)]
-struct Dims {
-    layers: usize,
-    heads: usize,
-    rows: usize,
-    dk: usize,
-    d: usize,
-    spec_tokens: usize,
-    features: usize,
-}
-
-impl Dims {
-    fn of(config: &Config) -> Self {
-        Dims {
-            layers: config.n_layers,
-            heads: config.n_heads,
-            rows: config.max_steps * config.tokens_per_step(),
-            dk: config.d_model / config.n_heads,
-            d: config.d_model,
-            spec_tokens: config.max_spec_tokens,
-            features: pastel_export::model::SPEC_FEATURES,
-        }
-    }
-    fn cache(&self) -> [usize; 5] {
-        [self.layers, 2, self.heads, self.rows, self.dk]
-    }
-    fn cross(&self) -> [usize; 4] {
-        [2, self.heads, self.rows, self.dk]
-    }
-}
-
-/// The decode loop: spec token (PASTEL), state, action, every step; the action is read at the
-/// state token and the next state at the action token.
-fn decode_loop(
-    rt: &mut dyn Runtime,
-    pastel: bool,
-    spec_embedding: Option<&[f32]>,
+/// The decode loop through one of `pastel-rt`'s backends: the spec (PASTEL), then per step
+/// the spec token, the state, the action; the action is read at the state token and the next
+/// state at the action token. Returns the spec embedding the backend computed, and what the
+/// heads said.
+fn decode_loop<B: Backend>(
+    backend: &mut B,
+    spec: &pastel_rt::policy::SpecTokens,
     states: &[[f32; 4]],
     actions: &[[f32; 2]],
-) -> Predictions {
-    let k = if pastel { 3 } else { 2 };
+) -> (Option<Vec<f32>>, Predictions)
+where
+    B::Error: std::fmt::Debug,
+{
+    let pastel = backend.kind() == pastel_rt::weights::ModelKind::Pastel;
+    backend.start(spec, &scale()).unwrap();
+    let embedding = backend.spec_embedding().map(<[f32]>::to_vec);
     let mut out = Predictions {
         actions: vec![],
         next_states: vec![],
     };
-    for (t, (s, a)) in states.iter().zip(actions).enumerate() {
-        let base = (t * k) as i64;
+    for (s, a) in states.iter().zip(actions) {
         if pastel {
-            rt.step(0, base, [0.0; 4], spec_embedding);
+            backend.decode(Token::Spec).unwrap();
         }
-        let slot = i64::from(pastel);
-        let (action, _) = rt.step(1, base + slot, *s, spec_embedding);
-        let (_, next) = rt.step(2, base + slot + 1, [a[0], a[1], 0.0, 0.0], spec_embedding);
-        out.actions.push(action);
-        out.next_states.push(next);
+        out.actions
+            .push(backend.decode(Token::State(*s)).unwrap().action);
+        out.next_states
+            .push(backend.decode(Token::Action(*a)).unwrap().next_state);
     }
-    out
+    // Full: one more token is refused, and changes nothing.
+    let at = backend.position();
+    assert!(backend.decode(Token::State(states[0])).is_err());
+    assert_eq!(backend.position(), at);
+    (embedding, out)
+}
+
+/// The scenario's spec scale: the horizon and the channel bounds.
+fn scale() -> pastel_stl::tokens::Scale<6> {
+    let s = scenario();
+    let b = s.dynamics.channel_bounds();
+    pastel_stl::tokens::Scale::new(s.dynamics.horizon, b.map(|b| b.0), b.map(|b| b.1)).unwrap()
 }
 
 fn max_diff(a: &Predictions, b: &Predictions) -> f32 {
@@ -233,307 +203,48 @@ fn max_diff(a: &Predictions, b: &Predictions) -> f32 {
     pairs.map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
 }
 
-// ---------------------------------------------------------------------------------------------
-// tract
-
-/// What a runtime carries between decode steps: the caches, zero at the start.
-struct Caches {
-    dims: Dims,
-    cache: Vec<f32>,
-    cross: Vec<f32>,
-    pastel: bool,
-}
-
-impl Caches {
-    fn new(dims: Dims, pastel: bool) -> Self {
-        Caches {
-            dims,
-            cache: vec![0.0; dims.cache().iter().product()],
-            cross: vec![0.0; dims.cross().iter().product()],
-            pastel,
-        }
-    }
-}
-
-struct Tract {
-    decode: std::sync::Arc<TypedRunnableModel>,
-    spec: Option<std::sync::Arc<TypedRunnableModel>>,
-    state: Caches,
-}
-
-fn tract_load(bytes: &[u8]) -> Result<std::sync::Arc<TypedRunnableModel>, String> {
-    tract_onnx::onnx()
-        .model_for_read(&mut &bytes[..])
-        .and_then(|m| m.into_optimized())
-        .and_then(|m| m.into_runnable())
-        .map_err(|e| format!("{e:?}"))
-}
-
-impl Tract {
-    fn new(decode: &[u8], spec: Option<&[u8]>, dims: Dims, pastel: bool) -> Self {
-        Tract {
-            decode: tract_load(decode).unwrap(),
-            spec: spec.map(|s| tract_load(s).unwrap()),
-            state: Caches::new(dims, pastel),
-        }
-    }
-}
-
-fn tensor<T: tract_onnx::prelude::Datum + Copy>(shape: &[usize], data: &[T]) -> TractTensor {
-    TractTensor::from_shape(shape, data).unwrap()
-}
-
-fn plain(t: &tract_onnx::prelude::TValue) -> Vec<f32> {
-    t.to_plain_array_view::<f32>()
-        .unwrap()
-        .iter()
-        .copied()
-        .collect()
-}
-
-impl Runtime for Tract {
-    fn embed(&mut self, tokens: &[f32], padding: &[bool], adjacency: Option<&[f32]>) -> Vec<f32> {
-        let d = self.state.dims;
-        let s = d.spec_tokens;
-        let mut inputs = tvec![
-            tensor(&[1, s, d.features], tokens).into_tvalue(),
-            tensor(&[1, s], padding).into_tvalue(),
-        ];
-        if let Some(a) = adjacency {
-            inputs.push(tensor(&[1, s, s], a).into_tvalue());
-        }
-        let out = self.spec.as_ref().unwrap().run(inputs).unwrap();
-        plain(&out[0])
-    }
-
-    fn step(
-        &mut self,
-        kind: i64,
-        position: i64,
-        features: [f32; 4],
-        spec: Option<&[f32]>,
-    ) -> ([f32; 2], [f32; 4]) {
-        let d = self.state.dims;
-        let mut inputs = tvec![
-            tensor(&[1], &[kind]).into_tvalue(),
-            tensor(&[1], &[position]).into_tvalue(),
-            tensor(&[1, 4], &features).into_tvalue(),
-        ];
-        if self.state.pastel {
-            inputs.push(tensor(&[1, d.d], spec.unwrap()).into_tvalue());
-        }
-        inputs.push(tensor(&d.cache(), &self.state.cache).into_tvalue());
-        if self.state.pastel {
-            inputs.push(tensor(&d.cross(), &self.state.cross).into_tvalue());
-        }
-        let out = self.decode.run(inputs).unwrap();
-        let a = plain(&out[0]);
-        let n = plain(&out[1]);
-        self.state.cache = plain(&out[2]);
-        if self.state.pastel {
-            self.state.cross = plain(&out[3]);
-        }
-        ([a[0], a[1]], [n[0], n[1], n[2], n[3]])
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// ONNX Runtime, loaded at run time from the PyPI wheel `.ci/run` installs into `.ort/`.
-
+/// ONNX Runtime, loaded at run time from the PyPI wheel `.ci/run` installs into `.ort/`.
 fn ort_env() -> &'static ort::environment::Environment {
-    static ENV: OnceLock<ort::environment::Environment> = OnceLock::new();
-    ENV.get_or_init(|| {
-        let lib = root().join(".ort/onnxruntime/capi/libonnxruntime.so.1.31.1");
-        assert!(
-            lib.is_file() || std::env::var_os("ORT_DYLIB_PATH").is_some(),
-            "ONNX Runtime is missing: run `pip install --no-deps --target .ort onnxruntime==1.31.1` \
-             in the repository root (what .ci/run does), or set ORT_DYLIB_PATH"
-        );
-        let path = std::env::var_os("ORT_DYLIB_PATH").map_or(lib, PathBuf::from);
-        ort::init_from(&path).unwrap().build().unwrap()
-    })
+    let lib = std::env::var_os("ORT_DYLIB_PATH").map_or_else(
+        || root().join(".ort/onnxruntime/capi/libonnxruntime.so.1.31.1"),
+        PathBuf::from,
+    );
+    assert!(
+        lib.is_file(),
+        "ONNX Runtime is missing at {}: run `pip install --no-deps --target .ort \
+         onnxruntime==1.31.1` in the repository root (what .ci/run does), or set ORT_DYLIB_PATH",
+        lib.display()
+    );
+    pastel_rt::policy::ort::environment(&lib).unwrap()
 }
 
-struct Ort {
-    decode: ort::session::Session,
-    spec: Option<ort::session::Session>,
-    state: Caches,
-}
-
-fn ort_load(bytes: &[u8]) -> Result<ort::session::Session, String> {
-    ort::session::Session::builder(ort_env())
-        .map_err(|e| e.to_string())?
-        .with_intra_threads(1)
-        .map_err(|e| e.to_string())?
-        .commit_from_memory(bytes)
-        .map_err(|e| e.to_string())
-}
-
-impl Ort {
-    fn new(decode: &[u8], spec: Option<&[u8]>, dims: Dims, pastel: bool) -> Self {
-        Ort {
-            decode: ort_load(decode).unwrap(),
-            spec: spec.map(|s| ort_load(s).unwrap()),
-            state: Caches::new(dims, pastel),
-        }
-    }
-}
-
-fn ort_tensor<T: ort::value::PrimitiveTensorElementType + Copy + std::fmt::Debug + 'static>(
-    shape: &[usize],
-    data: &[T],
-) -> ort::value::DynValue {
-    ort::value::Tensor::from_array((shape.to_vec(), data.to_vec().into_boxed_slice()))
-        .unwrap()
-        .into_dyn()
-}
-
-impl Runtime for Ort {
-    fn embed(&mut self, tokens: &[f32], padding: &[bool], adjacency: Option<&[f32]>) -> Vec<f32> {
-        let d = self.state.dims;
-        let s = d.spec_tokens;
-        let mut inputs = vec![
-            ("spec_tokens", ort_tensor(&[1, s, d.features], tokens)),
-            ("spec_padding", ort_tensor(&[1, s], padding)),
-        ];
-        if let Some(a) = adjacency {
-            inputs.push(("spec_adjacency", ort_tensor(&[1, s, s], a)));
-        }
-        let session = self.spec.as_mut().unwrap();
-        let out = session.run(inputs).unwrap();
-        out["spec_embedding"]
-            .try_extract_tensor::<f32>()
-            .unwrap()
-            .1
-            .to_vec()
-    }
-
-    fn step(
-        &mut self,
-        kind: i64,
-        position: i64,
-        features: [f32; 4],
-        spec: Option<&[f32]>,
-    ) -> ([f32; 2], [f32; 4]) {
-        let d = self.state.dims;
-        let mut inputs = vec![
-            ("kind", ort_tensor(&[1], &[kind])),
-            ("position", ort_tensor(&[1], &[position])),
-            ("features", ort_tensor(&[1, 4], &features)),
-            ("past_key_values", ort_tensor(&d.cache(), &self.state.cache)),
-        ];
-        if self.state.pastel {
-            inputs.push(("spec_embedding", ort_tensor(&[1, d.d], spec.unwrap())));
-            inputs.push(("past_cross", ort_tensor(&d.cross(), &self.state.cross)));
-        }
-        let out = self.decode.run(inputs).unwrap();
-        let get = |name: &str| out[name].try_extract_tensor::<f32>().unwrap().1.to_vec();
-        let a = get("action");
-        let n = get("next_state");
-        self.state.cache = get("present_key_values");
-        if self.state.pastel {
-            self.state.cross = get("present_cross");
-        }
-        ([a[0], a[1]], [n[0], n[1], n[2], n[3]])
-    }
-}
-
-// ---------------------------------------------------------------------------------------------
-// pastel-rt's native decoder over the weight file.
-
-/// `bytes` in 8-byte aligned memory (the reader borrows `f32`s in place).
-fn aligned(bytes: &[u8]) -> Vec<u64> {
-    let mut words = vec![0_u64; bytes.len().div_ceil(8)];
-    bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
-    words
-}
-
-/// The spec embedding on board: `pastel_stl`'s tokenizer, `pastel_rt::spec_encoder`'s
-/// features (and graph), its encoder; checked against what training fed the model.
-fn native_embedding(
-    file: &[u8],
+/// The on-board spec features (and graph) are the training's: `pastel_stl`'s tokenizer and
+/// `pastel_rt::spec_encoder` against `batch::spec_tokens`.
+fn check_on_board_features(
     formula: &pastel_export::scenario::SpecFormula,
     tokens: &SpecTokens,
-    gcn: bool,
-) -> Vec<f32> {
+) -> pastel_rt::policy::SpecTokens {
     use pastel_rt::spec_encoder;
-    let words = aligned(file);
-    let weights = Weights::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..file.len()]).unwrap();
-    let encoded: pastel_stl::tokens::Tokens<64, 6> =
-        pastel_stl::tokens::Tokens::encode(formula).unwrap();
-    let bounds = scenario().dynamics.channel_bounds();
-    let scale =
-        pastel_stl::tokens::Scale::new(30, bounds.map(|b| b.0), bounds.map(|b| b.1)).unwrap();
+    let encoded = pastel_rt::policy::SpecTokens::encode(formula).unwrap();
     let n = encoded.len();
     let mut features = vec![0.0; n * spec_encoder::features_per_token(6)];
-    spec_encoder::features(encoded.as_slice(), &scale, &mut features).unwrap();
+    spec_encoder::features(encoded.as_slice(), &scale(), &mut features).unwrap();
     let trained: Vec<f32> = tokens.features.iter().flatten().copied().collect();
     assert_eq!(
         features, trained,
         "on-board features are the training features"
     );
-    let adjacency = gcn.then(|| {
-        let mut a = vec![0.0; n * n];
-        spec_encoder::adjacency(encoded.as_slice(), &mut a).unwrap();
-        let mut trained = vec![0.0; n * n];
-        batch::normalized_adjacency(tokens, n, &mut trained);
-        let diff = a
-            .iter()
-            .zip(&trained)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max);
-        assert!(diff <= 1e-6, "on-board graph |Δ| = {diff}");
-        a
-    });
-    let mut scratch = vec![0.0; pastel_rt::spec_encoder::scratch_len(weights.header())];
-    let mut out = vec![0.0; weights.header().d_model as usize];
-    pastel_rt::spec_encoder::encode(
-        &weights,
-        &features,
-        adjacency.as_deref(),
-        &mut scratch,
-        &mut out,
-    )
-    .unwrap();
-    out
-}
-
-fn native_loop(
-    file: &[u8],
-    spec_embedding: Option<&[f32]>,
-    states: &[[f32; 4]],
-    actions: &[[f32; 2]],
-) -> Predictions {
-    use pastel_rt::{Decoder, KvCache, Token};
-    let words = aligned(file);
-    let weights = Weights::parse(&bytemuck::cast_slice::<u64, u8>(&words)[..file.len()]).unwrap();
-    let decoder = Decoder::new(weights);
-    let mut storage = vec![0.0_f32; KvCache::required_len(decoder.header())];
-    let mut cache = KvCache::new(decoder.header(), &mut storage).unwrap();
-    if let Some(e) = spec_embedding {
-        decoder.set_spec(&mut cache, e).unwrap();
-    }
-    let mut out = Predictions {
-        actions: vec![],
-        next_states: vec![],
-    };
-    for (s, a) in states.iter().zip(actions) {
-        if spec_embedding.is_some() {
-            decoder.step(&mut cache, Token::Spec).unwrap();
-        }
-        out.actions
-            .push(decoder.step(&mut cache, Token::State(*s)).unwrap().action);
-        let next = decoder
-            .step(&mut cache, Token::Action(*a))
-            .unwrap()
-            .next_state;
-        out.next_states.push(next);
-    }
-    // Full: one more token is refused, and changes nothing.
-    let at = cache.position();
-    assert!(decoder.step(&mut cache, Token::State(states[0])).is_err());
-    assert_eq!(cache.position(), at);
-    out
+    let mut a = vec![0.0; n * n];
+    spec_encoder::adjacency(encoded.as_slice(), &mut a).unwrap();
+    let mut trained = vec![0.0; n * n];
+    batch::normalized_adjacency(tokens, n, &mut trained);
+    let diff = a
+        .iter()
+        .zip(&trained)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max);
+    assert!(diff <= 1e-6, "on-board graph |Δ| = {diff}");
+    encoded
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -547,7 +258,6 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
     let spec = export::spec_graph(model, meta)
         .unwrap()
         .map(|g| g.encode_to_vec());
-    let dims = Dims::of(&meta.model);
     let scenario = scenario();
     let mut worst = 0.0_f32;
     for (i, name) in ["phi1", "phi2", "phi3"].iter().enumerate() {
@@ -558,21 +268,45 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
         let burn_spec = model
             .encode_spec(&batch::spec_tensors(&[&tokens], &model.device()))
             .map(|e| e.try_into_vec_as::<f32>().unwrap());
-        let input =
-            export::spec_input(&tokens, meta.model.max_spec_tokens, meta.model.encoder).unwrap();
-        let runtimes: [(&str, Box<dyn Runtime>); 2] = [
+        let on_board = check_on_board_features(&formula, &tokens);
+        let native = AlignedBytes::new(&export::weight_file(model, meta).unwrap());
+        let weights = Weights::parse(native.as_bytes()).unwrap();
+        let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+        let runs = [
             (
                 "tract",
-                Box::new(Tract::new(&decode, spec.as_deref(), dims, pastel)),
+                decode_loop(
+                    &mut Tract::new(&decode, spec.as_deref()).unwrap(),
+                    &on_board,
+                    &states,
+                    &actions,
+                ),
             ),
             (
                 "ort",
-                Box::new(Ort::new(&decode, spec.as_deref(), dims, pastel)),
+                decode_loop(
+                    &mut Ort::new(ort_env(), &decode, spec.as_deref()).unwrap(),
+                    &on_board,
+                    &states,
+                    &actions,
+                ),
+            ),
+            (
+                "native",
+                decode_loop(
+                    &mut Native::new(weights, &mut storage).unwrap(),
+                    &on_board,
+                    &states,
+                    &actions,
+                ),
             ),
         ];
-        for (rt_name, mut rt) in runtimes {
-            let embedding =
-                pastel.then(|| rt.embed(&input.tokens, &input.padding, input.adjacency.as_deref()));
+        for (rt_name, (embedding, got)) in runs {
+            assert_eq!(
+                embedding.is_some(),
+                pastel,
+                "{label} {rt_name}: a spec embedding"
+            );
             if let (Some(e), Some(b)) = (&embedding, &burn_spec) {
                 let diff = e
                     .iter()
@@ -584,7 +318,6 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
                     "{label} {name} {rt_name}: spec embedding |Δ| = {diff}"
                 );
             }
-            let got = decode_loop(rt.as_mut(), pastel, embedding.as_deref(), &states, &actions);
             let diff = max_diff(&got, &expected);
             assert!(
                 diff <= TOLERANCE,
@@ -592,34 +325,6 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
             );
             worst = worst.max(diff);
         }
-        // The native spec encoder and decoder, from the weight file alone.
-        let native = export::weight_file(model, meta).unwrap();
-        let embedding = pastel.then(|| {
-            native_embedding(
-                &native,
-                &formula,
-                &tokens,
-                meta.model.encoder == Encoder::Gcn,
-            )
-        });
-        if let (Some(e), Some(b)) = (&embedding, &burn_spec) {
-            let diff = e
-                .iter()
-                .zip(b)
-                .map(|(x, y)| (x - y).abs())
-                .fold(0.0, f32::max);
-            assert!(
-                diff <= TOLERANCE,
-                "{label} {name} native: spec embedding |Δ| = {diff}"
-            );
-        }
-        let got = native_loop(&native, embedding.as_deref(), &states, &actions);
-        let diff = max_diff(&got, &expected);
-        assert!(
-            diff <= TOLERANCE,
-            "{label} {name} native: |Δ| = {diff} over 31 steps"
-        );
-        worst = worst.max(diff);
     }
     eprintln!(
         "{label}: max |Δ| {worst:.2e} (tract, ort and native against burn, 3 specs × 31 steps)"
@@ -745,15 +450,11 @@ fn bad_files_give_clear_errors_from_every_reader() {
     let native = export::weight_file(&model, &meta).unwrap();
     // Truncated.
     let cut = &onnx[..onnx.len() / 2];
-    let Err(e) = tract_load(cut) else {
-        panic!("tract read a truncated file")
-    };
-    assert!(!e.is_empty());
-    let Err(e) = ort_load(cut) else {
-        panic!("ort read a truncated file")
-    };
+    let e = Tract::new(cut, None).unwrap_err().to_string();
+    assert!(e.contains("cannot load"), "{e}");
+    let e = Ort::new(ort_env(), cut, None).unwrap_err().to_string();
     eprintln!("truncated ONNX file: ort says {e}");
-    assert!(!e.is_empty());
+    assert!(e.contains("cannot load"), "{e}");
     let e = Weights::parse(&native[..native.len() / 2])
         .unwrap_err()
         .to_string();
@@ -773,11 +474,14 @@ fn bad_files_give_clear_errors_from_every_reader() {
     let mut graph = export::decode_graph(&model, &meta).unwrap();
     graph.opset_import[0].version = 999;
     let future = graph.encode_to_vec();
-    assert!(ort_load(&future).is_err(), "ort refuses opset 999");
+    assert!(
+        Ort::new(ort_env(), &future, None).is_err(),
+        "ort refuses opset 999"
+    );
     // A file of the other kind: the ONNX bytes are not a weight file, and the reverse.
     let e = Weights::parse(&onnx).unwrap_err().to_string();
     assert!(e.contains("not a PASTEL weight file"), "{e}");
-    assert!(tract_load(&native).is_err() && ort_load(&native).is_err());
+    assert!(Tract::new(&native, None).is_err() && Ort::new(ort_env(), &native, None).is_err());
     // A model with a NaN weight is refused by every writer, with the tensor's name.
     let mut broken = Model::new(&config, &norm(), 5, &device).unwrap();
     let nan = Tensor::from_data(TensorData::new(vec![f32::NAN, 0.0], [2]), &device);

@@ -182,6 +182,12 @@ impl<'a> KvCache<'a> {
         self.has_spec = false;
     }
 
+    /// Back to position 0, keeping the spec embedding (PASTEL): the same spec from a new
+    /// start, without encoding it again. O(1).
+    pub fn rewind(&mut self) {
+        self.len = 0;
+    }
+
     /// Tokens written so far: the next token's position.
     pub fn position(&self) -> usize {
         self.len

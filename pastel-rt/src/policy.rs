@@ -122,6 +122,9 @@ pub trait Backend {
     /// # Errors
     /// A full sequence, a non-finite token, or a runtime failure.
     fn decode(&mut self, token: Token) -> Result<Prediction, Self::Error>;
+
+    /// The spec embedding of the current sequence (PASTEL, once started).
+    fn spec_embedding(&self) -> Option<&[f32]>;
 }
 
 /// Why a [`Planner`] refused a call.

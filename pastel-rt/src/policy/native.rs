@@ -90,6 +90,10 @@ impl Backend for Native<'_, '_> {
         }
     }
 
+    fn spec_embedding(&self) -> Option<&[f32]> {
+        self.cache.spec_embedding()
+    }
+
     fn decode(&mut self, token: Token) -> Result<Prediction, NativeError> {
         self.decoder
             .step(&mut self.cache, token)

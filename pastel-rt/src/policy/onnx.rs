@@ -140,14 +140,6 @@ impl Shapes {
         }
         Ok(shapes)
     }
-
-    /// Tokens per timestep.
-    pub(crate) fn tokens_per_step(&self) -> usize {
-        match self.kind {
-            ModelKind::Pastel => 3,
-            ModelKind::Pact => 2,
-        }
-    }
 }
 
 /// The spec encoder's inputs: features `[S, F]` (zero rows after the spec), padding `[S]`,

@@ -148,11 +148,6 @@ impl Ort {
             sequence: Sequence::new(shapes),
         })
     }
-
-    /// The spec embedding of the current sequence (PASTEL).
-    pub fn spec_embedding(&self) -> Option<&[f32]> {
-        self.sequence.embedding.as_deref()
-    }
 }
 
 impl Backend for Ort {
@@ -198,6 +193,10 @@ impl Backend for Ort {
         }
         self.sequence.start(Some(embedding));
         Ok(())
+    }
+
+    fn spec_embedding(&self) -> Option<&[f32]> {
+        self.sequence.embedding.as_deref()
     }
 
     fn decode(&mut self, token: Token) -> Result<Prediction, OnnxError> {

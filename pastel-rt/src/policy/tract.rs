@@ -21,8 +21,8 @@ use std::vec::Vec;
 
 use pastel_stl::tokens::Scale;
 use tract_onnx::prelude::{
-    Framework, InferenceModelExt, IntoTValue, TValue, Tensor, TypedRunnableModel, TypedSimpleState,
-    tvec,
+    Framework, InferenceModelExt, IntoRunnable, IntoTValue, TValue, Tensor, TypedRunnableModel,
+    TypedSimpleState, tvec,
 };
 
 pub use super::onnx::OnnxError;
@@ -121,11 +121,6 @@ impl Tract {
             sequence: Sequence::new(shapes),
         })
     }
-
-    /// The spec embedding of the current sequence (PASTEL).
-    pub fn spec_embedding(&self) -> Option<&[f32]> {
-        self.sequence.embedding.as_deref()
-    }
 }
 
 impl Backend for Tract {
@@ -171,6 +166,10 @@ impl Backend for Tract {
         }
         self.sequence.start(Some(embedding));
         Ok(())
+    }
+
+    fn spec_embedding(&self) -> Option<&[f32]> {
+        self.sequence.embedding.as_deref()
     }
 
     fn decode(&mut self, token: Token) -> Result<Prediction, OnnxError> {

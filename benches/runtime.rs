@@ -206,34 +206,60 @@ fn flops_at(h: &Header, p: usize) -> f64 {
 }
 
 /// This core's f32 multiply-add throughput in this build (the same target features as the
-/// decoder): 16 independent 8-wide accumulators, so latency never limits it.
+/// decoder): 4 × 8 independent accumulators, kept in registers, so latency never limits it.
 fn peak_flops() -> f64 {
-    let mut acc = [[0.0_f32; 8]; 16];
-    let (a, b) = (black_box([1.000_001_f32; 8]), black_box([0.999_999_f32; 8]));
-    let n = 4_000_000;
+    let mut acc = [[0.0_f32; 8]; 4];
+    let (a, b) = (black_box([1.000_001_f32; 8]), black_box([1e-7_f32; 8]));
+    let (outer, inner) = (20_000, 1_000);
     let t = Instant::now();
-    for _ in 0..n {
-        for row in acc.iter_mut() {
-            for ((r, x), y) in row.iter_mut().zip(&a).zip(&b) {
-                *r = *r * x + y;
+    for _ in 0..outer {
+        let (a, b) = (black_box(a), black_box(b));
+        for _ in 0..inner {
+            for row in acc.iter_mut() {
+                for ((r, x), y) in row.iter_mut().zip(&a).zip(&b) {
+                    *r = *r * x + y;
+                }
             }
         }
-        black_box(&mut acc);
+        acc = black_box(acc);
     }
     let s = t.elapsed().as_secs_f64();
-    black_box(acc);
-    (n * 16 * 8 * 2) as f64 / s
+    (outer * inner * 4 * 8 * 2) as f64 / s
 }
 
-/// Bytes per second this core streams from a buffer far larger than the caches.
-fn bandwidth() -> f64 {
-    let v = vec![1.0_f32; 64 << 20];
-    median_ns(5, || {
-        black_box(v.iter().sum::<f32>());
-    })
-    .recip()
-        * 1e9
-        * (v.len() * 4) as f64
+/// Bytes per second this core reads from a buffer of `bytes` (16 independent sums, so the
+/// adds keep up): about the weights' size, it stays in the 32 MiB L3 between passes; far
+/// larger, it streams from memory.
+fn bandwidth(bytes: usize) -> f64 {
+    let v = vec![1.0_f32; bytes / 4];
+    let read = || {
+        let mut acc = [0.0_f32; 16];
+        for chunk in v.chunks_exact(16) {
+            for (a, x) in acc.iter_mut().zip(chunk) {
+                *a += x;
+            }
+        }
+        black_box(acc);
+    };
+    read();
+    (v.len() * 4) as f64 / (median_ns(7, read) / 1e9)
+}
+
+/// Bytes of weights one decode step reads: every decoder tensor (the spec encoder's run once
+/// per spec), and one row of each position table.
+fn bytes_per_token(weights: &Weights<'_>) -> f64 {
+    let h = weights.header();
+    let d = h.d_model as usize;
+    h.layout()
+        .filter(|t| !t.name.starts_with("spec."))
+        .map(|t| {
+            if t.name.starts_with("pos_") {
+                d * 4
+            } else {
+                t.len() as usize * 4
+            }
+        })
+        .sum::<usize>() as f64
 }
 
 fn main() {
@@ -298,7 +324,7 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|---|");
     let native_rollout = percentile(&native_t.rollouts, 0.5);
-    let mut line = |name: &str, t: &Timing| {
+    let line = |name: &str, t: &Timing| {
         let r = percentile(&t.rollouts, 0.5);
         println!(
             "| {name} | {:.1} µs | {:.1} µs | {:.1} µs | {:.2} ms | {:.2}× | {:.1e} |",
@@ -331,7 +357,7 @@ fn main() {
         let s = [1.0 + 0.2 * t as f32, 1.0, 0.2, 0.0];
         [Token::Spec, Token::State(s), Token::Action([0.1, 0.0])]
     };
-    let mut prefix = |cache: &mut KvCache<'_>, upto: usize| {
+    let prefix = |cache: &mut KvCache<'_>, upto: usize| {
         decoder.load_spec(cache, spec, &scale).unwrap();
         for t in 0..upto {
             for tok in tokens(t) {
@@ -394,30 +420,33 @@ fn main() {
     let tokens_per_rollout = 30 * 3 - 1; // a_29 is decoded only if a 31st tick came
     let flops: f64 = (0..tokens_per_rollout).map(|p| flops_at(&header, p)).sum();
     let peak = peak_flops();
-    let bw = bandwidth();
-    let weight_bytes = file.as_bytes().len() as f64;
-    let per_token = weight_bytes; // every token reads the decoder's weights once (upper bound)
+    let per_token = bytes_per_token(&Weights::parse(file.as_bytes()).unwrap());
+    let (l3, dram) = (bandwidth(4 << 20), bandwidth(512 << 20));
     let native_s = native_rollout / 1e9;
+    let streamed = per_token * tokens_per_rollout as f64;
     println!();
     println!(
-        "roofline: {:.1} MFLOP per rollout ({:.2} MFLOP per token on average); this core's f32 \
-         peak in this build {:.1} GFLOP/s, so the compute floor is {:.2} ms; native took {:.2} ms \
-         = {:.0} % of peak",
+        "compute: {:.1} MFLOP per rollout ({:.2} per token on average); this core's f32 peak in \
+         this build {:.1} GFLOP/s, a floor of {:.2} ms; native ran at {:.1} GFLOP/s = {:.0} % of it",
         flops / 1e6,
         flops / 1e6 / tokens_per_rollout as f64,
         peak / 1e9,
         flops / peak * 1e3,
-        native_s * 1e3,
+        flops / native_s / 1e9,
         flops / native_s / peak * 100.0
     );
     println!(
-        "memory: the weights are {:.2} MB and each token reads them (≤ {:.2} MB); streaming \
-         bandwidth {:.1} GB/s, so the memory floor is {:.2} ms per rollout if nothing stays in \
-         cache (L2 1 MiB, L3 32 MiB here)",
-        weight_bytes / 1e6,
+        "memory: each token reads {:.2} MB of weights, {:.0} MB per rollout; this core reads \
+         {:.1} GB/s from a 4 MiB buffer (L3) and {:.1} GB/s from 512 MiB (memory): floors of \
+         {:.2} ms and {:.2} ms; native read {:.1} GB/s = {:.0} % of the L3 rate",
         per_token / 1e6,
-        bw / 1e9,
-        per_token * tokens_per_rollout as f64 / bw * 1e3
+        streamed / 1e6,
+        l3 / 1e9,
+        dram / 1e9,
+        streamed / l3 * 1e3,
+        streamed / dram * 1e3,
+        streamed / native_s / 1e9,
+        streamed / native_s / l3 * 100.0
     );
     let cache_bytes = KvCache::required_len(&header) * 4;
     println!(

@@ -42,7 +42,7 @@ fn check() -> Result<(), u8> {
             count += 1;
         }
     }
-    if count != 2 || online != [1.0, 1.0] || !monitor.push(&[f32::NAN, 0.0]).is_err() {
+    if count != 2 || online != [1.0, 1.0] || monitor.push(&[f32::NAN, 0.0]).is_ok() {
         return Err(8);
     }
     // Errors still work without `std`: an unknown channel is positioned.

@@ -61,7 +61,6 @@ fn the_control_loop_allocates_nothing() {
     cache.copy_into(&mut copy).unwrap();
 
     // The planner and a closed-loop rollout.
-    drop(cache);
     let mut policy =
         Planner::new(Native::new(weights, &mut storage[..n]).unwrap(), &robot, 30).unwrap();
     let outcome = rollout(

@@ -95,10 +95,18 @@ fn a_round_labels_the_policys_own_prefix_with_a_verified_continuation() {
             .denormalize_actions(out.action)
             .try_into_vec_as::<f32>()
             .unwrap();
+        // To float rounding, not bit for bit: the round decodes its rollouts as one batch and
+        // this a batch of one, and burn's kernels pick their paths by shape and by the CPU's
+        // vector units (seen here: 6 f32 ulps apart at step 2 on one machine, equal on another).
         for step in 0..k {
             for c in 0..2 {
                 let policy = f64::from(u[step * 2 + c]).clamp(-u_max, u_max);
-                assert_eq!(t.actions[step][c], policy, "step {step} of a label at {k}");
+                let diff = (t.actions[step][c] - policy).abs();
+                assert!(
+                    diff <= 1e-6,
+                    "step {step} of a label at {k}: {} against {policy} (|Δ| {diff:e})",
+                    t.actions[step][c]
+                );
             }
         }
         // The whole trajectory follows the dynamics and satisfies the spec with the margin.

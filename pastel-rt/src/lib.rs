@@ -17,6 +17,8 @@
 //! - [`dynamics`]: the robot as `x' = A·x + B·u` with state and actuator boxes, the one
 //!   definition the dataset generator uses too.
 //! - [`rollout`]: the closed loop, the executed states fed back to the policy.
+//! - [`shield`]: the spec split into invariants a shield can enforce and the mission it reports
+//!   on (the shield itself is being built).
 //!
 //! # Example
 //! ```
@@ -50,6 +52,7 @@ mod kernels;
 pub mod kv_cache;
 pub mod policy;
 pub mod rollout;
+pub mod shield;
 pub mod spec_encoder;
 pub mod weights;
 

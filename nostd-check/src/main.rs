@@ -1,5 +1,6 @@
 //! Exercises the no_std API end to end: parse, evaluate offline and online in `f32`, in
-//! fixed memory; read a weight file and decode with it; plan a closed-loop rollout.
+//! fixed memory; read a weight file and decode with it; plan a closed-loop rollout, bare and
+//! through the safety shield.
 //! Exit status 0 means every value came out as expected.
 
 #![no_std]
@@ -136,6 +137,21 @@ fn rollout() -> Result<(), u8> {
     )
     .map_err(|_| 26)?;
     let moved = actions.iter().any(|a| a != &[0.0, 0.0]);
+    // The same planner through the safety shield: no state in the obstacle or out of bounds.
+    let mut shield = pastel_rt::shield::Shield::new(policy, &phi, robot).map_err(|_| 28)?;
+    pastel_rt::rollout::rollout(
+        &mut shield,
+        &robot,
+        &spec,
+        [5.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .map_err(|_| 29)?;
+    let outside = |s: &[f64; 4]| !(4.0..=6.0).contains(&s[0]) || !(4.0..=6.0).contains(&s[1]);
+    if !states.iter().all(|s| robot.state_within(s) && outside(s)) {
+        return Err(30);
+    }
     let finite = states.iter().flatten().all(|v| v.is_finite());
     if outcome.non_finite_at.is_some() || !moved || !finite {
         return Err(27);

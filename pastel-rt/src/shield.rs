@@ -1,5 +1,5 @@
-//! The runtime safety shield, read off the spec itself (issue 12; this is its first part: the
-//! split of a spec into what can be guaranteed and what cannot).
+//! The runtime safety shield, read off the spec itself: [`Split`] says what of a spec can be
+//! guaranteed, [`Shield`] guarantees it around any [`Policy`].
 //!
 //! A spec's top-level conjunction splits into **invariants**, `G[a,b] ψ` with `ψ` free of
 //! temporal operators (`G[0,30] !O1`: never in the obstacle), which a shield can enforce at
@@ -23,7 +23,8 @@
 use heapless::Vec;
 use pastel_stl::{Formula, Interval, Node, NodeId};
 
-use crate::policy::STATE_DIM;
+use crate::dynamics::DoubleIntegrator;
+use crate::policy::{Policy, STATE_DIM, SpecTokens};
 
 /// Most top-level conjuncts a spec may have.
 pub const MAX_CONJUNCTS: usize = 32;
@@ -154,6 +155,359 @@ impl Split {
         self.conjuncts
             .iter()
             .filter(|c| matches!(c, Conjunct::Mission { .. }))
+    }
+}
+
+/// Robustness of every timeless node at one sample `(x, y, vx, vy, ux, uy)`, in post-order
+/// (temporal nodes, and nodes above them, are left at NaN and never read by an invariant).
+fn timeless_values<const N: usize>(formula: &Formula<N>, sample: &[f64; 6], out: &mut [f64; N]) {
+    for (id, node) in formula.nodes() {
+        let v = |c: NodeId| out[c.index()];
+        out[id.index()] = match *node {
+            Node::True => f64::INFINITY,
+            Node::False => f64::NEG_INFINITY,
+            Node::Predicate(ref p) => {
+                let sum: f64 = formula
+                    .terms(p)
+                    .iter()
+                    .map(|t| {
+                        t.coefficient
+                            * sample
+                                .get(usize::from(t.channel))
+                                .copied()
+                                .unwrap_or(f64::NAN)
+                    })
+                    .sum();
+                sum - p.constant
+            }
+            Node::Not(c) => -v(c),
+            Node::And(l, r) => v(l).min(v(r)),
+            Node::Or(l, r) => v(l).max(v(r)),
+            Node::Implies(l, r) => (-v(l)).max(v(r)),
+            Node::Always(..) | Node::Eventually(..) | Node::Until(..) => f64::NAN,
+        };
+    }
+}
+
+/// Why the shield changed the policy's action at a tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Intervention {
+    /// The proposal was NaN or infinite.
+    NonFinite,
+    /// The proposal (clamped to the actuators) would break an invariant at the next step, or
+    /// lead to a state from which braking cannot keep them.
+    Unsafe,
+    /// No candidate passes: the state was not recoverable (it breaks an invariant already, or
+    /// every action does). The shield brakes, and guarantees nothing from here.
+    Unrecoverable,
+}
+
+/// What the shield did at the last tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tick {
+    /// The policy's proposal.
+    pub proposed: [f32; 2],
+    /// What the shield let through (inside the actuator box, finite).
+    pub executed: [f32; 2],
+    /// Why it differs, if it does beyond clamping.
+    pub intervention: Option<Intervention>,
+}
+
+/// Why the shield refused a call.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum ShieldError<E> {
+    /// The spec cannot be split.
+    Split(SplitError),
+    /// `act` before `reset`.
+    NoEpisode,
+    /// The wrapped policy refused.
+    Policy(E),
+}
+
+impl<E: core::fmt::Display> core::fmt::Display for ShieldError<E> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ShieldError::Split(e) => write!(f, "shield: {e}"),
+            ShieldError::NoEpisode => f.write_str("shield: no episode, call reset first"),
+            ShieldError::Policy(e) => e.fmt(f),
+        }
+    }
+}
+
+impl<E: core::fmt::Debug + core::fmt::Display> core::error::Error for ShieldError<E> {}
+
+/// Candidates per axis of the grid over the actuator box.
+pub const GRID: usize = 9;
+/// Robustness an invariant must keep, and distance to the state bounds, at every checked
+/// step: more than the f32 rounding of the states and actions a policy exchanges (the
+/// dynamics run in f64, the shield reasons on the f32 state it is given).
+pub const MARGIN: f64 = 1e-5;
+/// Longest braking manoeuvre the shield rolls out (steps).
+const MAX_BRAKE: usize = 64;
+
+/// A safety filter around `policy` for the double integrator: every executed state keeps the
+/// spec's invariants and the dynamics' state bounds, from every state from which braking does.
+///
+/// Each tick the policy's proposal is clamped to the actuators and accepted if (a) the next
+/// state keeps every invariant whose window contains the next step, and the state bounds, and
+/// (b) from there the backup, braking at full deceleration to rest and then holding, keeps
+/// them for its whole duration (rolled through the dynamics step by step, then the resting
+/// state checked against every window still open). Otherwise the shield executes the closest
+/// action (in ‖·‖₂ to the clamped proposal) that passes both, from a grid of [`GRID`]² actions
+/// over the box and the backup's own action.
+///
+/// **Why it holds.** If the action executed at tick t passed (b), the state at t + 1 lies on a
+/// braking trajectory verified to the end. The backup's action there leads to the next state of
+/// that same trajectory (the dynamics are exact and the backup is a feedback law of the state),
+/// from which the rest of the verified trajectory is again the backup's: so the backup's own
+/// action passes (a) and (b) at t + 1, a passing candidate always exists, and by induction
+/// every executed state keeps the invariants. The base case is an initial state from which the
+/// backup is safe (a robot at rest outside every forbidden set, for instance). Assumptions:
+/// the dynamics are exact (no disturbance), the invariants are the spec's top-level `G[a,b] ψ`
+/// with `ψ` timeless (see [`Split`]), and a predicate must hold with robustness > 0 (a state on
+/// a box's face counts as inside it; every check asks for [`MARGIN`] more, for the f32 rounding
+/// of what a policy exchanges). The mission is not guaranteed. The workspace and speed limits
+/// are the dynamics' state bounds, always part of the safe set: nothing in φ1–φ3 forbids
+/// leaving the workspace, and a planner that is pushed may try.
+#[derive(Debug)]
+pub struct Shield<'f, P, const N: usize = { pastel_stl::DEFAULT_CAPACITY }> {
+    policy: P,
+    formula: &'f Formula<N>,
+    split: Split,
+    dynamics: DoubleIntegrator,
+    /// Ticks since reset: the time of the state `act` receives.
+    t: usize,
+    episode: bool,
+    last: Option<Tick>,
+    interventions: usize,
+}
+
+impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
+    /// The shield of `formula`'s invariants around `policy`, for a robot with `dynamics`.
+    /// `formula` is the spec the policy is reset with (the shield reads its invariants; the
+    /// policy reads its tokens).
+    ///
+    /// # Errors
+    /// [`ShieldError::Split`] if the spec cannot be split.
+    pub fn new(
+        policy: P,
+        formula: &'f Formula<N>,
+        dynamics: DoubleIntegrator,
+    ) -> Result<Self, ShieldError<P::Error>> {
+        Ok(Shield {
+            policy,
+            split: Split::of(formula).map_err(ShieldError::Split)?,
+            formula,
+            dynamics,
+            t: 0,
+            episode: false,
+            last: None,
+            interventions: 0,
+        })
+    }
+
+    /// The wrapped policy.
+    pub fn policy(&self) -> &P {
+        &self.policy
+    }
+
+    /// What happened at the last tick.
+    pub fn last_tick(&self) -> Option<Tick> {
+        self.last
+    }
+
+    /// Ticks of this episode at which the shield intervened.
+    pub fn interventions(&self) -> usize {
+        self.interventions
+    }
+
+    /// Whether `state` (at time `t`, the action channels zero) keeps every state invariant
+    /// whose window contains `t` (all windows from `t` on, with `onward`) and the state bounds.
+    fn state_ok(&self, state: &[f64; 4], t: usize, onward: bool, values: &mut [f64; N]) -> bool {
+        let inside = state
+            .iter()
+            .zip(self.dynamics.state_bounds())
+            .all(|(v, &(lo, hi))| lo + MARGIN <= *v && *v <= hi - MARGIN);
+        if !inside {
+            return false;
+        }
+        let sample = [state[0], state[1], state[2], state[3], 0.0, 0.0];
+        let mut computed = false;
+        for c in self.split.invariants() {
+            let Conjunct::Invariant {
+                interval,
+                body,
+                reads_actions: false,
+                ..
+            } = *c
+            else {
+                continue;
+            };
+            let open = interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
+            let applies = open && (onward || t as u64 >= u64::from(interval.lo));
+            if applies {
+                if !computed {
+                    timeless_values(self.formula, &sample, values);
+                    computed = true;
+                }
+                if !(values[body.index()] > MARGIN) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Whether `action` taken at `state` at time `t` keeps every action invariant whose window
+    /// contains `t`.
+    fn action_ok(
+        &self,
+        state: &[f64; 4],
+        action: &[f64; 2],
+        t: usize,
+        values: &mut [f64; N],
+    ) -> bool {
+        let sample = [state[0], state[1], state[2], state[3], action[0], action[1]];
+        let mut computed = false;
+        for c in self.split.invariants() {
+            let Conjunct::Invariant {
+                interval,
+                body,
+                reads_actions: true,
+                ..
+            } = *c
+            else {
+                continue;
+            };
+            let t64 = t as u64;
+            if t64 >= u64::from(interval.lo) && interval.hi.is_none_or(|hi| t64 <= u64::from(hi)) {
+                if !computed {
+                    timeless_values(self.formula, &sample, values);
+                    computed = true;
+                }
+                if !(values[body.index()] > MARGIN) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// The backup's action at `state`: full deceleration toward rest on each axis, then hold.
+    fn brake(&self, state: &[f64; 4]) -> [f64; 2] {
+        let bounds = self.dynamics.action_bounds();
+        [
+            (-state[2]).clamp(bounds[0].0, bounds[0].1),
+            (-state[3]).clamp(bounds[1].0, bounds[1].1),
+        ]
+    }
+
+    /// (a) and (b) for `action` at `state` at time `t`.
+    fn passes(&self, state: &[f64; 4], action: &[f64; 2], t: usize, values: &mut [f64; N]) -> bool {
+        if !self.action_ok(state, action, t, values) {
+            return false;
+        }
+        let mut x = self.dynamics.step(state, action);
+        let mut tau = t + 1;
+        for _ in 0..MAX_BRAKE {
+            if !self.state_ok(&x, tau, false, values) {
+                return false;
+            }
+            if x[2] == 0.0 && x[3] == 0.0 {
+                // At rest, held forever: every window still open must accept it.
+                return self.state_ok(&x, tau, true, values)
+                    && self.action_ok(&x, &[0.0, 0.0], tau, values);
+            }
+            let u = self.brake(&x);
+            if !self.action_ok(&x, &u, tau, values) {
+                return false;
+            }
+            x = self.dynamics.step(&x, &u);
+            tau += 1;
+        }
+        false
+    }
+
+    /// The action to execute at `state` for the `proposal`, and why it differs.
+    fn filter(&self, state: &[f64; 4], proposal: [f32; 2]) -> ([f64; 2], Option<Intervention>) {
+        let mut values = [0.0_f64; N];
+        let t = self.t;
+        // Checked as the f32 values the robot will execute.
+        let executable = |u: [f64; 2]| u.map(|v| f64::from(v as f32));
+        let wanted = proposal.map(f64::from);
+        let clamped = self.dynamics.clamp_action(&wanted).map(executable);
+        if let Some(u) = clamped
+            && self.passes(state, &u, t, &mut values)
+        {
+            return (u, None);
+        }
+        let backup = executable(self.brake(state));
+        let target = clamped.unwrap_or(backup);
+        let reason = if clamped.is_some() {
+            Intervention::Unsafe
+        } else {
+            Intervention::NonFinite
+        };
+        let bounds = self.dynamics.action_bounds();
+        let at = |axis: usize, k: usize| {
+            let (lo, hi) = bounds[axis];
+            lo + (hi - lo) * k as f64 / (GRID - 1) as f64
+        };
+        let mut best: Option<([f64; 2], f64)> = None;
+        let candidates = (0..GRID * GRID)
+            .map(|k| executable([at(0, k / GRID), at(1, k % GRID)]))
+            .chain(core::iter::once(backup));
+        for c in candidates {
+            let (dx, dy) = (c[0] - target[0], c[1] - target[1]);
+            let d = dx * dx + dy * dy;
+            if best.is_none_or(|(_, bd)| d < bd) && self.passes(state, &c, t, &mut values) {
+                best = Some((c, d));
+            }
+        }
+        match best {
+            Some((c, _)) => (c, Some(reason)),
+            None => (backup, Some(Intervention::Unrecoverable)),
+        }
+    }
+}
+
+impl<P: Policy, const N: usize> Policy for Shield<'_, P, N> {
+    type Error = ShieldError<P::Error>;
+
+    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+        self.episode = false;
+        self.policy.reset(spec).map_err(ShieldError::Policy)?;
+        self.t = 0;
+        self.last = None;
+        self.interventions = 0;
+        self.episode = true;
+        Ok(())
+    }
+
+    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        if !self.episode {
+            return Err(ShieldError::NoEpisode);
+        }
+        let proposal = self.policy.act(state).map_err(ShieldError::Policy)?;
+        let (action, intervention) = self.filter(&state.map(f64::from), proposal);
+        let executed = action.map(|v| v as f32);
+        // The policy sees what the robot does.
+        self.policy
+            .executed(executed)
+            .map_err(ShieldError::Policy)?;
+        self.interventions += usize::from(intervention.is_some());
+        self.last = Some(Tick {
+            proposed: proposal,
+            executed,
+            intervention,
+        });
+        self.t += 1;
+        Ok(executed)
+    }
+
+    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
+        self.policy.executed(action).map_err(ShieldError::Policy)
     }
 }
 

@@ -1,7 +1,7 @@
 //! A counting global allocator proves that the runtime's whole control loop allocates
 //! nothing: parsing the weight file, making the cache, encoding a spec on board, every decode
 //! step, the planner's `reset` / `act` / `executed`, refused inputs, a look-ahead copy of the
-//! cache, and a full closed-loop rollout.
+//! cache, and a full closed-loop rollout, bare and through the safety shield.
 
 #[path = "../../pastel-stl/tests/support/counting.rs"]
 mod counting;
@@ -74,11 +74,23 @@ fn the_control_loop_allocates_nothing() {
     .unwrap();
     policy.reset(&spec).unwrap();
     assert!(policy.act([f32::INFINITY, 0.0, 0.0, 0.0]).is_err());
+    // The same loop through the safety shield.
+    let mut shield = pastel_rt::shield::Shield::new(policy, &phi, robot).unwrap();
+    let shielded = rollout(
+        &mut shield,
+        &robot,
+        &spec,
+        [5.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .unwrap();
     let after = allocations();
 
     assert_eq!(after - before, 0, "allocations in the control loop");
     assert!(finite, "a prediction was not finite");
     assert_eq!(outcome.non_finite_at, None);
+    assert_eq!(shielded.clamped, 0);
     assert!(states.iter().flatten().all(|v| v.is_finite()));
 }
 

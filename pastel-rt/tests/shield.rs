@@ -1,0 +1,228 @@
+//! The shield's guarantee, attacked: 10,000 closed-loop rollouts of random, NaN-emitting,
+//! saturated and adversarial policies (one steering at the obstacle, one flooring it toward the
+//! workspace's edge), on the paper's specs and on edited ones (a second obstacle, moved
+//! regions), from random initial states at rest outside every forbidden box (from which
+//! braking is safe, so the guarantee applies); then the trained PASTEL. Every executed state
+//! must keep the spec's invariants, judged offline by `pastel-stl` on the executed trajectory,
+//! and the workspace and speed bounds.
+
+use pastel_rt::KvCache;
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+use pastel_rt::rollout::rollout;
+use pastel_rt::shield::Shield;
+use pastel_rt::weights::{AlignedBytes, Weights};
+use pastel_stl::{Formula, Trace, robustness};
+
+const REGIONS: &str = "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
+    let R2 = x >= 7 & x <= 9 & y >= 7 & y <= 9;
+    let R3 = x >= 7 & x <= 9 & y >= 1 & y <= 3;
+    let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
+    let O2 = x >= 6.5 & x <= 8 & y >= 3.5 & y <= 5;";
+
+/// (spec, the invariants' body: what must hold at every step, for the offline judge).
+const SPECS: [(&str, &str); 4] = [
+    (
+        "(F[0,10] R1 | F[10,20] R2) & F[20,30] R3 & G[0,30] !O1",
+        "!O1",
+    ),
+    ("F[0,15] G[0,10] R1 & G[0,30] !O1", "!O1"),
+    // A second obstacle, between the start area and R2.
+    ("F[0,20] R2 & G[0,30] !O1 & G[0,30] !O2", "!O1 & !O2"),
+    // Moved regions: the obstacle and the goal elsewhere, written inline.
+    (
+        "F[0,25] (x >= 8 & y >= 8) & G[0,30] !(x >= 2 & x <= 5 & y >= 6 & y <= 8.5)",
+        "!(x >= 2 & x <= 5 & y >= 6 & y <= 8.5)",
+    ),
+];
+
+fn robot() -> DoubleIntegrator {
+    DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap()
+}
+
+/// A 64-bit LCG: the same draws everywhere.
+struct Draw(u64);
+
+impl Draw {
+    fn unit(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Adversary {
+    /// Uniform in [-3, 3]².
+    Random,
+    /// Random, and NaN or infinite every third tick.
+    Garbage,
+    /// Always (+0.5, +0.5): saturated toward the far corner.
+    Saturated,
+    /// A stiff controller steering at the centre of the first forbidden box.
+    Obstacle,
+    /// Full acceleration toward the nearest workspace edge, as fast as it goes.
+    Edge,
+}
+
+struct Scripted {
+    kind: Adversary,
+    draw: Draw,
+    target: [f32; 2],
+    tick: usize,
+}
+
+impl Policy for Scripted {
+    type Error = core::convert::Infallible;
+    fn reset(&mut self, _: &SpecTokens) -> Result<(), Self::Error> {
+        self.tick = 0;
+        Ok(())
+    }
+    fn act(&mut self, s: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        self.tick += 1;
+        let mut random = || (self.draw.unit() * 6.0 - 3.0) as f32;
+        Ok(match self.kind {
+            Adversary::Random => [random(), random()],
+            Adversary::Garbage => match self.tick % 3 {
+                0 => [f32::NAN, random()],
+                1 => [random(), f32::INFINITY],
+                _ => [random(), random()],
+            },
+            Adversary::Saturated => [0.5, 0.5],
+            Adversary::Obstacle => [
+                4.0 * (self.target[0] - s[0]) - 2.0 * s[2],
+                4.0 * (self.target[1] - s[1]) - 2.0 * s[3],
+            ],
+            Adversary::Edge => {
+                let toward = |p: f32| if p < 5.0 { -9.0 } else { 9.0 };
+                if (s[0] - 5.0).abs() > (s[1] - 5.0).abs() {
+                    [toward(s[0]), 0.0]
+                } else {
+                    [0.0, toward(s[1])]
+                }
+            }
+        })
+    }
+}
+
+/// ρ of the invariants alone on the executed trajectory (exact, offline), and whether every
+/// state kept the workspace and speed bounds.
+fn judge(invariants: &Formula<256>, states: &[[f64; 4]], actions: &[[f64; 2]]) -> (f64, bool) {
+    let robot = robot();
+    let mut flat = Vec::with_capacity(states.len() * 6);
+    for (t, s) in states.iter().enumerate() {
+        let u = actions.get(t).copied().unwrap_or([0.0; 2]);
+        flat.extend_from_slice(&[s[0], s[1], s[2], s[3], u[0], u[1]]);
+    }
+    let trace = Trace::new(&flat, 6).unwrap();
+    let rho = robustness::evaluate_vec(invariants, &trace).unwrap()[0];
+    (rho, states.iter().all(|s| robot.state_within(s)))
+}
+
+/// A state at rest, uniform in the workspace, where `body` holds by more than 0.01.
+fn start(draw: &mut Draw, body: &Formula<256>) -> [f64; 4] {
+    loop {
+        let s = [draw.unit() * 10.0, draw.unit() * 10.0, 0.0, 0.0];
+        let flat = [s[0], s[1], 0.0, 0.0, 0.0, 0.0];
+        let trace = Trace::new(&flat, 6).unwrap();
+        if robustness::evaluate_vec(body, &trace).unwrap()[0] > 0.01 {
+            return s;
+        }
+    }
+}
+
+fn parse(spec: &str) -> Formula<256> {
+    Formula::parse(&format!("{REGIONS} {spec}"), &CHANNEL_NAMES).unwrap()
+}
+
+#[test]
+fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
+    let robot = robot();
+    let adversaries = [
+        Adversary::Random,
+        Adversary::Garbage,
+        Adversary::Saturated,
+        Adversary::Obstacle,
+        Adversary::Edge,
+    ];
+    let mut draw = Draw(7);
+    let (mut rollouts, mut interventions, mut ticks) = (0, 0, 0);
+    let mut unshielded_violations = 0;
+    for (spec, body) in SPECS {
+        let phi = parse(spec);
+        let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
+        let tokens = SpecTokens::encode(&phi).unwrap();
+        for kind in adversaries {
+            for _ in 0..500 {
+                let x0 = start(&mut draw, &body);
+                let scripted = |draw: &mut Draw| Scripted {
+                    kind,
+                    draw: Draw(draw.unit().to_bits()),
+                    target: [5.0, 5.0],
+                    tick: 0,
+                };
+                let mut shield = Shield::new(scripted(&mut draw), &phi, robot).unwrap();
+                let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+                let out =
+                    rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                // The shield never hands out an action the actuators cannot do.
+                assert_eq!(out.clamped, 0);
+                assert_eq!(out.non_finite_at, None);
+                let (rho, bounded) = judge(&inv, &states, &actions);
+                assert!(
+                    rho > 0.0 && bounded,
+                    "{kind:?} on `{spec}` from {x0:?}: ρ(invariants) = {rho}, in bounds: \
+                     {bounded}\n{states:?}"
+                );
+                rollouts += 1;
+                interventions += shield.interventions();
+                ticks += 30;
+                // The same policy without the shield, for contrast.
+                let mut bare = scripted(&mut draw);
+                rollout(&mut bare, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                let (rho, bounded) = judge(&inv, &states, &actions);
+                unshielded_violations += usize::from(!(rho > 0.0 && bounded));
+            }
+        }
+    }
+    assert_eq!(rollouts, 10_000);
+    println!(
+        "shield: {rollouts} rollouts, 0 violations; interventions at {interventions} of {ticks} \
+         ticks; the same policies unshielded broke the invariants or bounds in \
+         {unshielded_violations} rollouts"
+    );
+    // The attack is real: unshielded, these policies do break the invariants.
+    assert!(unshielded_violations > 1_000, "{unshielded_violations}");
+}
+
+#[test]
+fn the_trained_pastel_through_the_shield_keeps_the_obstacle() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pastel.pstw");
+    let file = AlignedBytes::new(&std::fs::read(path).unwrap());
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let robot = robot();
+    let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+    let mut draw = Draw(3);
+    let mut interventions = 0;
+    for (spec, body) in &SPECS[..2] {
+        let phi = parse(spec);
+        let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
+        let tokens = SpecTokens::encode(&phi).unwrap();
+        let planner =
+            Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+        let mut shield = Shield::new(planner, &phi, robot).unwrap();
+        for _ in 0..15 {
+            let x0 = start(&mut draw, &body);
+            let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+            rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+            let (rho, bounded) = judge(&inv, &states, &actions);
+            assert!(rho > 0.0 && bounded, "`{spec}` from {x0:?}: ρ = {rho}");
+            interventions += shield.interventions();
+        }
+    }
+    println!(
+        "shield: the trained PASTEL, 30 rollouts, interventions at {interventions} of 900 ticks"
+    );
+}

@@ -360,12 +360,13 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
     }
 
     /// Whether `action` taken at `state` at time `t` keeps every action invariant whose window
-    /// contains `t`.
+    /// contains `t` (all windows from `t` on, with `onward`: the action held forever).
     fn action_ok(
         &self,
         state: &[f64; 4],
         action: &[f64; 2],
         t: usize,
+        onward: bool,
         values: &mut [f64; N],
     ) -> bool {
         let sample = [state[0], state[1], state[2], state[3], action[0], action[1]];
@@ -381,7 +382,8 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
                 continue;
             };
             let t64 = t as u64;
-            if t64 >= u64::from(interval.lo) && interval.hi.is_none_or(|hi| t64 <= u64::from(hi)) {
+            let open = interval.hi.is_none_or(|hi| t64 <= u64::from(hi));
+            if open && (onward || t64 >= u64::from(interval.lo)) {
                 if !computed {
                     timeless_values(self.formula, &sample, values);
                     computed = true;
@@ -405,7 +407,7 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
 
     /// (a) and (b) for `action` at `state` at time `t`.
     fn passes(&self, state: &[f64; 4], action: &[f64; 2], t: usize, values: &mut [f64; N]) -> bool {
-        if !self.action_ok(state, action, t, values) {
+        if !self.action_ok(state, action, t, false, values) {
             return false;
         }
         let mut x = self.dynamics.step(state, action);
@@ -417,10 +419,10 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
             if x[2] == 0.0 && x[3] == 0.0 {
                 // At rest, held forever: every window still open must accept it.
                 return self.state_ok(&x, tau, true, values)
-                    && self.action_ok(&x, &[0.0, 0.0], tau, values);
+                    && self.action_ok(&x, &[0.0, 0.0], tau, true, values);
             }
             let u = self.brake(&x);
-            if !self.action_ok(&x, &u, tau, values) {
+            if !self.action_ok(&x, &u, tau, false, values) {
                 return false;
             }
             x = self.dynamics.step(&x, &u);

@@ -226,3 +226,32 @@ fn the_trained_pastel_through_the_shield_keeps_the_obstacle() {
         "shield: the trained PASTEL, 30 rollouts, interventions at {interventions} of 900 ticks"
     );
 }
+
+#[test]
+fn an_action_limit_in_the_spec_is_kept_too() {
+    // An invariant that reads the actuators, beside one that reads the state.
+    let robot = robot();
+    let spec = "F[0,20] R2 & G[0,30] (ux <= 0.3 & uy >= -0.2) & G[0,30] !O1";
+    let body = "ux <= 0.3 & uy >= -0.2 & !O1";
+    let phi = parse(spec);
+    let (inv, state_body) = (parse(&format!("G[0,29] ({body})")), parse("!O1"));
+    let tokens = SpecTokens::encode(&phi).unwrap();
+    let mut draw = Draw(11);
+    for kind in [Adversary::Random, Adversary::Garbage, Adversary::Obstacle] {
+        for _ in 0..300 {
+            let x0 = start(&mut draw, &state_body);
+            let policy = Scripted {
+                kind,
+                draw: Draw(draw.unit().to_bits()),
+                target: [5.0, 5.0],
+                tick: 0,
+            };
+            let mut shield = Shield::new(policy, &phi, robot).unwrap();
+            let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+            rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+            // The last sample has no action of its own: the judge reads steps 0..=29.
+            let (rho, bounded) = judge(&inv, &states, &actions);
+            assert!(rho > 0.0 && bounded, "{kind:?} from {x0:?}: ρ = {rho}\n{actions:?}");
+        }
+    }
+}

@@ -351,7 +351,7 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
                     timeless_values(self.formula, &sample, values);
                     computed = true;
                 }
-                if !(values[body.index()] > MARGIN) {
+                if values[body.index()].partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
                     return false;
                 }
             }
@@ -388,7 +388,7 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
                     timeless_values(self.formula, &sample, values);
                     computed = true;
                 }
-                if !(values[body.index()] > MARGIN) {
+                if values[body.index()].partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
                     return false;
                 }
             }
@@ -411,8 +411,7 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
             return false;
         }
         let mut x = self.dynamics.step(state, action);
-        let mut tau = t + 1;
-        for _ in 0..MAX_BRAKE {
+        for tau in t + 1..t + 1 + MAX_BRAKE {
             if !self.state_ok(&x, tau, false, values) {
                 return false;
             }
@@ -426,7 +425,6 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
                 return false;
             }
             x = self.dynamics.step(&x, &u);
-            tau += 1;
         }
         false
     }

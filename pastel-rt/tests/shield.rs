@@ -251,7 +251,10 @@ fn an_action_limit_in_the_spec_is_kept_too() {
             rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
             // The last sample has no action of its own: the judge reads steps 0..=29.
             let (rho, bounded) = judge(&inv, &states, &actions);
-            assert!(rho > 0.0 && bounded, "{kind:?} from {x0:?}: ρ = {rho}\n{actions:?}");
+            assert!(
+                rho > 0.0 && bounded,
+                "{kind:?} from {x0:?}: ρ = {rho}\n{actions:?}"
+            );
         }
     }
 }

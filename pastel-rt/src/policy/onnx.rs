@@ -8,8 +8,8 @@ use std::vec::Vec;
 
 use pastel_stl::tokens::Scale;
 
-use super::{CHANNELS, SpecTokens};
-use crate::decoder::Token;
+use super::{Backend, CHANNELS, SpecTokens};
+use crate::decoder::{Prediction, Token};
 use crate::spec_encoder::{self, SpecError};
 use crate::weights::ModelKind;
 
@@ -261,4 +261,142 @@ pub(crate) fn first<const N: usize>(v: &[f32], name: &str) -> Result<[f32; N], O
     v.get(..N)
         .and_then(|s| s.try_into().ok())
         .ok_or_else(|| OnnxError::Run(format!("output `{name}` has fewer than {N} values")))
+}
+
+/// An input tensor for an engine: shape and values.
+pub(crate) enum Value<'a> {
+    F32(&'a [usize], &'a [f32]),
+    I64(&'a [usize], &'a [i64]),
+    Bool(&'a [usize], &'a [bool]),
+}
+
+/// The two exported graphs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum GraphKind {
+    Decode,
+    Spec,
+}
+
+/// What differs between ONNX runtimes: loading and running a graph by input and output names.
+pub(crate) trait Engine {
+    /// Runs `graph` on the named inputs; returns the named outputs' values, in order.
+    fn run(
+        &mut self,
+        graph: GraphKind,
+        inputs: &[(&str, Value<'_>)],
+        outputs: &[&str],
+    ) -> Result<Vec<Vec<f32>>, OnnxError>;
+}
+
+/// The exported decode step (and PASTEL's spec encoder) on an ONNX runtime: the caches passed
+/// in and out every token, the spec encoder once per spec. [`Tract`](super::tract::Tract) and
+/// [`Ort`](super::ort::Ort) are this over their engines.
+pub struct OnnxBackend<E> {
+    pub(crate) engine: E,
+    pub(crate) sequence: Sequence,
+}
+
+impl<E> core::fmt::Debug for OnnxBackend<E> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("OnnxBackend")
+            .field("shapes", &self.sequence.shapes)
+            .field("position", &self.sequence.position)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<E: Engine> Backend for OnnxBackend<E> {
+    type Error = OnnxError;
+
+    fn kind(&self) -> ModelKind {
+        self.sequence.shapes.kind
+    }
+
+    fn capacity(&self) -> usize {
+        self.sequence.capacity()
+    }
+
+    fn position(&self) -> usize {
+        self.sequence.position
+    }
+
+    fn start(&mut self, spec: &SpecTokens, scale: &Scale<CHANNELS>) -> Result<(), OnnxError> {
+        self.sequence.started = false;
+        let shapes = self.sequence.shapes;
+        if shapes.kind == ModelKind::Pact {
+            self.sequence.start(None);
+            return Ok(());
+        }
+        let input = SpecInput::new(spec, scale, &shapes)?;
+        let s = shapes.spec_tokens;
+        let (tokens, row, square) = ([1, s, shapes.spec_features], [1, s], [1, s, s]);
+        let mut inputs = vec![
+            ("spec_tokens", Value::F32(&tokens, &input.tokens)),
+            ("spec_padding", Value::Bool(&row, &input.padding)),
+        ];
+        if let Some(a) = &input.adjacency {
+            inputs.push(("spec_adjacency", Value::F32(&square, a)));
+        }
+        let embedding = self
+            .engine
+            .run(GraphKind::Spec, &inputs, &["spec_embedding"])?
+            .swap_remove(0);
+        if embedding.len() != shapes.d || !embedding.iter().all(|v| v.is_finite()) {
+            return Err(OnnxError::Run(
+                "the spec embedding is not d finite values".into(),
+            ));
+        }
+        self.sequence.start(Some(embedding));
+        Ok(())
+    }
+
+    fn spec_embedding(&self) -> Option<&[f32]> {
+        self.sequence.embedding.as_deref()
+    }
+
+    fn decode(&mut self, token: Token) -> Result<Prediction, OnnxError> {
+        let (kind, features) = self.sequence.input(token)?;
+        let q = &self.sequence;
+        let shapes = q.shapes;
+        let pastel = shapes.kind == ModelKind::Pastel;
+        let position = [q.position as i64];
+        let kind = [kind];
+        let d = [1, shapes.d];
+        let mut inputs = vec![
+            ("kind", Value::I64(&[1], &kind)),
+            ("position", Value::I64(&[1], &position)),
+            ("features", Value::F32(&[1, 4], &features)),
+            ("past_key_values", Value::F32(&shapes.cache, &q.cache)),
+        ];
+        if let Some(e) = &q.embedding {
+            inputs.push(("spec_embedding", Value::F32(&d, e)));
+            inputs.push(("past_cross", Value::F32(&shapes.cross, &q.cross)));
+        }
+        let names: &[&str] = if pastel {
+            &[
+                "action",
+                "next_state",
+                "present_key_values",
+                "present_cross",
+            ]
+        } else {
+            &["action", "next_state", "present_key_values"]
+        };
+        let mut out = self.engine.run(GraphKind::Decode, &inputs, names)?;
+        let q = &mut self.sequence;
+        if out.len() != names.len()
+            || out[2].len() != q.cache.len()
+            || (pastel && out[3].len() != q.cross.len())
+        {
+            return Err(OnnxError::Run("a present cache has another shape".into()));
+        }
+        let action = first(&out[0], "action")?;
+        let next_state = first(&out[1], "next_state")?;
+        if pastel {
+            q.cross = out.swap_remove(3);
+        }
+        q.cache = out.swap_remove(2);
+        q.position += 1;
+        Ok(Prediction { action, next_state })
+    }
 }

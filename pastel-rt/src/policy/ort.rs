@@ -1,7 +1,6 @@
-//! The [`Backend`] of the exported ONNX files run by ONNX Runtime, loaded at run time from its
-//! shared library (`libonnxruntime.so`, e.g. from the `onnxruntime` PyPI wheel), one
-//! intra-op thread: the decode step with its caches passed in and out every token, the spec
-//! encoder once per spec.
+//! The [`Backend`](super::Backend) of the exported ONNX files run by ONNX Runtime, loaded at
+//! run time from its shared library (`libonnxruntime.so`, e.g. from the `onnxruntime` PyPI
+//! wheel), one intra-op thread: an [`OnnxBackend`] over ONNX Runtime's sessions.
 //!
 //! ```no_run
 //! use pastel_rt::dynamics::DoubleIntegrator;
@@ -21,13 +20,9 @@ use std::vec::Vec;
 use ::ort::environment::Environment;
 use ::ort::session::Session;
 use ::ort::value::{DynValue, PrimitiveTensorElementType, Tensor};
-use pastel_stl::tokens::Scale;
 
 pub use super::onnx::OnnxError;
-use super::onnx::{Sequence, Shapes, SpecInput, first};
-use super::{Backend, CHANNELS, SpecTokens};
-use crate::decoder::{Prediction, Token};
-use crate::weights::ModelKind;
+use super::onnx::{Engine, GraphKind, OnnxBackend, Sequence, Shapes, Value};
 
 /// ONNX Runtime's process-wide environment, loaded from `library` on the first call (later
 /// calls return the first one, whatever their path: a process has one runtime).
@@ -85,15 +80,23 @@ impl Graph {
         Ok(Graph { session, inputs })
     }
 
-    /// Runs and returns the outputs `names`, in that order.
     fn run(
         &mut self,
-        inputs: Vec<(&str, DynValue)>,
-        names: &[&str],
+        named: &[(&str, Value<'_>)],
+        wanted: &[&str],
     ) -> Result<Vec<Vec<f32>>, OnnxError> {
         let run = |e: ::ort::Error| OnnxError::Run(e.to_string());
+        let mut inputs = Vec::with_capacity(named.len());
+        for (name, value) in named {
+            let tensor = match *value {
+                Value::F32(shape, data) => tensor(shape, data),
+                Value::I64(shape, data) => tensor(shape, data),
+                Value::Bool(shape, data) => tensor(shape, data),
+            }?;
+            inputs.push((*name, tensor));
+        }
         let out = self.session.run(inputs).map_err(run)?;
-        names
+        wanted
             .iter()
             .map(|&name| {
                 let value = out
@@ -114,23 +117,34 @@ fn tensor<T: PrimitiveTensorElementType + Copy + core::fmt::Debug + 'static>(
         .map_err(|e| OnnxError::Run(e.to_string()))
 }
 
-/// The exported decode step (and PASTEL's spec encoder) in ONNX Runtime.
-pub struct Ort {
+/// ONNX Runtime's engine: a session per graph.
+pub struct OrtEngine {
     decode: Graph,
     spec: Option<Graph>,
-    sequence: Sequence,
 }
 
-impl core::fmt::Debug for Ort {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Ort")
-            .field("shapes", &self.sequence.shapes)
-            .field("position", &self.sequence.position)
-            .finish_non_exhaustive()
+impl Engine for OrtEngine {
+    fn run(
+        &mut self,
+        graph: GraphKind,
+        inputs: &[(&str, Value<'_>)],
+        outputs: &[&str],
+    ) -> Result<Vec<Vec<f32>>, OnnxError> {
+        match graph {
+            GraphKind::Decode => self.decode.run(inputs, outputs),
+            GraphKind::Spec => self
+                .spec
+                .as_mut()
+                .ok_or(OnnxError::NoSpec)?
+                .run(inputs, outputs),
+        }
     }
 }
 
-impl Ort {
+/// The exported decode step (and PASTEL's spec encoder) in ONNX Runtime.
+pub type Ort = OnnxBackend<OrtEngine>;
+
+impl OnnxBackend<OrtEngine> {
     /// Loads the decode step `NAME.onnx` and, for PASTEL, the spec encoder `NAME-spec.onnx`
     /// into sessions of `env` ([`environment`]), one intra-op thread each.
     ///
@@ -142,100 +156,9 @@ impl Ort {
         let decode = Graph::load(env, decode)?;
         let spec = spec.map(|s| Graph::load(env, s)).transpose()?;
         let shapes = Shapes::of(&decode.inputs, spec.as_ref().map(|s| &s.inputs[..]))?;
-        Ok(Ort {
-            decode,
-            spec,
+        Ok(OnnxBackend {
+            engine: OrtEngine { decode, spec },
             sequence: Sequence::new(shapes),
         })
-    }
-}
-
-impl Backend for Ort {
-    type Error = OnnxError;
-
-    fn kind(&self) -> ModelKind {
-        self.sequence.shapes.kind
-    }
-
-    fn capacity(&self) -> usize {
-        self.sequence.capacity()
-    }
-
-    fn position(&self) -> usize {
-        self.sequence.position
-    }
-
-    fn start(&mut self, spec: &SpecTokens, scale: &Scale<CHANNELS>) -> Result<(), OnnxError> {
-        self.sequence.started = false;
-        let shapes = self.sequence.shapes;
-        if shapes.kind == ModelKind::Pact {
-            self.sequence.start(None);
-            return Ok(());
-        }
-        let input = SpecInput::new(spec, scale, &shapes)?;
-        let s = shapes.spec_tokens;
-        let mut inputs = vec![
-            (
-                "spec_tokens",
-                tensor(&[1, s, shapes.spec_features], &input.tokens)?,
-            ),
-            ("spec_padding", tensor(&[1, s], &input.padding)?),
-        ];
-        if let Some(a) = &input.adjacency {
-            inputs.push(("spec_adjacency", tensor(&[1, s, s], a)?));
-        }
-        let encoder = self.spec.as_mut().ok_or(OnnxError::NoSpec)?;
-        let embedding = encoder.run(inputs, &["spec_embedding"])?.swap_remove(0);
-        if embedding.len() != shapes.d || !embedding.iter().all(|v| v.is_finite()) {
-            return Err(OnnxError::Run(
-                "the spec embedding is not d finite values".into(),
-            ));
-        }
-        self.sequence.start(Some(embedding));
-        Ok(())
-    }
-
-    fn spec_embedding(&self) -> Option<&[f32]> {
-        self.sequence.embedding.as_deref()
-    }
-
-    fn decode(&mut self, token: Token) -> Result<Prediction, OnnxError> {
-        let (kind, features) = self.sequence.input(token)?;
-        let q = &self.sequence;
-        let shapes = q.shapes;
-        let mut inputs = vec![
-            ("kind", tensor(&[1], &[kind])?),
-            ("position", tensor(&[1], &[q.position as i64])?),
-            ("features", tensor(&[1, 4], &features)?),
-            ("past_key_values", tensor(&shapes.cache, &q.cache)?),
-        ];
-        let pastel = shapes.kind == ModelKind::Pastel;
-        if let Some(e) = &q.embedding {
-            inputs.push(("spec_embedding", tensor(&[1, shapes.d], e)?));
-            inputs.push(("past_cross", tensor(&shapes.cross, &q.cross)?));
-        }
-        let names: &[&str] = if pastel {
-            &[
-                "action",
-                "next_state",
-                "present_key_values",
-                "present_cross",
-            ]
-        } else {
-            &["action", "next_state", "present_key_values"]
-        };
-        let mut out = self.decode.run(inputs, names)?;
-        let q = &mut self.sequence;
-        if out[2].len() != q.cache.len() || (pastel && out[3].len() != q.cross.len()) {
-            return Err(OnnxError::Run("a present cache has another shape".into()));
-        }
-        let action = first(&out[0], "action")?;
-        let next_state = first(&out[1], "next_state")?;
-        if pastel {
-            q.cross = out.swap_remove(3);
-        }
-        q.cache = out.swap_remove(2);
-        q.position += 1;
-        Ok(Prediction { action, next_state })
     }
 }

@@ -1,5 +1,5 @@
-//! The [`Backend`] of the exported ONNX files run by `tract` (pure Rust): the decode step with
-//! its caches passed in and out every token, the spec encoder once per spec.
+//! The [`Backend`](super::Backend) of the exported ONNX files run by `tract` (pure Rust): an
+//! [`OnnxBackend`] over tract's engine, a plan per graph with a state reused across runs.
 //!
 //! ```
 //! use pastel_rt::dynamics::DoubleIntegrator;
@@ -19,37 +19,47 @@ use std::string::String;
 use std::sync::Arc;
 use std::vec::Vec;
 
-use pastel_stl::tokens::Scale;
 use tract_onnx::prelude::{
     Framework, InferenceModelExt, IntoRunnable, IntoTValue, TValue, Tensor, TypedRunnableModel,
     TypedSimpleState, tvec,
 };
 
 pub use super::onnx::OnnxError;
-use super::onnx::{Sequence, Shapes, SpecInput, first};
-use super::{Backend, CHANNELS, SpecTokens};
-use crate::decoder::{Prediction, Token};
-use crate::weights::ModelKind;
+use super::onnx::{Engine, GraphKind, OnnxBackend, Sequence, Shapes, Value};
 
 /// A graph loaded, optimised and ready to run, with a state reused across runs.
 struct Graph {
     state: TypedSimpleState,
     /// Input names in the graph's order, with their shapes.
     inputs: Vec<(String, Vec<usize>)>,
+    /// Output names in the graph's order.
+    outputs: Vec<String>,
+}
+
+fn load_error(e: tract_onnx::prelude::TractError) -> OnnxError {
+    OnnxError::Load(format!("{e:#}"))
+}
+
+fn run_error(e: tract_onnx::prelude::TractError) -> OnnxError {
+    OnnxError::Run(format!("{e:#}"))
 }
 
 impl Graph {
     fn load(bytes: &[u8]) -> Result<Self, OnnxError> {
-        let load = |e: tract_onnx::prelude::TractError| OnnxError::Load(format!("{e:#}"));
         let plan: Arc<TypedRunnableModel> = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])
             .and_then(|m| m.into_optimized())
             .and_then(|m| m.into_runnable())
-            .map_err(load)?;
+            .map_err(load_error)?;
         let model = plan.model();
         let mut inputs = Vec::new();
-        for (i, outlet) in model.input_outlets().map_err(load)?.iter().enumerate() {
-            let fact = model.input_fact(i).map_err(load)?;
+        for (i, outlet) in model
+            .input_outlets()
+            .map_err(load_error)?
+            .iter()
+            .enumerate()
+        {
+            let fact = model.input_fact(i).map_err(load_error)?;
             let shape = fact.shape.as_concrete().ok_or_else(|| {
                 OnnxError::Graph(format!(
                     "input {i} has a symbolic shape: not a batch-1 export"
@@ -57,23 +67,54 @@ impl Graph {
             })?;
             inputs.push((model.node(outlet.node).name.clone(), shape.to_vec()));
         }
-        let state = plan.spawn().map_err(load)?;
-        Ok(Graph { state, inputs })
+        let outputs = model
+            .output_outlets()
+            .map_err(load_error)?
+            .iter()
+            .map(|&o| {
+                model
+                    .outlet_label(o)
+                    .map_or_else(|| model.node(o.node).name.clone(), String::from)
+            })
+            .collect();
+        let state = plan.spawn().map_err(load_error)?;
+        Ok(Graph {
+            state,
+            inputs,
+            outputs,
+        })
     }
 
-    /// Runs with the inputs given by name, in the graph's order.
-    fn run(&mut self, mut named: Vec<(&str, Tensor)>) -> Result<Vec<Vec<f32>>, OnnxError> {
+    fn run(
+        &mut self,
+        named: &[(&str, Value<'_>)],
+        wanted: &[&str],
+    ) -> Result<Vec<Vec<f32>>, OnnxError> {
         let mut inputs = tvec![];
         for (name, _) in &self.inputs {
-            let at = named
+            let (_, value) = named
                 .iter()
-                .position(|(n, _)| n == name)
+                .find(|(n, _)| n == name)
                 .ok_or_else(|| OnnxError::Graph(format!("unexpected input `{name}`")))?;
-            inputs.push(named.swap_remove(at).1.into_tvalue());
+            let tensor = match *value {
+                Value::F32(shape, data) => Tensor::from_shape(shape, data),
+                Value::I64(shape, data) => Tensor::from_shape(shape, data),
+                Value::Bool(shape, data) => Tensor::from_shape(shape, data),
+            };
+            inputs.push(tensor.map_err(run_error)?.into_tvalue());
         }
-        let run = |e: tract_onnx::prelude::TractError| OnnxError::Run(format!("{e:#}"));
-        let outputs = self.state.run(inputs).map_err(run)?;
-        outputs.iter().map(|v| plain(v).map_err(run)).collect()
+        let outputs = self.state.run(inputs).map_err(run_error)?;
+        wanted
+            .iter()
+            .map(|&name| {
+                let at = self
+                    .outputs
+                    .iter()
+                    .position(|n| n == name)
+                    .ok_or_else(|| OnnxError::Run(format!("no output `{name}`")))?;
+                plain(&outputs[at]).map_err(run_error)
+            })
+            .collect()
     }
 }
 
@@ -81,30 +122,34 @@ fn plain(v: &TValue) -> tract_onnx::prelude::TractResult<Vec<f32>> {
     Ok(v.to_plain_array_view::<f32>()?.iter().copied().collect())
 }
 
-fn tensor<T: tract_onnx::prelude::Datum + Copy>(
-    shape: &[usize],
-    data: &[T],
-) -> Result<Tensor, OnnxError> {
-    Tensor::from_shape(shape, data).map_err(|e| OnnxError::Run(format!("{e:#}")))
-}
-
-/// The exported decode step (and PASTEL's spec encoder) in `tract`.
-pub struct Tract {
+/// tract's engine: the decode step's plan and the spec encoder's.
+pub struct TractEngine {
     decode: Graph,
     spec: Option<Graph>,
-    sequence: Sequence,
 }
 
-impl core::fmt::Debug for Tract {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        f.debug_struct("Tract")
-            .field("shapes", &self.sequence.shapes)
-            .field("position", &self.sequence.position)
-            .finish_non_exhaustive()
+impl Engine for TractEngine {
+    fn run(
+        &mut self,
+        graph: GraphKind,
+        inputs: &[(&str, Value<'_>)],
+        outputs: &[&str],
+    ) -> Result<Vec<Vec<f32>>, OnnxError> {
+        match graph {
+            GraphKind::Decode => self.decode.run(inputs, outputs),
+            GraphKind::Spec => self
+                .spec
+                .as_mut()
+                .ok_or(OnnxError::NoSpec)?
+                .run(inputs, outputs),
+        }
     }
 }
 
-impl Tract {
+/// The exported decode step (and PASTEL's spec encoder) in `tract`.
+pub type Tract = OnnxBackend<TractEngine>;
+
+impl OnnxBackend<TractEngine> {
     /// Loads the decode step `NAME.onnx` and, for PASTEL, the spec encoder `NAME-spec.onnx`
     /// (bytes of the files `pastel-export export` writes).
     ///
@@ -115,100 +160,9 @@ impl Tract {
         let decode = Graph::load(decode)?;
         let spec = spec.map(Graph::load).transpose()?;
         let shapes = Shapes::of(&decode.inputs, spec.as_ref().map(|s| &s.inputs[..]))?;
-        Ok(Tract {
-            decode,
-            spec,
+        Ok(OnnxBackend {
+            engine: TractEngine { decode, spec },
             sequence: Sequence::new(shapes),
         })
-    }
-}
-
-impl Backend for Tract {
-    type Error = OnnxError;
-
-    fn kind(&self) -> ModelKind {
-        self.sequence.shapes.kind
-    }
-
-    fn capacity(&self) -> usize {
-        self.sequence.capacity()
-    }
-
-    fn position(&self) -> usize {
-        self.sequence.position
-    }
-
-    fn start(&mut self, spec: &SpecTokens, scale: &Scale<CHANNELS>) -> Result<(), OnnxError> {
-        self.sequence.started = false;
-        let shapes = self.sequence.shapes;
-        if shapes.kind == ModelKind::Pact {
-            self.sequence.start(None);
-            return Ok(());
-        }
-        let input = SpecInput::new(spec, scale, &shapes)?;
-        let s = shapes.spec_tokens;
-        let mut named = vec![
-            (
-                "spec_tokens",
-                tensor(&[1, s, shapes.spec_features], &input.tokens)?,
-            ),
-            ("spec_padding", tensor(&[1, s], &input.padding)?),
-        ];
-        if let Some(a) = &input.adjacency {
-            named.push(("spec_adjacency", tensor(&[1, s, s], a)?));
-        }
-        let encoder = self.spec.as_mut().ok_or(OnnxError::NoSpec)?;
-        let embedding = encoder.run(named)?.swap_remove(0);
-        if embedding.len() != shapes.d || !embedding.iter().all(|v| v.is_finite()) {
-            return Err(OnnxError::Run(
-                "the spec embedding is not d finite values".into(),
-            ));
-        }
-        self.sequence.start(Some(embedding));
-        Ok(())
-    }
-
-    fn spec_embedding(&self) -> Option<&[f32]> {
-        self.sequence.embedding.as_deref()
-    }
-
-    fn decode(&mut self, token: Token) -> Result<Prediction, OnnxError> {
-        let (kind, features) = self.sequence.input(token)?;
-        let q = &self.sequence;
-        let shapes = q.shapes;
-        let mut named = vec![
-            ("kind", tensor(&[1], &[kind])?),
-            ("position", tensor(&[1], &[q.position as i64])?),
-            ("features", tensor(&[1, 4], &features)?),
-            ("past_key_values", tensor(&shapes.cache, &q.cache)?),
-        ];
-        if let Some(e) = &q.embedding {
-            named.push(("spec_embedding", tensor(&[1, shapes.d], e)?));
-            named.push(("past_cross", tensor(&shapes.cross, &q.cross)?));
-        }
-        let mut out = self.decode.run(named)?.into_iter();
-        let mut next = |name: &str| {
-            out.next()
-                .ok_or_else(|| OnnxError::Run(format!("no output `{name}`")))
-        };
-        let action = first(&next("action")?, "action")?;
-        let next_state = first(&next("next_state")?, "next_state")?;
-        let cache = next("present_key_values")?;
-        let cross = if shapes.kind == ModelKind::Pastel {
-            Some(next("present_cross")?)
-        } else {
-            None
-        };
-        let q = &mut self.sequence;
-        if cache.len() != q.cache.len() || cross.as_ref().is_some_and(|c| c.len() != q.cross.len())
-        {
-            return Err(OnnxError::Run("a present cache has another shape".into()));
-        }
-        q.cache = cache;
-        if let Some(c) = cross {
-            q.cross = c;
-        }
-        q.position += 1;
-        Ok(Prediction { action, next_state })
     }
 }

@@ -49,7 +49,7 @@ pub mod tract;
 
 pub use native::{Native, NativeError};
 #[cfg(any(feature = "tract", feature = "ort"))]
-pub use onnx::{OnnxBackend, OnnxError};
+pub use onnx::{Graphs, OnnxBackend, OnnxError};
 
 /// Numbers in a state `(x, y, vx, vy)`.
 pub const STATE_DIM: usize = 4;

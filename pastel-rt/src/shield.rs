@@ -329,34 +329,7 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
             .iter()
             .zip(self.dynamics.state_bounds())
             .all(|(v, &(lo, hi))| lo + MARGIN <= *v && *v <= hi - MARGIN);
-        if !inside {
-            return false;
-        }
-        let sample = [state[0], state[1], state[2], state[3], 0.0, 0.0];
-        let mut computed = false;
-        for c in self.split.invariants() {
-            let Conjunct::Invariant {
-                interval,
-                body,
-                reads_actions: false,
-                ..
-            } = *c
-            else {
-                continue;
-            };
-            let open = interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
-            let applies = open && (onward || t as u64 >= u64::from(interval.lo));
-            if applies {
-                if !computed {
-                    timeless_values(self.formula, &sample, values);
-                    computed = true;
-                }
-                if values[body.index()].partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
-                    return false;
-                }
-            }
-        }
-        true
+        inside && self.invariants_hold(false, state, &[0.0, 0.0], t, onward, values)
     }
 
     /// Whether `action` taken at `state` at time `t` keeps every action invariant whose window
@@ -369,28 +342,44 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
         onward: bool,
         values: &mut [f64; N],
     ) -> bool {
+        self.invariants_hold(true, state, action, t, onward, values)
+    }
+
+    /// Whether the invariants that read the actions (`actions`) or only the state hold at the
+    /// sample `(state, action)` at time `t`, by more than [`MARGIN`].
+    fn invariants_hold(
+        &self,
+        actions: bool,
+        state: &[f64; 4],
+        action: &[f64; 2],
+        t: usize,
+        onward: bool,
+        values: &mut [f64; N],
+    ) -> bool {
         let sample = [state[0], state[1], state[2], state[3], action[0], action[1]];
+        let t = t as u64;
         let mut computed = false;
         for c in self.split.invariants() {
             let Conjunct::Invariant {
                 interval,
                 body,
-                reads_actions: true,
+                reads_actions,
                 ..
             } = *c
             else {
                 continue;
             };
-            let t64 = t as u64;
-            let open = interval.hi.is_none_or(|hi| t64 <= u64::from(hi));
-            if open && (onward || t64 >= u64::from(interval.lo)) {
-                if !computed {
-                    timeless_values(self.formula, &sample, values);
-                    computed = true;
-                }
-                if values[body.index()].partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
-                    return false;
-                }
+            let open = interval.hi.is_none_or(|hi| t <= u64::from(hi));
+            if reads_actions != actions || !(open && (onward || t >= u64::from(interval.lo))) {
+                continue;
+            }
+            if !computed {
+                timeless_values(self.formula, &sample, values);
+                computed = true;
+            }
+            let rho = values[body.index()];
+            if rho.partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
+                return false;
             }
         }
         true

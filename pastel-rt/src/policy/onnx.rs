@@ -288,6 +288,39 @@ pub(crate) trait Engine {
     ) -> Result<Vec<Vec<f32>>, OnnxError>;
 }
 
+/// A runtime's loaded graph: runs on named inputs, returns the named outputs in order.
+pub(crate) trait RunGraph {
+    fn run(
+        &mut self,
+        inputs: &[(&str, Value<'_>)],
+        outputs: &[&str],
+    ) -> Result<Vec<Vec<f32>>, OnnxError>;
+}
+
+/// The decode step's graph and PASTEL's spec encoder, as one runtime loaded them.
+pub struct Graphs<G> {
+    pub(crate) decode: G,
+    pub(crate) spec: Option<G>,
+}
+
+impl<G: RunGraph> Engine for Graphs<G> {
+    fn run(
+        &mut self,
+        graph: GraphKind,
+        inputs: &[(&str, Value<'_>)],
+        outputs: &[&str],
+    ) -> Result<Vec<Vec<f32>>, OnnxError> {
+        match graph {
+            GraphKind::Decode => self.decode.run(inputs, outputs),
+            GraphKind::Spec => self
+                .spec
+                .as_mut()
+                .ok_or(OnnxError::NoSpec)?
+                .run(inputs, outputs),
+        }
+    }
+}
+
 /// The exported decode step (and PASTEL's spec encoder) on an ONNX runtime: the caches passed
 /// in and out every token, the spec encoder once per spec. [`Tract`](super::tract::Tract) and
 /// [`Ort`](super::ort::Ort) are this over their engines.

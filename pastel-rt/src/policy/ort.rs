@@ -22,7 +22,7 @@ use ::ort::session::Session;
 use ::ort::value::{DynValue, PrimitiveTensorElementType, Tensor};
 
 pub use super::onnx::OnnxError;
-use super::onnx::{Engine, GraphKind, OnnxBackend, Sequence, Shapes, Value};
+use super::onnx::{Graphs, OnnxBackend, RunGraph, Sequence, Shapes, Value};
 
 /// ONNX Runtime's process-wide environment, loaded from `library` on the first call (later
 /// calls return the first one, whatever their path: a process has one runtime).
@@ -48,12 +48,12 @@ pub fn environment(library: &Path) -> Result<&'static Environment, OnnxError> {
 }
 
 /// A session with its input names and shapes.
-struct Graph {
+pub struct OrtGraph {
     session: Session,
     inputs: Vec<(String, Vec<usize>)>,
 }
 
-impl Graph {
+impl OrtGraph {
     fn load(env: &Environment, bytes: &[u8]) -> Result<Self, OnnxError> {
         let load = |e: ::ort::Error| OnnxError::Load(e.to_string());
         let session = Session::builder(env)
@@ -77,9 +77,11 @@ impl Graph {
             let shape = shape.iter().map(|&d| d as usize).collect();
             inputs.push((outlet.name().to_string(), shape));
         }
-        Ok(Graph { session, inputs })
+        Ok(OrtGraph { session, inputs })
     }
+}
 
+impl RunGraph for OrtGraph {
     fn run(
         &mut self,
         named: &[(&str, Value<'_>)],
@@ -117,34 +119,10 @@ fn tensor<T: PrimitiveTensorElementType + Copy + core::fmt::Debug + 'static>(
         .map_err(|e| OnnxError::Run(e.to_string()))
 }
 
-/// ONNX Runtime's engine: a session per graph.
-pub struct OrtEngine {
-    decode: Graph,
-    spec: Option<Graph>,
-}
-
-impl Engine for OrtEngine {
-    fn run(
-        &mut self,
-        graph: GraphKind,
-        inputs: &[(&str, Value<'_>)],
-        outputs: &[&str],
-    ) -> Result<Vec<Vec<f32>>, OnnxError> {
-        match graph {
-            GraphKind::Decode => self.decode.run(inputs, outputs),
-            GraphKind::Spec => self
-                .spec
-                .as_mut()
-                .ok_or(OnnxError::NoSpec)?
-                .run(inputs, outputs),
-        }
-    }
-}
-
 /// The exported decode step (and PASTEL's spec encoder) in ONNX Runtime.
-pub type Ort = OnnxBackend<OrtEngine>;
+pub type Ort = OnnxBackend<Graphs<OrtGraph>>;
 
-impl OnnxBackend<OrtEngine> {
+impl OnnxBackend<Graphs<OrtGraph>> {
     /// Loads the decode step `NAME.onnx` and, for PASTEL, the spec encoder `NAME-spec.onnx`
     /// into sessions of `env` ([`environment`]), one intra-op thread each.
     ///
@@ -153,11 +131,11 @@ impl OnnxBackend<OrtEngine> {
     /// graphs that are not the export's, [`OnnxError::NoSpec`] for PASTEL without its spec
     /// encoder.
     pub fn new(env: &Environment, decode: &[u8], spec: Option<&[u8]>) -> Result<Self, OnnxError> {
-        let decode = Graph::load(env, decode)?;
-        let spec = spec.map(|s| Graph::load(env, s)).transpose()?;
+        let decode = OrtGraph::load(env, decode)?;
+        let spec = spec.map(|s| OrtGraph::load(env, s)).transpose()?;
         let shapes = Shapes::of(&decode.inputs, spec.as_ref().map(|s| &s.inputs[..]))?;
         Ok(OnnxBackend {
-            engine: OrtEngine { decode, spec },
+            engine: Graphs { decode, spec },
             sequence: Sequence::new(shapes),
         })
     }

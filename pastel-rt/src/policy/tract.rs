@@ -25,10 +25,10 @@ use tract_onnx::prelude::{
 };
 
 pub use super::onnx::OnnxError;
-use super::onnx::{Engine, GraphKind, OnnxBackend, Sequence, Shapes, Value};
+use super::onnx::{Graphs, OnnxBackend, RunGraph, Sequence, Shapes, Value};
 
 /// A graph loaded, optimised and ready to run, with a state reused across runs.
-struct Graph {
+pub struct TractGraph {
     state: TypedSimpleState,
     /// Input names in the graph's order, with their shapes.
     inputs: Vec<(String, Vec<usize>)>,
@@ -44,7 +44,7 @@ fn run_error(e: tract_onnx::prelude::TractError) -> OnnxError {
     OnnxError::Run(format!("{e:#}"))
 }
 
-impl Graph {
+impl TractGraph {
     fn load(bytes: &[u8]) -> Result<Self, OnnxError> {
         let plan: Arc<TypedRunnableModel> = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])
@@ -78,13 +78,15 @@ impl Graph {
             })
             .collect();
         let state = plan.spawn().map_err(load_error)?;
-        Ok(Graph {
+        Ok(TractGraph {
             state,
             inputs,
             outputs,
         })
     }
+}
 
+impl RunGraph for TractGraph {
     fn run(
         &mut self,
         named: &[(&str, Value<'_>)],
@@ -122,34 +124,10 @@ fn plain(v: &TValue) -> tract_onnx::prelude::TractResult<Vec<f32>> {
     Ok(v.to_plain_array_view::<f32>()?.iter().copied().collect())
 }
 
-/// tract's engine: the decode step's plan and the spec encoder's.
-pub struct TractEngine {
-    decode: Graph,
-    spec: Option<Graph>,
-}
-
-impl Engine for TractEngine {
-    fn run(
-        &mut self,
-        graph: GraphKind,
-        inputs: &[(&str, Value<'_>)],
-        outputs: &[&str],
-    ) -> Result<Vec<Vec<f32>>, OnnxError> {
-        match graph {
-            GraphKind::Decode => self.decode.run(inputs, outputs),
-            GraphKind::Spec => self
-                .spec
-                .as_mut()
-                .ok_or(OnnxError::NoSpec)?
-                .run(inputs, outputs),
-        }
-    }
-}
-
 /// The exported decode step (and PASTEL's spec encoder) in `tract`.
-pub type Tract = OnnxBackend<TractEngine>;
+pub type Tract = OnnxBackend<Graphs<TractGraph>>;
 
-impl OnnxBackend<TractEngine> {
+impl OnnxBackend<Graphs<TractGraph>> {
     /// Loads the decode step `NAME.onnx` and, for PASTEL, the spec encoder `NAME-spec.onnx`
     /// (bytes of the files `pastel-export export` writes).
     ///
@@ -157,11 +135,11 @@ impl OnnxBackend<TractEngine> {
     /// [`OnnxError::Load`] for bytes tract cannot read, [`OnnxError::Graph`] for graphs that
     /// are not the export's, [`OnnxError::NoSpec`] for PASTEL without its spec encoder.
     pub fn new(decode: &[u8], spec: Option<&[u8]>) -> Result<Self, OnnxError> {
-        let decode = Graph::load(decode)?;
-        let spec = spec.map(Graph::load).transpose()?;
+        let decode = TractGraph::load(decode)?;
+        let spec = spec.map(TractGraph::load).transpose()?;
         let shapes = Shapes::of(&decode.inputs, spec.as_ref().map(|s| &s.inputs[..]))?;
         Ok(OnnxBackend {
-            engine: TractEngine { decode, spec },
+            engine: Graphs { decode, spec },
             sequence: Sequence::new(shapes),
         })
     }

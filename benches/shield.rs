@@ -1,0 +1,130 @@
+//! The safety shield on the committed PASTEL, bare against shielded, in one run: closed-loop
+//! satisfaction of φ1–φ3 (ρ(φ, 0) > 0 on the executed trajectory, judged by `pastel-stl`),
+//! obstacle hits, the shield's interventions, and its cost per tick next to the decoder's.
+//!
+//! ```sh
+//! cargo bench --bench shield
+//! ```
+//!
+//! Prints numbers only; nothing here is a test.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use pastel_export::scenario::Scenario;
+use pastel_rt::KvCache;
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::policy::{Native, Planner, Policy, SpecTokens};
+use pastel_rt::rollout::rollout;
+use pastel_rt::shield::Shield;
+use pastel_rt::weights::{AlignedBytes, Weights};
+use pastel_stl::{Trace, robustness};
+use rand::SeedableRng;
+
+/// Rollouts per spec.
+const N: usize = 100;
+
+/// Times every `act` of the wrapped policy, so the shield's own share of a tick can be read.
+struct Timed<P> {
+    inner: P,
+    nanos: f64,
+}
+
+impl<P: Policy> Policy for Timed<P> {
+    type Error = P::Error;
+    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+        self.inner.reset(spec)
+    }
+    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        let t = Instant::now();
+        let a = self.inner.act(state);
+        self.nanos += t.elapsed().as_nanos() as f64;
+        a
+    }
+    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
+        self.inner.executed(action)
+    }
+}
+
+/// ρ(φ, 0) of the executed trajectory (states with the executed actions, the last one zero).
+fn rho(
+    phi: &pastel_export::scenario::SpecFormula,
+    states: &[[f64; 4]],
+    actions: &[[f64; 2]],
+) -> f64 {
+    let mut flat = Vec::with_capacity(states.len() * 6);
+    for (t, s) in states.iter().enumerate() {
+        let u = actions.get(t).copied().unwrap_or([0.0; 2]);
+        flat.extend_from_slice(&[s[0], s[1], s[2], s[3], u[0], u[1]]);
+    }
+    robustness::evaluate_vec(phi, &Trace::new(&flat, 6).unwrap()).unwrap()[0]
+}
+
+fn main() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let s = Scenario::load(&root.join("scenarios/paper.toml")).unwrap();
+    let robot: DoubleIntegrator = s.dynamics.system().unwrap();
+    let file = AlignedBytes::new(&std::fs::read(root.join("models/pastel.pstw")).unwrap());
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+    let obstacle = s.regions["O1"];
+    let inside = |p: &[f64; 4]| obstacle.contains(p[0], p[1]);
+    println!(
+        "PASTEL (committed), {N} rollouts per spec from seeded starts (seed 0), bare and through \
+         the shield"
+    );
+    println!();
+    println!(
+        "| spec | satisfied, bare | satisfied, shielded | obstacle hits, bare | obstacle hits, \
+         shielded | interventions | decoder per tick | shield per tick |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for name in ["phi1", "phi2", "phi3"] {
+        let phi = s.formula(name).unwrap();
+        let tokens = SpecTokens::encode(&phi).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let starts: Vec<[f64; 4]> = (0..N)
+            .map(|_| s.sample_initial(&mut rng).unwrap())
+            .collect();
+        let (mut sat, mut hits, mut sat_s, mut hits_s, mut interventions) = (0, 0, 0, 0, 0);
+        let (mut decoder_ns, mut shielded_ns) = (0.0, 0.0);
+        let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+        for x0 in &starts {
+            let planner =
+                Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+            let mut bare = Timed {
+                inner: planner,
+                nanos: 0.0,
+            };
+            rollout(&mut bare, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
+            sat += usize::from(rho(&phi, &states, &actions) > 0.0);
+            hits += usize::from(states.iter().any(inside));
+            let planner = Timed {
+                inner: bare.inner,
+                nanos: 0.0,
+            };
+            let mut shield = Shield::new(planner, &phi, robot).unwrap();
+            let t = Instant::now();
+            rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
+            let total = t.elapsed().as_nanos() as f64;
+            sat_s += usize::from(rho(&phi, &states, &actions) > 0.0);
+            hits_s += usize::from(states.iter().any(inside));
+            interventions += shield.interventions();
+            decoder_ns += shield.policy().nanos;
+            shielded_ns += total - shield.policy().nanos;
+        }
+        let ticks = (N * 30) as f64;
+        println!(
+            "| {name} | {sat} % | {sat_s} % | {hits} | {hits_s} | {interventions} of {} ticks | \
+             {:.0} µs | {:.1} µs |",
+            N * 30,
+            decoder_ns / ticks / 1e3,
+            shielded_ns / ticks / 1e3
+        );
+    }
+    println!();
+    println!(
+        "(shield per tick: the shielded rollout's time less the decoder's, so it includes the \
+         dynamics and the rollout loop)"
+    );
+}

@@ -48,6 +48,7 @@ extern crate alloc;
 
 pub mod decoder;
 pub mod dynamics;
+pub mod guidance;
 mod kernels;
 pub mod kv_cache;
 pub mod policy;

@@ -127,6 +127,15 @@ pub trait Backend {
     fn spec_embedding(&self) -> Option<&[f32]>;
 }
 
+/// A backend whose sequence can be copied from another of its kind (for look-ahead).
+pub trait CopyFrom: Backend {
+    /// Makes this backend's sequence a copy of `other`'s.
+    ///
+    /// # Errors
+    /// The two belong to models of other shapes.
+    fn copy_from(&mut self, other: &Self) -> Result<(), Self::Error>;
+}
+
 /// Why a [`Planner`] refused a call.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
@@ -232,6 +241,24 @@ impl<B: Backend> Planner<B> {
             ModelKind::Pastel => 3,
             ModelKind::Pact => 2,
         }
+    }
+
+    /// Makes this planner a copy of `other`'s episode (the sequence, the pending action), so
+    /// that it can imagine a continuation without touching `other`: a look-ahead.
+    ///
+    /// # Errors
+    /// The backends cannot copy (another model's shape).
+    pub fn copy_episode_from(&mut self, other: &Self) -> Result<(), PolicyError<B::Error>>
+    where
+        B: CopyFrom,
+    {
+        self.backend
+            .copy_from(&other.backend)
+            .map_err(PolicyError::Backend)?;
+        self.episode = other.episode;
+        self.pending = other.pending;
+        self.last = other.last;
+        Ok(())
     }
 
     fn decode(&mut self, token: Token) -> Result<Prediction, PolicyError<B::Error>> {

@@ -3,7 +3,7 @@
 
 use pastel_stl::tokens::Scale;
 
-use super::{Backend, CHANNELS, SpecTokens};
+use super::{Backend, CHANNELS, CopyFrom, SpecTokens};
 use crate::decoder::{DecodeError, Decoder, LoadSpecError, Prediction, Token};
 use crate::kv_cache::{CacheError, KvCache};
 use crate::weights::{ModelKind, Weights};
@@ -98,5 +98,14 @@ impl Backend for Native<'_, '_> {
         self.decoder
             .step(&mut self.cache, token)
             .map_err(NativeError::Decode)
+    }
+}
+
+impl CopyFrom for Native<'_, '_> {
+    fn copy_from(&mut self, other: &Self) -> Result<(), NativeError> {
+        other
+            .cache
+            .copy_into(&mut self.cache)
+            .map_err(NativeError::Cache)
     }
 }

@@ -1,0 +1,106 @@
+//! Mission guidance on the microcontroller check's tiny PASTEL (fast): with one candidate it is
+//! exactly the bare planner; with several it executes only actions inside the actuator box,
+//! never panics on hostile states, and inside the shield keeps the invariants.
+
+use pastel_rt::KvCache;
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::guidance::{GuidanceError, Guided};
+use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+use pastel_rt::rollout::rollout;
+use pastel_rt::shield::Shield;
+use pastel_rt::weights::{AlignedBytes, Weights};
+use pastel_stl::{Formula, robustness};
+
+const TINY: &[u8] = include_bytes!("../../mcu-check/tiny-rollout.pstw");
+const SPEC: &str = "let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
+    F[0,15] (x >= 7 & y >= 7) & G[0,30] !O1";
+
+fn robot() -> DoubleIntegrator {
+    DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap()
+}
+
+#[test]
+fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
+    let file = AlignedBytes::new(TINY);
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let n = KvCache::required_len(weights.header());
+    let (mut a, mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n], vec![0.0_f32; n]);
+    let robot = robot();
+    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
+    let spec = SpecTokens::encode(&phi).unwrap();
+    let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
+    let x0 = [1.0, 1.0, 0.0, 0.0];
+
+    let mut bare = Planner::new(Native::new(weights, &mut a).unwrap(), &robot, 30).unwrap();
+    let (mut s1, mut u1) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+    rollout(&mut bare, &robot, &spec, x0, &mut s1, &mut u1).unwrap();
+
+    for (k, sigma) in [(1, 0.2), (6, 0.3), (3, f64::NAN), (4, 1e9)] {
+        let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+        let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+        let mut guided =
+            Guided::new(main, imagine, &phi, robot, &mut scratch, (k, sigma, 5)).unwrap();
+        let (mut s2, mut u2) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+        let out = rollout(&mut guided, &robot, &spec, x0, &mut s2, &mut u2).unwrap();
+        assert_eq!(
+            out.clamped, 0,
+            "K = {k}: guidance executes actuator-box actions only"
+        );
+        if k == 1 {
+            assert_eq!((s1, u1), (s2, u2), "one candidate is no guidance");
+        }
+        // Hostile states are refused, and past the horizon there is no episode.
+        guided.reset(&spec).unwrap();
+        assert!(matches!(
+            guided.act([f32::NAN, 0.0, 0.0, 0.0]),
+            Err(GuidanceError::Policy(_))
+        ));
+        for _ in 0..30 {
+            guided.act([1.0, 1.0, 0.0, 0.0]).unwrap();
+        }
+        assert_eq!(
+            guided.act([1.0, 1.0, 0.0, 0.0]),
+            Err(GuidanceError::NoEpisode)
+        );
+    }
+    // Inside the shield: the obstacle is never entered.
+    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+    let guided = Guided::new(main, imagine, &phi, robot, &mut scratch, (8, 0.2, 1)).unwrap();
+    let mut shield = Shield::new(guided, &phi, robot).unwrap();
+    for x0 in [
+        [1.0, 1.0, 0.0, 0.0],
+        [3.5, 3.5, 0.0, 0.0],
+        [9.0, 2.0, 0.0, 0.0],
+    ] {
+        let (mut s, mut u) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+        rollout(&mut shield, &robot, &spec, x0, &mut s, &mut u).unwrap();
+        let outside = |p: &[f64; 4]| !((4.0..=6.0).contains(&p[0]) && (4.0..=6.0).contains(&p[1]));
+        assert!(
+            s.iter().all(|p| robot.state_within(p) && outside(p)),
+            "{s:?}"
+        );
+    }
+}
+
+#[test]
+fn a_spec_too_long_for_the_guidance_is_refused() {
+    let file = AlignedBytes::new(TINY);
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let n = KvCache::required_len(weights.header());
+    let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
+    let robot = robot();
+    let long: Formula = Formula::parse("F[0,100] x >= 7", &CHANNEL_NAMES).unwrap();
+    let mut scratch = vec![0.0_f64; 10_000];
+    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+    let err = Guided::new(main, imagine, &long, robot, &mut scratch, (4, 0.2, 0)).err();
+    assert_eq!(err, Some(GuidanceError::Capacity));
+    // And a scratch too short for the spec.
+    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
+    let mut short = vec![0.0_f64; 3];
+    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+    let err = Guided::new(main, imagine, &phi, robot, &mut short, (4, 0.2, 0)).err();
+    assert_eq!(err, Some(GuidanceError::Capacity));
+}

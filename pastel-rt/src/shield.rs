@@ -312,6 +312,11 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
         &self.policy
     }
 
+    /// The wrapped policy, back (the shield is gone).
+    pub fn into_policy(self) -> P {
+        self.policy
+    }
+
     /// What happened at the last tick.
     pub fn last_tick(&self) -> Option<Tick> {
         self.last

@@ -1,7 +1,8 @@
 //! A counting global allocator proves that the runtime's whole control loop allocates
 //! nothing: parsing the weight file, making the cache, encoding a spec on board, every decode
 //! step, the planner's `reset` / `act` / `executed`, refused inputs, a look-ahead copy of the
-//! cache, and a full closed-loop rollout, bare and through the safety shield.
+//! cache, and a full closed-loop rollout, bare, through the safety shield, and with mission
+//! guidance inside the shield.
 
 #[path = "../../pastel-stl/tests/support/counting.rs"]
 mod counting;
@@ -27,6 +28,8 @@ fn the_control_loop_allocates_nothing() {
     let phi: pastel_stl::Formula = pastel_stl::Formula::parse(PHI1, &CHANNEL_NAMES).unwrap();
     let mut storage = vec![0.0_f32; 200_000];
     let mut look_ahead = vec![0.0_f32; 200_000];
+    let mut imagined = vec![0.0_f32; 200_000];
+    let mut scratch = vec![0.0_f64; 20_000];
     let (mut states, mut actions) = ([[0.0_f64; 4]; 31], [[0.0_f64; 2]; 30]);
 
     let before = allocations();
@@ -77,6 +80,27 @@ fn the_control_loop_allocates_nothing() {
     // The same loop through the safety shield.
     let mut shield = pastel_rt::shield::Shield::new(policy, &phi, robot).unwrap();
     let shielded = rollout(
+        &mut shield,
+        &robot,
+        &spec,
+        [5.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .unwrap();
+    // Mission guidance inside the shield: candidates imagined on a second cache.
+    let policy = shield.into_policy();
+    let imagine = Planner::new(
+        Native::new(weights, &mut imagined[..n]).unwrap(),
+        &robot,
+        30,
+    )
+    .unwrap();
+    let guided =
+        pastel_rt::guidance::Guided::new(policy, imagine, &phi, robot, &mut scratch, (4, 0.2, 1))
+            .unwrap();
+    let mut shield = pastel_rt::shield::Shield::new(guided, &phi, robot).unwrap();
+    rollout(
         &mut shield,
         &robot,
         &spec,

@@ -3,7 +3,8 @@
 //! obstacle hits, the shield's interventions, and its cost per tick next to the decoder's.
 //!
 //! ```sh
-//! cargo bench --bench shield
+//! cargo bench --bench shield                          # guidance with K = 8 on 100 starts
+//! PASTEL_GUIDANCE=4:30,16:30 cargo bench --bench shield   # other K, fewer starts
 //! ```
 //!
 //! Prints numbers only; nothing here is a test.
@@ -24,10 +25,19 @@ use rand::SeedableRng;
 
 /// Rollouts per spec.
 const N: usize = 100;
-/// Rollouts per spec with mission guidance (each tick imagines K completions).
-const N_GUIDED: usize = 100;
-/// Guidance: candidates per tick and their spread (actions' units), as the issue's reference.
-const K: usize = 8;
+/// Guidance runs as `K:N` pairs (candidates per tick, rollouts per spec), from
+/// `PASTEL_GUIDANCE` (e.g. `4:30,16:30`); by default K = 8 on the 100 starts.
+fn guidance_runs() -> Vec<(usize, usize)> {
+    let text = std::env::var("PASTEL_GUIDANCE").unwrap_or_else(|_| "8:100".into());
+    text.split(',')
+        .filter_map(|pair| {
+            let (k, n) = pair.trim().split_once(':')?;
+            Some((k.parse().ok()?, n.parse::<usize>().ok()?.min(N)))
+        })
+        .filter(|&(k, n)| k >= 1 && n >= 1)
+        .collect()
+}
+/// The candidates' spread (actions' units), as the issue's reference.
 const SIGMA: f64 = 0.2;
 
 /// Times every `act` of the wrapped policy, so the shield's own share of a tick can be read.
@@ -134,63 +144,67 @@ fn main() {
          dynamics and the rollout loop)"
     );
 
-    // Mission guidance inside the shield, on the first N_GUIDED of the same starts.
-    println!();
-    println!(
-        "guidance: K = {K} candidates (the model's action and {} Gaussian perturbations, σ = \
-         {SIGMA}), each completed greedily to the horizon on a copy of the KV cache and scored by \
-         ρ(φ, 0); then the shield",
-        K - 1
-    );
-    println!();
-    println!(
-        "| spec | satisfied, shielded | satisfied, guided + shielded | obstacle hits | time per tick |"
-    );
-    println!("|---|---|---|---|---|");
+    // Mission guidance inside the shield, on the first N of the same starts.
     let mut storage_b = vec![0.0_f32; KvCache::required_len(weights.header())];
-    for name in ["phi1", "phi2", "phi3"] {
-        let phi = s.formula(name).unwrap();
-        let tokens = SpecTokens::encode(&phi).unwrap();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        let starts: Vec<[f64; 4]> = (0..N_GUIDED)
-            .map(|_| s.sample_initial(&mut rng).unwrap())
-            .collect();
-        let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
-        let (mut sat, mut sat_g, mut hits) = (0, 0, 0);
-        let mut nanos = 0.0;
-        let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
-        for (i, x0) in starts.iter().enumerate() {
-            let main =
-                Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-            let mut shield = Shield::new(main, &phi, robot).unwrap();
-            rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
-            sat += usize::from(rho(&phi, &states, &actions) > 0.0);
-            let main =
-                Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-            let imagine =
-                Planner::new(Native::new(weights, &mut storage_b).unwrap(), &robot, 30).unwrap();
-            let guided = Guided::new(
-                main,
-                imagine,
-                &phi,
-                robot,
-                &mut scratch,
-                (K, SIGMA, i as u64),
-            )
-            .unwrap();
-            let mut shield = Shield::new(guided, &phi, robot).unwrap();
-            let t = Instant::now();
-            rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
-            nanos += t.elapsed().as_nanos() as f64;
-            sat_g += usize::from(rho(&phi, &states, &actions) > 0.0);
-            hits += usize::from(states.iter().any(inside));
-        }
-        let pct = |k: usize| 100.0 * k as f64 / N_GUIDED as f64;
+    for (k, n_guided) in guidance_runs() {
+        println!();
         println!(
-            "| {name} | {:.0} % | {:.0} % | {hits} | {:.1} ms |",
-            pct(sat),
-            pct(sat_g),
-            nanos / (N_GUIDED * 30) as f64 / 1e6
+            "guidance: K = {k} candidates (the model's action and {} Gaussian perturbations, σ \
+             = {SIGMA}), each completed greedily to the horizon on a copy of the KV cache and \
+             scored by ρ(φ, 0); then the shield; {n_guided} rollouts per spec",
+            k - 1
         );
+        println!();
+        println!(
+            "| spec | satisfied, shielded | satisfied, guided + shielded | obstacle hits | time \
+             per tick |"
+        );
+        println!("|---|---|---|---|---|");
+        for name in ["phi1", "phi2", "phi3"] {
+            let phi = s.formula(name).unwrap();
+            let tokens = SpecTokens::encode(&phi).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+            let starts: Vec<[f64; 4]> = (0..n_guided)
+                .map(|_| s.sample_initial(&mut rng).unwrap())
+                .collect();
+            let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
+            let (mut sat, mut sat_g, mut hits) = (0, 0, 0);
+            let mut nanos = 0.0;
+            let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+            for (i, x0) in starts.iter().enumerate() {
+                let main =
+                    Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+                let mut shield = Shield::new(main, &phi, robot).unwrap();
+                rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
+                sat += usize::from(rho(&phi, &states, &actions) > 0.0);
+                let main =
+                    Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+                let imagine =
+                    Planner::new(Native::new(weights, &mut storage_b).unwrap(), &robot, 30)
+                        .unwrap();
+                let guided = Guided::new(
+                    main,
+                    imagine,
+                    &phi,
+                    robot,
+                    &mut scratch,
+                    (k, SIGMA, i as u64),
+                )
+                .unwrap();
+                let mut shield = Shield::new(guided, &phi, robot).unwrap();
+                let t = Instant::now();
+                rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
+                nanos += t.elapsed().as_nanos() as f64;
+                sat_g += usize::from(rho(&phi, &states, &actions) > 0.0);
+                hits += usize::from(states.iter().any(inside));
+            }
+            let pct = |c: usize| 100.0 * c as f64 / n_guided as f64;
+            println!(
+                "| {name} | {:.0} % | {:.0} % | {hits} | {:.1} ms |",
+                pct(sat),
+                pct(sat_g),
+                nanos / (n_guided * 30) as f64 / 1e6
+            );
+        }
     }
 }

@@ -161,6 +161,17 @@ mod tests {
         executed: [[f32; 2]; 8],
     }
 
+    impl<'a> Script<'a> {
+        fn new(plan: &'a [[f32; 2]]) -> Self {
+            Script {
+                plan,
+                t: 0,
+                seen: [[0.0; 4]; 8],
+                executed: [[0.0; 2]; 8],
+            }
+        }
+    }
+
     impl Policy for Script<'_> {
         type Error = &'static str;
         fn reset(&mut self, _: &SpecTokens) -> Result<(), Self::Error> {
@@ -192,12 +203,7 @@ mod tests {
     #[test]
     fn executed_states_and_clamped_actions_are_fed_back() {
         let plan = [[0.25, 0.0], [2.0, -0.1], [0.0, 0.0]];
-        let mut p = Script {
-            plan: &plan,
-            t: 0,
-            seen: [[0.0; 4]; 8],
-            executed: [[0.0; 2]; 8],
-        };
+        let mut p = Script::new(&plan);
         let (mut s, mut a) = ([[0.0; 4]; 4], [[0.0; 2]; 3]);
         let out = rollout(
             &mut p,
@@ -221,12 +227,7 @@ mod tests {
     #[test]
     fn a_non_finite_action_holds_the_actuators_and_is_reported() {
         let plan = [[0.5, 0.5], [f32::NAN, 0.0]];
-        let mut p = Script {
-            plan: &plan,
-            t: 0,
-            seen: [[0.0; 4]; 8],
-            executed: [[0.0; 2]; 8],
-        };
+        let mut p = Script::new(&plan);
         let (mut s, mut a) = ([[0.0; 4]; 5], [[0.0; 2]; 4]);
         let out = rollout(
             &mut p,
@@ -247,12 +248,7 @@ mod tests {
     #[test]
     fn bad_buffers_initial_states_and_refusals_are_errors() {
         let plan = [[0.0, 0.0]];
-        let mut p = Script {
-            plan: &plan,
-            t: 0,
-            seen: [[0.0; 4]; 8],
-            executed: [[0.0; 2]; 8],
-        };
+        let mut p = Script::new(&plan);
         let (r, x) = (robot(), spec());
         let (mut s, mut a) = ([[0.0; 4]; 3], [[0.0; 2]; 3]);
         let e = rollout(&mut p, &r, &x, [1.0; 4], &mut s, &mut a).unwrap_err();

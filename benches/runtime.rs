@@ -22,6 +22,7 @@ use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native, Planner, Policy, SpecTokens};
+use pastel_rt::rollout::rollout;
 use pastel_rt::weights::{AlignedBytes, Header, Weights};
 use pastel_rt::{Decoder, KvCache, Token, spec_encoder};
 use rand::SeedableRng;
@@ -55,6 +56,28 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 /// Runs every (spec, start) rollout `PASSES` times after a warm-up, timing each tick.
+/// `policy` with the nanoseconds of each `act` recorded.
+struct Ticks<'p, P> {
+    policy: &'p mut P,
+    nanos: Vec<f64>,
+}
+
+impl<P: Policy> Policy for Ticks<'_, P> {
+    type Error = P::Error;
+    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+        self.policy.reset(spec)
+    }
+    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        let tick = Instant::now();
+        let action = self.policy.act(state);
+        self.nanos.push(tick.elapsed().as_nanos() as f64);
+        action
+    }
+    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
+        self.policy.executed(action)
+    }
+}
+
 fn time_rollouts<P: Policy>(
     policy: &mut P,
     robot: &DoubleIntegrator,
@@ -69,30 +92,21 @@ where
         rollouts: vec![],
         trajectories: vec![],
     };
+    let mut ticks = Ticks {
+        policy,
+        nanos: vec![],
+    };
     for pass in 0..=PASSES {
         t.trajectories.clear();
         for (k, spec) in specs.iter().enumerate() {
             for start in &starts[k * STARTS..(k + 1) * STARTS] {
+                let (mut states, mut actions) = (vec![[0.0; 4]; 31], vec![[0.0; 2]; 30]);
+                ticks.nanos.clear();
                 let begin = Instant::now();
-                policy.reset(spec).unwrap();
-                let mut state = *start;
-                let mut states = vec![state];
-                for _ in 0..30 {
-                    let tick = Instant::now();
-                    let planned = policy.act(state.map(|v| v as f32)).unwrap();
-                    let tick = tick.elapsed().as_nanos() as f64;
-                    let action = robot
-                        .clamp_action(&planned.map(f64::from))
-                        .unwrap_or([0.0; 2]);
-                    policy.executed(action.map(|v| v as f32)).unwrap();
-                    state = robot.step(&state, &action);
-                    states.push(state);
-                    if pass > 0 {
-                        t.acts.push(tick);
-                    }
-                }
+                rollout(&mut ticks, robot, spec, *start, &mut states, &mut actions).unwrap();
                 if pass > 0 {
                     t.rollouts.push(begin.elapsed().as_nanos() as f64);
+                    t.acts.extend_from_slice(&ticks.nanos);
                 }
                 t.trajectories.push(states);
             }

@@ -13,6 +13,9 @@ use crate::policy::{ACTION_DIM, CopyFrom, Planner, Policy, PolicyError, STATE_DI
 
 /// Most samples of an episode the guidance keeps (the horizon plus one).
 pub const MAX_SAMPLES: usize = 64;
+/// Most candidates per tick: each costs up to a horizon of imagined ticks, so the work per
+/// tick stays bounded.
+pub const MAX_CANDIDATES: usize = 64;
 /// Numbers per sample: the state, then the action.
 const WIDTH: usize = STATE_DIM + ACTION_DIM;
 
@@ -23,6 +26,8 @@ pub enum GuidanceError<E> {
     /// The spec's horizon needs more than [`MAX_SAMPLES`] samples, or the robustness scratch
     /// is shorter than `robustness::scratch_len` of the spec over them.
     Capacity,
+    /// More than [`MAX_CANDIDATES`] candidates per tick.
+    TooManyCandidates,
     /// `act` before `reset`, or past the horizon.
     NoEpisode,
     /// The policy refused.
@@ -37,6 +42,9 @@ impl<E: core::fmt::Display> core::fmt::Display for GuidanceError<E> {
                 "guidance: the spec needs more than {MAX_SAMPLES} samples or more robustness \
                  scratch than given"
             ),
+            GuidanceError::TooManyCandidates => {
+                write!(f, "guidance: at most {MAX_CANDIDATES} candidates per tick")
+            }
             GuidanceError::NoEpisode => f.write_str("guidance: no episode (reset first)"),
             GuidanceError::Policy(e) => e.fmt(f),
         }
@@ -92,7 +100,8 @@ impl<'f, 's, B: CopyFrom, const N: usize> Guided<'f, 's, B, N> {
     /// (`pastel_stl::robustness::scratch_len(formula, horizon + 1)` values).
     ///
     /// # Errors
-    /// [`GuidanceError::Capacity`] if the spec's horizon or the scratch do not fit.
+    /// [`GuidanceError::Capacity`] if the spec's horizon or the scratch do not fit,
+    /// [`GuidanceError::TooManyCandidates`] past [`MAX_CANDIDATES`].
     pub fn new(
         main: Planner<B>,
         imagine: Planner<B>,
@@ -104,6 +113,9 @@ impl<'f, 's, B: CopyFrom, const N: usize> Guided<'f, 's, B, N> {
         let samples = formula.horizon(formula.root()) as usize + 1;
         if samples > MAX_SAMPLES || scratch.len() < robustness::scratch_len(formula, samples) {
             return Err(GuidanceError::Capacity);
+        }
+        if candidates > MAX_CANDIDATES {
+            return Err(GuidanceError::TooManyCandidates);
         }
         Ok(Guided {
             main,

@@ -103,4 +103,19 @@ fn a_spec_too_long_for_the_guidance_is_refused() {
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
     let err = Guided::new(main, imagine, &phi, robot, &mut short, (4, 0.2, 0)).err();
     assert_eq!(err, Some(GuidanceError::Capacity));
+    // A huge candidate count is refused, not a tick that never ends.
+    let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
+    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+    let err = Guided::new(
+        main,
+        imagine,
+        &phi,
+        robot,
+        &mut scratch,
+        (usize::MAX, 0.2, 0),
+    )
+    .err();
+    assert_eq!(err, Some(GuidanceError::TooManyCandidates));
+    assert!(err.unwrap().to_string().contains("64"));
 }

@@ -167,7 +167,6 @@ fn main() {
             let starts: Vec<[f64; 4]> = (0..n_guided)
                 .map(|_| s.sample_initial(&mut rng).unwrap())
                 .collect();
-            let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
             let (mut sat, mut sat_g, mut hits) = (0, 0, 0);
             let mut nanos = 0.0;
             let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
@@ -182,15 +181,7 @@ fn main() {
                 let imagine =
                     Planner::new(Native::new(weights, &mut storage_b).unwrap(), &robot, 30)
                         .unwrap();
-                let guided = Guided::new(
-                    main,
-                    imagine,
-                    &phi,
-                    robot,
-                    &mut scratch,
-                    (k, SIGMA, i as u64),
-                )
-                .unwrap();
+                let guided = Guided::new(main, imagine, &phi, robot, (k, SIGMA, i as u64)).unwrap();
                 let mut shield = Shield::new(guided, &phi, robot).unwrap();
                 let t = Instant::now();
                 rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();

@@ -593,11 +593,36 @@ mod tests {
         ] {
             decoder.step(&mut cache, token).unwrap();
         }
-        cache.copy_into(&mut copy).unwrap();
+        // Only the live part moves: the spec (embedding and query) and three written rows.
+        let row = (h.n_layers as usize * 2 + 2) * h.d_model as usize;
+        let spec = 2 * h.d_model as usize;
+        assert_eq!(cache.copy_into(&mut copy).unwrap(), spec + 3 * row);
         let next = Token::Spec;
         assert_eq!(
             decoder.step(&mut copy, next),
             decoder.step(&mut cache, next)
+        );
+        // The copy imagines two tokens of its own; the original decodes two others. Syncing
+        // from the shared position copies only the original's new rows, and from there on
+        // the two decode alike again.
+        let shared = cache.position();
+        for token in [
+            Token::State([9.0, 9.0, 1.0, 1.0]),
+            Token::Action([1.0, 1.0]),
+        ] {
+            decoder.step(&mut copy, token).unwrap();
+        }
+        for token in [
+            Token::State([1.5, 2.5, 0.1, 0.1]),
+            Token::Action([0.2, 0.0]),
+        ] {
+            decoder.step(&mut cache, token).unwrap();
+        }
+        assert_eq!(cache.copy_newer_into(&mut copy, shared).unwrap(), 2 * row);
+        assert_eq!(copy.position(), cache.position());
+        assert_eq!(
+            decoder.step(&mut copy, Token::Spec),
+            decoder.step(&mut cache, Token::Spec)
         );
         let mut other = header(ModelKind::Pact, SpecEncoder::None);
         other.max_steps = 2;

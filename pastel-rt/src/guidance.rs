@@ -1,17 +1,23 @@
 //! Mission guidance by imagined completions: at every tick, `K` candidate actions (the
 //! policy's own and `K − 1` Gaussian perturbations of it) are each followed by the policy's own
-//! greedy continuation to the horizon, imagined on a copy of its KV cache through the true
-//! dynamics, and scored by the exact robustness of the whole spec on the executed past plus the
-//! imagined future; the best is executed. The policy is asked `K × (H − t)` extra ticks at tick
-//! `t`: that is the price, bounded and stated. Wrap the result in a
-//! [`Shield`](crate::shield::Shield) for the guarantee; guidance only aims.
+//! greedy continuation to the horizon, imagined through the true dynamics, and scored by the
+//! exact robustness of the whole spec on the executed past plus the imagined future; the best
+//! is executed. The policy is asked `K × (H − t)` extra ticks at tick `t`: that is the price,
+//! bounded and stated. Wrap the result in a [`Shield`](crate::shield::Shield) for the
+//! guarantee; guidance only aims.
+//!
+//! A look-ahead is cheap to set up: the imagining planner's cache is synced with the acting
+//! one's by the rows decoded since the last tick (not the whole prefix per candidate), and the
+//! online monitor's run is copied, not its plan ([`Monitor::copy_run_from`]). [`LookAhead`]
+//! reports the bytes each tick copied.
 
-use pastel_stl::{Formula, Trace, robustness};
+use pastel_stl::{DEFAULT_CAPACITY, Formula, Monitor, MonitorError, monitor::DEFAULT_BUFFER};
 
 use crate::dynamics::DoubleIntegrator;
 use crate::policy::{ACTION_DIM, CopyFrom, Planner, Policy, PolicyError, STATE_DIM, SpecTokens};
 
-/// Most samples of an episode the guidance keeps (the horizon plus one).
+/// Most samples of an episode guidance imagines (the horizon plus one): with
+/// [`MAX_CANDIDATES`], the bound on a tick's work.
 pub const MAX_SAMPLES: usize = 64;
 /// Most candidates per tick: each costs up to a horizon of imagined ticks, so the work per
 /// tick stays bounded.
@@ -23,11 +29,13 @@ const WIDTH: usize = STATE_DIM + ACTION_DIM;
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum GuidanceError<E> {
-    /// The spec's horizon needs more than [`MAX_SAMPLES`] samples, or the robustness scratch
-    /// is shorter than `robustness::scratch_len` of the spec over them.
+    /// The spec's horizon needs more than [`MAX_SAMPLES`] samples.
     Capacity,
     /// More than [`MAX_CANDIDATES`] candidates per tick.
     TooManyCandidates,
+    /// The spec's online monitor cannot be built (an unbounded operator, or too little
+    /// buffer), or refused a sample.
+    Monitor(MonitorError),
     /// `act` before `reset`, or past the horizon.
     NoEpisode,
     /// The policy refused.
@@ -37,14 +45,16 @@ pub enum GuidanceError<E> {
 impl<E: core::fmt::Display> core::fmt::Display for GuidanceError<E> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            GuidanceError::Capacity => write!(
-                f,
-                "guidance: the spec needs more than {MAX_SAMPLES} samples or more robustness \
-                 scratch than given"
-            ),
+            GuidanceError::Capacity => {
+                write!(
+                    f,
+                    "guidance: the spec needs more than {MAX_SAMPLES} samples"
+                )
+            }
             GuidanceError::TooManyCandidates => {
                 write!(f, "guidance: at most {MAX_CANDIDATES} candidates per tick")
             }
+            GuidanceError::Monitor(e) => write!(f, "guidance: {e}"),
             GuidanceError::NoEpisode => f.write_str("guidance: no episode (reset first)"),
             GuidanceError::Policy(e) => e.fmt(f),
         }
@@ -52,6 +62,20 @@ impl<E: core::fmt::Display> core::fmt::Display for GuidanceError<E> {
 }
 
 impl<E: core::fmt::Debug + core::fmt::Display> core::error::Error for GuidanceError<E> {}
+
+/// What guidance did at the last tick: its cost and its pick.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LookAhead {
+    /// Candidates imagined (0 with one candidate: no guidance).
+    pub candidates: usize,
+    /// Ticks the policy was asked in imagination, over all candidates (each up to three
+    /// decoded tokens).
+    pub imagined_ticks: usize,
+    /// Bytes copied to set up the look-aheads: the cache rows and the monitor's run.
+    pub bytes_copied: usize,
+    /// The imagined robustness of the executed candidate, if one was scored.
+    pub best: Option<f64>,
+}
 
 /// SplitMix64 and Box–Muller: seeded Gaussian perturbations, no_std.
 #[derive(Clone, Copy, Debug)]
@@ -74,63 +98,94 @@ impl Gauss {
 }
 
 /// A planner guided toward the mission by imagined completions.
-pub struct Guided<'f, 's, B, const N: usize> {
+///
+/// `N` and `M` are the capacities of the spec's online monitors (formula nodes, buffered
+/// scalars): two of them live inside, one for the executed run and one to look ahead on.
+pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT_BUFFER> {
     main: Planner<B>,
     imagine: Planner<B>,
-    formula: &'f Formula<N>,
+    /// Positions of `imagine`'s cache that equal `main`'s (rows `imagine` has not overwritten
+    /// since its last copy: it only decodes after them).
+    synced: usize,
     dynamics: DoubleIntegrator,
-    scratch: &'s mut [f64],
     candidates: usize,
     sigma: f64,
     seed: u64,
     rng: Gauss,
-    /// The executed samples so far (state, then the action taken there), row-major.
-    past: [f64; MAX_SAMPLES * WIDTH],
+    /// The executed samples but the last.
+    live: Monitor<f64, N, M>,
+    /// `live`'s run plus one candidate's imagined completion.
+    ahead: Monitor<f64, N, M>,
+    /// The last tick's sample (state, then action): the robot may still report another action
+    /// ([`Policy::executed`]), so it joins `live` at the next tick.
+    pending: Option<[f64; WIDTH]>,
     /// Samples of an episode: the spec's horizon plus one.
     samples: usize,
     t: usize,
     episode: bool,
+    last: Option<LookAhead>,
 }
 
-impl<'f, 's, B: CopyFrom, const N: usize> Guided<'f, 's, B, N> {
-    /// Guidance for `formula` over `main` (the planner that acts) and `imagine` (a second
-    /// planner of the same model over its own cache, used for the look-aheads): `candidates`
-    /// actions per tick (1 is no guidance), perturbed with standard deviation `sigma` (in the
-    /// actions' units), from `seed`. `scratch` is the robustness evaluator's
-    /// (`pastel_stl::robustness::scratch_len(formula, horizon + 1)` values).
+impl<B: CopyFrom, const N: usize> Guided<B, N> {
+    /// Guidance for `formula` over `main` and `imagine`, with monitors of the default buffer:
+    /// see [`Guided::with_buffer`].
     ///
     /// # Errors
-    /// [`GuidanceError::Capacity`] if the spec's horizon or the scratch do not fit,
-    /// [`GuidanceError::TooManyCandidates`] past [`MAX_CANDIDATES`].
+    /// As [`Guided::with_buffer`].
     pub fn new(
         main: Planner<B>,
         imagine: Planner<B>,
-        formula: &'f Formula<N>,
+        formula: &Formula<N>,
         dynamics: DoubleIntegrator,
-        scratch: &'s mut [f64],
+        candidates_sigma_seed: (usize, f64, u64),
+    ) -> Result<Self, GuidanceError<B::Error>> {
+        Self::with_buffer(main, imagine, formula, dynamics, candidates_sigma_seed)
+    }
+}
+
+impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
+    /// Guidance for `formula` over `main` (the planner that acts) and `imagine` (a second
+    /// planner of the same model over its own cache, used for the look-aheads): `candidates`
+    /// actions per tick (1 is no guidance), perturbed with standard deviation `sigma` (in the
+    /// actions' units), from `seed`. The formula is compiled into the guidance's monitors:
+    /// it may be dropped afterwards.
+    ///
+    /// # Errors
+    /// [`GuidanceError::Capacity`] if the spec's horizon does not fit,
+    /// [`GuidanceError::Monitor`] if its monitor cannot be built,
+    /// [`GuidanceError::TooManyCandidates`] past [`MAX_CANDIDATES`].
+    pub fn with_buffer(
+        main: Planner<B>,
+        imagine: Planner<B>,
+        formula: &Formula<N>,
+        dynamics: DoubleIntegrator,
         (candidates, sigma, seed): (usize, f64, u64),
     ) -> Result<Self, GuidanceError<B::Error>> {
         let samples = formula.horizon(formula.root()) as usize + 1;
-        if samples > MAX_SAMPLES || scratch.len() < robustness::scratch_len(formula, samples) {
+        if samples > MAX_SAMPLES {
             return Err(GuidanceError::Capacity);
         }
         if candidates > MAX_CANDIDATES {
             return Err(GuidanceError::TooManyCandidates);
         }
+        let live = Monitor::new(formula).map_err(GuidanceError::Monitor)?;
+        let ahead = live.clone();
         Ok(Guided {
             main,
             imagine,
-            formula,
+            synced: 0,
             dynamics,
-            scratch,
             candidates: candidates.max(1),
             sigma: if sigma.is_finite() { sigma.abs() } else { 0.0 },
             seed,
             rng: Gauss(seed),
-            past: [0.0; MAX_SAMPLES * WIDTH],
+            live,
+            ahead,
+            pending: None,
             samples,
             t: 0,
             episode: false,
+            last: None,
         })
     }
 
@@ -139,27 +194,43 @@ impl<'f, 's, B: CopyFrom, const N: usize> Guided<'f, 's, B, N> {
         &self.main
     }
 
+    /// What the last tick's look-ahead cost and chose.
+    pub fn last_look_ahead(&self) -> Option<LookAhead> {
+        self.last
+    }
+
     /// The robustness of the spec if `first` is executed at `state` (tick `t`) and the policy
-    /// continues greedily to the horizon, imagined on the look-ahead planner; `None` if the
-    /// imagination failed (the candidate then loses).
-    fn score(&mut self, state: [f64; 4], first: [f64; 2]) -> Option<f64> {
-        let mut trace = self.past;
-        self.imagine.copy_episode_from(&self.main).ok()?;
+    /// continues greedily to the horizon, imagined on the look-ahead planner and monitor;
+    /// `None` if the imagination failed (the candidate then loses). Counts its cost in `cost`.
+    fn score(&mut self, state: [f64; 4], first: [f64; 2], cost: &mut LookAhead) -> Option<f64> {
+        cost.candidates += 1;
+        cost.bytes_copied += self
+            .imagine
+            .copy_episode_from(&self.main, self.synced)
+            .ok()?;
+        self.synced = self.main.backend().position();
+        cost.bytes_copied += self.ahead.copy_run_from(&self.live).ok()?;
         self.imagine.executed(first.map(|v| v as f32)).ok()?;
         let mut x = state;
         let mut u = first;
         for tau in self.t..self.samples {
-            let row = &mut trace[tau * WIDTH..(tau + 1) * WIDTH];
-            row[..STATE_DIM].copy_from_slice(&x);
-            row[STATE_DIM..].copy_from_slice(&u);
+            let mut sample = [0.0; WIDTH];
+            sample[..STATE_DIM].copy_from_slice(&x);
+            sample[STATE_DIM..].copy_from_slice(&u);
+            let verdict = self.ahead.push(&sample).ok()?;
             if tau + 1 == self.samples {
-                break;
+                return verdict
+                    .robustness
+                    .map(|(_, rho)| rho)
+                    .filter(|r| !r.is_nan());
             }
             x = self.dynamics.step(&x, &u);
             if tau + 2 == self.samples {
+                // The last sample's action is never executed.
                 u = [0.0; 2];
                 continue;
             }
+            cost.imagined_ticks += 1;
             let planned = self.imagine.act(x.map(|v| v as f32)).ok()?;
             u = self
                 .dynamics
@@ -167,21 +238,23 @@ impl<'f, 's, B: CopyFrom, const N: usize> Guided<'f, 's, B, N> {
                 .unwrap_or([0.0; 2]);
             self.imagine.executed(u.map(|v| v as f32)).ok()?;
         }
-        let trace = Trace::new(&trace[..self.samples * WIDTH], WIDTH).ok()?;
-        let rho = robustness::evaluate(self.formula, &trace, self.scratch).ok()?;
-        rho.first().copied().filter(|r| !r.is_nan())
+        None
     }
 }
 
-impl<B: CopyFrom, const N: usize> Policy for Guided<'_, '_, B, N> {
+impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
     type Error = GuidanceError<B::Error>;
 
     fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
         self.episode = false;
         self.main.reset(spec).map_err(GuidanceError::Policy)?;
+        // The acting cache starts over: the look-ahead's shares nothing with it now.
+        self.synced = 0;
         self.rng = Gauss(self.seed);
-        self.past = [0.0; MAX_SAMPLES * WIDTH];
+        self.live.reset();
+        self.pending = None;
         self.t = 0;
+        self.last = None;
         self.episode = true;
         Ok(())
     }
@@ -191,9 +264,14 @@ impl<B: CopyFrom, const N: usize> Policy for Guided<'_, '_, B, N> {
             return Err(GuidanceError::NoEpisode);
         }
         let proposal = self.main.act(state).map_err(GuidanceError::Policy)?;
+        // The last tick's sample is final now.
+        if let Some(sample) = self.pending.take() {
+            self.live.push(&sample).map_err(GuidanceError::Monitor)?;
+        }
         let x = state.map(f64::from);
         let own = self.dynamics.clamp_action(&proposal.map(f64::from));
         let mut best: Option<([f64; 2], f64)> = None;
+        let mut cost = LookAhead::default();
         if self.candidates > 1 {
             let centre = own.unwrap_or([0.0; 2]);
             for k in 0..self.candidates {
@@ -207,31 +285,34 @@ impl<B: CopyFrom, const N: usize> Policy for Guided<'_, '_, B, N> {
                     self.dynamics.clamp_action(&noisy).unwrap_or(centre)
                 };
                 let candidate = candidate.map(|v| f64::from(v as f32));
-                if let Some(score) = self.score(x, candidate)
+                if let Some(score) = self.score(x, candidate, &mut cost)
                     && best.is_none_or(|(_, b)| score > b)
                 {
                     best = Some((candidate, score));
                 }
             }
         }
+        cost.best = best.map(|(_, score)| score);
+        self.last = Some(cost);
         let chosen = best.map(|(c, _)| c).or(own).unwrap_or([0.0; 2]);
         let executed = chosen.map(|v| v as f32);
         self.main
             .executed(executed)
             .map_err(GuidanceError::Policy)?;
-        let row = &mut self.past[self.t * WIDTH..(self.t + 1) * WIDTH];
-        row[..STATE_DIM].copy_from_slice(&x);
-        row[STATE_DIM..].copy_from_slice(&chosen);
+        let mut sample = [0.0; WIDTH];
+        sample[..STATE_DIM].copy_from_slice(&x);
+        sample[STATE_DIM..].copy_from_slice(&chosen);
+        self.pending = Some(sample);
         self.t += 1;
         Ok(executed)
     }
 
     fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
         // What the robot did at the last tick (clamped, or shielded around this policy).
-        if self.t > 0 {
-            let row = &mut self.past[(self.t - 1) * WIDTH..self.t * WIDTH];
-            row[STATE_DIM..].copy_from_slice(&action.map(f64::from));
+        self.main.executed(action).map_err(GuidanceError::Policy)?;
+        if let Some(sample) = &mut self.pending {
+            sample[STATE_DIM..].copy_from_slice(&action.map(f64::from));
         }
-        self.main.executed(action).map_err(GuidanceError::Policy)
+        Ok(())
     }
 }

@@ -204,18 +204,68 @@ impl<'a> KvCache<'a> {
         self.parts.rows
     }
 
-    /// Copies this sequence's state into `other` (a look-ahead on a copy, as the shield does).
+    /// Copies this sequence's state into `other` (a look-ahead on a copy, as guidance does);
+    /// returns the values copied.
+    ///
+    /// Only what is live moves: the spec embedding and the written rows of every cache, not
+    /// the rows beyond the position nor the scratch. At position `p` of `T` that is
+    /// `2d + p × (2 × layers + 2) × d` values for PASTEL (`2 × layers × d` per row for PACT).
     ///
     /// # Errors
     /// [`CacheError::ShapeMismatch`] if `other` belongs to a model of another shape.
-    pub fn copy_into(&self, other: &mut KvCache<'_>) -> Result<(), CacheError> {
-        if other.parts != self.parts {
+    pub fn copy_into(&self, other: &mut KvCache<'_>) -> Result<usize, CacheError> {
+        self.copy_newer_into(other, 0)
+    }
+
+    /// Like [`KvCache::copy_into`], for an `other` that already holds this sequence's spec and
+    /// first `shared` rows: a copy made earlier, at position `shared` or later, with neither
+    /// cache rewritten below `shared` since (this one only appended; `other` only decoded
+    /// from `shared` on). Only rows `shared..position` move; `shared = 0` copies everything
+    /// live. Returns the values copied.
+    ///
+    /// The promise is the caller's: a broken one gives a wrong sequence, never unsoundness.
+    /// [`Guided`](crate::guidance::Guided) keeps it to sync its look-ahead cache with the
+    /// acting one at 3 rows a tick instead of the whole prefix per candidate.
+    ///
+    /// # Errors
+    /// [`CacheError::ShapeMismatch`] if `other` belongs to a model of another shape.
+    pub fn copy_newer_into(
+        &self,
+        other: &mut KvCache<'_>,
+        shared: usize,
+    ) -> Result<usize, CacheError> {
+        let p = self.parts;
+        if other.parts != p {
             return Err(CacheError::ShapeMismatch);
         }
-        // Only what is live: the written rows of every cache, the spec, no scratch.
-        other.buf[..self.parts.scratch_at].copy_from_slice(&self.buf[..self.parts.scratch_at]);
+        let from = shared.min(self.len);
+        let mut copied = 0;
+        let mut rows = |at: usize| {
+            let range = at + from * p.head_dim..at + self.len * p.head_dim;
+            copied += range.len();
+            other.buf[range.clone()].copy_from_slice(&self.buf[range]);
+        };
+        for layer in 0..p.layers {
+            for which in 0..2 {
+                for head in 0..p.heads {
+                    rows(p.kv(layer, which, head, 0));
+                }
+            }
+        }
+        if p.pastel {
+            for which in 0..2 {
+                for head in 0..p.heads {
+                    rows(p.cross(which, head, 0));
+                }
+            }
+        }
+        if from == 0 {
+            let spec = p.spec_at..p.kv_at;
+            copied += spec.len();
+            other.buf[spec.clone()].copy_from_slice(&self.buf[spec]);
+        }
         other.len = self.len;
         other.has_spec = self.has_spec;
-        Ok(())
+        Ok(copied)
     }
 }

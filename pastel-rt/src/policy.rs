@@ -129,11 +129,22 @@ pub trait Backend {
 
 /// A backend whose sequence can be copied from another of its kind (for look-ahead).
 pub trait CopyFrom: Backend {
-    /// Makes this backend's sequence a copy of `other`'s.
+    /// Makes this backend's sequence a copy of `other`'s; returns the bytes copied.
     ///
     /// # Errors
     /// The two belong to models of other shapes.
-    fn copy_from(&mut self, other: &Self) -> Result<(), Self::Error>;
+    fn copy_from(&mut self, other: &Self) -> Result<usize, Self::Error>;
+
+    /// The same, for a backend that already holds `other`'s first `shared` positions from an
+    /// earlier copy (see [`KvCache::copy_newer_into`](crate::KvCache::copy_newer_into) for
+    /// the promise): only the newer positions move. The default copies everything.
+    ///
+    /// # Errors
+    /// The two belong to models of other shapes.
+    fn copy_newer_from(&mut self, other: &Self, shared: usize) -> Result<usize, Self::Error> {
+        let _ = shared;
+        self.copy_from(other)
+    }
 }
 
 /// Why a [`Planner`] refused a call.
@@ -244,21 +255,28 @@ impl<B: Backend> Planner<B> {
     }
 
     /// Makes this planner a copy of `other`'s episode (the sequence, the pending action), so
-    /// that it can imagine a continuation without touching `other`: a look-ahead.
+    /// that it can imagine a continuation without touching `other`: a look-ahead. `shared`
+    /// positions are already in place from an earlier copy ([`CopyFrom::copy_newer_from`]; 0
+    /// copies all). Returns the bytes copied.
     ///
     /// # Errors
     /// The backends cannot copy (another model's shape).
-    pub fn copy_episode_from(&mut self, other: &Self) -> Result<(), PolicyError<B::Error>>
+    pub fn copy_episode_from(
+        &mut self,
+        other: &Self,
+        shared: usize,
+    ) -> Result<usize, PolicyError<B::Error>>
     where
         B: CopyFrom,
     {
-        self.backend
-            .copy_from(&other.backend)
+        let copied = self
+            .backend
+            .copy_newer_from(&other.backend, shared)
             .map_err(PolicyError::Backend)?;
         self.episode = other.episode;
         self.pending = other.pending;
         self.last = other.last;
-        Ok(())
+        Ok(copied)
     }
 
     fn decode(&mut self, token: Token) -> Result<Prediction, PolicyError<B::Error>> {

@@ -21,7 +21,8 @@
 //! ```
 
 use heapless::Vec;
-use pastel_stl::{Formula, Interval, Node, NodeId};
+use pastel_stl::monitor::DEFAULT_BUFFER;
+use pastel_stl::{Bounds, Formula, Interval, Monitor, Node, NodeId};
 
 use crate::dynamics::DoubleIntegrator;
 use crate::policy::{Policy, STATE_DIM, SpecTokens};
@@ -202,15 +203,24 @@ pub enum Intervention {
     Unrecoverable,
 }
 
-/// What the shield did at the last tick.
+/// What the shield did at the last tick, and what the spec's online monitor knows after it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Tick {
+    /// The tick (the time of the state it acted at).
+    pub t: usize,
     /// The policy's proposal.
     pub proposed: [f32; 2],
     /// What the shield let through (inside the actuator box, finite).
     pub executed: [f32; 2],
     /// Why it differs, if it does beyond clamping.
     pub intervention: Option<Intervention>,
+    /// Sound bounds on the robustness at time 0 of the invariants' conjunction, given the
+    /// executed samples up to this one (its state and the executed action); `None` without
+    /// invariants or without a monitor (a spec with an unbounded operator).
+    pub safety: Option<Bounds<f64>>,
+    /// The same for the mission's conjunction: what cannot be guaranteed, reported.
+    /// `lo > 0`: secured whatever comes next; `hi <= 0`: already lost.
+    pub mission: Option<Bounds<f64>>,
 }
 
 /// Why the shield refused a call.
@@ -270,12 +280,32 @@ const MAX_BRAKE: usize = 64;
 /// of what a policy exchanges). The mission is not guaranteed. The workspace and speed limits
 /// are the dynamics' state bounds, always part of the safe set: nothing in φ1–φ3 forbids
 /// leaving the workspace, and a planner that is pushed may try.
+///
+/// **What it reports.** [`Shield::last_tick`] says per tick whether and why it intervened,
+/// and the online monitor's sound bounds on the robustness of the invariants and of the
+/// mission ([`Tick`]); [`Shield::interventions`] counts the episode's interventions. `N` and
+/// `M` are the monitor's capacities (formula nodes, buffered scalars); a spec the monitor
+/// cannot run (an unbounded `G !O1`) is shielded all the same, without the bounds.
 #[derive(Debug)]
-pub struct Shield<'f, P, const N: usize = { pastel_stl::DEFAULT_CAPACITY }> {
+pub struct Shield<
+    'f,
+    P,
+    const N: usize = { pastel_stl::DEFAULT_CAPACITY },
+    const M: usize = DEFAULT_BUFFER,
+> {
     policy: P,
     formula: &'f Formula<N>,
     split: Split,
     dynamics: DoubleIntegrator,
+    /// The spec's monitor over the executed samples but the last (empty if it cannot run).
+    live: Monitor<f64, N, M>,
+    /// `live` plus the last tick's sample: what [`Tick`] reports.
+    ahead: Monitor<f64, N, M>,
+    /// The last tick's sample: the robot may still report another action, so it joins
+    /// `live` at the next tick.
+    pending: Option<[f64; 6]>,
+    /// Whether this episode's run is monitored (a spec the monitor runs, finite samples).
+    monitoring: bool,
     /// Ticks since reset: the time of the state `act` receives.
     t: usize,
     episode: bool,
@@ -286,7 +316,8 @@ pub struct Shield<'f, P, const N: usize = { pastel_stl::DEFAULT_CAPACITY }> {
 impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
     /// The shield of `formula`'s invariants around `policy`, for a robot with `dynamics`.
     /// `formula` is the spec the policy is reset with (the shield reads its invariants; the
-    /// policy reads its tokens).
+    /// policy reads its tokens). Its monitor has the default buffer ([`Shield::with_buffer`]
+    /// for another).
     ///
     /// # Errors
     /// [`ShieldError::Split`] if the spec cannot be split.
@@ -295,11 +326,31 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
         formula: &'f Formula<N>,
         dynamics: DoubleIntegrator,
     ) -> Result<Self, ShieldError<P::Error>> {
+        Self::with_buffer(policy, formula, dynamics)
+    }
+}
+
+impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
+    /// [`Shield::new`] with a monitor of `M` buffered scalars.
+    ///
+    /// # Errors
+    /// [`ShieldError::Split`] if the spec cannot be split.
+    pub fn with_buffer(
+        policy: P,
+        formula: &'f Formula<N>,
+        dynamics: DoubleIntegrator,
+    ) -> Result<Self, ShieldError<P::Error>> {
+        let split = Split::of(formula).map_err(ShieldError::Split)?;
+        let live = Monitor::new(formula).unwrap_or_default();
         Ok(Shield {
             policy,
-            split: Split::of(formula).map_err(ShieldError::Split)?,
+            split,
             formula,
             dynamics,
+            ahead: live.clone(),
+            live,
+            pending: None,
+            monitoring: false,
             t: 0,
             episode: false,
             last: None,
@@ -325,6 +376,41 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
     /// Ticks of this episode at which the shield intervened.
     pub fn interventions(&self) -> usize {
         self.interventions
+    }
+
+    /// The split of the spec the shield enforces and reports on.
+    pub fn split(&self) -> &Split {
+        &self.split
+    }
+
+    /// The monitor's bounds on the conjunction of the `invariants` (or the mission) conjuncts
+    /// after `sample`, pushed on the look-ahead copy of the executed run.
+    fn report(&mut self, sample: &[f64; 6]) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
+        if let Some(past) = self.pending.take() {
+            // A sample the monitor refuses (not finite) ends the monitoring of this episode.
+            self.monitoring &= self.live.push(&past).is_ok();
+        }
+        self.pending = Some(*sample);
+        self.monitoring &= self.ahead.copy_run_from(&self.live).is_ok();
+        if !(self.monitoring && self.ahead.push(sample).is_ok()) {
+            return (None, None);
+        }
+        let conjunction = |invariants: bool| {
+            self.split
+                .conjuncts()
+                .iter()
+                .filter_map(|c| match *c {
+                    Conjunct::Invariant { node, .. } if invariants => Some(node),
+                    Conjunct::Mission { node } if !invariants => Some(node),
+                    _ => None,
+                })
+                .map(|node| self.ahead.bounds_at_zero(node))
+                .reduce(|a, b| Bounds {
+                    lo: a.lo.min(b.lo),
+                    hi: a.hi.min(b.hi),
+                })
+        };
+        (conjunction(true), conjunction(false))
     }
 
     /// Whether `state` (at time `t`, the action channels zero) keeps every state invariant
@@ -466,7 +552,7 @@ impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
     }
 }
 
-impl<P: Policy, const N: usize> Policy for Shield<'_, P, N> {
+impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
     type Error = ShieldError<P::Error>;
 
     fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
@@ -475,6 +561,9 @@ impl<P: Policy, const N: usize> Policy for Shield<'_, P, N> {
         self.t = 0;
         self.last = None;
         self.interventions = 0;
+        self.live.reset();
+        self.pending = None;
+        self.monitoring = !self.live.is_empty();
         self.episode = true;
         Ok(())
     }
@@ -491,17 +580,34 @@ impl<P: Policy, const N: usize> Policy for Shield<'_, P, N> {
             .executed(executed)
             .map_err(ShieldError::Policy)?;
         self.interventions += usize::from(intervention.is_some());
+        let sample = [
+            state[0],
+            state[1],
+            state[2],
+            state[3],
+            executed[0],
+            executed[1],
+        ];
+        let (safety, mission) = self.report(&sample.map(f64::from));
         self.last = Some(Tick {
+            t: self.t,
             proposed: proposal,
             executed,
             intervention,
+            safety,
+            mission,
         });
         self.t += 1;
         Ok(executed)
     }
 
     fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
-        self.policy.executed(action).map_err(ShieldError::Policy)
+        self.policy.executed(action).map_err(ShieldError::Policy)?;
+        if let Some(sample) = &mut self.pending {
+            sample[4] = f64::from(action[0]);
+            sample[5] = f64::from(action[1]);
+        }
+        Ok(())
     }
 }
 

@@ -9,7 +9,7 @@ use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
 use pastel_rt::rollout::rollout;
 use pastel_rt::shield::Shield;
 use pastel_rt::weights::{AlignedBytes, Weights};
-use pastel_stl::{Formula, robustness};
+use pastel_stl::{Formula, MonitorError};
 
 const TINY: &[u8] = include_bytes!("../../mcu-check/tiny-rollout.pstw");
 const SPEC: &str = "let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
@@ -28,7 +28,6 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
     let robot = robot();
     let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
     let spec = SpecTokens::encode(&phi).unwrap();
-    let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
     let x0 = [1.0, 1.0, 0.0, 0.0];
 
     let mut bare = Planner::new(Native::new(weights, &mut a).unwrap(), &robot, 30).unwrap();
@@ -38,8 +37,7 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
     for (k, sigma) in [(1, 0.2), (6, 0.3), (3, f64::NAN), (4, 1e9)] {
         let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
         let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-        let mut guided =
-            Guided::new(main, imagine, &phi, robot, &mut scratch, (k, sigma, 5)).unwrap();
+        let mut guided = Guided::new(main, imagine, &phi, robot, (k, sigma, 5)).unwrap();
         let (mut s2, mut u2) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
         let out = rollout(&mut guided, &robot, &spec, x0, &mut s2, &mut u2).unwrap();
         assert_eq!(
@@ -66,7 +64,7 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
     // Inside the shield: the obstacle is never entered.
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let guided = Guided::new(main, imagine, &phi, robot, &mut scratch, (8, 0.2, 1)).unwrap();
+    let guided = Guided::new(main, imagine, &phi, robot, (8, 0.2, 1)).unwrap();
     let mut shield = Shield::new(guided, &phi, robot).unwrap();
     for x0 in [
         [1.0, 1.0, 0.0, 0.0],
@@ -84,38 +82,83 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
 }
 
 #[test]
-fn a_spec_too_long_for_the_guidance_is_refused() {
+fn a_spec_guidance_cannot_run_is_refused() {
     let file = AlignedBytes::new(TINY);
     let weights = Weights::parse(file.as_bytes()).unwrap();
     let n = KvCache::required_len(weights.header());
     let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
     let robot = robot();
     let long: Formula = Formula::parse("F[0,100] x >= 7", &CHANNEL_NAMES).unwrap();
-    let mut scratch = vec![0.0_f64; 10_000];
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let err = Guided::new(main, imagine, &long, robot, &mut scratch, (4, 0.2, 0)).err();
+    let err = Guided::new(main, imagine, &long, robot, (4, 0.2, 0)).err();
     assert_eq!(err, Some(GuidanceError::Capacity));
-    // And a scratch too short for the spec.
-    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
-    let mut short = vec![0.0_f64; 3];
+    // A spec the online monitor cannot run (unbounded) is refused with the monitor's reason.
+    let unbounded: Formula = Formula::parse("F x >= 7", &CHANNEL_NAMES).unwrap();
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let err = Guided::new(main, imagine, &phi, robot, &mut short, (4, 0.2, 0)).err();
-    assert_eq!(err, Some(GuidanceError::Capacity));
+    let err = Guided::new(main, imagine, &unbounded, robot, (4, 0.2, 0)).err();
+    assert!(
+        matches!(
+            err,
+            Some(GuidanceError::Monitor(MonitorError::Unbounded { .. }))
+        ),
+        "{err:?}"
+    );
+    assert!(err.unwrap().to_string().contains("unbounded"));
     // A huge candidate count is refused, not a tick that never ends.
-    let mut scratch = vec![0.0_f64; robustness::scratch_len(&phi, 31)];
+    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let err = Guided::new(
-        main,
-        imagine,
-        &phi,
-        robot,
-        &mut scratch,
-        (usize::MAX, 0.2, 0),
-    )
-    .err();
+    let err = Guided::new(main, imagine, &phi, robot, (usize::MAX, 0.2, 0)).err();
     assert_eq!(err, Some(GuidanceError::TooManyCandidates));
     assert!(err.unwrap().to_string().contains("64"));
+}
+
+#[test]
+fn a_look_ahead_copies_only_the_new_rows_and_the_monitors_run() {
+    let file = AlignedBytes::new(TINY);
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let h = weights.header();
+    let n = KvCache::required_len(h);
+    let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
+    let robot = robot();
+    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
+    let spec = SpecTokens::encode(&phi).unwrap();
+    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+    let k = 4;
+    let mut guided = Guided::new(main, imagine, &phi, robot, (k, 0.2, 3)).unwrap();
+    guided.reset(&spec).unwrap();
+    // A cache row of every layer's keys and values and the cross-attention's, in bytes.
+    let row = (h.n_layers as usize * 2 + 2) * h.d_model as usize * 4;
+    let mut x = [1.0, 1.0, 0.0, 0.0];
+    let mut monitor_bytes = None;
+    for t in 0..29 {
+        let u = guided.act(x.map(|v| v as f32)).unwrap();
+        let look = guided.last_look_ahead().unwrap();
+        assert_eq!(look.candidates, k);
+        assert_eq!(look.imagined_ticks, k * (29 - t), "tick {t}");
+        assert!(look.best.is_some_and(f64::is_finite));
+        // The rows the acting cache decoded since the last tick (three, the first tick's two
+        // and the spec), once per tick, and the monitor's run per candidate.
+        let rows = if t == 0 {
+            2 * h.d_model as usize * 4 + 2 * row
+        } else {
+            3 * row
+        };
+        let run = (look.bytes_copied - rows) / k;
+        assert_eq!(look.bytes_copied, rows + k * run, "tick {t}");
+        // The run grows with nothing but the samples seen: a fixed size per spec.
+        assert_eq!(*monitor_bytes.get_or_insert(run), run);
+        x = robot.step(&x, &u.map(f64::from));
+    }
+    let full = KvCache::required_len(h) * 4;
+    let run = monitor_bytes.unwrap();
+    println!(
+        "look-ahead: {} bytes per candidate at K = {k} (cache rows once per tick, the \
+         monitor's run of {run} bytes each) against a {full}-byte cache buffer",
+        (3 * row) / k + run
+    );
+    assert!(run < core::mem::size_of::<pastel_stl::Monitor<f64>>() / 4);
 }

@@ -10,9 +10,10 @@ use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
 use pastel_rt::rollout::rollout;
-use pastel_rt::shield::Shield;
+use pastel_rt::shield::{Intervention, Shield};
 use pastel_rt::weights::{AlignedBytes, Weights};
 use pastel_stl::{Formula, Trace, robustness};
+use proptest::prelude::*;
 
 const REGIONS: &str = "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
     let R2 = x >= 7 & x <= 9 & y >= 7 & y <= 9;
@@ -133,6 +134,29 @@ fn start(draw: &mut Draw, body: &Formula<256>) -> [f64; 4] {
     }
 }
 
+/// One episode stepped by hand, so that every tick's report is seen: the executed states (as
+/// the f32 values the shield was given), actions and reports.
+fn episode<P: Policy>(
+    shield: &mut Shield<'_, P, 256>,
+    tokens: &SpecTokens,
+    x0: [f64; 4],
+) -> (Vec<[f64; 4]>, Vec<[f64; 2]>, Vec<pastel_rt::shield::Tick>) {
+    let robot = robot();
+    shield.reset(tokens).unwrap();
+    let (mut states, mut actions, mut ticks) = (vec![], vec![], vec![]);
+    let mut x = x0;
+    for _ in 0..30 {
+        let seen = x.map(|v| f64::from(v as f32));
+        let u = shield.act(seen.map(|v| v as f32)).unwrap().map(f64::from);
+        ticks.push(shield.last_tick().unwrap());
+        states.push(seen);
+        actions.push(u);
+        x = robot.step(&x, &u);
+    }
+    states.push(x.map(|v| f64::from(v as f32)));
+    (states, actions, ticks)
+}
+
 fn parse(spec: &str) -> Formula<256> {
     Formula::parse(&format!("{REGIONS} {spec}"), &CHANNEL_NAMES).unwrap()
 }
@@ -198,33 +222,39 @@ fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
 }
 
 #[test]
-fn the_trained_pastel_through_the_shield_keeps_the_obstacle() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pastel.pstw");
-    let file = AlignedBytes::new(&std::fs::read(path).unwrap());
-    let weights = Weights::parse(file.as_bytes()).unwrap();
+fn the_trained_pastel_and_pact_through_the_shield_keep_the_obstacle() {
     let robot = robot();
-    let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
-    let mut draw = Draw(3);
-    let mut interventions = 0;
-    for (spec, body) in &SPECS[..2] {
-        let phi = parse(spec);
-        let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
-        let tokens = SpecTokens::encode(&phi).unwrap();
-        let planner =
-            Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-        let mut shield = Shield::new(planner, &phi, robot).unwrap();
-        for _ in 0..15 {
-            let x0 = start(&mut draw, &body);
-            let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
-            rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
-            let (rho, bounded) = judge(&inv, &states, &actions);
-            assert!(rho > 0.0 && bounded, "`{spec}` from {x0:?}: ρ = {rho}");
-            interventions += shield.interventions();
+    for model in ["pastel", "pact"] {
+        let path = format!("{}/../models/{model}.pstw", env!("CARGO_MANIFEST_DIR"));
+        let file = AlignedBytes::new(&std::fs::read(path).unwrap());
+        let weights = Weights::parse(file.as_bytes()).unwrap();
+        let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+        let mut draw = Draw(3);
+        let mut interventions = 0;
+        for (spec, body) in &SPECS[..2] {
+            let phi = parse(spec);
+            let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
+            let tokens = SpecTokens::encode(&phi).unwrap();
+            let planner =
+                Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+            let mut shield = Shield::new(planner, &phi, robot).unwrap();
+            for _ in 0..15 {
+                let x0 = start(&mut draw, &body);
+                let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+                rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                let (rho, bounded) = judge(&inv, &states, &actions);
+                assert!(
+                    rho > 0.0 && bounded,
+                    "{model}, `{spec}` from {x0:?}: ρ = {rho}"
+                );
+                interventions += shield.interventions();
+            }
         }
+        println!(
+            "shield: the trained {model}, 30 rollouts, interventions at {interventions} of 900 \
+             ticks"
+        );
     }
-    println!(
-        "shield: the trained PASTEL, 30 rollouts, interventions at {interventions} of 900 ticks"
-    );
 }
 
 #[test]
@@ -256,5 +286,127 @@ fn an_action_limit_in_the_spec_is_kept_too() {
                 "{kind:?} from {x0:?}: ρ = {rho}\n{actions:?}"
             );
         }
+    }
+}
+
+#[test]
+fn every_tick_reports_sound_bounds_on_the_invariants_and_the_mission() {
+    let mut draw = Draw(5);
+    let mut secured = 0;
+    for (spec, body) in SPECS {
+        let phi = parse(spec);
+        let body = parse(body);
+        let tokens = SpecTokens::encode(&phi).unwrap();
+        for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Saturated] {
+            for _ in 0..20 {
+                let x0 = start(&mut draw, &body);
+                let policy = Scripted {
+                    kind,
+                    draw: Draw(draw.unit().to_bits()),
+                    target: [5.0, 5.0],
+                    tick: 0,
+                };
+                let mut shield = Shield::new(policy, &phi, robot()).unwrap();
+                let (states, actions, ticks) = episode(&mut shield, &tokens, x0);
+                // The exact robustness of the whole spec on what was executed.
+                let (rho, _) = judge(&phi, &states, &actions);
+                let mut last: Option<(f64, f64)> = None;
+                for (t, tick) in ticks.iter().enumerate() {
+                    assert_eq!(tick.t, t);
+                    let (s, m) = (tick.safety.unwrap(), tick.mission.unwrap());
+                    let (lo, hi) = (s.lo.min(m.lo), s.hi.min(m.hi));
+                    assert!(
+                        lo <= rho && rho <= hi,
+                        "tick {t}: {rho} outside [{lo}, {hi}]"
+                    );
+                    // The shield keeps the invariants: never reported lost.
+                    assert!(!s.lost(), "tick {t}: {s:?}");
+                    // Bounds only narrow as samples arrive.
+                    if let Some((l, h)) = last {
+                        assert!(
+                            lo >= l && hi <= h,
+                            "tick {t}: [{lo}, {hi}] after [{l}, {h}]"
+                        );
+                    }
+                    last = Some((lo, hi));
+                }
+                secured += usize::from(ticks.iter().any(|t| t.mission.unwrap().secured()));
+            }
+        }
+    }
+    // The reports say something: some missions are secured before the end.
+    assert!(secured > 0);
+    println!("bounds: missions secured before the horizon in {secured} of 240 episodes");
+}
+
+#[test]
+fn a_spec_the_monitor_cannot_run_is_shielded_without_bounds() {
+    let phi = parse("F[0,20] R2 & G !O1");
+    let tokens = SpecTokens::encode(&phi).unwrap();
+    let policy = Scripted {
+        kind: Adversary::Obstacle,
+        draw: Draw(1),
+        target: [5.0, 5.0],
+        tick: 0,
+    };
+    let mut shield = Shield::new(policy, &phi, robot()).unwrap();
+    let (states, _, ticks) = episode(&mut shield, &tokens, [1.0, 1.0, 0.0, 0.0]);
+    assert!(
+        ticks
+            .iter()
+            .all(|t| t.safety.is_none() && t.mission.is_none())
+    );
+    let outside = |p: &[f64; 4]| !((4.0..=6.0).contains(&p[0]) && (4.0..=6.0).contains(&p[1]));
+    assert!(states.iter().all(outside));
+    assert!(shield.interventions() > 0);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// The invariant behind the guarantee: from a recoverable start, whatever the policy
+    /// proposes (NaN and huge values included), a passing action exists at every tick (the
+    /// shield never reports `Unrecoverable`), and every executed state keeps the invariants.
+    #[test]
+    fn from_a_recoverable_start_a_safe_action_always_exists(
+        spec in 0..SPECS.len(),
+        x in 0.0..10.0f64,
+        y in 0.0..10.0f64,
+        proposals in prop::collection::vec(
+            prop_oneof![
+                (-5.0..5.0f32, -5.0..5.0f32).prop_map(|(a, b)| [a, b]),
+                Just([f32::NAN, 0.0]),
+                Just([f32::INFINITY, f32::NEG_INFINITY]),
+                Just([1e30, -1e30]),
+            ],
+            30,
+        ),
+    ) {
+        let (text, body) = SPECS[spec];
+        let (phi, body) = (parse(text), parse(body));
+        let inv = parse(&format!("G[0,30] ({})", SPECS[spec].1));
+        let flat = [x, y, 0.0, 0.0, 0.0, 0.0];
+        // At rest outside every forbidden box: braking (staying) is safe.
+        prop_assume!(
+            robustness::evaluate_vec(&body, &Trace::new(&flat, 6).unwrap()).unwrap()[0] > 1e-3
+        );
+        struct Replay(Vec<[f32; 2]>, usize);
+        impl Policy for Replay {
+            type Error = core::convert::Infallible;
+            fn reset(&mut self, _: &SpecTokens) -> Result<(), Self::Error> {
+                self.1 = 0;
+                Ok(())
+            }
+            fn act(&mut self, _: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+                self.1 += 1;
+                Ok(self.0[(self.1 - 1) % self.0.len()])
+            }
+        }
+        let tokens = SpecTokens::encode(&phi).unwrap();
+        let mut shield = Shield::new(Replay(proposals, 0), &phi, robot()).unwrap();
+        let (states, actions, ticks) = episode(&mut shield, &tokens, [x, y, 0.0, 0.0]);
+        prop_assert!(ticks.iter().all(|t| t.intervention != Some(Intervention::Unrecoverable)));
+        let (rho, bounded) = judge(&inv, &states, &actions);
+        prop_assert!(rho > 0.0 && bounded, "ρ = {}", rho);
     }
 }

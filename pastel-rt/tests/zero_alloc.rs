@@ -29,7 +29,6 @@ fn the_control_loop_allocates_nothing() {
     let mut storage = vec![0.0_f32; 200_000];
     let mut look_ahead = vec![0.0_f32; 200_000];
     let mut imagined = vec![0.0_f32; 200_000];
-    let mut scratch = vec![0.0_f64; 20_000];
     let (mut states, mut actions) = ([[0.0_f64; 4]; 31], [[0.0_f64; 2]; 30]);
 
     let before = allocations();
@@ -97,8 +96,7 @@ fn the_control_loop_allocates_nothing() {
     )
     .unwrap();
     let guided =
-        pastel_rt::guidance::Guided::new(policy, imagine, &phi, robot, &mut scratch, (4, 0.2, 1))
-            .unwrap();
+        pastel_rt::guidance::Guided::new(policy, imagine, &phi, robot, (4, 0.2, 1)).unwrap();
     let mut shield = pastel_rt::shield::Shield::new(guided, &phi, robot).unwrap();
     rollout(
         &mut shield,

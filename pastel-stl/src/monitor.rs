@@ -16,7 +16,7 @@
 //! 32-byte instruction (40 for `f64`), its place in the program (2 bytes), a predicate term (8;
 //! 16), the newest value and a scratch value (4 each; 8), a 40-byte ring and window slot (56),
 //! and the bounds at time 0 (12; 24): 102 bytes per node for `f32`, 154 for `f64`. Then `B`
-//! scalars of rings and windows, and 20 bytes (24) of counts. With the defaults
+//! scalars of rings and windows, and 24 bytes (28) of counts. With the defaults
 //! (`N` = 128, `B` = 512), from `size_of` (checked by a unit test on the host), rounded up to a
 //! multiple of 64: the monitor is aligned to a cache line, which made `push` on reach-avoid
 //! about 12 % faster (57 ns against 62–68 ns, alternating runs of the benchmark):
@@ -100,6 +100,8 @@ pub enum MonitorError {
     /// A sample pushed into a monitor with no formula ([`Monitor::empty`], or a failed
     /// [`Monitor::load`]); the monitor is unchanged.
     Empty,
+    /// [`Monitor::copy_run_from`] between monitors loaded with formulas of other shapes.
+    PlanMismatch,
 }
 
 impl core::fmt::Display for MonitorError {
@@ -122,6 +124,12 @@ impl core::fmt::Display for MonitorError {
                 write!(f, "predicate node {} evaluates to NaN", node.index())
             }
             MonitorError::Empty => write!(f, "the monitor has no formula: load one first"),
+            MonitorError::PlanMismatch => {
+                write!(
+                    f,
+                    "the two monitors were loaded with formulas of other shapes"
+                )
+            }
         }
     }
 }
@@ -287,6 +295,8 @@ struct Plan<F, const N: usize> {
     predicates: u16,
     /// hor(root).
     horizon: u32,
+    /// Buffer scalars the layout uses (`buffer[..used]`).
+    used: u32,
     program: [Instr<F>; N],
     /// Position in `program` of each node, by `NodeId`.
     index: [u16; N],
@@ -437,6 +447,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                 checked: 0,
                 predicates: 0,
                 horizon: 0,
+                used: 0,
                 program: [Instr::EMPTY; N],
                 index: [0; N],
                 terms: [LinearTerm {
@@ -645,6 +656,7 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
         plan.root = formula.root().0;
         plan.horizon = formula.horizon(formula.root());
         plan.channels_read = formula.channels_read() as u16;
+        plan.used = next;
         plan.len = len as u16;
         self.reset();
         Ok(())
@@ -688,6 +700,71 @@ impl<F: Real, const N: usize, const B: usize> Monitor<F, N, B> {
                 },
             };
         }
+    }
+
+    /// Makes this monitor's run a copy of `other`'s (the samples seen, every ring, window and
+    /// bound), not its plan: a look-ahead on a second monitor loaded once with the same
+    /// formula copies only what `push` changes, and of that only the nodes and buffer the
+    /// formula uses. Returns the bytes copied.
+    ///
+    /// A `clone` copies the whole monitor instead (15,168 bytes for `Monitor<f32>`, the
+    /// program and the unused capacity included); for the reach-avoid spec of the benchmark
+    /// this copies a few hundred (see the unit test `a_run_copy_moves_only_what_push_changes`).
+    ///
+    /// The two must be loaded with the same formula; this is checked on the plan's shape (node
+    /// count, root, horizon, channels, predicates, buffer layout), not node by node: a
+    /// different formula of the same shape gives wrong values, never unsoundness.
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_stl::{parse, Monitor};
+    /// let phi = parse("F[0,3] x > 5", &["x"]).unwrap();
+    /// let mut live: Monitor<f32> = Monitor::new(&phi).unwrap();
+    /// let mut ahead: Monitor<f32> = Monitor::new(&phi).unwrap();
+    /// live.push(&[1.0]).unwrap();
+    /// for candidate in [2.0, 9.0] {
+    ///     ahead.copy_run_from(&live).unwrap();   // back to the live run, cheaply
+    ///     let v = ahead.push(&[candidate]).unwrap();
+    ///     assert_eq!(v.bounds.secured(), candidate > 5.0);
+    /// }
+    /// assert_eq!(live.steps(), 1);               // the live run is untouched
+    /// ```
+    ///
+    /// # Errors
+    /// [`MonitorError::PlanMismatch`] if the plans differ in shape; `self` is then unchanged.
+    pub fn copy_run_from(&mut self, other: &Self) -> Result<usize, MonitorError> {
+        let (a, b) = (&self.plan, &other.plan);
+        let same = (
+            a.len,
+            a.root,
+            a.horizon,
+            a.channels_read,
+            a.predicates,
+            a.used,
+        ) == (
+            b.len,
+            b.root,
+            b.horizon,
+            b.channels_read,
+            b.predicates,
+            b.used,
+        );
+        if !same {
+            return Err(MonitorError::PlanMismatch);
+        }
+        let (len, used) = (a.len as usize, a.used as usize);
+        let (to, from) = (&mut self.state, &other.state);
+        to.newest[..len].copy_from_slice(&from.newest[..len]);
+        to.slots[..len].copy_from_slice(&from.slots[..len]);
+        to.zero[..len].copy_from_slice(&from.zero[..len]);
+        to.buffer[..used].copy_from_slice(&from.buffer[..used]);
+        self.steps = other.steps;
+        Ok(core::mem::size_of::<usize>()
+            + len
+                * (core::mem::size_of::<F>()
+                    + core::mem::size_of::<Slot<F>>()
+                    + core::mem::size_of::<Zero<F>>())
+            + used * core::mem::size_of::<F>())
     }
 
     /// Samples pushed since construction or [`Monitor::reset`].
@@ -1153,7 +1230,7 @@ mod tests {
         let (m32, m64) = (size_of::<Monitor<f32>>(), size_of::<Monitor<f64>>());
         // Cache-line aligned: the sizes round up to a multiple of 64.
         assert_eq!((m32, m64), (15_168, 23_872));
-        let small = size_of::<usize>() + 16 + 102 * 32 + 4 * 256;
+        let small = size_of::<usize>() + 20 + 102 * 32 + 4 * 256;
         assert_eq!(
             size_of::<Monitor<f32, 32, 256>>(),
             small.next_multiple_of(64)
@@ -1175,5 +1252,56 @@ mod tests {
         assert!(IDLE.scratch.iter().all(|v| v.to_bits() == 0));
         assert!(IDLE.state.buffer.iter().all(|v| v.to_bits() == 0));
         assert!(IDLE.state.zero.iter().all(|z| z.bounds.lo.to_bits() == 0));
+    }
+
+    /// The reach-avoid spec of the benchmark, over (x, y).
+    const REACH_AVOID: &str = "F[0,10] (x >= 7 & x <= 9 & y >= 7 & y <= 9) \
+        & G[0,20] !(x >= 4 & x <= 6 & y >= 4 & y <= 6)";
+
+    #[test]
+    fn a_run_copy_moves_only_what_push_changes() {
+        let phi = crate::parse(REACH_AVOID, &["x", "y"]).unwrap();
+        let mut live: Monitor<f32> = Monitor::new(&phi).unwrap();
+        let mut ahead: Monitor<f32> = Monitor::new(&phi).unwrap();
+        let sample = |k: usize| [0.4 * k as f32, 0.5 * k as f32 - 1.0];
+        for k in 0..6 {
+            live.push(&sample(k)).unwrap();
+        }
+        let bytes = ahead.copy_run_from(&live).unwrap();
+        std::println!(
+            "run copy: {bytes} bytes against a clone's {}",
+            size_of::<Monitor<f32>>()
+        );
+        assert!(bytes * 10 < size_of::<Monitor<f32>>(), "{bytes}");
+        // From the copy on, the two agree on every verdict and query, in and past the horizon.
+        for k in 6..30 {
+            assert_eq!(ahead.push(&sample(k)), live.push(&sample(k)));
+            assert_eq!(ahead.bounds_at_newest(), live.bounds_at_newest());
+            assert_eq!(ahead.steps(), live.steps());
+        }
+        // Back to an earlier run: the copy forgets its own future.
+        let mut early: Monitor<f32> = Monitor::new(&phi).unwrap();
+        early.push(&sample(0)).unwrap();
+        ahead.copy_run_from(&early).unwrap();
+        assert_eq!(ahead.steps(), 1);
+        assert_eq!(ahead.push(&sample(1)), early.push(&sample(1)));
+    }
+
+    #[test]
+    fn a_run_copy_between_other_formulas_is_refused_and_changes_nothing() {
+        let phi = crate::parse(REACH_AVOID, &["x", "y"]).unwrap();
+        let other = crate::parse("G[0,3] x > 1", &["x", "y"]).unwrap();
+        let mut a: Monitor<f64> = Monitor::new(&phi).unwrap();
+        let mut b: Monitor<f64> = Monitor::new(&other).unwrap();
+        b.push(&[2.0, 0.0]).unwrap();
+        assert_eq!(a.copy_run_from(&b), Err(MonitorError::PlanMismatch));
+        assert_eq!(a.steps(), 0);
+        assert!(
+            MonitorError::PlanMismatch
+                .to_string()
+                .contains("other shapes")
+        );
+        let mut empty: Monitor<f64> = Monitor::empty();
+        assert_eq!(empty.copy_run_from(&a), Err(MonitorError::PlanMismatch));
     }
 }

@@ -102,10 +102,15 @@ impl Backend for Native<'_, '_> {
 }
 
 impl CopyFrom for Native<'_, '_> {
-    fn copy_from(&mut self, other: &Self) -> Result<(), NativeError> {
+    fn copy_from(&mut self, other: &Self) -> Result<usize, NativeError> {
+        self.copy_newer_from(other, 0)
+    }
+
+    fn copy_newer_from(&mut self, other: &Self, shared: usize) -> Result<usize, NativeError> {
         other
             .cache
-            .copy_into(&mut self.cache)
+            .copy_newer_into(&mut self.cache, shared)
+            .map(|values| values * core::mem::size_of::<f32>())
             .map_err(NativeError::Cache)
     }
 }

@@ -1,6 +1,8 @@
-//! The safety shield on the committed PASTEL, bare against shielded, in one run: closed-loop
-//! satisfaction of φ1–φ3 (ρ(φ, 0) > 0 on the executed trajectory, judged by `pastel-stl`),
-//! obstacle hits, the shield's interventions, and its cost per tick next to the decoder's.
+//! The safety shield on the committed PACT and PASTEL, bare against shielded, in one run:
+//! closed-loop satisfaction of φ1–φ3 (ρ(φ, 0) > 0 on the executed trajectory, judged by
+//! `pastel-stl`), obstacle hits, the shield's interventions and corrections (grid and QP), its
+//! cost per tick next to the decoder's; then mission guidance, with its cost and the bytes
+//! each look-ahead copies.
 //!
 //! ```sh
 //! cargo bench --bench shield                          # guidance with K = 8 on 100 starts
@@ -18,7 +20,7 @@ use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::policy::{Native, Planner, Policy, SpecTokens};
 use pastel_rt::rollout::rollout;
-use pastel_rt::shield::Shield;
+use pastel_rt::shield::{Closest, Intervention, Shield};
 use pastel_rt::weights::{AlignedBytes, Weights};
 use pastel_stl::{Trace, robustness};
 use rand::SeedableRng;
@@ -80,97 +82,144 @@ fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let s = Scenario::load(&root.join("scenarios/paper.toml")).unwrap();
     let robot: DoubleIntegrator = s.dynamics.system().unwrap();
-    let file = AlignedBytes::new(&std::fs::read(root.join("models/pastel.pstw")).unwrap());
-    let weights = Weights::parse(file.as_bytes()).unwrap();
-    let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
     let obstacle = s.regions["O1"];
     let inside = |p: &[f64; 4]| obstacle.contains(p[0], p[1]);
+    let starts = |n: usize| {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        (0..n)
+            .map(|_| s.sample_initial(&mut rng).unwrap())
+            .collect::<Vec<[f64; 4]>>()
+    };
     println!(
-        "PASTEL (committed), {N} rollouts per spec from seeded starts (seed 0), bare and through \
-         the shield"
+        "The committed models, {N} rollouts per spec from seeded starts (seed 0), bare and \
+         through the shield (grid; and the `qp` feature's closest action)"
     );
     println!();
     println!(
-        "| spec | satisfied, bare | satisfied, shielded | obstacle hits, bare | obstacle hits, \
-         shielded | interventions | decoder per tick | shield per tick |"
+        "| model | spec | satisfied, bare | satisfied, shielded | obstacle hits, bare | \
+         obstacle hits, shielded | interventions | correction, grid | correction, QP | decoder \
+         per tick | shield per tick, grid | shield per tick, QP |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
-    for name in ["phi1", "phi2", "phi3"] {
-        let phi = s.formula(name).unwrap();
-        let tokens = SpecTokens::encode(&phi).unwrap();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        let starts: Vec<[f64; 4]> = (0..N)
-            .map(|_| s.sample_initial(&mut rng).unwrap())
-            .collect();
-        let (mut sat, mut hits, mut sat_s, mut hits_s, mut interventions) = (0, 0, 0, 0, 0);
-        let (mut decoder_ns, mut shielded_ns) = (0.0, 0.0);
-        let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
-        for x0 in &starts {
-            let planner =
-                Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-            let mut bare = Timed {
-                inner: planner,
-                nanos: 0.0,
-            };
-            rollout(&mut bare, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
-            sat += usize::from(rho(&phi, &states, &actions) > 0.0);
-            hits += usize::from(states.iter().any(inside));
-            let planner = Timed {
-                inner: bare.inner,
-                nanos: 0.0,
-            };
-            let mut shield = Shield::new(planner, &phi, robot).unwrap();
-            let t = Instant::now();
-            rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
-            let total = t.elapsed().as_nanos() as f64;
-            sat_s += usize::from(rho(&phi, &states, &actions) > 0.0);
-            hits_s += usize::from(states.iter().any(inside));
-            interventions += shield.interventions();
-            decoder_ns += shield.policy().nanos;
-            shielded_ns += total - shield.policy().nanos;
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for model in ["pact", "pastel"] {
+        let file =
+            AlignedBytes::new(&std::fs::read(root.join(format!("models/{model}.pstw"))).unwrap());
+        let weights = Weights::parse(file.as_bytes()).unwrap();
+        let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+        for name in ["phi1", "phi2", "phi3"] {
+            let phi = s.formula(name).unwrap();
+            let tokens = SpecTokens::encode(&phi).unwrap();
+            let (mut sat, mut hits, mut sat_s, mut hits_s, mut interventions) = (0, 0, 0, 0, 0);
+            let (mut decoder_ns, mut grid_ns, mut qp_ns) = (0.0, 0.0, 0.0);
+            let (mut grid_fix, mut qp_fix, mut unsafe_ticks) = (0.0, 0.0, 0);
+            let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+            for x0 in starts(N) {
+                let planner =
+                    Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+                let mut bare = Timed {
+                    inner: planner,
+                    nanos: 0.0,
+                };
+                rollout(&mut bare, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                sat += usize::from(rho(&phi, &states, &actions) > 0.0);
+                hits += usize::from(states.iter().any(inside));
+                let mut planner = bare;
+                for closest in [Closest::Grid, Closest::Qp] {
+                    planner.nanos = 0.0;
+                    let mut shield = Shield::new(planner, &phi, robot).unwrap();
+                    shield.set_closest(closest);
+                    // Stepped by hand, to read every tick's report.
+                    shield.reset(&tokens).unwrap();
+                    let mut x = x0;
+                    let t0 = Instant::now();
+                    for t in 0..30 {
+                        states[t] = x;
+                        let u = shield.act(x.map(|v| v as f32)).unwrap().map(f64::from);
+                        actions[t] = u;
+                        let tick = shield.last_tick().unwrap();
+                        if tick.intervention == Some(Intervention::Unsafe) {
+                            match closest {
+                                Closest::Qp => qp_fix += tick.correction,
+                                _ => {
+                                    grid_fix += tick.grid_correction;
+                                    unsafe_ticks += 1;
+                                }
+                            }
+                        }
+                        x = robot.step(&x, &u);
+                    }
+                    states[30] = x;
+                    let total = t0.elapsed().as_nanos() as f64;
+                    let own = total - shield.policy().nanos;
+                    if closest == Closest::Grid {
+                        sat_s += usize::from(rho(&phi, &states, &actions) > 0.0);
+                        hits_s += usize::from(states.iter().any(inside));
+                        interventions += shield.interventions();
+                        decoder_ns += shield.policy().nanos;
+                        grid_ns += own;
+                    } else {
+                        qp_ns += own;
+                    }
+                    planner = shield.into_policy();
+                }
+            }
+            let ticks = (N * 30) as f64;
+            let per = |fix: f64| fix / unsafe_ticks.max(1) as f64;
+            println!(
+                "| {model} | {name} | {sat} % | {sat_s} % | {hits} | {hits_s} | {interventions} \
+                 of {} ticks | {:.3} | {:.3} | {:.0} µs | {:.1} µs | {:.1} µs |",
+                N * 30,
+                per(grid_fix),
+                per(qp_fix),
+                decoder_ns / ticks / 1e3,
+                grid_ns / ticks / 1e3,
+                qp_ns / ticks / 1e3
+            );
         }
-        let ticks = (N * 30) as f64;
-        println!(
-            "| {name} | {sat} % | {sat_s} % | {hits} | {hits_s} | {interventions} of {} ticks | \
-             {:.0} µs | {:.1} µs |",
-            N * 30,
-            decoder_ns / ticks / 1e3,
-            shielded_ns / ticks / 1e3
-        );
     }
     println!();
     println!(
-        "(shield per tick: the shielded rollout's time less the decoder's, so it includes the \
-         dynamics and the rollout loop)"
+        "(correction: mean ‖executed − proposal‖ over the ticks the proposal was unsafe, in \
+         actuator units; the QP column is a second rollout from the same start, so its unsafe \
+         ticks are its own. Shield per tick: the shielded rollout's time less the decoder's, so \
+         it includes the dynamics and the monitor's report)"
     );
 
     // Mission guidance inside the shield, on the first N of the same starts.
+    let file = AlignedBytes::new(&std::fs::read(root.join("models/pastel.pstw")).unwrap());
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
     let mut storage_b = vec![0.0_f32; KvCache::required_len(weights.header())];
+    let full_copy = {
+        // What a look-ahead copied before: the whole live cache at the horizon.
+        let header = weights.header();
+        (header.n_layers as usize * 2 + 2)
+            * header.d_model as usize
+            * 4
+            * header.max_tokens() as usize
+            + 2 * header.d_model as usize * 4
+    };
     for (k, n_guided) in guidance_runs() {
         println!();
         println!(
             "guidance: K = {k} candidates (the model's action and {} Gaussian perturbations, σ \
              = {SIGMA}), each completed greedily to the horizon on a copy of the KV cache and \
-             scored by ρ(φ, 0); then the shield; {n_guided} rollouts per spec",
+             the monitor, scored by ρ(φ, 0); then the shield; {n_guided} rollouts per spec",
             k - 1
         );
         println!();
         println!(
             "| spec | satisfied, shielded | satisfied, guided + shielded | obstacle hits | time \
-             per tick |"
+             per tick | imagined ticks per tick | bytes copied per candidate (before: {full_copy}) |"
         );
-        println!("|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|");
         for name in ["phi1", "phi2", "phi3"] {
             let phi = s.formula(name).unwrap();
             let tokens = SpecTokens::encode(&phi).unwrap();
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-            let starts: Vec<[f64; 4]> = (0..n_guided)
-                .map(|_| s.sample_initial(&mut rng).unwrap())
-                .collect();
             let (mut sat, mut sat_g, mut hits) = (0, 0, 0);
-            let mut nanos = 0.0;
+            let (mut nanos, mut imagined, mut copied, mut scored) = (0.0, 0, 0, 0);
             let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
-            for (i, x0) in starts.iter().enumerate() {
+            for (i, x0) in starts(n_guided).iter().enumerate() {
                 let main =
                     Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
                 let mut shield = Shield::new(main, &phi, robot).unwrap();
@@ -183,18 +232,34 @@ fn main() {
                         .unwrap();
                 let guided = Guided::new(main, imagine, &phi, robot, (k, SIGMA, i as u64)).unwrap();
                 let mut shield = Shield::new(guided, &phi, robot).unwrap();
-                let t = Instant::now();
-                rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
-                nanos += t.elapsed().as_nanos() as f64;
+                shield.reset(&tokens).unwrap();
+                let mut x = *x0;
+                let t0 = Instant::now();
+                for t in 0..30 {
+                    states[t] = x;
+                    let u = shield.act(x.map(|v| v as f32)).unwrap().map(f64::from);
+                    actions[t] = u;
+                    if let Some(look) = shield.policy().last_look_ahead() {
+                        imagined += look.imagined_ticks;
+                        copied += look.bytes_copied;
+                        scored += look.candidates;
+                    }
+                    x = robot.step(&x, &u);
+                }
+                states[30] = x;
+                nanos += t0.elapsed().as_nanos() as f64;
                 sat_g += usize::from(rho(&phi, &states, &actions) > 0.0);
                 hits += usize::from(states.iter().any(inside));
             }
             let pct = |c: usize| 100.0 * c as f64 / n_guided as f64;
+            let ticks = (n_guided * 30) as f64;
             println!(
-                "| {name} | {:.0} % | {:.0} % | {hits} | {:.1} ms |",
+                "| {name} | {:.0} % | {:.0} % | {hits} | {:.1} ms | {:.0} | {:.0} |",
                 pct(sat),
                 pct(sat_g),
-                nanos / (n_guided * 30) as f64 / 1e6
+                nanos / ticks / 1e6,
+                imagined as f64 / ticks,
+                copied as f64 / scored.max(1) as f64
             );
         }
     }

@@ -152,6 +152,31 @@ fn rollout() -> Result<(), u8> {
     if !states.iter().all(|s| robot.state_within(s) && outside(s)) {
         return Err(30);
     }
+    // Mission guidance inside the shield: two candidates per tick, imagined on a second cache
+    // and a copy of the spec's online monitor.
+    let policy = shield.into_policy();
+    let mut imagined = [0.0_f32; 1_633];
+    let native = Native::new(weights, &mut imagined).map_err(|_| 31)?;
+    let imagine = Planner::new(native, &robot, 30).map_err(|_| 32)?;
+    let guided = pastel_rt::guidance::Guided::new(policy, imagine, &phi, robot, (2, 0.2, 1))
+        .map_err(|_| 33)?;
+    let mut shield = pastel_rt::shield::Shield::new(guided, &phi, robot).map_err(|_| 34)?;
+    pastel_rt::rollout::rollout(
+        &mut shield,
+        &robot,
+        &spec,
+        [5.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .map_err(|_| 35)?;
+    let imagined_ticks = shield
+        .policy()
+        .last_look_ahead()
+        .map_or(0, |look| look.imagined_ticks);
+    if !states.iter().all(|s| robot.state_within(s) && outside(s)) || imagined_ticks == 0 {
+        return Err(36);
+    }
     let finite = states.iter().flatten().all(|v| v.is_finite());
     if outcome.non_finite_at.is_some() || !moved || !finite {
         return Err(27);

@@ -177,6 +177,18 @@ fn rollout_seed(seed: u64, i: usize) -> u64 {
     splitmix(splitmix(seed ^ 0xE7A1_0000_0000_0000) ^ i as u64)
 }
 
+/// Rollout `i`'s layout and initial state for `seed`: the same draws for every spec, every
+/// model and every tool that evaluates (`evaluate`, the runtime's `rollout` example).
+///
+/// # Errors
+/// As [`Scenario::draw_layout`] and [`Scenario::sample_initial_in`].
+pub fn draw_start(scenario: &Scenario, seed: u64, i: usize) -> Result<(Layout, [f64; 4]), Error> {
+    let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed(seed, i));
+    let layout = scenario.draw_layout(&mut rng)?;
+    let initial = scenario.sample_initial_in(&layout, &mut rng)?;
+    Ok((layout, initial))
+}
+
 /// Names of the regions that `formula` (a spec's text without its `let`s) negates: `!NAME` or
 /// `!(NAME)`, whitespace allowed.
 pub fn negated_regions<'a>(
@@ -293,9 +305,7 @@ pub fn roll_out(
         let chunk = (next..total.min(next + options.batch))
             .map(|job| {
                 let (i, spec) = (job / spec_names.len(), job % spec_names.len());
-                let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed(options.seed, i));
-                let layout = scenario.draw_layout(&mut rng)?;
-                let initial = scenario.sample_initial_in(&layout, &mut rng)?;
+                let (layout, initial) = draw_start(&scenario, options.seed, i)?;
                 let (formula, tokens) = if scenario.random_layout() {
                     let formula = scenario.formula_in(&spec_names[spec], &layout)?;
                     let tokens = spec_tokens(&scenario, &formula)?;

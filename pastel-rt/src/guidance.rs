@@ -75,6 +75,9 @@ pub struct LookAhead {
     pub bytes_copied: usize,
     /// The imagined robustness of the executed candidate, if one was scored.
     pub best: Option<f64>,
+    /// Whether the policy's own action was scored without imagining it again: it continues
+    /// the completion imagined for the action executed at the last tick.
+    pub reused: bool,
 }
 
 /// SplitMix64 and Box–Muller: seeded Gaussian perturbations, no_std.
@@ -124,6 +127,8 @@ pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
     t: usize,
     episode: bool,
     last: Option<LookAhead>,
+    /// The score of the last tick's executed candidate, while the robot executed it as chosen.
+    carried: Option<f64>,
 }
 
 impl<B: CopyFrom, const N: usize> Guided<B, N> {
@@ -186,6 +191,7 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
             t: 0,
             episode: false,
             last: None,
+            carried: None,
         })
     }
 
@@ -255,6 +261,7 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
         self.pending = None;
         self.t = 0;
         self.last = None;
+        self.carried = None;
         self.episode = true;
         Ok(())
     }
@@ -285,7 +292,13 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
                     self.dynamics.clamp_action(&noisy).unwrap_or(centre)
                 };
                 let candidate = candidate.map(|v| f64::from(v as f32));
-                if let Some(score) = self.score(x, candidate, &mut cost)
+                // The policy's own action continues the completion imagined for the action
+                // executed at the last tick (the same tokens in the same cache, the state it
+                // led to up to the f32 rounding the robot reports): its score carries over.
+                let carried = if k == 0 { self.carried.take() } else { None };
+                cost.reused |= carried.is_some();
+                let score = carried.or_else(|| self.score(x, candidate, &mut cost));
+                if let Some(score) = score
                     && best.is_none_or(|(_, b)| score > b)
                 {
                     best = Some((candidate, score));
@@ -293,6 +306,7 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
             }
         }
         cost.best = best.map(|(_, score)| score);
+        self.carried = cost.best;
         self.last = Some(cost);
         let chosen = best.map(|(c, _)| c).or(own).unwrap_or([0.0; 2]);
         let executed = chosen.map(|v| v as f32);
@@ -311,7 +325,12 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
         // What the robot did at the last tick (clamped, or shielded around this policy).
         self.main.executed(action).map_err(GuidanceError::Policy)?;
         if let Some(sample) = &mut self.pending {
-            sample[STATE_DIM..].copy_from_slice(&action.map(f64::from));
+            let action = action.map(f64::from);
+            if sample[STATE_DIM..] != action {
+                // Not the imagined candidate: its completion no longer applies.
+                self.carried = None;
+            }
+            sample[STATE_DIM..].copy_from_slice(&action);
         }
         Ok(())
     }

@@ -27,6 +27,9 @@ use pastel_stl::{Bounds, Formula, Interval, Monitor, Node, NodeId};
 use crate::dynamics::DoubleIntegrator;
 use crate::policy::{Policy, STATE_DIM, SpecTokens};
 
+#[cfg(feature = "qp")]
+mod qp;
+
 /// Most top-level conjuncts a spec may have.
 pub const MAX_CONJUNCTS: usize = 32;
 
@@ -190,6 +193,19 @@ fn timeless_values<const N: usize>(formula: &Formula<N>, sample: &[f64; 6], out:
     }
 }
 
+/// How the shield finds the closest passing action when the proposal fails.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Closest {
+    /// The closest of the [`GRID`]² candidates over the actuator box and the backup's action.
+    #[default]
+    Grid,
+    /// A `clarabel` QP over the linearised invariants of the next step, checked like any
+    /// candidate, the grid's pick as the fallback (feature `qp`, std).
+    #[cfg(feature = "qp")]
+    Qp,
+}
+
 /// Why the shield changed the policy's action at a tick.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Intervention {
@@ -214,6 +230,12 @@ pub struct Tick {
     pub executed: [f32; 2],
     /// Why it differs, if it does beyond clamping.
     pub intervention: Option<Intervention>,
+    /// ‖executed − proposal‖₂, the proposal clamped to the actuators (for a non-finite one,
+    /// the distance to the braking action): 0 when the shield let it through.
+    pub correction: f64,
+    /// The same for the grid's closest passing candidate: what the correction would be
+    /// without the QP (feature `qp`), else equal to `correction`.
+    pub grid_correction: f64,
     /// Sound bounds on the robustness at time 0 of the invariants' conjunction, given the
     /// executed samples up to this one (its state and the executed action); `None` without
     /// invariants or without a monitor (a spec with an unbounded operator).
@@ -306,6 +328,7 @@ pub struct Shield<
     pending: Option<[f64; 6]>,
     /// Whether this episode's run is monitored (a spec the monitor runs, finite samples).
     monitoring: bool,
+    closest: Closest,
     /// Ticks since reset: the time of the state `act` receives.
     t: usize,
     episode: bool,
@@ -351,6 +374,7 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
             live,
             pending: None,
             monitoring: false,
+            closest: Closest::Grid,
             t: 0,
             episode: false,
             last: None,
@@ -376,6 +400,11 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
     /// Ticks of this episode at which the shield intervened.
     pub fn interventions(&self) -> usize {
         self.interventions
+    }
+
+    /// How the closest passing action is found (the grid by default).
+    pub fn set_closest(&mut self, closest: Closest) {
+        self.closest = closest;
     }
 
     /// The split of the spec the shield enforces and reports on.
@@ -509,18 +538,22 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         false
     }
 
-    /// The action to execute at `state` for the `proposal`, and why it differs.
-    fn filter(&self, state: &[f64; 4], proposal: [f32; 2]) -> ([f64; 2], Option<Intervention>) {
+    /// The action to execute at `state` for the `proposal`, why it differs, and how far it is
+    /// from the (clamped) proposal, with the grid's distance beside it.
+    fn filter(&self, state: &[f64; 4], proposal: [f32; 2]) -> Choice {
         let mut values = [0.0_f64; N];
         let t = self.t;
-        // Checked as the f32 values the robot will execute.
-        let executable = |u: [f64; 2]| u.map(|v| f64::from(v as f32));
         let wanted = proposal.map(f64::from);
         let clamped = self.dynamics.clamp_action(&wanted).map(executable);
         if let Some(u) = clamped
             && self.passes(state, &u, t, &mut values)
         {
-            return (u, None);
+            return Choice {
+                action: u,
+                intervention: None,
+                correction: 0.0,
+                grid_correction: 0.0,
+            };
         }
         let backup = executable(self.brake(state));
         let target = clamped.unwrap_or(backup);
@@ -539,17 +572,192 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
             .map(|k| executable([at(0, k / GRID), at(1, k % GRID)]))
             .chain(core::iter::once(backup));
         for c in candidates {
-            let (dx, dy) = (c[0] - target[0], c[1] - target[1]);
-            let d = dx * dx + dy * dy;
+            let d = distance(&c, &target);
             if best.is_none_or(|(_, bd)| d < bd) && self.passes(state, &c, t, &mut values) {
                 best = Some((c, d));
             }
         }
-        match best {
-            Some((c, _)) => (c, Some(reason)),
-            None => (backup, Some(Intervention::Unrecoverable)),
+        let Some((grid, grid_correction)) = best else {
+            return Choice {
+                action: backup,
+                intervention: Some(Intervention::Unrecoverable),
+                correction: distance(&backup, &target),
+                grid_correction: distance(&backup, &target),
+            };
+        };
+        #[allow(unused_mut)]
+        let mut choice = Choice {
+            action: grid,
+            intervention: Some(reason),
+            correction: grid_correction,
+            grid_correction,
+        };
+        #[cfg(feature = "qp")]
+        if self.closest == Closest::Qp
+            && reason == Intervention::Unsafe
+            && grid_correction > 0.0
+            && let Some(u) = self.closest_by_qp(state, &target, &grid, &mut values)
+        {
+            let d = distance(&u, &target);
+            if d < grid_correction {
+                choice.action = u;
+                choice.correction = d;
+            }
         }
+        choice
     }
+
+    /// The states the shield's check rolls for `action` at `state`: the next state, then the
+    /// braking manoeuvre from it, `steps` of them (`None`: until rest, or [`MAX_BRAKE`]).
+    #[cfg(feature = "qp")]
+    fn manoeuvre(
+        &self,
+        state: &[f64; 4],
+        action: &[f64; 2],
+        steps: Option<usize>,
+    ) -> std::vec::Vec<[f64; 4]> {
+        let mut x = self.dynamics.step(state, action);
+        let mut out = std::vec![x];
+        while out.len() < steps.unwrap_or(MAX_BRAKE) {
+            if steps.is_none() && x[2] == 0.0 && x[3] == 0.0 {
+                break;
+            }
+            x = self.dynamics.step(&x, &self.brake(&x));
+            out.push(x);
+        }
+        out
+    }
+
+    /// The QP's closest action to `target` (see [`qp`]), linearised around the passing `grid`
+    /// pick and checked like any candidate; if it fails the check, the passing point closest
+    /// to it on the segment back to `grid` (bisection, eight halvings).
+    #[cfg(feature = "qp")]
+    fn closest_by_qp(
+        &self,
+        state: &[f64; 4],
+        target: &[f64; 2],
+        grid: &[f64; 2],
+        values: &mut [f64; N],
+    ) -> Option<[f64; 2]> {
+        const EPS: f64 = 1e-4;
+        let t = self.t;
+        let reference = self.manoeuvre(state, grid, None);
+        let len = Some(reference.len());
+        let moved = [[EPS, 0.0], [0.0, EPS]]
+            .map(|e| self.manoeuvre(state, &[grid[0] + e[0], grid[1] + e[1]], len));
+        let mut rows = std::vec::Vec::new();
+        let mut halves = std::vec::Vec::new();
+        // The action invariants at this tick read `u` itself.
+        timeless_values(
+            self.formula,
+            &[state[0], state[1], state[2], state[3], grid[0], grid[1]],
+            values,
+        );
+        self.linearised(true, t, false, values, &mut halves)?;
+        for h in &halves {
+            let rest: f64 = (0..4).map(|k| h.a[k] * state[k]).sum();
+            rows.push(([-h.a[4], -h.a[5]], rest - h.b));
+        }
+        // Every state of the manoeuvre, affine in `u` around the reference.
+        let bounds = self.dynamics.state_bounds();
+        for (tau, x) in reference.iter().enumerate() {
+            let jac = |k: usize| {
+                [
+                    (moved[0][tau][k] - x[k]) / EPS,
+                    (moved[1][tau][k] - x[k]) / EPS,
+                ]
+            };
+            // a · (x + J (u − g)) >= b  ⇔  −(a J) · u <= a · (x − J g) − b.
+            let mut row = |a: &[f64; 4], b: f64| {
+                let mut g = [0.0; 2];
+                let mut rest = -b;
+                for k in 0..4 {
+                    let j = jac(k);
+                    g[0] += a[k] * j[0];
+                    g[1] += a[k] * j[1];
+                    rest += a[k] * (x[k] - j[0] * grid[0] - j[1] * grid[1]);
+                }
+                rows.push((g.map(|v| -v), rest));
+            };
+            for (k, &(lo, hi)) in bounds.iter().enumerate() {
+                let mut e = [0.0; 4];
+                e[k] = 1.0;
+                row(&e, lo + MARGIN);
+                row(&e.map(|v| -v), -(hi - MARGIN));
+            }
+            timeless_values(self.formula, &[x[0], x[1], x[2], x[3], 0.0, 0.0], values);
+            halves.clear();
+            let last = tau + 1 == reference.len();
+            self.linearised(false, t + 1 + tau, last, values, &mut halves)?;
+            for h in &halves {
+                row(&[h.a[0], h.a[1], h.a[2], h.a[3]], h.b);
+            }
+        }
+        let u = qp::closest(&self.dynamics, target, &rows)?;
+        let mut fail = executable(self.dynamics.clamp_action(&u)?);
+        if self.passes(state, &fail, t, values) {
+            return Some(fail);
+        }
+        let mut pass = *grid;
+        for _ in 0..8 {
+            let mid = executable([(fail[0] + pass[0]) / 2.0, (fail[1] + pass[1]) / 2.0]);
+            if self.passes(state, &mid, t, values) {
+                pass = mid;
+            } else {
+                fail = mid;
+            }
+        }
+        Some(pass)
+    }
+
+    /// The half-spaces of the invariants that read the actions (`actions`) or only the state,
+    /// open at time `t` (or at any time from `t` on, with `onward`), linearised at `values`.
+    #[cfg(feature = "qp")]
+    fn linearised(
+        &self,
+        actions: bool,
+        t: usize,
+        onward: bool,
+        values: &[f64; N],
+        out: &mut std::vec::Vec<qp::HalfSpace>,
+    ) -> Option<()> {
+        for c in self.split.invariants() {
+            let Conjunct::Invariant {
+                interval,
+                body,
+                reads_actions,
+                ..
+            } = *c
+            else {
+                continue;
+            };
+            let t = t as u64;
+            let open = interval.hi.is_none_or(|hi| t <= u64::from(hi))
+                && (onward || t >= u64::from(interval.lo));
+            if reads_actions == actions && open {
+                qp::linearise(self.formula, body, true, values, MARGIN, out)?;
+            }
+        }
+        Some(())
+    }
+}
+
+/// What [`Shield::filter`] chose.
+struct Choice {
+    action: [f64; 2],
+    intervention: Option<Intervention>,
+    correction: f64,
+    grid_correction: f64,
+}
+
+/// An action as the f32 values the robot will execute (the shield checks those).
+fn executable(u: [f64; 2]) -> [f64; 2] {
+    u.map(|v| f64::from(v as f32))
+}
+
+/// ‖a − b‖₂.
+fn distance(a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    libm::hypot(a[0] - b[0], a[1] - b[1])
 }
 
 impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
@@ -573,8 +781,8 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
             return Err(ShieldError::NoEpisode);
         }
         let proposal = self.policy.act(state).map_err(ShieldError::Policy)?;
-        let (action, intervention) = self.filter(&state.map(f64::from), proposal);
-        let executed = action.map(|v| v as f32);
+        let choice = self.filter(&state.map(f64::from), proposal);
+        let (intervention, executed) = (choice.intervention, choice.action.map(|v| v as f32));
         // The policy sees what the robot does.
         self.policy
             .executed(executed)
@@ -594,6 +802,8 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
             proposed: proposal,
             executed,
             intervention,
+            correction: choice.correction,
+            grid_correction: choice.grid_correction,
             safety,
             mission,
         });

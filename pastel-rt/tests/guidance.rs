@@ -137,8 +137,11 @@ fn a_look_ahead_copies_only_the_new_rows_and_the_monitors_run() {
     for t in 0..29 {
         let u = guided.act(x.map(|v| v as f32)).unwrap();
         let look = guided.last_look_ahead().unwrap();
-        assert_eq!(look.candidates, k);
-        assert_eq!(look.imagined_ticks, k * (29 - t), "tick {t}");
+        // From the second tick on, the policy's own action carries its score over.
+        let imagined = if t == 0 { k } else { k - 1 };
+        assert_eq!(look.reused, t > 0, "tick {t}");
+        assert_eq!(look.candidates, imagined);
+        assert_eq!(look.imagined_ticks, imagined * (29 - t), "tick {t}");
         assert!(look.best.is_some_and(f64::is_finite));
         // The rows the acting cache decoded since the last tick (three, the first tick's two
         // and the spec), once per tick, and the monitor's run per candidate.
@@ -147,8 +150,8 @@ fn a_look_ahead_copies_only_the_new_rows_and_the_monitors_run() {
         } else {
             3 * row
         };
-        let run = (look.bytes_copied - rows) / k;
-        assert_eq!(look.bytes_copied, rows + k * run, "tick {t}");
+        let run = (look.bytes_copied - rows) / imagined;
+        assert_eq!(look.bytes_copied, rows + imagined * run, "tick {t}");
         // The run grows with nothing but the samples seen: a fixed size per spec.
         assert_eq!(*monitor_bytes.get_or_insert(run), run);
         x = robot.step(&x, &u.map(f64::from));
@@ -156,9 +159,9 @@ fn a_look_ahead_copies_only_the_new_rows_and_the_monitors_run() {
     let full = KvCache::required_len(h) * 4;
     let run = monitor_bytes.unwrap();
     println!(
-        "look-ahead: {} bytes per candidate at K = {k} (cache rows once per tick, the \
-         monitor's run of {run} bytes each) against a {full}-byte cache buffer",
-        (3 * row) / k + run
+        "look-ahead: {} bytes per imagined candidate at K = {k} (cache rows once per tick, \
+         the monitor's run of {run} bytes each) against a {full}-byte cache buffer",
+        (3 * row) / (k - 1) + run
     );
     assert!(run < core::mem::size_of::<pastel_stl::Monitor<f64>>() / 4);
 }

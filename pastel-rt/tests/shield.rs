@@ -410,3 +410,54 @@ proptest! {
         prop_assert!(rho > 0.0 && bounded, "ρ = {}", rho);
     }
 }
+
+/// With the QP, the shield's corrections are never larger than the grid's, usually smaller,
+/// and the guarantee is the same (the QP's answer is checked like any candidate).
+#[cfg(feature = "qp")]
+#[test]
+fn the_qp_corrects_less_than_the_grid_and_keeps_the_invariants() {
+    use pastel_rt::shield::Closest;
+    let mut draw = Draw(13);
+    let (mut grid, mut qp, mut n, mut closer) = (0.0, 0.0, 0, 0);
+    for (spec, body) in SPECS {
+        let phi = parse(spec);
+        let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
+        let tokens = SpecTokens::encode(&phi).unwrap();
+        for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Edge] {
+            for _ in 0..40 {
+                let x0 = start(&mut draw, &body);
+                let policy = Scripted {
+                    kind,
+                    draw: Draw(draw.unit().to_bits()),
+                    target: [5.0, 5.0],
+                    tick: 0,
+                };
+                let mut shield = Shield::new(policy, &phi, robot()).unwrap();
+                shield.set_closest(Closest::Qp);
+                let (states, actions, ticks) = episode(&mut shield, &tokens, x0);
+                let (rho, bounded) = judge(&inv, &states, &actions);
+                assert!(
+                    rho > 0.0 && bounded,
+                    "{kind:?} on `{spec}` from {x0:?}: ρ = {rho}"
+                );
+                for t in ticks
+                    .iter()
+                    .filter(|t| t.intervention == Some(Intervention::Unsafe))
+                {
+                    assert!(t.correction <= t.grid_correction, "{t:?}");
+                    grid += t.grid_correction;
+                    qp += t.correction;
+                    n += 1;
+                    closer += usize::from(t.correction < t.grid_correction);
+                }
+            }
+        }
+    }
+    println!(
+        "qp: {n} unsafe proposals corrected by {:.4} on average against the grid's {:.4} \
+         (closer at {closer})",
+        qp / n as f64,
+        grid / n as f64
+    );
+    assert!(n > 100 && closer > n / 2, "{closer} of {n}");
+}

@@ -1,0 +1,433 @@
+//! The paper's evaluation through the runtime that would fly: the committed PACT and PASTEL
+//! in closed loop on each spec from 100 seeded initial states, bare, through the safety
+//! shield, and guided inside it; one table next to the paper's Table 2.
+//!
+//! ```sh
+//! cargo run --release --example rollout                       # the default: all four rows
+//! cargo run --release --example rollout -- --n 20 --shield safety --backend tract
+//! cargo run --release --example rollout -- --json runs/rollouts.json --plot runs/plots
+//! cargo run --release --example rollout -- --spec-file examples/data/phi2.stl
+//! ```
+//!
+//! Initial states are `pastel-export evaluate`'s draws (`--seed`, rollout i): positions
+//! uniform in the workspace outside every region, at rest. Every number is measured in this
+//! run; satisfaction is ρ(φ, 0) > 0 on the executed trajectory, by `pastel-stl`.
+
+mod plot;
+mod report;
+mod run;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::Parser;
+use indicatif::{ProgressBar, ProgressStyle};
+use pastel_export::evaluate::{draw_start, negated_regions};
+use pastel_export::scenario::{CHANNELS, Region, Scenario, SpecFormula};
+use pastel_rt::KvCache;
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::policy::{Native, Planner, SpecTokens};
+use pastel_rt::weights::{AlignedBytes, Weights};
+use rayon::prelude::*;
+
+use run::{Guidance, Mode, Model, Record, RunError, Spec};
+
+/// Largest `--n`.
+const MAX_N: usize = 100_000;
+/// Largest spec file read.
+const MAX_SPEC_BYTES: u64 = 1 << 20;
+
+#[derive(Parser, Debug)]
+#[command(
+    about = "The paper's closed-loop evaluation through pastel-rt: PACT, PASTEL, PASTEL \
+                   through the safety shield and guided inside it, next to the paper's Table 2"
+)]
+struct Args {
+    /// Seed of the initial states (the same draws as `pastel-export evaluate --seed`)
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Rollouts per spec and row, 1..=100000
+    #[arg(long, default_value_t = 100)]
+    n: usize,
+    /// The scenario: dynamics, regions, specs, initial states
+    #[arg(long, default_value = "scenarios/paper.toml")]
+    scenario: PathBuf,
+    /// One spec in the STL dialect instead of the scenario's (its regions may be named: the
+    /// scenario's boxes are defined before it)
+    #[arg(long, value_name = "FILE")]
+    spec_file: Option<PathBuf>,
+    /// Where the models are: NAME.pstw (native), NAME.onnx and pastel-spec.onnx (tract, ort)
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// The runtime that decodes
+    #[arg(long, value_enum, default_value_t = BackendKind::Native)]
+    backend: BackendKind,
+    /// Which rows: all four (the default), or both models with one wrapping
+    #[arg(long, value_enum)]
+    shield: Option<Mode>,
+    /// Guidance's candidates per tick (the model's action and K − 1 perturbations), 1..=64
+    #[arg(long, default_value_t = 2)]
+    candidates: usize,
+    /// Guidance's perturbation (standard deviation, the actions' units), 0..=10
+    #[arg(long, default_value_t = 0.2)]
+    sigma: f64,
+    /// Write one JSON record per trajectory to FILE
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Write SVG pictures into DIR (trajectories, the online monitor's bounds)
+    #[arg(long, value_name = "DIR")]
+    plot: Option<PathBuf>,
+    /// Worker threads for the native backend [default: the number of cores]
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum BackendKind {
+    /// pastel-rt's no_std decoder over the weight file
+    Native,
+    /// tract over the ONNX files
+    Tract,
+    /// ONNX Runtime over the ONNX files (its library from .ort/ or ORT_DYLIB_PATH)
+    Ort,
+}
+
+/// A row of the table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Row {
+    pub model: Model,
+    pub mode: Mode,
+}
+
+fn main() -> ExitCode {
+    match evaluate(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rollout: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// The evaluated specs: (name, text without the region definitions, formula, tokens).
+struct Specs {
+    names: Vec<String>,
+    formulas: Vec<SpecFormula>,
+    tokens: Vec<SpecTokens>,
+    obstacles: Vec<Vec<Region>>,
+}
+
+fn load_specs(scenario: &Scenario, file: Option<&Path>) -> Result<Specs, String> {
+    let texts: Vec<(String, String)> = match file {
+        Some(path) => {
+            let size = std::fs::metadata(path)
+                .map_err(|e| format!("--spec-file {}: {e}", path.display()))?
+                .len();
+            if size > MAX_SPEC_BYTES {
+                return Err(format!(
+                    "--spec-file {}: {size} bytes, at most {MAX_SPEC_BYTES}",
+                    path.display()
+                ));
+            }
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| format!("--spec-file {}: {e}", path.display()))?;
+            let name = path
+                .file_stem()
+                .map_or_else(|| "spec".into(), |s| s.to_string_lossy().into_owned());
+            vec![(name, text)]
+        }
+        None => scenario
+            .specs
+            .iter()
+            .map(|(name, text)| (name.clone(), text.clone()))
+            .collect(),
+    };
+    let mut specs = Specs {
+        names: vec![],
+        formulas: vec![],
+        tokens: vec![],
+        obstacles: vec![],
+    };
+    for (name, text) in texts {
+        let mut full = String::new();
+        for (region, r) in &scenario.regions {
+            full.push_str(&format!("let {region} = {};\n", r.formula()));
+        }
+        full.push_str(&text);
+        let formula = SpecFormula::parse(&full, &CHANNELS)
+            .map_err(|e| format!("spec {name}:\n{}", e.with_source(&full)))?;
+        let tokens = SpecTokens::encode(&formula)
+            .map_err(|e| format!("spec {name}: the model cannot read it: {e}"))?;
+        let obstacles = negated_regions(&text, scenario.regions.keys())
+            .iter()
+            .map(|r| scenario.regions[r])
+            .collect();
+        specs.names.push(name);
+        specs.formulas.push(formula);
+        specs.tokens.push(tokens);
+        specs.obstacles.push(obstacles);
+    }
+    Ok(specs)
+}
+
+fn rows(shield: Option<Mode>, backend: BackendKind) -> Result<Vec<Row>, String> {
+    let both = |mode| {
+        vec![
+            Row {
+                model: Model::Pact,
+                mode,
+            },
+            Row {
+                model: Model::Pastel,
+                mode,
+            },
+        ]
+    };
+    Ok(match shield {
+        Some(Mode::Guided) if backend != BackendKind::Native => {
+            return Err(
+                "--shield guided imagines on copies of the KV cache: it needs --backend native"
+                    .into(),
+            );
+        }
+        Some(mode) => both(mode),
+        None => {
+            let mut rows = both(Mode::Off);
+            rows.push(Row {
+                model: Model::Pastel,
+                mode: Mode::Safety,
+            });
+            if backend == BackendKind::Native {
+                rows.push(Row {
+                    model: Model::Pastel,
+                    mode: Mode::Guided,
+                });
+            } else {
+                eprintln!("rollout: the guided row needs --backend native; left out");
+            }
+            rows
+        }
+    })
+}
+
+fn read(path: &Path) -> Result<Vec<u8>, String> {
+    std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn evaluate(args: Args) -> Result<(), String> {
+    if !(1..=MAX_N).contains(&args.n) {
+        return Err(format!("--n {}: must be in 1..={MAX_N}", args.n));
+    }
+    if !(1..=pastel_rt::guidance::MAX_CANDIDATES).contains(&args.candidates) {
+        return Err(format!(
+            "--candidates {}: must be in 1..={}",
+            args.candidates,
+            pastel_rt::guidance::MAX_CANDIDATES
+        ));
+    }
+    if !(0.0..=10.0).contains(&args.sigma) {
+        return Err(format!("--sigma {}: must be in 0..=10", args.sigma));
+    }
+    if args.threads == Some(0) {
+        return Err("--threads 0: at least one".into());
+    }
+    let scenario = Scenario::load(&args.scenario)
+        .map_err(|e| format!("--scenario {}: {e}", args.scenario.display()))?;
+    if scenario.random_layout() {
+        return Err(format!(
+            "--scenario {}: draws a layout per rollout; this evaluation runs one fixed layout \
+             (use `pastel-export evaluate` for random layouts)",
+            args.scenario.display()
+        ));
+    }
+    let robot: DoubleIntegrator = scenario.dynamics.system().map_err(|e| e.to_string())?;
+    let horizon = scenario.dynamics.horizon as usize;
+    let specs = load_specs(&scenario, args.spec_file.as_deref())?;
+    let rows = rows(args.shield, args.backend)?;
+    let starts: Vec<[f64; 4]> = (0..args.n)
+        .map(|i| draw_start(&scenario, args.seed, i).map(|(_, x0)| x0))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let guidance = Guidance {
+        candidates: args.candidates,
+        sigma: args.sigma,
+        seed: args.seed,
+    };
+    if let Some(threads) = args.threads {
+        // Only the first call configures the pool; main calls it once.
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build_global();
+    }
+
+    let total = (rows.len() * specs.names.len() * starts.len()) as u64;
+    let bar = ProgressBar::new(total).with_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} rollouts, {elapsed} (eta {eta}) {msg}")
+            .map_err(|e| e.to_string())?,
+    );
+    let mut records: Vec<Record> = Vec::with_capacity(total as usize);
+    for row in &rows {
+        bar.set_message(format!("{} {:?}", row.model.title(), row.mode));
+        for s in 0..specs.names.len() {
+            let spec = Spec {
+                index: s,
+                name: &specs.names[s],
+                formula: &specs.formulas[s],
+                tokens: &specs.tokens[s],
+                obstacles: &specs.obstacles[s],
+                horizon,
+            };
+            let batch = match args.backend {
+                BackendKind::Native => {
+                    native(&args.models, *row, guidance, &robot, &spec, &starts, &bar)?
+                }
+                BackendKind::Tract | BackendKind::Ort => {
+                    onnx(&args, *row, &robot, &spec, &starts, &bar)?
+                }
+            };
+            records.extend(batch);
+        }
+    }
+    bar.finish_and_clear();
+
+    let backend = format!("{:?}", args.backend).to_lowercase();
+    report::table(
+        &rows,
+        &specs.names,
+        &records,
+        &backend,
+        args.n,
+        args.seed,
+        guidance,
+    );
+    if let Some(path) = &args.json {
+        let file =
+            std::fs::File::create(path).map_err(|e| format!("--json {}: {e}", path.display()))?;
+        serde_json::to_writer(std::io::BufWriter::new(file), &records)
+            .map_err(|e| format!("--json {}: {e}", path.display()))?;
+        println!(
+            "\n{} trajectories written to {}",
+            records.len(),
+            path.display()
+        );
+    }
+    if let Some(dir) = &args.plot {
+        std::fs::create_dir_all(dir).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+        let written = plot::all(dir, &scenario, &specs.names, &specs.obstacles, &records)
+            .map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+        println!("\npictures: {}", written.join(", "));
+    }
+    Ok(())
+}
+
+/// The native backend's rollouts of one row and spec, on all cores.
+fn native(
+    models: &Path,
+    row: Row,
+    guidance: Guidance,
+    robot: &DoubleIntegrator,
+    spec: &Spec<'_>,
+    starts: &[[f64; 4]],
+    bar: &ProgressBar,
+) -> Result<Vec<Record>, String> {
+    let path = models.join(format!("{}.pstw", row.model.name()));
+    let file = AlignedBytes::new(&read(&path)?);
+    let weights =
+        Weights::parse(file.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
+    let len = KvCache::required_len(weights.header());
+    let horizon = spec.horizon as u32;
+    fn planner<'w, 'c>(
+        weights: Weights<'w>,
+        buf: &'c mut [f32],
+        robot: &DoubleIntegrator,
+        horizon: u32,
+    ) -> Result<Planner<Native<'w, 'c>>, RunError> {
+        let native = Native::new(weights, buf).map_err(|e| RunError(e.to_string()))?;
+        Planner::new(native, robot, horizon).map_err(|e| RunError(e.to_string()))
+    }
+    starts
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || (vec![0.0_f32; len], vec![0.0_f32; len]),
+            |(a, b), (i, &x0)| {
+                let record = match row.mode {
+                    Mode::Guided => {
+                        let pair = (
+                            planner(weights, a, robot, horizon)?,
+                            planner(weights, b, robot, horizon)?,
+                        );
+                        run::guided_rollout(pair, row.model, guidance, robot, spec, (i, x0))
+                    }
+                    mode => {
+                        let main = planner(weights, a, robot, horizon)?;
+                        run::rollout(main, row.model, mode, robot, spec, (i, x0))
+                            .map(|(record, _)| record)
+                    }
+                };
+                bar.inc(1);
+                record
+            },
+        )
+        .collect::<Result<Vec<_>, RunError>>()
+        .map_err(|e| format!("{} on {}: {e}", row.model.title(), spec.name))
+}
+
+/// The ONNX backends' rollouts of one row and spec, one after another on one planner.
+fn onnx(
+    args: &Args,
+    row: Row,
+    robot: &DoubleIntegrator,
+    spec: &Spec<'_>,
+    starts: &[[f64; 4]],
+    bar: &ProgressBar,
+) -> Result<Vec<Record>, String> {
+    let decode = read(&args.models.join(format!("{}.onnx", row.model.name())))?;
+    let encoder = match row.model {
+        Model::Pastel => Some(read(&args.models.join("pastel-spec.onnx"))?),
+        Model::Pact => None,
+    };
+    let horizon = spec.horizon as u32;
+    let fail = |e: &dyn std::fmt::Display| format!("{} on {}: {e}", row.model.title(), spec.name);
+    let mut records = Vec::with_capacity(starts.len());
+    match args.backend {
+        BackendKind::Tract => {
+            let backend = pastel_rt::policy::tract::Tract::new(&decode, encoder.as_deref())
+                .map_err(|e| fail(&e))?;
+            let mut planner = Planner::new(backend, robot, horizon).map_err(|e| fail(&e))?;
+            for (i, &x0) in starts.iter().enumerate() {
+                let (record, back) =
+                    run::rollout(planner, row.model, row.mode, robot, spec, (i, x0))
+                        .map_err(|e| fail(&e))?;
+                planner = back;
+                records.push(record);
+                bar.inc(1);
+            }
+        }
+        _ => {
+            let lib = std::env::var_os("ORT_DYLIB_PATH").map_or_else(
+                || PathBuf::from(".ort/onnxruntime/capi/libonnxruntime.so.1.31.1"),
+                PathBuf::from,
+            );
+            let env = pastel_rt::policy::ort::environment(&lib).map_err(|e| {
+                format!(
+                    "ONNX Runtime at {}: {e} (install it with `pip install --no-deps --target .ort \
+                     onnxruntime==1.31.1`, or set ORT_DYLIB_PATH)",
+                    lib.display()
+                )
+            })?;
+            let backend = pastel_rt::policy::ort::Ort::new(env, &decode, encoder.as_deref())
+                .map_err(|e| fail(&e))?;
+            let mut planner = Planner::new(backend, robot, horizon).map_err(|e| fail(&e))?;
+            for (i, &x0) in starts.iter().enumerate() {
+                let (record, back) =
+                    run::rollout(planner, row.model, row.mode, robot, spec, (i, x0))
+                        .map_err(|e| fail(&e))?;
+                planner = back;
+                records.push(record);
+                bar.inc(1);
+            }
+        }
+    }
+    Ok(records)
+}

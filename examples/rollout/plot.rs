@@ -1,0 +1,277 @@
+//! The pictures of `--plot DIR`, as plain SVG text: trajectories over the regions, and the
+//! online monitor's bounds over time with the shield's interventions.
+//!
+//! Written by hand (rectangles, polylines, circles and text): `plotters` would need a font
+//! library for its text layout, and these are a few dozen elements each.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use pastel_export::scenario::{Region, Scenario};
+
+use crate::run::{Mode, Record};
+
+/// Trajectories drawn per panel.
+const SHOWN: usize = 6;
+/// A panel's size, px.
+const PANEL: f64 = 300.0;
+const PAD: f64 = 28.0;
+
+/// An SVG document being written.
+struct Svg(String);
+
+impl Svg {
+    fn new(width: f64, height: f64) -> Self {
+        let mut s = String::new();
+        let _ = write!(
+            s,
+            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" viewBox="0 0 {width} {height}" font-family="sans-serif" font-size="12">"#
+        );
+        let _ = write!(
+            s,
+            r#"<rect width="{width}" height="{height}" fill="white"/>"#
+        );
+        Svg(s)
+    }
+
+    fn rect(&mut self, (x, y, w, h): (f64, f64, f64, f64), fill: &str, stroke: &str) {
+        let _ = write!(
+            self.0,
+            r#"<rect x="{x:.1}" y="{y:.1}" width="{w:.1}" height="{h:.1}" fill="{fill}" stroke="{stroke}"/>"#
+        );
+    }
+
+    fn line(&mut self, points: &[(f64, f64)], stroke: &str, dash: bool) {
+        let pts: Vec<String> = points
+            .iter()
+            .map(|(x, y)| format!("{x:.1},{y:.1}"))
+            .collect();
+        let dash = if dash {
+            r#" stroke-dasharray="5,3""#
+        } else {
+            ""
+        };
+        let _ = write!(
+            self.0,
+            r#"<polyline points="{}" fill="none" stroke="{stroke}" stroke-width="1.5"{dash}/>"#,
+            pts.join(" ")
+        );
+    }
+
+    fn circle(&mut self, (x, y): (f64, f64), r: f64, fill: &str) {
+        let _ = write!(
+            self.0,
+            r#"<circle cx="{x:.1}" cy="{y:.1}" r="{r}" fill="{fill}"/>"#
+        );
+    }
+
+    fn text(&mut self, (x, y): (f64, f64), text: &str, anchor: &str) {
+        let escaped = text.replace('&', "&amp;").replace('<', "&lt;");
+        let _ = write!(
+            self.0,
+            r#"<text x="{x:.1}" y="{y:.1}" text-anchor="{anchor}">{escaped}</text>"#
+        );
+    }
+
+    fn save(mut self, path: &Path) -> std::io::Result<()> {
+        self.0.push_str("</svg>\n");
+        std::fs::write(path, self.0)
+    }
+}
+
+fn title(r: &Record) -> String {
+    let model = match r.model {
+        crate::run::Model::Pact => "PACT",
+        crate::run::Model::Pastel => "PASTEL",
+    };
+    match r.shield_mode {
+        None | Some(Mode::Off) => model.to_owned(),
+        Some(Mode::Safety) => format!("{model} + shield"),
+        Some(Mode::Guided) => format!("{model} + guided shield"),
+    }
+}
+
+/// Writes every picture; returns the files' names.
+pub fn all(
+    dir: &Path,
+    scenario: &Scenario,
+    specs: &[String],
+    obstacles: &[Vec<Region>],
+    records: &[Record],
+) -> std::io::Result<Vec<String>> {
+    let mut written = vec![];
+    for (s, name) in specs.iter().enumerate() {
+        let file = format!("trajectories-{name}.svg");
+        trajectories(&dir.join(&file), scenario, name, &obstacles[s], records, s)?;
+        written.push(file);
+        // The shielded rollout of this spec at which the shield intervened most.
+        let shown = records
+            .iter()
+            .filter(|r| r.spec == s && !r.ticks.is_empty())
+            .max_by_key(|r| (r.shield_changed, std::cmp::Reverse(r.start)));
+        if let Some(r) = shown {
+            let file = format!("bounds-{name}.svg");
+            bounds(&dir.join(&file), name, r)?;
+            written.push(file);
+        }
+    }
+    Ok(written)
+}
+
+/// One panel per model and wrapping: the regions, and the first rollouts' paths (green:
+/// satisfied, orange: not).
+fn trajectories(
+    path: &Path,
+    scenario: &Scenario,
+    name: &str,
+    obstacles: &[Region],
+    records: &[Record],
+    spec: usize,
+) -> std::io::Result<()> {
+    let mut groups: Vec<(String, Vec<&Record>)> = vec![];
+    for r in records.iter().filter(|r| r.spec == spec) {
+        let t = title(r);
+        match groups.iter_mut().find(|(g, _)| *g == t) {
+            Some((_, list)) => list.push(r),
+            None => groups.push((t, vec![r])),
+        }
+    }
+    let Region { x0, x1, y0, y1 } = scenario.dynamics.workspace;
+    let width = groups.len().max(1) as f64 * (PANEL + PAD) + PAD;
+    let mut svg = Svg::new(width, PANEL + 2.0 * PAD + 16.0);
+    svg.text(
+        (PAD, 18.0),
+        &format!("{name}: executed trajectories, the first {SHOWN} starts"),
+        "start",
+    );
+    for (g, (group, list)) in groups.iter().enumerate() {
+        let left = PAD + g as f64 * (PANEL + PAD);
+        let top = 2.0 * PAD;
+        let at = |x: f64, y: f64| {
+            (
+                left + (x - x0) / (x1 - x0) * PANEL,
+                top + (1.0 - (y - y0) / (y1 - y0)) * PANEL,
+            )
+        };
+        svg.rect((left, top, PANEL, PANEL), "white", "#444");
+        for (region, r) in &scenario.regions {
+            let forbidden = obstacles.contains(r);
+            let (a, b) = (at(r.x0, r.y1), at(r.x1, r.y0));
+            let fill = if forbidden { "#f4b6b6" } else { "#cfe3f7" };
+            svg.rect((a.0, a.1, b.0 - a.0, b.1 - a.1), fill, "#888");
+            svg.text(
+                ((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0 + 4.0),
+                region,
+                "middle",
+            );
+        }
+        for r in list.iter().take(SHOWN) {
+            let color = if r.satisfied { "#2a9d3a" } else { "#e07b00" };
+            let points: Vec<(f64, f64)> = r.states.iter().map(|s| at(s[0], s[1])).collect();
+            svg.line(&points, color, false);
+            if let Some(&p) = points.first() {
+                svg.circle(p, 3.0, "#222");
+            }
+        }
+        let satisfied = list.iter().filter(|r| r.satisfied).count();
+        svg.text(
+            (left + PANEL / 2.0, top - 8.0),
+            &format!("{group} ({satisfied} of {} satisfied)", list.len()),
+            "middle",
+        );
+    }
+    svg.save(path)
+}
+
+/// The monitor's bounds on ρ at time 0 of the invariants and of the mission after each tick,
+/// and the ticks at which the shield intervened.
+fn bounds(path: &Path, name: &str, r: &Record) -> std::io::Result<()> {
+    let (w, h) = (640.0, 320.0);
+    let (left, top, pw, ph) = (60.0, 40.0, w - 90.0, h - 90.0);
+    let finite = r
+        .ticks
+        .iter()
+        .flat_map(|t| [t.safety, t.mission])
+        .flatten()
+        .flat_map(|b| [b.lo, b.hi])
+        .filter(|v| v.is_finite())
+        .fold(0.5_f64, |m, v| m.max(v.abs()));
+    let lim = (finite * 1.1).min(20.0);
+    let steps = r.ticks.len().max(1) as f64;
+    // Finite values inside ±lim; an unknown bound (±∞) on its own line just outside.
+    let span = 1.3 * lim;
+    let at = |t: f64, v: f64| {
+        let v = if v.is_finite() {
+            v.clamp(-lim, lim)
+        } else {
+            1.2 * lim * v.signum()
+        };
+        (
+            left + t / steps * pw,
+            top + (1.0 - (v + span) / (2.0 * span)) * ph,
+        )
+    };
+    let mut svg = Svg::new(w, h);
+    svg.text(
+        (left, 20.0),
+        &format!(
+            "{name}, {}, start {}: the online monitor's bounds on ρ(·, 0) after each tick",
+            title(r),
+            r.start
+        ),
+        "start",
+    );
+    svg.rect((left, top, pw, ph), "white", "#444");
+    svg.line(&[at(0.0, 0.0), at(steps, 0.0)], "#999", true);
+    for v in [-lim, 0.0, lim] {
+        let p = at(0.0, v);
+        svg.text((p.0 - 6.0, p.1 + 4.0), &format!("{v:.2}"), "end");
+    }
+    for (v, label) in [(f64::INFINITY, "+∞"), (f64::NEG_INFINITY, "−∞")] {
+        let p = at(0.0, v);
+        svg.text((p.0 - 6.0, p.1 + 4.0), label, "end");
+    }
+    let series = |pick: &dyn Fn(&pastel_rt::shield::Tick) -> Option<f64>| {
+        r.ticks
+            .iter()
+            .enumerate()
+            .filter_map(|(t, tick)| pick(tick).map(|v| at(t as f64, v)))
+            .collect::<Vec<_>>()
+    };
+    let lines: [(
+        &str,
+        &str,
+        bool,
+        &dyn Fn(&pastel_rt::shield::Tick) -> Option<f64>,
+    ); 4] = [
+        ("mission, lower", "#1f5fbf", false, &|t| {
+            t.mission.map(|b| b.lo)
+        }),
+        ("mission, upper", "#1f5fbf", true, &|t| {
+            t.mission.map(|b| b.hi)
+        }),
+        ("invariants, lower", "#c0392b", false, &|t| {
+            t.safety.map(|b| b.lo)
+        }),
+        ("invariants, upper", "#c0392b", true, &|t| {
+            t.safety.map(|b| b.hi)
+        }),
+    ];
+    for (i, (label, color, dash, pick)) in lines.iter().enumerate() {
+        svg.line(&series(*pick), color, *dash);
+        let y = h - 28.0 + 14.0 * (i / 2) as f64;
+        let x = left + 170.0 * (i % 2) as f64;
+        svg.line(&[(x, y - 4.0), (x + 24.0, y - 4.0)], color, *dash);
+        svg.text((x + 30.0, y), label, "start");
+    }
+    for (t, tick) in r.ticks.iter().enumerate() {
+        if tick.intervention.is_some() {
+            svg.circle(at(t as f64, 0.0), 3.5, "#e07b00");
+        }
+    }
+    svg.circle((left + 366.0, h - 32.0), 3.5, "#e07b00");
+    svg.text((left + 376.0, h - 28.0), "the shield intervened", "start");
+    svg.text((left + 360.0, h - 14.0), "±∞: not yet determined", "start");
+    svg.text((left + pw, top + ph + 16.0), "tick", "end");
+    svg.save(path)
+}

@@ -1,0 +1,222 @@
+//! The `rollout` example (the main job), run as a process on a few initial states: the numbers
+//! it prints agree with an independent re-check of its JSON trajectories by `pastel-stl` and
+//! the scenario's dynamics; its options fail with clear errors.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use pastel_export::scenario::Scenario;
+use pastel_stl::{Trace, robustness};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The example binary that `cargo test` builds beside this test (target/<profile>/examples).
+fn example() -> PathBuf {
+    let deps = std::env::current_exe().unwrap();
+    let bin = deps
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join("examples/rollout");
+    assert!(
+        bin.exists(),
+        "{} is missing: run the whole suite (`cargo test --release`), which builds examples",
+        bin.display()
+    );
+    bin
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(example())
+        .args(args)
+        .current_dir(root())
+        .output()
+        .unwrap()
+}
+
+/// The table's cells of the row labelled `label`: each column's " / "-separated numbers.
+fn row(stdout: &str, label: &str) -> Vec<Vec<f64>> {
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with(&format!("| {label} |")))
+        .unwrap_or_else(|| panic!("no row {label} in\n{stdout}"));
+    line.trim_matches('|')
+        .split('|')
+        .skip(1)
+        .map(|cell| {
+            cell.split('/')
+                .filter_map(|v| v.trim().parse::<f64>().ok())
+                .collect()
+        })
+        .collect()
+}
+
+#[derive(serde::Deserialize)]
+struct Record {
+    model: String,
+    shield: bool,
+    shield_mode: Option<String>,
+    spec: usize,
+    states: Vec<[f64; 4]>,
+    actions: Vec<[f64; 2]>,
+    robustness: f64,
+    satisfied: bool,
+}
+
+#[test]
+fn the_printed_table_agrees_with_a_recheck_of_the_json_trajectories() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("rollouts.json");
+    let plots = dir.path().join("plots");
+    let out = run(&[
+        "--n",
+        "4",
+        "--seed",
+        "3",
+        "--json",
+        json.to_str().unwrap(),
+        "--plot",
+        plots.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let records: Vec<Record> = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(records.len(), 4 * 3 * 4, "4 rows × 3 specs × 4 starts");
+
+    let s = Scenario::load(&root().join("scenarios/paper.toml")).unwrap();
+    let robot = s.dynamics.system().unwrap();
+    let names = ["phi1", "phi2", "phi3"];
+    let formulas: Vec<_> = names.iter().map(|n| s.formula(n).unwrap()).collect();
+    for r in &records {
+        // The trajectory is the dynamics' own, with actions the actuators can do.
+        assert_eq!((r.states.len(), r.actions.len()), (31, 30));
+        for (k, u) in r.actions.iter().enumerate() {
+            assert!(robot.action_within(u), "{u:?}");
+            let next = robot.step(&r.states[k], u);
+            assert_eq!(next, r.states[k + 1], "step {k}");
+        }
+        // Its robustness, re-checked offline.
+        let mut flat = vec![];
+        for (t, x) in r.states.iter().enumerate() {
+            let u = r.actions.get(t).copied().unwrap_or([0.0; 2]);
+            flat.extend_from_slice(&[x[0], x[1], x[2], x[3], u[0], u[1]]);
+        }
+        let trace = Trace::new(&flat, 6).unwrap();
+        let rho = robustness::evaluate_vec(&formulas[r.spec], &trace).unwrap()[0];
+        assert_eq!(rho, r.robustness);
+        assert_eq!(r.satisfied, rho > 0.0);
+        assert_eq!(r.shield, r.shield_mode.is_some());
+        // Shielded rollouts never enter the obstacle.
+        if r.shield && r.spec < 2 {
+            assert!(
+                r.states
+                    .iter()
+                    .all(|x| !s.regions["O1"].contains(x[0], x[1]))
+            );
+        }
+    }
+    // The printed satisfaction and mean robustness are the records'.
+    for (label, model, mode) in [
+        ("PACT", "pact", None),
+        ("PASTEL", "pastel", None),
+        ("PASTEL + shield (safety)", "pastel", Some("safety")),
+        ("PASTEL + shield (guided, K = 2)", "pastel", Some("guided")),
+    ] {
+        let cells = row(&stdout, label);
+        for spec in 0..3 {
+            let mine: Vec<&Record> = records
+                .iter()
+                .filter(|r| r.model == model && r.shield_mode.as_deref() == mode && r.spec == spec)
+                .collect();
+            assert_eq!(mine.len(), 4);
+            let satisfied = 100.0 * mine.iter().filter(|r| r.satisfied).count() as f64 / 4.0;
+            assert_eq!(cells[0][spec], satisfied.round(), "{label} spec {spec}");
+            let mean = mine.iter().map(|r| r.robustness).sum::<f64>() / 4.0;
+            assert!((cells[1][spec] - mean).abs() <= 5e-4, "{label} spec {spec}");
+        }
+    }
+    assert!(stdout.contains("PASTEL (paper) | 26 | 75 | 71"));
+    for name in names {
+        for kind in ["trajectories", "bounds"] {
+            let svg = std::fs::read_to_string(plots.join(format!("{kind}-{name}.svg"))).unwrap();
+            assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        }
+    }
+}
+
+#[test]
+fn a_spec_file_runs_in_place_of_the_scenarios_specs() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("edited.stl");
+    // A moved goal and a second forbidden box, over the scenario's named regions.
+    std::fs::write(
+        &spec,
+        "F[0,25] (x >= 8 & y >= 8) & G[0,30] !O1 & G[0,30] !R1",
+    )
+    .unwrap();
+    let out = run(&[
+        "--n",
+        "3",
+        "--shield",
+        "safety",
+        "--spec-file",
+        spec.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("specs edited"), "{stdout}");
+    // Both regions the spec negates count as obstacles, and the shield keeps out of both.
+    assert_eq!(row(&stdout, "PASTEL + shield (safety)")[2], vec![0.0]);
+    assert!(!stdout.contains("(paper)"));
+}
+
+fn fails_with(args: &[&str], needle: &str) {
+    let out = run(args);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{args:?} succeeded");
+    assert!(stderr.contains(needle), "{args:?}: {stderr}");
+}
+
+#[test]
+fn bad_options_end_in_clear_errors() {
+    fails_with(&["--n", "0"], "--n 0");
+    fails_with(&["--n", "-3"], "-3");
+    fails_with(&["--n", "1e9"], "--n");
+    fails_with(&["--candidates", "65"], "--candidates 65");
+    fails_with(&["--sigma", "NaN"], "--sigma");
+    fails_with(&["--sigma", "inf"], "--sigma");
+    fails_with(&["--threads", "0"], "--threads 0");
+    fails_with(&["--backend", "cuda"], "cuda");
+    fails_with(&["--shield", "maybe"], "maybe");
+    fails_with(&["--scenario", "no/such.toml"], "no/such.toml");
+    fails_with(&["--spec-file", "no/such.stl"], "no/such.stl");
+    fails_with(&["--models", "/nonexistent", "--n", "1"], "/nonexistent");
+    fails_with(
+        &["--shield", "guided", "--backend", "tract"],
+        "needs --backend native",
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.stl");
+    std::fs::write(&bad, "F[0,10] (x >= ").unwrap();
+    fails_with(&["--spec-file", bad.to_str().unwrap()], "spec bad");
+    std::fs::write(&bad, "F[0,10] Q7").unwrap();
+    fails_with(&["--spec-file", bad.to_str().unwrap()], "Q7");
+    let huge = dir.path().join("huge.stl");
+    std::fs::write(&huge, vec![b' '; (1 << 20) + 1]).unwrap();
+    fails_with(&["--spec-file", huge.to_str().unwrap()], "at most");
+    fails_with(
+        &["--n", "1", "--json", "/nonexistent/dir/out.json"],
+        "--json /nonexistent/dir/out.json",
+    );
+}

@@ -170,11 +170,12 @@ fn rollout() -> Result<(), u8> {
         &mut actions,
     )
     .map_err(|_| 35)?;
-    let imagined_ticks = shield
+    // The last tick still scored its candidates (with nothing left to imagine).
+    let scored = shield
         .policy()
         .last_look_ahead()
-        .map_or(0, |look| look.imagined_ticks);
-    if !states.iter().all(|s| robot.state_within(s) && outside(s)) || imagined_ticks == 0 {
+        .is_some_and(|look| look.candidates > 0 && look.best.is_some());
+    if !states.iter().all(|s| robot.state_within(s) && outside(s)) || !scored {
         return Err(36);
     }
     let finite = states.iter().flatten().all(|v| v.is_finite());

@@ -59,6 +59,10 @@ struct Args {
     /// Where the models are: NAME.pstw (native), NAME.onnx and pastel-spec.onnx (tract, ort)
     #[arg(long, default_value = "models")]
     models: PathBuf,
+    /// PASTEL's weight file for the native backend, instead of MODELS/pastel.pstw (another
+    /// checkpoint exported with `pastel-export export`)
+    #[arg(long, value_name = "FILE")]
+    pastel_weights: Option<PathBuf>,
     /// The runtime that decodes
     #[arg(long, value_enum, default_value_t = BackendKind::Native)]
     backend: BackendKind,
@@ -279,7 +283,8 @@ fn evaluate(args: Args) -> Result<(), String> {
             };
             let batch = match args.backend {
                 BackendKind::Native => {
-                    native(&args.models, *row, guidance, &robot, &spec, &starts, &bar)?
+                    let weights = weight_file(&args, row.model);
+                    native(&weights, *row, guidance, &robot, &spec, &starts, &bar)?
                 }
                 BackendKind::Tract | BackendKind::Ort => {
                     onnx(&args, *row, &robot, &spec, &starts, &bar)?
@@ -313,16 +318,46 @@ fn evaluate(args: Args) -> Result<(), String> {
     }
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
-        let written = plot::all(dir, &scenario, &specs.names, &specs.obstacles, &records)
+        let mut written = plot::all(dir, &scenario, &specs.names, &specs.obstacles, &records)
             .map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+        // Where PASTEL looks, on its first bare rollout of each spec.
+        for (s, name) in specs.names.iter().enumerate() {
+            let Some(r) = records
+                .iter()
+                .find(|r| r.model == Model::Pastel && !r.shield && r.spec == s)
+            else {
+                continue;
+            };
+            let path = weight_file(&args, Model::Pastel);
+            let (kinds, rows) = attention(&path, &scenario, &specs.tokens[s], r)?;
+            let file = format!("attention-{name}.svg");
+            let title = format!("{name}, PASTEL, start {}", r.start);
+            let (on_spec, share) = plot::attention(&dir.join(&file), &title, &kinds, &rows)
+                .map_err(|e| format!("--plot {}: {e}", dir.display()))?;
+            println!(
+                "attention, {name}: state tokens put {:.1} % of their last-block attention on spec \
+                 tokens, which are {:.1} % of the tokens they see",
+                100.0 * on_spec,
+                100.0 * share
+            );
+            written.push(file);
+        }
         println!("\npictures: {}", written.join(", "));
     }
     Ok(())
 }
 
+/// The native weight file of `model`.
+fn weight_file(args: &Args, model: Model) -> PathBuf {
+    match (model, &args.pastel_weights) {
+        (Model::Pastel, Some(path)) => path.clone(),
+        _ => args.models.join(format!("{}.pstw", model.name())),
+    }
+}
+
 /// The native backend's rollouts of one row and spec, on all cores.
 fn native(
-    models: &Path,
+    path: &Path,
     row: Row,
     guidance: Guidance,
     robot: &DoubleIntegrator,
@@ -330,8 +365,7 @@ fn native(
     starts: &[[f64; 4]],
     bar: &ProgressBar,
 ) -> Result<Vec<Record>, String> {
-    let path = models.join(format!("{}.pstw", row.model.name()));
-    let file = AlignedBytes::new(&read(&path)?);
+    let file = AlignedBytes::new(&read(path)?);
     let weights =
         Weights::parse(file.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
     let len = KvCache::required_len(weights.header());
@@ -430,4 +464,50 @@ fn onnx(
         }
     }
     Ok(records)
+}
+
+/// PASTEL's last-block self-attention at every token of the executed rollout `r`, decoded
+/// again on a fresh cache (the same tokens the planner decoded: per tick the executed action,
+/// the spec token, the state).
+fn attention(
+    path: &Path,
+    scenario: &Scenario,
+    tokens: &SpecTokens,
+    r: &Record,
+) -> Result<(Vec<plot::Kind>, Vec<Vec<f32>>), String> {
+    use pastel_rt::{Decoder, Token};
+    let file = AlignedBytes::new(&read(path)?);
+    let weights =
+        Weights::parse(file.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
+    let decoder = Decoder::new(weights);
+    let mut buf = vec![0.0_f32; KvCache::required_len(weights.header())];
+    let mut cache = KvCache::new(weights.header(), &mut buf).map_err(|e| e.to_string())?;
+    let bounds = scenario.dynamics.channel_bounds();
+    let scale = pastel_stl::tokens::Scale::new(
+        scenario.dynamics.horizon,
+        bounds.map(|b| b.0),
+        bounds.map(|b| b.1),
+    )
+    .map_err(|e| format!("{e:?}"))?;
+    decoder
+        .load_spec(&mut cache, tokens, &scale)
+        .map_err(|e| e.to_string())?;
+    let mut sequence = vec![];
+    for (t, x) in r.states.iter().take(r.actions.len()).enumerate() {
+        if t > 0 {
+            let u = r.actions[t - 1].map(|v| v as f32);
+            sequence.push((plot::Kind::Action, Token::Action(u)));
+        }
+        sequence.push((plot::Kind::Spec, Token::Spec));
+        sequence.push((plot::Kind::State, Token::State(x.map(|v| v as f32))));
+    }
+    let mut weights_at = vec![0.0_f32; cache.capacity()];
+    let mut rows = vec![];
+    for (_, token) in &sequence {
+        decoder
+            .step_observed(&mut cache, *token, &mut weights_at)
+            .map_err(|e| e.to_string())?;
+        rows.push(weights_at[..cache.position()].to_vec());
+    }
+    Ok((sequence.iter().map(|(k, _)| *k).collect(), rows))
 }

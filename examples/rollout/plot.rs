@@ -275,3 +275,87 @@ fn bounds(path: &Path, name: &str, r: &Record) -> std::io::Result<()> {
     svg.text((left + pw, top + ph + 16.0), "tick", "end");
     svg.save(path)
 }
+
+/// What a token is, for the attention picture.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    Spec,
+    State,
+    Action,
+}
+
+/// A heatmap of one rollout's last-block self-attention (row: the token that looks, column:
+/// the token it looks at, causal), spec-token columns marked; returns the mean weight the
+/// state tokens put on spec tokens, and the share spec tokens have of their visible past.
+pub fn attention(
+    path: &Path,
+    title: &str,
+    kinds: &[Kind],
+    rows: &[Vec<f32>],
+) -> std::io::Result<(f64, f64)> {
+    let n = kinds.len();
+    let cell = 5.0;
+    let (left, top) = (50.0, 50.0);
+    let side = cell * n as f64;
+    let mut svg = Svg::new((left + side + 30.0).max(640.0), top + side + 60.0);
+    svg.text((left, 20.0), title, "start");
+    svg.text(
+        (left, 36.0),
+        "last block's self-attention, heads averaged (√weight); red ticks: spec tokens",
+        "start",
+    );
+    for (k, kind) in kinds.iter().enumerate() {
+        if *kind == Kind::Spec {
+            let x = left + k as f64 * cell;
+            svg.rect((x, top - 6.0, cell, 4.0), "#c0392b", "none");
+            svg.rect(
+                (left - 6.0, top + k as f64 * cell, 4.0, cell),
+                "#c0392b",
+                "none",
+            );
+        }
+    }
+    svg.rect((left, top, side, side), "#f8f8f8", "#444");
+    let (mut on_spec, mut share, mut states) = (0.0, 0.0, 0);
+    for (q, row) in rows.iter().enumerate() {
+        for (k, &w) in row.iter().enumerate() {
+            let v = f64::from(w).clamp(0.0, 1.0).sqrt();
+            if v < 0.02 {
+                continue;
+            }
+            let shade = (255.0 * (1.0 - v)).round() as u8;
+            let fill = format!("rgb({shade},{shade},255)");
+            svg.rect(
+                (left + k as f64 * cell, top + q as f64 * cell, cell, cell),
+                &fill,
+                "none",
+            );
+        }
+        if kinds[q] == Kind::State {
+            let spec: f64 = row
+                .iter()
+                .zip(kinds)
+                .filter(|(_, k)| **k == Kind::Spec)
+                .map(|(w, _)| f64::from(*w))
+                .sum();
+            let visible = kinds[..=q].iter().filter(|k| **k == Kind::Spec).count();
+            on_spec += spec;
+            share += visible as f64 / (q + 1) as f64;
+            states += 1;
+        }
+    }
+    let (on_spec, share) = (on_spec / states.max(1) as f64, share / states.max(1) as f64);
+    svg.text(
+        (left, top + side + 20.0),
+        &format!(
+            "state tokens put {:.0} % of their attention on spec tokens (spec tokens are {:.0} % \
+             of what they see)",
+            100.0 * on_spec,
+            100.0 * share
+        ),
+        "start",
+    );
+    svg.text((left + side, top + side + 36.0), "key position →", "end");
+    svg.save(path)?;
+    Ok((on_spec, share))
+}

@@ -55,6 +55,11 @@ pub enum DecodeError {
     NoSpec,
     /// A spec embedding of the wrong length or with a NaN or infinity.
     BadSpec,
+    /// [`Decoder::step_observed`]'s attention buffer is shorter than the token's position + 1.
+    AttentionBuffer {
+        /// Weights the token has (its position + 1).
+        needed: usize,
+    },
 }
 
 impl core::fmt::Display for DecodeError {
@@ -76,6 +81,10 @@ impl core::fmt::Display for DecodeError {
             DecodeError::BadSpec => write!(
                 f,
                 "the spec embedding has the wrong length or a NaN or infinity"
+            ),
+            DecodeError::AttentionBuffer { needed } => write!(
+                f,
+                "the attention buffer needs at least {needed} values (the position + 1)"
             ),
         }
     }
@@ -318,6 +327,35 @@ impl<'w> Decoder<'w> {
     /// # Errors
     /// [`DecodeError`]; the cache is unchanged on error.
     pub fn step(&self, cache: &mut KvCache<'_>, token: Token) -> Result<Prediction, DecodeError> {
+        self.decode(cache, token, None)
+    }
+
+    /// [`Decoder::step`], and where the token looked: `attention[..=pos]` receives the last
+    /// block's self-attention weights over positions `0..=pos` (the token's own included),
+    /// averaged over the heads, which sum to 1. The same prediction as `step`, bit for bit.
+    ///
+    /// # Errors
+    /// [`DecodeError::AttentionBuffer`] if `attention` is shorter than `pos + 1`, and the
+    /// errors of [`Decoder::step`]; the cache is unchanged on error.
+    pub fn step_observed(
+        &self,
+        cache: &mut KvCache<'_>,
+        token: Token,
+        attention: &mut [f32],
+    ) -> Result<Prediction, DecodeError> {
+        let needed = cache.len + 1;
+        let Some(weights) = attention.get_mut(..needed) else {
+            return Err(DecodeError::AttentionBuffer { needed });
+        };
+        self.decode(cache, token, Some(weights))
+    }
+
+    fn decode(
+        &self,
+        cache: &mut KvCache<'_>,
+        token: Token,
+        mut attention: Option<&mut [f32]>,
+    ) -> Result<Prediction, DecodeError> {
         let p = self.parts;
         let h = self.weights.header();
         if cache.parts != p {
@@ -375,6 +413,9 @@ impl<'w> Decoder<'w> {
 
         // The decoder blocks.
         let scale = 1.0 / sqrtf(p.head_dim as f32);
+        if let Some(a) = attention.as_deref_mut() {
+            a.fill(0.0);
+        }
         for layer in 0..p.layers {
             let w = self.index.blocks + BLOCK * layer;
             layer_norm(xn, x, self.t(w), self.t(w + 1), eps);
@@ -397,6 +438,13 @@ impl<'w> Decoder<'w> {
                     &mut scores[..=pos],
                     scale,
                 );
+                if layer + 1 == p.layers
+                    && let Some(a) = attention.as_deref_mut()
+                {
+                    for (a, s) in a.iter_mut().zip(&scores[..=pos]) {
+                        *a += s / p.heads as f32;
+                    }
+                }
             }
             dense(z, y, self.t(w + 4), self.t(w + 5));
             add(x, z);
@@ -567,6 +615,46 @@ mod tests {
                     .unwrap(),
                 first
             );
+        }
+    }
+
+    #[test]
+    fn an_observed_step_predicts_the_same_and_its_weights_sum_to_one() {
+        let h = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        let bytes = file(&h);
+        let w = words(&bytes);
+        let decoder =
+            Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+        let (mut a, mut b) = (
+            vec![0.0; KvCache::required_len(&h)],
+            vec![0.0; KvCache::required_len(&h)],
+        );
+        let mut plain = KvCache::new(&h, &mut a).unwrap();
+        let mut seen = KvCache::new(&h, &mut b).unwrap();
+        for c in [&mut plain, &mut seen] {
+            decoder.set_spec(c, &vec![0.3; h.d_model as usize]).unwrap();
+        }
+        let mut attention = vec![f32::NAN; 8];
+        let tokens = [
+            Token::Spec,
+            Token::State([1.0, 2.0, 0.1, 0.0]),
+            Token::Action([0.2, -0.1]),
+            Token::Spec,
+        ];
+        for (pos, token) in tokens.into_iter().enumerate() {
+            let expected = decoder.step(&mut plain, token).unwrap();
+            // Too short a buffer is refused, and changes nothing.
+            assert_eq!(
+                decoder.step_observed(&mut seen, token, &mut attention[..pos]),
+                Err(DecodeError::AttentionBuffer { needed: pos + 1 })
+            );
+            assert_eq!(
+                decoder.step_observed(&mut seen, token, &mut attention),
+                Ok(expected)
+            );
+            let sum: f32 = attention[..=pos].iter().sum();
+            assert!((sum - 1.0).abs() < 1e-5, "{sum}");
+            assert!(attention[..=pos].iter().all(|w| (0.0..=1.0).contains(w)));
         }
     }
 

@@ -287,7 +287,14 @@ const MAX_BRAKE: usize = 64;
 /// them for its whole duration (rolled through the dynamics step by step, then the resting
 /// state checked against every window still open). Otherwise the shield executes the closest
 /// action (in ‖·‖₂ to the clamped proposal) that passes both, from a grid of [`GRID`]² actions
-/// over the box and the backup's own action.
+/// over the box and the backup's own action (`Closest::Qp` with the feature `qp`: a convex
+/// QP first, the grid's pick as its fallback).
+///
+/// For an invariant `G[a,b] ψ` with `ψ` timeless, what a copy of the spec's online monitor
+/// stepped one sample ahead would say about it is whether `ψ` holds at that sample (inside the
+/// window); the check evaluates `ψ` there directly, so a look-ahead copies no monitor at all,
+/// whatever the number of candidates and braking steps. The monitor itself runs on the
+/// executed samples, for the report.
 ///
 /// **Why it holds.** If the action executed at tick t passed (b), the state at t + 1 lies on a
 /// braking trajectory verified to the end. The backup's action there leads to the next state of

@@ -197,6 +197,7 @@ fn bad_options_end_in_clear_errors() {
     fails_with(&["--sigma", "NaN"], "--sigma");
     fails_with(&["--sigma", "inf"], "--sigma");
     fails_with(&["--threads", "0"], "--threads 0");
+    fails_with(&["--threads", "100000"], "--threads 100000");
     fails_with(&["--backend", "cuda"], "cuda");
     fails_with(&["--shield", "maybe"], "maybe");
     fails_with(&["--scenario", "no/such.toml"], "no/such.toml");

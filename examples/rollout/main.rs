@@ -81,7 +81,7 @@ struct Args {
     /// Write SVG pictures into DIR (trajectories, the online monitor's bounds)
     #[arg(long, value_name = "DIR")]
     plot: Option<PathBuf>,
-    /// Worker threads for the native backend [default: the number of cores]
+    /// Worker threads for the native backend, 1..=1024 [default: the number of cores]
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -232,8 +232,10 @@ fn evaluate(args: Args) -> Result<(), String> {
     if !(0.0..=10.0).contains(&args.sigma) {
         return Err(format!("--sigma {}: must be in 0..=10", args.sigma));
     }
-    if args.threads == Some(0) {
-        return Err("--threads 0: at least one".into());
+    if let Some(t) = args.threads
+        && !(1..=1024).contains(&t)
+    {
+        return Err(format!("--threads {t}: must be in 1..=1024"));
     }
     let scenario = Scenario::load(&args.scenario)
         .map_err(|e| format!("--scenario {}: {e}", args.scenario.display()))?;
@@ -421,22 +423,12 @@ fn onnx(
         Model::Pastel => Some(read(&args.models.join("pastel-spec.onnx"))?),
         Model::Pact => None,
     };
-    let horizon = spec.horizon as u32;
     let fail = |e: &dyn std::fmt::Display| format!("{} on {}: {e}", row.model.title(), spec.name);
-    let mut records = Vec::with_capacity(starts.len());
     match args.backend {
         BackendKind::Tract => {
             let backend = pastel_rt::policy::tract::Tract::new(&decode, encoder.as_deref())
                 .map_err(|e| fail(&e))?;
-            let mut planner = Planner::new(backend, robot, horizon).map_err(|e| fail(&e))?;
-            for (i, &x0) in starts.iter().enumerate() {
-                let (record, back) =
-                    run::rollout(planner, row.model, row.mode, robot, spec, (i, x0))
-                        .map_err(|e| fail(&e))?;
-                planner = back;
-                records.push(record);
-                bar.inc(1);
-            }
+            one_by_one(backend, row, robot, spec, starts, bar).map_err(|e| fail(&e))
         }
         _ => {
             let lib = std::env::var_os("ORT_DYLIB_PATH").map_or_else(
@@ -452,16 +444,31 @@ fn onnx(
             })?;
             let backend = pastel_rt::policy::ort::Ort::new(env, &decode, encoder.as_deref())
                 .map_err(|e| fail(&e))?;
-            let mut planner = Planner::new(backend, robot, horizon).map_err(|e| fail(&e))?;
-            for (i, &x0) in starts.iter().enumerate() {
-                let (record, back) =
-                    run::rollout(planner, row.model, row.mode, robot, spec, (i, x0))
-                        .map_err(|e| fail(&e))?;
-                planner = back;
-                records.push(record);
-                bar.inc(1);
-            }
+            one_by_one(backend, row, robot, spec, starts, bar).map_err(|e| fail(&e))
         }
+    }
+}
+
+/// Every start's rollout on one planner over `backend`, one after another.
+fn one_by_one<B: pastel_rt::policy::Backend>(
+    backend: B,
+    row: Row,
+    robot: &DoubleIntegrator,
+    spec: &Spec<'_>,
+    starts: &[[f64; 4]],
+    bar: &ProgressBar,
+) -> Result<Vec<Record>, RunError>
+where
+    B::Error: std::fmt::Display,
+{
+    let mut planner =
+        Planner::new(backend, robot, spec.horizon as u32).map_err(|e| RunError(e.to_string()))?;
+    let mut records = Vec::with_capacity(starts.len());
+    for (i, &x0) in starts.iter().enumerate() {
+        let (record, back) = run::rollout(planner, row.model, row.mode, robot, spec, (i, x0))?;
+        planner = back;
+        records.push(record);
+        bar.inc(1);
     }
     Ok(records)
 }

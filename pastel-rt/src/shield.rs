@@ -484,22 +484,8 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         values: &mut [f64; N],
     ) -> bool {
         let sample = [state[0], state[1], state[2], state[3], action[0], action[1]];
-        let t = t as u64;
         let mut computed = false;
-        for c in self.split.invariants() {
-            let Conjunct::Invariant {
-                interval,
-                body,
-                reads_actions,
-                ..
-            } = *c
-            else {
-                continue;
-            };
-            let open = interval.hi.is_none_or(|hi| t <= u64::from(hi));
-            if reads_actions != actions || !(open && (onward || t >= u64::from(interval.lo))) {
-                continue;
-            }
+        for body in self.open_invariants(actions, t, onward) {
             if !computed {
                 timeless_values(self.formula, &sample, values);
                 computed = true;
@@ -510,6 +496,31 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
             }
         }
         true
+    }
+
+    /// The bodies of the invariants that read the actions (`actions`) or only the state, whose
+    /// window contains `t` (or any time from `t` on, with `onward`).
+    fn open_invariants(
+        &self,
+        actions: bool,
+        t: usize,
+        onward: bool,
+    ) -> impl Iterator<Item = NodeId> + '_ {
+        let t = t as u64;
+        self.split.invariants().filter_map(move |c| match *c {
+            Conjunct::Invariant {
+                interval,
+                body,
+                reads_actions,
+                ..
+            } if reads_actions == actions
+                && interval.hi.is_none_or(|hi| t <= u64::from(hi))
+                && (onward || t >= u64::from(interval.lo)) =>
+            {
+                Some(body)
+            }
+            _ => None,
+        })
     }
 
     /// The backup's action at `state`: full deceleration toward rest on each axis, then hold.
@@ -717,8 +728,8 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         Some(pass)
     }
 
-    /// The half-spaces of the invariants that read the actions (`actions`) or only the state,
-    /// open at time `t` (or at any time from `t` on, with `onward`), linearised at `values`.
+    /// The half-spaces of the invariants [`Shield::open_invariants`] yields, linearised at
+    /// `values`.
     #[cfg(feature = "qp")]
     fn linearised(
         &self,
@@ -728,22 +739,8 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         values: &[f64; N],
         out: &mut std::vec::Vec<qp::HalfSpace>,
     ) -> Option<()> {
-        for c in self.split.invariants() {
-            let Conjunct::Invariant {
-                interval,
-                body,
-                reads_actions,
-                ..
-            } = *c
-            else {
-                continue;
-            };
-            let t = t as u64;
-            let open = interval.hi.is_none_or(|hi| t <= u64::from(hi))
-                && (onward || t >= u64::from(interval.lo));
-            if reads_actions == actions && open {
-                qp::linearise(self.formula, body, true, values, MARGIN, out)?;
-            }
+        for body in self.open_invariants(actions, t, onward) {
+            qp::linearise(self.formula, body, true, values, MARGIN, out)?;
         }
         Some(())
     }

@@ -75,6 +75,18 @@ struct Scripted {
     tick: usize,
 }
 
+impl Scripted {
+    /// `kind`, aiming at the middle of the workspace, its own draws seeded from `draw`.
+    fn new(kind: Adversary, draw: &mut Draw) -> Self {
+        Scripted {
+            kind,
+            draw: Draw(draw.unit().to_bits()),
+            target: [5.0, 5.0],
+            tick: 0,
+        }
+    }
+}
+
 impl Policy for Scripted {
     type Error = core::convert::Infallible;
     fn reset(&mut self, _: &SpecTokens) -> Result<(), Self::Error> {
@@ -181,12 +193,7 @@ fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
         for kind in adversaries {
             for _ in 0..500 {
                 let x0 = start(&mut draw, &body);
-                let scripted = |draw: &mut Draw| Scripted {
-                    kind,
-                    draw: Draw(draw.unit().to_bits()),
-                    target: [5.0, 5.0],
-                    tick: 0,
-                };
+                let scripted = |draw: &mut Draw| Scripted::new(kind, draw);
                 let mut shield = Shield::new(scripted(&mut draw), &phi, robot).unwrap();
                 let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
                 let out =
@@ -270,12 +277,7 @@ fn an_action_limit_in_the_spec_is_kept_too() {
     for kind in [Adversary::Random, Adversary::Garbage, Adversary::Obstacle] {
         for _ in 0..300 {
             let x0 = start(&mut draw, &state_body);
-            let policy = Scripted {
-                kind,
-                draw: Draw(draw.unit().to_bits()),
-                target: [5.0, 5.0],
-                tick: 0,
-            };
+            let policy = Scripted::new(kind, &mut draw);
             let mut shield = Shield::new(policy, &phi, robot).unwrap();
             let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
             rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
@@ -300,12 +302,7 @@ fn every_tick_reports_sound_bounds_on_the_invariants_and_the_mission() {
         for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Saturated] {
             for _ in 0..20 {
                 let x0 = start(&mut draw, &body);
-                let policy = Scripted {
-                    kind,
-                    draw: Draw(draw.unit().to_bits()),
-                    target: [5.0, 5.0],
-                    tick: 0,
-                };
+                let policy = Scripted::new(kind, &mut draw);
                 let mut shield = Shield::new(policy, &phi, robot()).unwrap();
                 let (states, actions, ticks) = episode(&mut shield, &tokens, x0);
                 // The exact robustness of the whole spec on what was executed.
@@ -343,12 +340,7 @@ fn every_tick_reports_sound_bounds_on_the_invariants_and_the_mission() {
 fn a_spec_the_monitor_cannot_run_is_shielded_without_bounds() {
     let phi = parse("F[0,20] R2 & G !O1");
     let tokens = SpecTokens::encode(&phi).unwrap();
-    let policy = Scripted {
-        kind: Adversary::Obstacle,
-        draw: Draw(1),
-        target: [5.0, 5.0],
-        tick: 0,
-    };
+    let policy = Scripted::new(Adversary::Obstacle, &mut Draw(1));
     let mut shield = Shield::new(policy, &phi, robot()).unwrap();
     let (states, _, ticks) = episode(&mut shield, &tokens, [1.0, 1.0, 0.0, 0.0]);
     assert!(
@@ -426,12 +418,7 @@ fn the_qp_corrects_less_than_the_grid_and_keeps_the_invariants() {
         for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Edge] {
             for _ in 0..40 {
                 let x0 = start(&mut draw, &body);
-                let policy = Scripted {
-                    kind,
-                    draw: Draw(draw.unit().to_bits()),
-                    target: [5.0, 5.0],
-                    tick: 0,
-                };
+                let policy = Scripted::new(kind, &mut draw);
                 let mut shield = Shield::new(policy, &phi, robot()).unwrap();
                 shield.set_closest(Closest::Qp);
                 let (states, actions, ticks) = episode(&mut shield, &tokens, x0);

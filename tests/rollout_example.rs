@@ -130,16 +130,17 @@ fn the_printed_table_agrees_with_a_recheck_of_the_json_trajectories() {
         ("PASTEL + shield (guided, K = 2)", "pastel", Some("guided")),
     ] {
         let cells = row(&stdout, label);
-        for spec in 0..3 {
+        assert_eq!((cells[0].len(), cells[1].len()), (3, 3), "{label}");
+        for (spec, (&printed_sat, &printed_rho)) in cells[0].iter().zip(&cells[1]).enumerate() {
             let mine: Vec<&Record> = records
                 .iter()
                 .filter(|r| r.model == model && r.shield_mode.as_deref() == mode && r.spec == spec)
                 .collect();
             assert_eq!(mine.len(), 4);
             let satisfied = 100.0 * mine.iter().filter(|r| r.satisfied).count() as f64 / 4.0;
-            assert_eq!(cells[0][spec], satisfied.round(), "{label} spec {spec}");
+            assert_eq!(printed_sat, satisfied.round(), "{label} spec {spec}");
             let mean = mine.iter().map(|r| r.robustness).sum::<f64>() / 4.0;
-            assert!((cells[1][spec] - mean).abs() <= 5e-4, "{label} spec {spec}");
+            assert!((printed_rho - mean).abs() <= 5e-4, "{label} spec {spec}");
         }
     }
     assert!(stdout.contains("PASTEL (paper) | 26 | 75 | 71"));

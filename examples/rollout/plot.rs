@@ -238,27 +238,23 @@ fn bounds(path: &Path, name: &str, r: &Record) -> std::io::Result<()> {
             .filter_map(|(t, tick)| pick(tick).map(|v| at(t as f64, v)))
             .collect::<Vec<_>>()
     };
-    let lines: [(
-        &str,
-        &str,
-        bool,
-        &dyn Fn(&pastel_rt::shield::Tick) -> Option<f64>,
-    ); 4] = [
-        ("mission, lower", "#1f5fbf", false, &|t| {
+    type Pick = fn(&pastel_rt::shield::Tick) -> Option<f64>;
+    let lines: [(&str, &str, bool, Pick); 4] = [
+        ("mission, lower", "#1f5fbf", false, |t| {
             t.mission.map(|b| b.lo)
         }),
-        ("mission, upper", "#1f5fbf", true, &|t| {
+        ("mission, upper", "#1f5fbf", true, |t| {
             t.mission.map(|b| b.hi)
         }),
-        ("invariants, lower", "#c0392b", false, &|t| {
+        ("invariants, lower", "#c0392b", false, |t| {
             t.safety.map(|b| b.lo)
         }),
-        ("invariants, upper", "#c0392b", true, &|t| {
+        ("invariants, upper", "#c0392b", true, |t| {
             t.safety.map(|b| b.hi)
         }),
     ];
     for (i, (label, color, dash, pick)) in lines.iter().enumerate() {
-        svg.line(&series(*pick), color, *dash);
+        svg.line(&series(pick), color, *dash);
         let y = h - 28.0 + 14.0 * (i / 2) as f64;
         let x = left + 170.0 * (i % 2) as f64;
         svg.line(&[(x, y - 4.0), (x + 24.0, y - 4.0)], color, *dash);

@@ -113,9 +113,19 @@ pub struct Spec<'a> {
     pub horizon: usize,
 }
 
+/// What [`drive`] saw of one rollout.
+struct Driven {
+    states: Vec<[f64; 4]>,
+    actions: Vec<[f64; 2]>,
+    /// Ticks whose proposal was outside the actuator box.
+    outside: usize,
+    ticks: Vec<Tick>,
+    /// Mean tick time, ns.
+    latency: f64,
+}
+
 /// Steps `policy` from `x0` over `horizon` ticks through `robot`; `report` reads the shield's
-/// tick after each `act`. Returns the states, the executed actions, the proposals outside the
-/// box, the ticks' reports and the mean tick time.
+/// tick after each `act`.
 fn drive<P: Policy>(
     policy: &mut P,
     robot: &DoubleIntegrator,
@@ -123,7 +133,7 @@ fn drive<P: Policy>(
     x0: [f64; 4],
     horizon: usize,
     report: impl Fn(&P) -> Option<Tick>,
-) -> Result<(Vec<[f64; 4]>, Vec<[f64; 2]>, usize, Vec<Tick>, f64), RunError>
+) -> Result<Driven, RunError>
 where
     P::Error: std::fmt::Display,
 {
@@ -150,13 +160,13 @@ where
         states.push(x);
         actions.push(executed);
     }
-    Ok((
+    Ok(Driven {
         states,
         actions,
         outside,
         ticks,
-        nanos / horizon.max(1) as f64,
-    ))
+        latency: nanos / horizon.max(1) as f64,
+    })
 }
 
 /// ρ(φ, 0) of an executed trajectory: states with the executed actions, the last one zero.
@@ -174,20 +184,14 @@ pub fn robustness_of(formula: &SpecFormula, states: &[[f64; 4]], actions: &[[f64
 }
 
 /// Measures an executed rollout into its record.
-#[allow(clippy::too_many_arguments)]
-fn record(
-    model: Model,
-    mode: Mode,
-    spec: &Spec<'_>,
-    start: usize,
-    (states, actions, outside, ticks, latency): (
-        Vec<[f64; 4]>,
-        Vec<[f64; 2]>,
-        usize,
-        Vec<Tick>,
-        f64,
-    ),
-) -> Record {
+fn record(model: Model, mode: Mode, spec: &Spec<'_>, start: usize, run: Driven) -> Record {
+    let Driven {
+        states,
+        actions,
+        outside,
+        ticks,
+        latency,
+    } = run;
     let robustness = robustness_of(spec.formula, &states, &actions);
     let obstacle_hit = states
         .iter()

@@ -307,6 +307,9 @@ fn evaluate(args: Args) -> Result<(), String> {
         args.seed,
         guidance,
     );
+    if let Some(path) = &args.pastel_weights {
+        println!("\n(PASTEL's rows: the weights of {})", path.display());
+    }
     if let Some(path) = &args.json {
         let file =
             std::fs::File::create(path).map_err(|e| format!("--json {}: {e}", path.display()))?;

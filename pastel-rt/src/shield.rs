@@ -200,8 +200,9 @@ pub enum Closest {
     /// The closest of the [`GRID`]² candidates over the actuator box and the backup's action.
     #[default]
     Grid,
-    /// A `clarabel` QP over the linearised invariants of the next step, checked like any
-    /// candidate, the grid's pick as the fallback (feature `qp`, std).
+    /// A `clarabel` QP over the invariants linearised along the next step and its braking
+    /// manoeuvre, checked like any candidate, the grid's pick as the fallback (feature `qp`,
+    /// std: the solver allocates, so a tick that intervenes is not allocation-free).
     #[cfg(feature = "qp")]
     Qp,
 }

@@ -137,14 +137,13 @@ fn main() {
                         let u = shield.act(x.map(|v| v as f32)).unwrap().map(f64::from);
                         actions[t] = u;
                         let tick = shield.last_tick().unwrap();
-                        if tick.intervention == Some(Intervention::Unsafe) {
-                            match closest {
-                                Closest::Qp => qp_fix += tick.correction,
-                                _ => {
-                                    grid_fix += tick.grid_correction;
-                                    unsafe_ticks += 1;
-                                }
-                            }
+                        // Paired: at each unsafe tick of the QP's rollout, its correction and
+                        // the grid's at the same state.
+                        if closest == Closest::Qp && tick.intervention == Some(Intervention::Unsafe)
+                        {
+                            qp_fix += tick.correction;
+                            grid_fix += tick.grid_correction;
+                            unsafe_ticks += 1;
                         }
                         x = robot.step(&x, &u);
                     }
@@ -179,10 +178,10 @@ fn main() {
     }
     println!();
     println!(
-        "(correction: mean ‖executed − proposal‖ over the ticks the proposal was unsafe, in \
-         actuator units; the QP column is a second rollout from the same start, so its unsafe \
-         ticks are its own. Shield per tick: the shielded rollout's time less the decoder's, so \
-         it includes the dynamics and the monitor's report)"
+        "(correction: mean ‖executed − proposal‖ over the ticks of the QP's rollout at which \
+         the proposal was unsafe, in actuator units, the QP's and the grid's at the same \
+         states. Shield per tick: the shielded rollout's time less the decoder's, so it \
+         includes the dynamics and the monitor's report)"
     );
 
     // Mission guidance inside the shield, on the first N of the same starts.

@@ -72,6 +72,10 @@ struct Args {
     /// Guidance's candidates per tick (the model's action and K − 1 perturbations), 1..=64
     #[arg(long, default_value_t = 2)]
     candidates: usize,
+    /// Guidance ends a tick's search once a candidate's imagined completion satisfies the
+    /// spec by this much (inf: every candidate, every tick)
+    #[arg(long, default_value_t = 0.25)]
+    enough: f64,
     /// Guidance's perturbation (standard deviation, the actions' units), 0..=10
     #[arg(long, default_value_t = 0.2)]
     sigma: f64,
@@ -229,6 +233,9 @@ fn evaluate(args: Args) -> Result<(), String> {
             pastel_rt::guidance::MAX_CANDIDATES
         ));
     }
+    if args.enough.is_nan() {
+        return Err("--enough NaN: a number, or inf for every candidate".into());
+    }
     if !(0.0..=10.0).contains(&args.sigma) {
         return Err(format!("--sigma {}: must be in 0..=10", args.sigma));
     }
@@ -258,6 +265,7 @@ fn evaluate(args: Args) -> Result<(), String> {
         candidates: args.candidates,
         sigma: args.sigma,
         seed: args.seed,
+        enough: args.enough,
     };
     if let Some(threads) = args.threads {
         // Only the first call configures the pool; main calls it once.

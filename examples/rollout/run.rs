@@ -55,6 +55,8 @@ pub struct Guidance {
     pub candidates: usize,
     pub sigma: f64,
     pub seed: u64,
+    /// The imagined robustness that ends a tick's search.
+    pub enough: f64,
 }
 
 /// One executed rollout and its measures: a record of the `--json` file.
@@ -282,7 +284,7 @@ where
 {
     // Each start its own perturbations, the same for every spec and run.
     let seed = guidance.seed ^ (start as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let guided = Guided::new(
+    let mut guided = Guided::new(
         main,
         imagine,
         spec.formula,
@@ -290,6 +292,7 @@ where
         (guidance.candidates, guidance.sigma, seed),
     )
     .map_err(|e: GuidanceError<_>| RunError(e.to_string()))?;
+    guided.set_enough(guidance.enough);
     let mut shield = shield(guided, spec, robot)?;
     let run = drive(
         &mut shield,

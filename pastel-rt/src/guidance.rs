@@ -129,6 +129,8 @@ pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
     last: Option<LookAhead>,
     /// The score of the last tick's executed candidate, while the robot executed it as chosen.
     carried: Option<f64>,
+    /// A score that ends a tick's search (`+∞`: every candidate is imagined).
+    enough: f64,
 }
 
 impl<B: CopyFrom, const N: usize> Guided<B, N> {
@@ -192,12 +194,21 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
             episode: false,
             last: None,
             carried: None,
+            enough: f64::INFINITY,
         })
     }
 
     /// The acting planner.
     pub fn planner(&self) -> &Planner<B> {
         &self.main
+    }
+
+    /// Stops a tick's search once a candidate's imagined robustness reaches `rho`: the
+    /// candidates come in order (the policy's own first, its score usually carried over from
+    /// the last tick), so a plan already predicted to satisfy the spec by `rho` costs no
+    /// imagination at all. The default, `+∞` (also for NaN), imagines every candidate.
+    pub fn set_enough(&mut self, rho: f64) {
+        self.enough = if rho.is_nan() { f64::INFINITY } else { rho };
     }
 
     /// What the last tick's look-ahead cost and chose.
@@ -302,6 +313,9 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
                     && best.is_none_or(|(_, b)| score > b)
                 {
                     best = Some((candidate, score));
+                }
+                if best.is_some_and(|(_, b)| b >= self.enough) {
+                    break;
                 }
             }
         }

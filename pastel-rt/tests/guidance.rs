@@ -165,3 +165,44 @@ fn a_look_ahead_copies_only_the_new_rows_and_the_monitors_run() {
     );
     assert!(run < core::mem::size_of::<pastel_stl::Monitor<f64>>() / 4);
 }
+
+#[test]
+fn enough_ends_the_search_once_a_candidate_is_predicted_to_satisfy() {
+    let file = AlignedBytes::new(TINY);
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let n = KvCache::required_len(weights.header());
+    let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
+    let robot = robot();
+    // A spec every plan satisfies: after the first tick nothing is imagined again.
+    let phi: Formula = Formula::parse("G[0,30] x >= -1", &CHANNEL_NAMES).unwrap();
+    let spec = SpecTokens::encode(&phi).unwrap();
+    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
+    let mut guided = Guided::new(main, imagine, &phi, robot, (8, 0.2, 3)).unwrap();
+    guided.set_enough(0.5);
+    let (mut s, mut u) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+    let mut imagined = 0;
+    guided.reset(&spec).unwrap();
+    let mut x = [1.0, 1.0, 0.0, 0.0];
+    for t in 0..30 {
+        let a = guided.act(x.map(|v| v as f32)).unwrap();
+        let look = guided.last_look_ahead().unwrap();
+        // The first tick imagines the model's own action only; later ticks carry it over.
+        assert_eq!(look.candidates, usize::from(t == 0), "tick {t}");
+        imagined += look.imagined_ticks;
+        x = robot.step(&x, &a.map(f64::from));
+    }
+    assert_eq!(imagined, 29);
+    // NaN is the default: every candidate.
+    guided.set_enough(f64::NAN);
+    rollout(
+        &mut guided,
+        &robot,
+        &spec,
+        [1.0, 1.0, 0.0, 0.0],
+        &mut s,
+        &mut u,
+    )
+    .unwrap();
+    assert_eq!(guided.last_look_ahead().unwrap().candidates, 7);
+}

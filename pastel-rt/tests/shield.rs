@@ -134,7 +134,12 @@ fn judge(invariants: &Formula<256>, states: &[[f64; 4]], actions: &[[f64; 2]]) -
     (rho, states.iter().all(|s| robot.state_within(s)))
 }
 
-/// A state at rest, uniform in the workspace, where `body` holds by more than 0.01.
+/// Draws `start` rejected: inside a forbidden box (or within 0.01 of one), where the
+/// invariant already fails at t = 0, so no shield can keep it.
+static UNRECOVERABLE: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// A state at rest, uniform in the workspace, where `body` holds by more than 0.01 (at rest
+/// and outside every forbidden box, braking is safe: the guarantee applies).
 fn start(draw: &mut Draw, body: &Formula<256>) -> [f64; 4] {
     loop {
         let s = [draw.unit() * 10.0, draw.unit() * 10.0, 0.0, 0.0];
@@ -143,6 +148,7 @@ fn start(draw: &mut Draw, body: &Formula<256>) -> [f64; 4] {
         if robustness::evaluate_vec(body, &trace).unwrap()[0] > 0.01 {
             return s;
         }
+        UNRECOVERABLE.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     }
 }
 
@@ -184,6 +190,7 @@ fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
         Adversary::Edge,
     ];
     let mut draw = Draw(7);
+    let redrawn_before = UNRECOVERABLE.load(std::sync::atomic::Ordering::Relaxed);
     let (mut rollouts, mut interventions, mut ticks) = (0, 0, 0);
     let mut unshielded_violations = 0;
     for (spec, body) in SPECS {
@@ -219,6 +226,13 @@ fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
         }
     }
     assert_eq!(rollouts, 10_000);
+    // Other tests draw starts concurrently: the count is at least this test's.
+    let redrawn = UNRECOVERABLE.load(std::sync::atomic::Ordering::Relaxed) - redrawn_before;
+    println!(
+        "shield: about {redrawn} initial states drawn inside a forbidden box (the invariant \
+         already false at t = 0: not recoverable) were redrawn; every state rolled out from is \
+         at rest outside every box, hence recoverable"
+    );
     println!(
         "shield: {rollouts} rollouts, 0 violations; interventions at {interventions} of {ticks} \
          ticks; the same policies unshielded broke the invariants or bounds in \

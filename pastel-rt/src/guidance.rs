@@ -11,10 +11,17 @@
 //! online monitor's run is copied, not its plan ([`Monitor::copy_run_from`]). [`LookAhead`]
 //! reports the bytes each tick copied.
 
-use pastel_stl::{DEFAULT_CAPACITY, Formula, Monitor, MonitorError, monitor::DEFAULT_BUFFER};
+use core::ops::ControlFlow;
+
+use pastel_stl::{
+    DEFAULT_CAPACITY, Formula, Monitor, MonitorError, ParseError, monitor::DEFAULT_BUFFER,
+};
 
 use crate::dynamics::DoubleIntegrator;
-use crate::policy::{ACTION_DIM, CopyFrom, Planner, Policy, PolicyError, STATE_DIM, SpecTokens};
+use crate::policy::{Backend, CopyFrom, Planner, Policy, PolicyError};
+use crate::rollout::drive;
+use crate::signal::{ACTION_DIM, CHANNELS, STATE_DIM, join};
+use crate::spec::Spec;
 
 /// Most samples of an episode guidance imagines (the horizon plus one): with
 /// [`MAX_CANDIDATES`], the bound on a tick's work.
@@ -22,15 +29,15 @@ pub const MAX_SAMPLES: usize = 64;
 /// Most candidates per tick: each costs up to a horizon of imagined ticks, so the work per
 /// tick stays bounded.
 pub const MAX_CANDIDATES: usize = 64;
-/// Numbers per sample: the state, then the action.
-const WIDTH: usize = STATE_DIM + ACTION_DIM;
 
 /// Why guidance refused a call.
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum GuidanceError<E> {
-    /// The spec's horizon needs more than [`MAX_SAMPLES`] samples.
+    /// The spec's episode needs more than [`MAX_SAMPLES`] samples.
     Capacity,
+    /// The spec has more nodes than guidance's capacity `N`.
+    Spec(ParseError),
     /// More than [`MAX_CANDIDATES`] candidates per tick.
     TooManyCandidates,
     /// The spec's online monitor cannot be built (an unbounded operator, or too little
@@ -48,9 +55,10 @@ impl<E: core::fmt::Display> core::fmt::Display for GuidanceError<E> {
             GuidanceError::Capacity => {
                 write!(
                     f,
-                    "guidance: the spec needs more than {MAX_SAMPLES} samples"
+                    "guidance: the spec's episode needs more than {MAX_SAMPLES} samples"
                 )
             }
+            GuidanceError::Spec(e) => write!(f, "guidance: the spec does not fit: {e}"),
             GuidanceError::TooManyCandidates => {
                 write!(f, "guidance: at most {MAX_CANDIDATES} candidates per tick")
             }
@@ -61,7 +69,16 @@ impl<E: core::fmt::Display> core::fmt::Display for GuidanceError<E> {
     }
 }
 
-impl<E: core::fmt::Debug + core::fmt::Display> core::error::Error for GuidanceError<E> {}
+impl<E: core::error::Error + 'static> core::error::Error for GuidanceError<E> {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            GuidanceError::Spec(e) => Some(e),
+            GuidanceError::Monitor(e) => Some(e),
+            GuidanceError::Policy(e) => Some(e),
+            _ => None,
+        }
+    }
+}
 
 /// What guidance did at the last tick: its cost and its pick.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -102,8 +119,9 @@ impl Gauss {
 
 /// A planner guided toward the mission by imagined completions.
 ///
-/// `N` and `M` are the capacities of the spec's online monitors (formula nodes, buffered
-/// scalars): two of them live inside, one for the executed run and one to look ahead on.
+/// `N` and `M` are the capacities of its copy of the spec and of the spec's online monitors
+/// (formula nodes, buffered scalars): two monitors live inside, one for the executed run and
+/// one to look ahead on. Both are loaded from the spec at every [`Policy::reset`].
 pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT_BUFFER> {
     main: Planner<B>,
     imagine: Planner<B>,
@@ -115,14 +133,16 @@ pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
     sigma: f64,
     seed: u64,
     rng: Gauss,
+    /// This episode's spec (the monitors are compiled from it).
+    formula: Formula<N>,
     /// The executed samples but the last.
     live: Monitor<f64, N, M>,
     /// `live`'s run plus one candidate's imagined completion.
     ahead: Monitor<f64, N, M>,
     /// The last tick's sample (state, then action): the robot may still report another action
     /// ([`Policy::executed`]), so it joins `live` at the next tick.
-    pending: Option<[f64; WIDTH]>,
-    /// Samples of an episode: the spec's horizon plus one.
+    pending: Option<[f64; CHANNELS]>,
+    /// Samples of an episode: the spec's steps plus one.
     samples: usize,
     t: usize,
     episode: bool,
@@ -133,50 +153,39 @@ pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
     enough: f64,
 }
 
-impl<B: CopyFrom, const N: usize> Guided<B, N> {
-    /// Guidance for `formula` over `main` and `imagine`, with monitors of the default buffer:
-    /// see [`Guided::with_buffer`].
+impl<B: CopyFrom> Guided<B> {
+    /// Guidance with the default capacities: see [`Guided::with_capacity`].
     ///
     /// # Errors
-    /// As [`Guided::with_buffer`].
+    /// As [`Guided::with_capacity`].
     pub fn new(
         main: Planner<B>,
         imagine: Planner<B>,
-        formula: &Formula<N>,
         dynamics: DoubleIntegrator,
         candidates_sigma_seed: (usize, f64, u64),
     ) -> Result<Self, GuidanceError<B::Error>> {
-        Self::with_buffer(main, imagine, formula, dynamics, candidates_sigma_seed)
+        Self::with_capacity(main, imagine, dynamics, candidates_sigma_seed)
     }
 }
 
 impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
-    /// Guidance for `formula` over `main` (the planner that acts) and `imagine` (a second
-    /// planner of the same model over its own cache, used for the look-aheads): `candidates`
-    /// actions per tick (1 is no guidance), perturbed with standard deviation `sigma` (in the
-    /// actions' units), from `seed`. The formula is compiled into the guidance's monitors:
-    /// it may be dropped afterwards.
+    /// Guidance over `main` (the planner that acts) and `imagine` (a second planner of the
+    /// same model over its own cache, used for the look-aheads): `candidates` actions per tick
+    /// (1 is no guidance), perturbed with standard deviation `sigma` (in the actions' units),
+    /// from `seed`. The spec comes with each [`Policy::reset`]; its monitors need bounded
+    /// operators (an unbounded one is [`GuidanceError::Monitor`] at `reset`).
     ///
     /// # Errors
-    /// [`GuidanceError::Capacity`] if the spec's horizon does not fit,
-    /// [`GuidanceError::Monitor`] if its monitor cannot be built,
     /// [`GuidanceError::TooManyCandidates`] past [`MAX_CANDIDATES`].
-    pub fn with_buffer(
+    pub fn with_capacity(
         main: Planner<B>,
         imagine: Planner<B>,
-        formula: &Formula<N>,
         dynamics: DoubleIntegrator,
         (candidates, sigma, seed): (usize, f64, u64),
     ) -> Result<Self, GuidanceError<B::Error>> {
-        let samples = formula.horizon(formula.root()) as usize + 1;
-        if samples > MAX_SAMPLES {
-            return Err(GuidanceError::Capacity);
-        }
         if candidates > MAX_CANDIDATES {
             return Err(GuidanceError::TooManyCandidates);
         }
-        let live = Monitor::new(formula).map_err(GuidanceError::Monitor)?;
-        let ahead = live.clone();
         Ok(Guided {
             main,
             imagine,
@@ -186,10 +195,11 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
             sigma: if sigma.is_finite() { sigma.abs() } else { 0.0 },
             seed,
             rng: Gauss(seed),
-            live,
-            ahead,
+            formula: Formula::empty(),
+            live: Monitor::empty(),
+            ahead: Monitor::empty(),
             pending: None,
-            samples,
+            samples: 0,
             t: 0,
             episode: false,
             last: None,
@@ -217,8 +227,9 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
     }
 
     /// The robustness of the spec if `first` is executed at `state` (tick `t`) and the policy
-    /// continues greedily to the horizon, imagined on the look-ahead planner and monitor;
-    /// `None` if the imagination failed (the candidate then loses). Counts its cost in `cost`.
+    /// continues greedily to the end of the episode, imagined through the one closed loop
+    /// ([`drive`]) on the look-ahead planner and monitor; `None` if the imagination failed
+    /// (the candidate then loses). Counts its cost in `cost`.
     fn score(&mut self, state: [f64; 4], first: [f64; 2], cost: &mut LookAhead) -> Option<f64> {
         cost.candidates += 1;
         cost.bytes_copied += self
@@ -227,48 +238,81 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
             .ok()?;
         self.synced = self.main.backend().position();
         cost.bytes_copied += self.ahead.copy_run_from(&self.live).ok()?;
-        self.imagine.executed(first.map(|v| v as f32)).ok()?;
-        let mut x = state;
-        let mut u = first;
-        for tau in self.t..self.samples {
-            let mut sample = [0.0; WIDTH];
-            sample[..STATE_DIM].copy_from_slice(&x);
-            sample[STATE_DIM..].copy_from_slice(&u);
-            let verdict = self.ahead.push(&sample).ok()?;
-            if tau + 1 == self.samples {
-                return verdict
-                    .robustness
-                    .map(|(_, rho)| rho)
-                    .filter(|r| !r.is_nan());
+        let end = self.samples - 1;
+        let mut imagined = Continued {
+            planner: &mut self.imagine,
+            first: Some(first.map(|v| v as f32)),
+        };
+        let ahead = &mut self.ahead;
+        let (mut score, mut asked) = (None, 0);
+        drive(&mut imagined, &self.dynamics, (self.t, state), end, |step, _| {
+            asked += usize::from(step.proposed.is_some());
+            match ahead.push(&join(&step.state, &step.action)) {
+                Ok(verdict) if step.t == end => {
+                    score = verdict.robustness.map(|(_, rho)| rho).filter(|r| !r.is_nan());
+                    ControlFlow::Continue(())
+                }
+                Ok(_) => ControlFlow::Continue(()),
+                Err(_) => ControlFlow::Break(()),
             }
-            x = self.dynamics.step(&x, &u);
-            if tau + 2 == self.samples {
-                // The last sample's action is never executed.
-                u = [0.0; 2];
-                continue;
-            }
-            cost.imagined_ticks += 1;
-            let planned = self.imagine.act(x.map(|v| v as f32)).ok()?;
-            u = self
-                .dynamics
-                .clamp_action(&planned.map(f64::from))
-                .unwrap_or([0.0; 2]);
-            self.imagine.executed(u.map(|v| v as f32)).ok()?;
+        })
+        .ok()?;
+        // The first action was the candidate's, not asked of the policy.
+        cost.imagined_ticks += asked.saturating_sub(1);
+        score
+    }
+}
+
+/// The look-ahead planner continuing its copied episode: its first action is the candidate
+/// (the state of this tick is decoded already), then it plans.
+struct Continued<'p, B> {
+    planner: &'p mut Planner<B>,
+    first: Option<[f32; ACTION_DIM]>,
+}
+
+impl<B: Backend> Policy for Continued<'_, B> {
+    type Error = PolicyError<B::Error>;
+
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
+        self.first = None;
+        self.planner.reset(spec)
+    }
+
+    fn act(&mut self, state: [f32; STATE_DIM]) -> Result<[f32; ACTION_DIM], Self::Error> {
+        match self.first.take() {
+            Some(first) => Ok(first),
+            None => self.planner.act(state),
         }
-        None
+    }
+
+    fn executed(&mut self, action: [f32; ACTION_DIM]) -> Result<(), Self::Error> {
+        self.planner.executed(action)
     }
 }
 
 impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
     type Error = GuidanceError<B::Error>;
 
-    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+    fn reset<const K: usize>(&mut self, spec: &Spec<K>) -> Result<(), Self::Error> {
         self.episode = false;
         self.main.reset(spec).map_err(GuidanceError::Policy)?;
+        // This episode's spec, re-derived in place.
+        if spec.samples() > MAX_SAMPLES {
+            return Err(GuidanceError::Capacity);
+        }
+        self.formula
+            .copy_from(spec.formula())
+            .map_err(GuidanceError::Spec)?;
+        self.live
+            .load(&self.formula)
+            .map_err(GuidanceError::Monitor)?;
+        self.ahead
+            .load(&self.formula)
+            .map_err(GuidanceError::Monitor)?;
+        self.samples = spec.samples();
         // The acting cache starts over: the look-ahead's shares nothing with it now.
         self.synced = 0;
         self.rng = Gauss(self.seed);
-        self.live.reset();
         self.pending = None;
         self.t = 0;
         self.last = None;
@@ -327,10 +371,7 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
         self.main
             .executed(executed)
             .map_err(GuidanceError::Policy)?;
-        let mut sample = [0.0; WIDTH];
-        sample[..STATE_DIM].copy_from_slice(&x);
-        sample[STATE_DIM..].copy_from_slice(&chosen);
-        self.pending = Some(sample);
+        self.pending = Some(join(&x, &chosen));
         self.t += 1;
         Ok(executed)
     }

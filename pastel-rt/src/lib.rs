@@ -1,10 +1,15 @@
 //! PASTEL's on-board runtime: what a controller links to plan with a trained model, in memory
 //! the caller owns, without `std` or a heap.
 //!
-//! Data flows one way: a spec's tokens ([`pastel_stl::tokens`]) → the [`spec_encoder`] → the
-//! [`Decoder`] with its [`KvCache`] → a [`policy::Policy`] → the [`rollout`] through the
-//! [`dynamics`].
+//! Data flows one way: a spec's text → a [`spec::Spec`] (its formula, its split into what a
+//! shield may enforce and the mission, its tokens) → the [`spec_encoder`] → the [`Decoder`]
+//! with its [`KvCache`] → a [`policy::Policy`] (inside a [`shield::Shield`], guided by
+//! [`guidance`]) → the one closed loop, [`rollout`], through the [`dynamics`] → the
+//! [`judge`]'s verdict.
 //!
+//! - [`signal`]: the one definition of the sampled signal (the last sample's action
+//!   channels read zero), shared by every part that judges or checks a trajectory.
+//! - [`spec`]: the [`spec::Spec`] every policy is reset with.
 //! - [`weights`]: the native weight file, a flat little-endian blob with a versioned,
 //!   checksummed header, every tensor 64-byte aligned, read in place as `&[f32]`
 //!   (`include_bytes!` into an aligned static works) and validated to the last byte.
@@ -16,9 +21,11 @@
 //!   decoder), `policy::tract::Tract` and `policy::ort::Ort` (the exported ONNX files).
 //! - [`dynamics`]: the robot as `x' = A·x + B·u` with state and actuator boxes, the one
 //!   definition the dataset generator uses too.
-//! - [`rollout`]: the closed loop, the executed states fed back to the policy.
-//! - [`shield`]: the spec split into invariants a shield can enforce and the mission it reports
-//!   on (the shield itself is being built).
+//! - [`rollout`]: the closed loop, the executed states fed back to the policy, with the one
+//!   rule for the actuators (clamping, a non-finite action).
+//! - [`shield`]: the spec's invariants that braking can keep, kept around any policy.
+//! - [`guidance`]: mission guidance by imagined completions.
+//! - [`judge`]: satisfaction, ρ and every invariant's violations of an executed trajectory.
 //!
 //! # Example
 //! ```
@@ -49,11 +56,14 @@ extern crate alloc;
 pub mod decoder;
 pub mod dynamics;
 pub mod guidance;
+pub mod judge;
 mod kernels;
 pub mod kv_cache;
 pub mod policy;
 pub mod rollout;
 pub mod shield;
+pub mod signal;
+pub mod spec;
 pub mod spec_encoder;
 pub mod weights;
 

@@ -13,7 +13,8 @@
 //!
 //! ```
 //! use pastel_rt::dynamics::DoubleIntegrator;
-//! use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+//! use pastel_rt::policy::{Native, Planner, Policy};
+//! use pastel_rt::spec::Spec;
 //! use pastel_rt::weights::{AlignedBytes, Weights};
 //! use pastel_rt::KvCache;
 //! # let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pastel.pstw");
@@ -23,9 +24,8 @@
 //! let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
 //! let mut policy = Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
 //!
-//! let spec = "F[0,15] (x >= 1 & x <= 3 & y >= 7 & y <= 9)";
-//! let phi: pastel_stl::Formula = pastel_stl::Formula::parse(spec, &CHANNEL_NAMES).unwrap();
-//! policy.reset(&SpecTokens::encode(&phi).unwrap()).unwrap();
+//! let spec: Spec = Spec::parse("F[0,15] (x >= 1 & x <= 3 & y >= 7 & y <= 9)", 30).unwrap();
+//! policy.reset(&spec).unwrap();
 //! let action = policy.act([5.0, 1.0, 0.0, 0.0]).unwrap();
 //! policy.executed(action.map(|u| u.clamp(-0.5, 0.5))).unwrap();
 //! // A NaN state is refused and changes nothing.
@@ -33,10 +33,11 @@
 //! assert!(policy.act([5.0, 1.0, 0.0, 0.5]).is_ok());
 //! ```
 
-use pastel_stl::tokens::{DEFAULT_TOKENS, Scale, Tokens};
+use pastel_stl::tokens::Scale;
 
 use crate::decoder::{Prediction, Token};
 use crate::dynamics::DoubleIntegrator;
+use crate::spec::Spec;
 use crate::weights::ModelKind;
 
 mod native;
@@ -51,28 +52,21 @@ pub use native::{Native, NativeError};
 #[cfg(any(feature = "tract", feature = "ort"))]
 pub use onnx::{Graphs, OnnxBackend, OnnxError};
 
-/// Numbers in a state `(x, y, vx, vy)`.
-pub const STATE_DIM: usize = 4;
-/// Numbers in an action `(ux, uy)`.
-pub const ACTION_DIM: usize = 2;
-/// Signal channels a spec's predicates read: the state's, then the action's.
-pub const CHANNELS: usize = STATE_DIM + ACTION_DIM;
-/// Their names in spec text, in channel order (as `pastel_stl::Formula::parse` takes them).
-pub const CHANNEL_NAMES: [&str; CHANNELS] = ["x", "y", "vx", "vy", "ux", "uy"];
-
-/// A tokenized spec as the models read it: at most 64 tokens over the six channels.
-pub type SpecTokens = Tokens<DEFAULT_TOKENS, CHANNELS>;
+pub use crate::signal::{ACTION_DIM, CHANNEL_NAMES, CHANNELS, STATE_DIM};
+pub use crate::spec::SpecTokens;
 
 /// A closed-loop controller: a spec, then one action per measured state.
 pub trait Policy {
     /// Why a call was refused.
     type Error: core::fmt::Debug + core::fmt::Display;
 
-    /// Starts a new episode that must satisfy `spec`.
+    /// Starts a new episode of `spec.steps()` ticks that must satisfy `spec`. Everything a
+    /// policy knows of the spec comes from here: a wrapper (a shield, guidance) re-derives
+    /// what it enforces or aims at, so a reset with another spec is about that spec only.
     ///
     /// # Errors
-    /// The policy cannot plan for this spec (too long, or its backend failed).
-    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error>;
+    /// The policy cannot plan for this spec (empty, too long, or its backend failed).
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error>;
 
     /// The action to take at `state`, physical units. The value is the model's, unclamped:
     /// it may be NaN or out of the actuator bounds, for the caller (a clamp, the shield) to
@@ -165,6 +159,15 @@ pub enum PolicyError<E> {
         /// Timesteps the model plans.
         steps: usize,
     },
+    /// `reset` with an empty [`Spec`].
+    EmptySpec,
+    /// The spec's episode is longer than the model plans.
+    EpisodeTooLong {
+        /// Ticks of the spec's episode.
+        steps: usize,
+        /// Ticks the model plans.
+        model: usize,
+    },
     /// The spec tokenizer's scale could not be made from the dynamics and horizon.
     Scale,
     /// The backend failed.
@@ -183,6 +186,11 @@ impl<E: core::fmt::Display> core::fmt::Display for PolicyError<E> {
             PolicyError::EpisodeFull { steps } => write!(
                 f,
                 "the model plans {steps} timesteps and all are used: reset for a new episode"
+            ),
+            PolicyError::EmptySpec => f.write_str("reset with an empty spec: load one first"),
+            PolicyError::EpisodeTooLong { steps, model } => write!(
+                f,
+                "the spec's episode has {steps} steps; the model plans at most {model}"
             ),
             PolicyError::Scale => f.write_str(
                 "the spec scale needs a positive horizon and bounded channels with lo < hi",
@@ -291,12 +299,23 @@ impl<B: Backend> Planner<B> {
 impl<B: Backend> Policy for Planner<B> {
     type Error = PolicyError<B::Error>;
 
-    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
         self.episode = false;
         self.pending = None;
         self.last = None;
+        if spec.is_empty() {
+            return Err(PolicyError::EmptySpec);
+        }
+        // Tick t decodes up to `per` tokens; the last tick's action is never decoded.
+        let model = self.backend.capacity() / self.tokens_per_step();
+        if spec.steps() > model {
+            return Err(PolicyError::EpisodeTooLong {
+                steps: spec.steps(),
+                model,
+            });
+        }
         self.backend
-            .start(spec, &self.scale)
+            .start(spec.tokens(), &self.scale)
             .map_err(PolicyError::Backend)?;
         self.episode = true;
         Ok(())

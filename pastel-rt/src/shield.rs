@@ -1,197 +1,73 @@
-//! The runtime safety shield, read off the spec itself: [`Split`] says what of a spec can be
-//! guaranteed, [`Shield`] guarantees it around any [`Policy`].
+//! The runtime safety shield: [`Shield`] keeps, around any [`Policy`], the spec's invariants
+//! that its backup can keep, and the dynamics' state bounds.
 //!
-//! A spec's top-level conjunction splits into **invariants**, `G[a,b] ψ` with `ψ` free of
-//! temporal operators (`G[0,30] !O1`: never in the obstacle), which a shield can enforce at
-//! every step by looking one step and a braking manoeuvre ahead, and the **mission**, the rest
-//! (`F[20,30] R3`), which it can only report on. Nothing is hand-written per scenario: a spec
-//! with two obstacles, or with moved regions, splits the same way. Nested conjunctions are
-//! flattened; an invariant hidden under another operator (`!F !ψ`) stays in the mission.
+//! **What it enforces.** The spec's [`Split`] names the candidates: each top-level
+//! invariant `G[a,b] ψ` (or `!F[a,b] ψ`) with `ψ` a condition on one sample. Which of them
+//! the shield enforces is decided by what its backup, braking to rest and holding, can keep,
+//! at every tick, from the state the robot is in:
+//! - an invariant the backup keeps from the current state over the rest of its window is
+//!   **enforced** from that tick to the end of the episode (`G[0,30] !O1` from a start outside
+//!   the box; `G[0,30] vx <= 0.8`; `G[0,30] (vx <= 0.2 | ux <= -0.1)`);
+//! - one it cannot keep yet is a **mission obligation**: reported and aimed at by guidance,
+//!   not enforced. `G[25,30] R3`, reach-and-stay, asks the robot to be in `R3` later: braking
+//!   where it stands would break it, so it is enforced only once the robot is in `R3` and can
+//!   stop there;
+//! - one that does not hold at a sample of its window (at the first state, inside a forbidden
+//!   box; or a reach-and-stay whose window opens with the robot elsewhere) is **broken**: the
+//!   conjunct is lost, and the shield's best effort is to steer toward it, by the action that
+//!   maximises its condition's robustness two steps ahead (the action held; for a condition
+//!   on the action, at this sample) among the actions that keep the enforced ones, until the
+//!   backup can keep it; from then on it is enforced. A robot that starts inside an obstacle
+//!   leaves it by the nearest face at full acceleration, and does not re-enter.
+//!
+//! Everything else in the spec (`F[20,30] R3`, a top-level `|`) is the mission: reported,
+//! never enforced.
+//!
+//! **The last sample.** The episode's last sample `s_T` takes no action: its action channels
+//! read zero ([`signal`](crate::signal)). The shield checks it so: at the last tick the next
+//! state is checked with the action channels zero, and no braking is verified past `T`. Every
+//! enforced invariant holds at every sample of the episode, the last one included.
 //!
 //! ```
-//! use pastel_rt::policy::CHANNEL_NAMES;
-//! use pastel_rt::shield::Split;
+//! use pastel_rt::dynamics::DoubleIntegrator;
+//! use pastel_rt::policy::Policy;
+//! use pastel_rt::rollout::rollout;
+//! use pastel_rt::shield::Shield;
+//! use pastel_rt::spec::Spec;
 //!
-//! let spec = "let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
-//!             F[0,15] (x <= 3 & y >= 7) & G[0,30] !O1 & G vx <= 0.8";
-//! let phi: pastel_stl::Formula = pastel_stl::Formula::parse(spec, &CHANNEL_NAMES).unwrap();
-//! let split = Split::of(&phi).unwrap();
-//! assert_eq!(split.invariants().count(), 2);  // the obstacle and the speed limit
-//! assert_eq!(split.mission().count(), 1);     // reaching the region
+//! /// Full throttle to the right, whatever the spec says.
+//! struct Reckless;
+//! impl Policy for Reckless {
+//!     type Error = core::convert::Infallible;
+//!     fn reset<const N: usize>(&mut self, _: &Spec<N>) -> Result<(), Self::Error> { Ok(()) }
+//!     fn act(&mut self, _: [f32; 4]) -> Result<[f32; 2], Self::Error> { Ok([0.5, 0.0]) }
+//! }
+//!
+//! let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
+//! let spec: Spec = Spec::parse("let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
+//!                               G[0,30] !O1 & F[0,30] x >= 8", 30).unwrap();
+//! let mut shield = Shield::new(Reckless, robot);
+//! let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+//! rollout(&mut shield, &robot, &spec, [1.0, 5.0, 0.0, 0.0], &mut states, &mut actions).unwrap();
+//! // The obstacle is never entered: the robot stops in front of it.
+//! assert!(states.iter().all(|s| !(s[0] >= 4.0 && s[0] <= 6.0)));
+//! assert!(shield.interventions() > 0);
 //! ```
 
-use heapless::Vec;
 use pastel_stl::monitor::DEFAULT_BUFFER;
-use pastel_stl::{Bounds, Formula, Interval, Monitor, Node, NodeId};
+use pastel_stl::{Bounds, DEFAULT_CAPACITY, Formula, Monitor, NodeId, ParseError};
 
 use crate::dynamics::DoubleIntegrator;
-use crate::policy::{Policy, STATE_DIM, SpecTokens};
+use crate::policy::Policy;
+use crate::signal::{ACTION_DIM, CHANNELS, LAST_ACTION, STATE_DIM, join};
+use crate::spec::{Conjunct, MAX_CONJUNCTS, Spec, Split, timeless_values};
 
 #[cfg(feature = "qp")]
 mod qp;
 
-/// Most top-level conjuncts a spec may have.
-pub const MAX_CONJUNCTS: usize = 32;
-
-/// One conjunct of the spec's top-level conjunction.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Conjunct {
-    /// `G[a,b] ψ`, `ψ` without temporal operators: must hold at every step of `[a, b]`.
-    Invariant {
-        /// The `G` node.
-        node: NodeId,
-        /// `[a, b]` (`b` may be `inf`).
-        interval: Interval,
-        /// `ψ`.
-        body: NodeId,
-        /// Whether `ψ` reads an action channel (`ux`, `uy`), so that it constrains the action
-        /// taken at a step rather than the state reached.
-        reads_actions: bool,
-    },
-    /// Anything else: the shield reports on it and cannot guarantee it.
-    Mission {
-        /// The conjunct's node.
-        node: NodeId,
-    },
-}
-
-/// Why a spec could not be split.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[non_exhaustive]
-pub enum SplitError {
-    /// More than [`MAX_CONJUNCTS`] top-level conjuncts.
-    TooManyConjuncts,
-    /// The formula has no nodes.
-    Empty,
-}
-
-impl core::fmt::Display for SplitError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match self {
-            SplitError::TooManyConjuncts => write!(
-                f,
-                "the spec has more than {MAX_CONJUNCTS} top-level conjuncts"
-            ),
-            SplitError::Empty => f.write_str("the spec is empty"),
-        }
-    }
-}
-
-impl core::error::Error for SplitError {}
-
-/// A spec's top-level conjuncts, classified, in the order they are written.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Split {
-    conjuncts: Vec<Conjunct, MAX_CONJUNCTS>,
-}
-
-impl Split {
-    /// Splits `formula`'s top-level conjunction.
-    ///
-    /// # Errors
-    /// [`SplitError`] for an empty formula or too many conjuncts.
-    pub fn of<const N: usize>(formula: &Formula<N>) -> Result<Self, SplitError> {
-        if formula.is_empty() {
-            return Err(SplitError::Empty);
-        }
-        // The arena is in post-order (children first): one pass says, for every node, whether
-        // its subtree is free of temporal operators and whether it reads an action channel.
-        let mut timeless = [false; N];
-        let mut actions = [false; N];
-        for (id, node) in formula.nodes() {
-            let i = id.index();
-            let (own_timeless, own_actions) = match node {
-                Node::Always(..) | Node::Eventually(..) | Node::Until(..) => (false, false),
-                Node::Predicate(p) => (
-                    true,
-                    formula
-                        .terms(p)
-                        .iter()
-                        .any(|t| usize::from(t.channel) >= STATE_DIM),
-                ),
-                _ => (true, false),
-            };
-            timeless[i] = own_timeless && node.children().all(|c| timeless[c.index()]);
-            actions[i] = own_actions || node.children().any(|c| actions[c.index()]);
-        }
-        // Depth-first over the And nodes from the root, left operand first.
-        let mut conjuncts = Vec::new();
-        let mut stack: Vec<NodeId, MAX_CONJUNCTS> = Vec::new();
-        stack
-            .push(formula.root())
-            .map_err(|_| SplitError::TooManyConjuncts)?;
-        while let Some(id) = stack.pop() {
-            let conjunct = match *formula.node(id) {
-                Node::And(l, r) => {
-                    stack.push(r).map_err(|_| SplitError::TooManyConjuncts)?;
-                    stack.push(l).map_err(|_| SplitError::TooManyConjuncts)?;
-                    continue;
-                }
-                Node::Always(interval, body) if timeless[body.index()] => Conjunct::Invariant {
-                    node: id,
-                    interval,
-                    body,
-                    reads_actions: actions[body.index()],
-                },
-                _ => Conjunct::Mission { node: id },
-            };
-            conjuncts
-                .push(conjunct)
-                .map_err(|_| SplitError::TooManyConjuncts)?;
-        }
-        Ok(Split { conjuncts })
-    }
-
-    /// Every conjunct, in the order written.
-    pub fn conjuncts(&self) -> &[Conjunct] {
-        &self.conjuncts
-    }
-
-    /// The invariants.
-    pub fn invariants(&self) -> impl Iterator<Item = &Conjunct> + '_ {
-        self.conjuncts
-            .iter()
-            .filter(|c| matches!(c, Conjunct::Invariant { .. }))
-    }
-
-    /// The mission conjuncts.
-    pub fn mission(&self) -> impl Iterator<Item = &Conjunct> + '_ {
-        self.conjuncts
-            .iter()
-            .filter(|c| matches!(c, Conjunct::Mission { .. }))
-    }
-}
-
-/// Robustness of every timeless node at one sample `(x, y, vx, vy, ux, uy)`, in post-order
-/// (temporal nodes, and nodes above them, are left at NaN and never read by an invariant).
-fn timeless_values<const N: usize>(formula: &Formula<N>, sample: &[f64; 6], out: &mut [f64; N]) {
-    for (id, node) in formula.nodes() {
-        let v = |c: NodeId| out[c.index()];
-        out[id.index()] = match *node {
-            Node::True => f64::INFINITY,
-            Node::False => f64::NEG_INFINITY,
-            Node::Predicate(ref p) => {
-                let sum: f64 = formula
-                    .terms(p)
-                    .iter()
-                    .map(|t| {
-                        t.coefficient
-                            * sample
-                                .get(usize::from(t.channel))
-                                .copied()
-                                .unwrap_or(f64::NAN)
-                    })
-                    .sum();
-                sum - p.constant
-            }
-            Node::Not(c) => -v(c),
-            Node::And(l, r) => v(l).min(v(r)),
-            Node::Or(l, r) => v(l).max(v(r)),
-            Node::Implies(l, r) => (-v(l)).max(v(r)),
-            Node::Always(..) | Node::Eventually(..) | Node::Until(..) => f64::NAN,
-        };
-    }
-}
+/// A set of the split's conjuncts: bit `i` for `split.conjuncts()[i]`.
+pub type Mask = u32;
+const _: () = assert!(MAX_CONJUNCTS <= Mask::BITS as usize);
 
 /// How the shield finds the closest passing action when the proposal fails.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -212,12 +88,25 @@ pub enum Closest {
 pub enum Intervention {
     /// The proposal was NaN or infinite.
     NonFinite,
-    /// The proposal (clamped to the actuators) would break an invariant at the next step, or
-    /// lead to a state from which braking cannot keep them.
+    /// The proposal (clamped to the actuators) would break an enforced invariant at the next
+    /// step, or lead to a state from which braking cannot keep them.
     Unsafe,
-    /// No candidate passes: the state was not recoverable (it breaks an invariant already, or
-    /// every action does). The shield brakes, and guarantees nothing from here.
+    /// A broken invariant is steered toward (the shield's best effort; see the module docs).
+    Recovering,
+    /// No candidate keeps the enforced invariants: the state is not the one the shield
+    /// planned for (the robot was pushed, or started outside the state bounds). The shield
+    /// brakes, and guarantees nothing from here.
     Unrecoverable,
+}
+
+/// Where one of the spec's invariants stands in this episode.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Standing {
+    /// The tick from which the shield enforces it (its backup could keep it from that
+    /// state), if it does.
+    pub enforced_since: Option<usize>,
+    /// The first sample of its window at which it did not hold: the conjunct is lost.
+    pub broken_at: Option<usize>,
 }
 
 /// What the shield did at the last tick, and what the spec's online monitor knows after it.
@@ -237,6 +126,10 @@ pub struct Tick {
     /// The same for the grid's closest passing candidate: what the correction would be
     /// without the QP (feature `qp`), else equal to `correction`.
     pub grid_correction: f64,
+    /// The invariants enforced at this tick (bit `i`: `split.conjuncts()[i]`).
+    pub enforced: Mask,
+    /// The broken invariants steered toward at this tick.
+    pub recovering: Mask,
     /// Sound bounds on the robustness at time 0 of the invariants' conjunction, given the
     /// executed samples up to this one (its state and the executed action); `None` without
     /// invariants or without a monitor (a spec with an unbounded operator).
@@ -250,9 +143,9 @@ pub struct Tick {
 #[derive(Clone, Debug, PartialEq)]
 #[non_exhaustive]
 pub enum ShieldError<E> {
-    /// The spec cannot be split.
-    Split(SplitError),
-    /// `act` before `reset`.
+    /// The spec has more nodes than the shield's capacity `N`.
+    Capacity(ParseError),
+    /// `act` before `reset`, or after the episode's last tick.
     NoEpisode,
     /// The wrapped policy refused.
     Policy(E),
@@ -261,14 +154,24 @@ pub enum ShieldError<E> {
 impl<E: core::fmt::Display> core::fmt::Display for ShieldError<E> {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
-            ShieldError::Split(e) => write!(f, "shield: {e}"),
-            ShieldError::NoEpisode => f.write_str("shield: no episode, call reset first"),
+            ShieldError::Capacity(e) => write!(f, "shield: the spec does not fit: {e}"),
+            ShieldError::NoEpisode => {
+                f.write_str("shield: no episode (reset first, and act once per tick)")
+            }
             ShieldError::Policy(e) => e.fmt(f),
         }
     }
 }
 
-impl<E: core::fmt::Debug + core::fmt::Display> core::error::Error for ShieldError<E> {}
+impl<E: core::error::Error + 'static> core::error::Error for ShieldError<E> {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            ShieldError::Capacity(e) => Some(e),
+            ShieldError::Policy(e) => Some(e),
+            ShieldError::NoEpisode => None,
+        }
+    }
+}
 
 /// Candidates per axis of the grid over the actuator box.
 pub const GRID: usize = 9;
@@ -279,53 +182,47 @@ pub const MARGIN: f64 = 1e-5;
 /// Longest braking manoeuvre the shield rolls out (steps).
 const MAX_BRAKE: usize = 64;
 
-/// A safety filter around `policy` for the double integrator: every executed state keeps the
-/// spec's invariants and the dynamics' state bounds, from every state from which braking does.
+/// A safety filter around `policy` for the double integrator (see the [module docs](self)
+/// for what it enforces).
 ///
 /// Each tick the policy's proposal is clamped to the actuators and accepted if (a) the next
-/// state keeps every invariant whose window contains the next step, and the state bounds, and
-/// (b) from there the backup, braking at full deceleration to rest and then holding, keeps
-/// them for its whole duration (rolled through the dynamics step by step, then the resting
-/// state checked against every window still open). Otherwise the shield executes the closest
-/// action (in ‖·‖₂ to the clamped proposal) that passes both, from a grid of [`GRID`]² actions
-/// over the box and the backup's own action (`Closest::Qp` with the feature `qp`: a convex
-/// QP first, the grid's pick as its fallback).
+/// state keeps every enforced invariant whose window contains the next step, and the state
+/// bounds, and (b) from there the backup, braking at full deceleration to rest and then
+/// holding, keeps them to the end of the episode (rolled through the dynamics step by step,
+/// then the resting state checked against every window still open). Otherwise the shield
+/// executes the closest action (in ‖·‖₂ to the clamped proposal) that passes both, from a
+/// grid of [`GRID`]² actions over the box and the backup's own action (`Closest::Qp` with the
+/// feature `qp`: a convex QP first, the grid's pick as its fallback).
 ///
-/// For an invariant `G[a,b] ψ` with `ψ` timeless, what a copy of the spec's online monitor
-/// stepped one sample ahead would say about it is whether `ψ` holds at that sample (inside the
-/// window); the check evaluates `ψ` there directly, so a look-ahead copies no monitor at all,
-/// whatever the number of candidates and braking steps. The monitor itself runs on the
-/// executed samples, for the report.
-///
-/// **Why it holds.** If the action executed at tick t passed (b), the state at t + 1 lies on a
-/// braking trajectory verified to the end. The backup's action there leads to the next state of
-/// that same trajectory (the dynamics are exact and the backup is a feedback law of the state),
-/// from which the rest of the verified trajectory is again the backup's: so the backup's own
-/// action passes (a) and (b) at t + 1, a passing candidate always exists, and by induction
-/// every executed state keeps the invariants. The base case is an initial state from which the
-/// backup is safe (a robot at rest outside every forbidden set, for instance). Assumptions:
-/// the dynamics are exact (no disturbance), the invariants are the spec's top-level `G[a,b] ψ`
-/// with `ψ` timeless (see [`Split`]), and a predicate must hold with robustness > 0 (a state on
-/// a box's face counts as inside it; every check asks for [`MARGIN`] more, for the f32 rounding
-/// of what a policy exchanges). The mission is not guaranteed. The workspace and speed limits
-/// are the dynamics' state bounds, always part of the safe set: nothing in φ1–φ3 forbids
-/// leaving the workspace, and a planner that is pushed may try.
+/// **Why it holds.** An invariant is enforced from a tick at which the backup from the
+/// current state keeps it. If the action executed at tick t passed (b), the state at t + 1
+/// lies on a braking trajectory verified to the end. The backup's action there leads to the
+/// next state of that same trajectory (the dynamics are exact and the backup is a feedback law
+/// of the state), from which the rest of the verified trajectory is again the backup's: so the
+/// backup's own action passes (a) and (b) at t + 1, a passing candidate always exists, and by
+/// induction every later state keeps the enforced invariants. Assumptions: the dynamics are
+/// exact (no disturbance), and a predicate must hold with robustness > 0 (a state on a box's
+/// face counts as inside it; every check asks for [`MARGIN`] more, for the f32 rounding of
+/// what a policy exchanges). The mission is not guaranteed. The workspace and speed limits are
+/// the dynamics' state bounds, always part of the safe set.
 ///
 /// **What it reports.** [`Shield::last_tick`] says per tick whether and why it intervened,
-/// and the online monitor's sound bounds on the robustness of the invariants and of the
-/// mission ([`Tick`]); [`Shield::interventions`] counts the episode's interventions. `N` and
-/// `M` are the monitor's capacities (formula nodes, buffered scalars); a spec the monitor
-/// cannot run (an unbounded `G !O1`) is shielded all the same, without the bounds.
+/// which invariants it enforced and steered toward, and the online monitor's sound bounds on
+/// the robustness of the invariants and of the mission ([`Tick`]); [`Shield::standing`] says
+/// where each invariant stands; [`Shield::interventions`] counts the episode's interventions.
+/// `N` and `M` are the capacities of its copy of the spec and of its monitors (formula nodes,
+/// buffered scalars); a spec the monitor cannot run (an unbounded `G !O1`) is shielded all the
+/// same, without the bounds.
 #[derive(Debug)]
-pub struct Shield<
-    'f,
-    P,
-    const N: usize = { pastel_stl::DEFAULT_CAPACITY },
-    const M: usize = DEFAULT_BUFFER,
-> {
+pub struct Shield<P, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT_BUFFER> {
     policy: P,
-    formula: &'f Formula<N>,
+    /// The spec of this episode, copied at `reset`.
+    formula: Formula<N>,
     split: Split,
+    /// Where each conjunct stands (meaningful for the invariants).
+    standing: [Standing; MAX_CONJUNCTS],
+    /// Ticks of the episode: `s_steps` is its last sample.
+    steps: usize,
     dynamics: DoubleIntegrator,
     /// The spec's monitor over the executed samples but the last (empty if it cannot run).
     live: Monitor<f64, N, M>,
@@ -333,7 +230,7 @@ pub struct Shield<
     ahead: Monitor<f64, N, M>,
     /// The last tick's sample: the robot may still report another action, so it joins
     /// `live` at the next tick.
-    pending: Option<[f64; 6]>,
+    pending: Option<[f64; CHANNELS]>,
     /// Whether this episode's run is monitored (a spec the monitor runs, finite samples).
     monitoring: bool,
     closest: Closest,
@@ -344,42 +241,26 @@ pub struct Shield<
     interventions: usize,
 }
 
-impl<'f, P: Policy, const N: usize> Shield<'f, P, N> {
-    /// The shield of `formula`'s invariants around `policy`, for a robot with `dynamics`.
-    /// `formula` is the spec the policy is reset with (the shield reads its invariants; the
-    /// policy reads its tokens). Its monitor has the default buffer ([`Shield::with_buffer`]
-    /// for another).
-    ///
-    /// # Errors
-    /// [`ShieldError::Split`] if the spec cannot be split.
-    pub fn new(
-        policy: P,
-        formula: &'f Formula<N>,
-        dynamics: DoubleIntegrator,
-    ) -> Result<Self, ShieldError<P::Error>> {
-        Self::with_buffer(policy, formula, dynamics)
+impl<P: Policy> Shield<P> {
+    /// The shield around `policy` for a robot with `dynamics`, with the default capacities;
+    /// it reads its spec at every [`Policy::reset`].
+    pub fn new(policy: P, dynamics: DoubleIntegrator) -> Self {
+        Self::with_capacity(policy, dynamics)
     }
 }
 
-impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
-    /// [`Shield::new`] with a monitor of `M` buffered scalars.
-    ///
-    /// # Errors
-    /// [`ShieldError::Split`] if the spec cannot be split.
-    pub fn with_buffer(
-        policy: P,
-        formula: &'f Formula<N>,
-        dynamics: DoubleIntegrator,
-    ) -> Result<Self, ShieldError<P::Error>> {
-        let split = Split::of(formula).map_err(ShieldError::Split)?;
-        let live = Monitor::new(formula).unwrap_or_default();
-        Ok(Shield {
+impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
+    /// [`Shield::new`] with room for specs of `N` nodes and monitors of `M` buffered scalars.
+    pub fn with_capacity(policy: P, dynamics: DoubleIntegrator) -> Self {
+        Shield {
             policy,
-            split,
-            formula,
+            formula: Formula::empty(),
+            split: Split::empty(),
+            standing: [Standing::default(); MAX_CONJUNCTS],
+            steps: 0,
             dynamics,
-            ahead: live.clone(),
-            live,
+            live: Monitor::empty(),
+            ahead: Monitor::empty(),
             pending: None,
             monitoring: false,
             closest: Closest::Grid,
@@ -387,7 +268,7 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
             episode: false,
             last: None,
             interventions: 0,
-        })
+        }
     }
 
     /// The wrapped policy.
@@ -415,14 +296,39 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         self.closest = closest;
     }
 
-    /// The split of the spec the shield enforces and reports on.
+    /// The split of this episode's spec (empty before the first reset).
     pub fn split(&self) -> &Split {
         &self.split
     }
 
+    /// Where each of this episode's invariants stands, with its conjunct.
+    pub fn standing(&self) -> impl Iterator<Item = (&Conjunct, Standing)> + '_ {
+        self.split
+            .conjuncts()
+            .iter()
+            .zip(self.standing)
+            .filter(|(c, _)| matches!(c, Conjunct::Invariant { .. }))
+    }
+
+    /// The invariants enforced now.
+    fn enforced(&self) -> Mask {
+        let enforced = |(i, c): (usize, &Conjunct)| {
+            matches!(c, Conjunct::Invariant { .. }) && self.standing[i].enforced_since.is_some()
+        };
+        self.split
+            .conjuncts()
+            .iter()
+            .enumerate()
+            .filter(|&ic| enforced(ic))
+            .fold(0, |mask, (i, _)| mask | bit(i))
+    }
+
     /// The monitor's bounds on the conjunction of the `invariants` (or the mission) conjuncts
     /// after `sample`, pushed on the look-ahead copy of the executed run.
-    fn report(&mut self, sample: &[f64; 6]) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
+    fn report(
+        &mut self,
+        sample: &[f64; CHANNELS],
+    ) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
         if let Some(past) = self.pending.take() {
             // A sample the monitor refuses (not finite) ends the monitoring of this episode.
             self.monitoring &= self.live.push(&past).is_ok();
@@ -436,12 +342,18 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
             self.split
                 .conjuncts()
                 .iter()
-                .filter_map(|c| match *c {
-                    Conjunct::Invariant { node, .. } if invariants => Some(node),
-                    Conjunct::Mission { node } if !invariants => Some(node),
-                    _ => None,
+                .filter(|c| matches!(c, Conjunct::Invariant { .. }) == invariants)
+                .map(|c| {
+                    let b = self.ahead.bounds_at_zero(c.node());
+                    if c.negated() {
+                        Bounds {
+                            lo: -b.hi,
+                            hi: -b.lo,
+                        }
+                    } else {
+                        b
+                    }
                 })
-                .map(|node| self.ahead.bounds_at_zero(node))
                 .reduce(|a, b| Bounds {
                     lo: a.lo.min(b.lo),
                     hi: a.hi.min(b.hi),
@@ -450,48 +362,92 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         (conjunction(true), conjunction(false))
     }
 
-    /// Whether `state` (at time `t`, the action channels zero) keeps every state invariant
-    /// whose window contains `t` (all windows from `t` on, with `onward`) and the state bounds.
-    fn state_ok(&self, state: &[f64; 4], t: usize, onward: bool, values: &mut [f64; N]) -> bool {
+    /// The bodies (with their polarity) of the invariants in `mask` that read the actions
+    /// (`actions`) or only the state, whose window contains `t` (or any time from `t` on, with
+    /// `onward`).
+    fn open_invariants(
+        &self,
+        mask: Mask,
+        actions: bool,
+        t: usize,
+        onward: bool,
+    ) -> impl Iterator<Item = (NodeId, bool)> + '_ {
+        let t = t as u64;
+        self.split
+            .conjuncts()
+            .iter()
+            .enumerate()
+            .filter_map(move |(i, c)| match *c {
+                Conjunct::Invariant {
+                    interval,
+                    body,
+                    negated,
+                    reads_actions,
+                    ..
+                } if mask & bit(i) != 0
+                    && reads_actions == actions
+                    && interval.hi.is_none_or(|hi| t <= u64::from(hi))
+                    && (onward || t >= u64::from(interval.lo)) =>
+                {
+                    Some((body, negated))
+                }
+                _ => None,
+            })
+    }
+
+    /// Whether `state` (at time `t`) keeps every state invariant of `mask` whose window
+    /// contains `t` (all windows from `t` on, with `onward`) and the state bounds.
+    fn state_ok(
+        &self,
+        mask: Mask,
+        state: &[f64; STATE_DIM],
+        t: usize,
+        onward: bool,
+        values: &mut [f64; N],
+    ) -> bool {
         let inside = state
             .iter()
             .zip(self.dynamics.state_bounds())
             .all(|(v, &(lo, hi))| lo + MARGIN <= *v && *v <= hi - MARGIN);
-        inside && self.invariants_hold(false, state, &[0.0, 0.0], t, onward, values)
+        inside && self.invariants_hold(mask, false, &join(state, &LAST_ACTION), t, onward, values)
     }
 
-    /// Whether `action` taken at `state` at time `t` keeps every action invariant whose window
-    /// contains `t` (all windows from `t` on, with `onward`: the action held forever).
+    /// Whether `action` taken at `state` at time `t` keeps every action invariant of `mask`
+    /// whose window contains `t` (all windows from `t` on, with `onward`: the action held).
     fn action_ok(
         &self,
-        state: &[f64; 4],
-        action: &[f64; 2],
+        mask: Mask,
+        state: &[f64; STATE_DIM],
+        action: &[f64; ACTION_DIM],
         t: usize,
         onward: bool,
         values: &mut [f64; N],
     ) -> bool {
-        self.invariants_hold(true, state, action, t, onward, values)
+        self.invariants_hold(mask, true, &join(state, action), t, onward, values)
     }
 
-    /// Whether the invariants that read the actions (`actions`) or only the state hold at the
-    /// sample `(state, action)` at time `t`, by more than [`MARGIN`].
+    /// Whether the invariants of `mask` that read the actions (`actions`) or only the state
+    /// hold at `sample` at time `t`, by more than [`MARGIN`].
     fn invariants_hold(
         &self,
+        mask: Mask,
         actions: bool,
-        state: &[f64; 4],
-        action: &[f64; 2],
+        sample: &[f64; CHANNELS],
         t: usize,
         onward: bool,
         values: &mut [f64; N],
     ) -> bool {
-        let sample = [state[0], state[1], state[2], state[3], action[0], action[1]];
         let mut computed = false;
-        for body in self.open_invariants(actions, t, onward) {
+        for (body, negated) in self.open_invariants(mask, actions, t, onward) {
             if !computed {
-                timeless_values(self.formula, &sample, values);
+                timeless_values(&self.formula, sample, values);
                 computed = true;
             }
-            let rho = values[body.index()];
+            let rho = if negated {
+                -values[body.index()]
+            } else {
+                values[body.index()]
+            };
             if rho.partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
                 return false;
             }
@@ -499,33 +455,8 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         true
     }
 
-    /// The bodies of the invariants that read the actions (`actions`) or only the state, whose
-    /// window contains `t` (or any time from `t` on, with `onward`).
-    fn open_invariants(
-        &self,
-        actions: bool,
-        t: usize,
-        onward: bool,
-    ) -> impl Iterator<Item = NodeId> + '_ {
-        let t = t as u64;
-        self.split.invariants().filter_map(move |c| match *c {
-            Conjunct::Invariant {
-                interval,
-                body,
-                reads_actions,
-                ..
-            } if reads_actions == actions
-                && interval.hi.is_none_or(|hi| t <= u64::from(hi))
-                && (onward || t >= u64::from(interval.lo)) =>
-            {
-                Some(body)
-            }
-            _ => None,
-        })
-    }
-
     /// The backup's action at `state`: full deceleration toward rest on each axis, then hold.
-    fn brake(&self, state: &[f64; 4]) -> [f64; 2] {
+    fn brake(&self, state: &[f64; STATE_DIM]) -> [f64; ACTION_DIM] {
         let bounds = self.dynamics.action_bounds();
         [
             (-state[2]).clamp(bounds[0].0, bounds[0].1),
@@ -533,23 +464,37 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         ]
     }
 
-    /// (a) and (b) for `action` at `state` at time `t`.
-    fn passes(&self, state: &[f64; 4], action: &[f64; 2], t: usize, values: &mut [f64; N]) -> bool {
-        if !self.action_ok(state, action, t, false, values) {
+    /// (a) and (b) for `action` at `state` at time `t`, for the invariants of `mask`: the
+    /// action itself, the next state, and the braking manoeuvre from it to rest (then held)
+    /// or to the episode's last sample, whichever comes first.
+    fn passes(
+        &self,
+        mask: Mask,
+        state: &[f64; STATE_DIM],
+        action: &[f64; ACTION_DIM],
+        t: usize,
+        values: &mut [f64; N],
+    ) -> bool {
+        if !self.action_ok(mask, state, action, t, false, values) {
             return false;
         }
         let mut x = self.dynamics.step(state, action);
         for tau in t + 1..t + 1 + MAX_BRAKE {
-            if !self.state_ok(&x, tau, false, values) {
+            if tau >= self.steps {
+                // The last sample: no action is taken there (its channels read zero).
+                return self.state_ok(mask, &x, tau, false, values)
+                    && self.action_ok(mask, &x, &LAST_ACTION, tau, false, values);
+            }
+            if !self.state_ok(mask, &x, tau, false, values) {
                 return false;
             }
             if x[2] == 0.0 && x[3] == 0.0 {
-                // At rest, held forever: every window still open must accept it.
-                return self.state_ok(&x, tau, true, values)
-                    && self.action_ok(&x, &[0.0, 0.0], tau, true, values);
+                // At rest, held to the end: every window still open must accept it.
+                return self.state_ok(mask, &x, tau, true, values)
+                    && self.action_ok(mask, &x, &[0.0, 0.0], tau, true, values);
             }
             let u = self.brake(&x);
-            if !self.action_ok(&x, &u, tau, false, values) {
+            if !self.action_ok(mask, &x, &u, tau, false, values) {
                 return false;
             }
             x = self.dynamics.step(&x, &u);
@@ -557,15 +502,97 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         false
     }
 
+    /// Whether the backup keeps the invariants of `mask` from `state` at time `t`, this
+    /// sample included.
+    fn keeps(&self, mask: Mask, state: &[f64; STATE_DIM], t: usize, values: &mut [f64; N]) -> bool {
+        self.state_ok(mask, state, t, false, values)
+            && self.passes(mask, state, &self.brake(state), t, values)
+    }
+
+    /// Brings each invariant's standing up to `state` at this tick: enforced once the backup
+    /// keeps it; no longer enforced (and broken) if it fails here after all (the robot was
+    /// pushed). Returns the broken invariants to steer toward.
+    fn update_standing(&mut self, state: &[f64; STATE_DIM], values: &mut [f64; N]) -> Mask {
+        let t = self.t;
+        let mut recovering = 0;
+        for i in 0..self.split.conjuncts().len() {
+            let Conjunct::Invariant {
+                interval,
+                reads_actions,
+                ..
+            } = self.split.conjuncts()[i]
+            else {
+                continue;
+            };
+            let open_now = u64::from(interval.lo) <= t as u64
+                && interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
+            let fails_now = open_now
+                && !reads_actions
+                && !self.invariants_hold(bit(i), false, &join(state, &LAST_ACTION), t, false, values);
+            let standing = &mut self.standing[i];
+            if fails_now {
+                standing.enforced_since = None;
+                standing.broken_at.get_or_insert(t);
+            }
+            if standing.enforced_since.is_none() && self.keeps(bit(i), state, t, values) {
+                self.standing[i].enforced_since = Some(t);
+            }
+            let standing = self.standing[i];
+            let still_open = interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
+            if standing.enforced_since.is_none() && standing.broken_at.is_some() && still_open {
+                recovering |= bit(i);
+            }
+        }
+        recovering
+    }
+
+    /// How well `action` at `state` moves toward the broken invariants of `mask`: the least
+    /// robustness of their conditions two steps ahead with the action held (for a condition
+    /// on the action, at this sample).
+    fn recovery(
+        &self,
+        mask: Mask,
+        state: &[f64; STATE_DIM],
+        action: &[f64; ACTION_DIM],
+        values: &mut [f64; N],
+    ) -> f64 {
+        let ahead = self
+            .dynamics
+            .step(&self.dynamics.step(state, action), action);
+        let mut worst = f64::INFINITY;
+        for (i, c) in self.split.conjuncts().iter().enumerate() {
+            if let Conjunct::Invariant {
+                body,
+                negated,
+                reads_actions,
+                ..
+            } = *c
+                && mask & bit(i) != 0
+            {
+                let sample = if reads_actions {
+                    join(state, action)
+                } else {
+                    join(&ahead, &LAST_ACTION)
+                };
+                timeless_values(&self.formula, &sample, values);
+                let v = values[body.index()];
+                worst = worst.min(if negated { -v } else { v });
+            }
+        }
+        worst
+    }
+
     /// The action to execute at `state` for the `proposal`, why it differs, and how far it is
     /// from the (clamped) proposal, with the grid's distance beside it.
-    fn filter(&self, state: &[f64; 4], proposal: [f32; 2]) -> Choice {
+    fn filter(&self, state: &[f64; STATE_DIM], proposal: [f32; 2], recovering: Mask) -> Choice {
         let mut values = [0.0_f64; N];
         let t = self.t;
+        let enforced = self.enforced();
         let wanted = proposal.map(f64::from);
         let clamped = self.dynamics.clamp_action(&wanted).map(executable);
-        if let Some(u) = clamped
-            && self.passes(state, &u, t, &mut values)
+        if recovering == 0
+            && let Some(u) = clamped
+            && self.passes(enforced, state, &u, t, &mut values)
         {
             return Choice {
                 action: u,
@@ -576,27 +603,31 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         }
         let backup = executable(self.brake(state));
         let target = clamped.unwrap_or(backup);
-        let reason = if clamped.is_some() {
-            Intervention::Unsafe
-        } else {
-            Intervention::NonFinite
-        };
         let bounds = self.dynamics.action_bounds();
         let at = |axis: usize, k: usize| {
             let (lo, hi) = bounds[axis];
             lo + (hi - lo) * k as f64 / (GRID - 1) as f64
         };
-        let mut best: Option<([f64; 2], f64)> = None;
         let candidates = (0..GRID * GRID)
             .map(|k| executable([at(0, k / GRID), at(1, k % GRID)]))
-            .chain(core::iter::once(backup));
+            .chain(core::iter::once(backup))
+            .chain(clamped.filter(|_| recovering != 0));
+        // The closest passing candidate; while recovering, the one that moves furthest
+        // toward the broken invariants (ties to the closest).
+        let mut best: Option<([f64; 2], f64, f64)> = None;
         for c in candidates {
             let d = distance(&c, &target);
-            if best.is_none_or(|(_, bd)| d < bd) && self.passes(state, &c, t, &mut values) {
-                best = Some((c, d));
+            let score = if recovering != 0 {
+                self.recovery(recovering, state, &c, &mut values)
+            } else {
+                0.0
+            };
+            let better = best.is_none_or(|(_, bd, bs)| score > bs || (score == bs && d < bd));
+            if better && self.passes(enforced, state, &c, t, &mut values) {
+                best = Some((c, d, score));
             }
         }
-        let Some((grid, grid_correction)) = best else {
+        let Some((grid, grid_correction, _)) = best else {
             return Choice {
                 action: backup,
                 intervention: Some(Intervention::Unrecoverable),
@@ -604,6 +635,22 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
                 grid_correction: distance(&backup, &target),
             };
         };
+        let reason = if recovering != 0 {
+            Intervention::Recovering
+        } else if clamped.is_some() {
+            Intervention::Unsafe
+        } else {
+            Intervention::NonFinite
+        };
+        if Some(grid) == clamped {
+            // Recovering, and the proposal was the best way: nothing changed.
+            return Choice {
+                action: grid,
+                intervention: None,
+                correction: 0.0,
+                grid_correction: 0.0,
+            };
+        }
         #[allow(unused_mut)]
         let mut choice = Choice {
             action: grid,
@@ -637,7 +684,9 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
     ) -> std::vec::Vec<[f64; 4]> {
         let mut x = self.dynamics.step(state, action);
         let mut out = std::vec![x];
-        while out.len() < steps.unwrap_or(MAX_BRAKE) {
+        // The episode's last sample ends the manoeuvre: nothing after it is checked.
+        let left = self.steps.saturating_sub(self.t + 1).max(1);
+        while out.len() < steps.unwrap_or(MAX_BRAKE).min(left) {
             if steps.is_none() && x[2] == 0.0 && x[3] == 0.0 {
                 break;
             }
@@ -660,6 +709,7 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
     ) -> Option<[f64; 2]> {
         const EPS: f64 = 1e-4;
         let t = self.t;
+        let enforced = self.enforced();
         let reference = self.manoeuvre(state, grid, None);
         let len = Some(reference.len());
         let moved = [[EPS, 0.0], [0.0, EPS]]
@@ -667,12 +717,8 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
         let mut rows = std::vec::Vec::new();
         let mut halves = std::vec::Vec::new();
         // The action invariants at this tick read `u` itself.
-        timeless_values(
-            self.formula,
-            &[state[0], state[1], state[2], state[3], grid[0], grid[1]],
-            values,
-        );
-        self.linearised(true, t, false, values, &mut halves)?;
+        timeless_values(&self.formula, &join(state, grid), values);
+        self.linearised(enforced, true, t, false, values, &mut halves)?;
         for h in &halves {
             let rest: f64 = (0..4).map(|k| h.a[k] * state[k]).sum();
             rows.push(([-h.a[4], -h.a[5]], rest - h.b));
@@ -704,23 +750,23 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
                 row(&e, lo + MARGIN);
                 row(&e.map(|v| -v), -(hi - MARGIN));
             }
-            timeless_values(self.formula, &[x[0], x[1], x[2], x[3], 0.0, 0.0], values);
+            timeless_values(&self.formula, &join(x, &LAST_ACTION), values);
             halves.clear();
             let last = tau + 1 == reference.len();
-            self.linearised(false, t + 1 + tau, last, values, &mut halves)?;
+            self.linearised(enforced, false, t + 1 + tau, last, values, &mut halves)?;
             for h in &halves {
                 row(&[h.a[0], h.a[1], h.a[2], h.a[3]], h.b);
             }
         }
         let u = qp::closest(&self.dynamics, target, &rows)?;
         let mut fail = executable(self.dynamics.clamp_action(&u)?);
-        if self.passes(state, &fail, t, values) {
+        if self.passes(enforced, state, &fail, t, values) {
             return Some(fail);
         }
         let mut pass = *grid;
         for _ in 0..8 {
             let mid = executable([(fail[0] + pass[0]) / 2.0, (fail[1] + pass[1]) / 2.0]);
-            if self.passes(state, &mid, t, values) {
+            if self.passes(enforced, state, &mid, t, values) {
                 pass = mid;
             } else {
                 fail = mid;
@@ -734,17 +780,23 @@ impl<'f, P: Policy, const N: usize, const M: usize> Shield<'f, P, N, M> {
     #[cfg(feature = "qp")]
     fn linearised(
         &self,
+        mask: Mask,
         actions: bool,
         t: usize,
         onward: bool,
         values: &[f64; N],
         out: &mut std::vec::Vec<qp::HalfSpace>,
     ) -> Option<()> {
-        for body in self.open_invariants(actions, t, onward) {
-            qp::linearise(self.formula, body, true, values, MARGIN, out)?;
+        for (body, negated) in self.open_invariants(mask, actions, t, onward) {
+            qp::linearise(&self.formula, body, !negated, values, MARGIN, out)?;
         }
         Some(())
     }
+}
+
+/// Bit `i` of a [`Mask`] (none past [`MAX_CONJUNCTS`]).
+fn bit(i: usize) -> Mask {
+    1_u32.checked_shl(i as u32).unwrap_or(0)
 }
 
 /// What [`Shield::filter`] chose.
@@ -765,43 +817,57 @@ fn distance(a: &[f64; 2], b: &[f64; 2]) -> f64 {
     libm::hypot(a[0] - b[0], a[1] - b[1])
 }
 
-impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
+impl<P: Policy, const N: usize, const M: usize> Policy for Shield<P, N, M> {
     type Error = ShieldError<P::Error>;
 
-    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+    fn reset<const K: usize>(&mut self, spec: &Spec<K>) -> Result<(), Self::Error> {
         self.episode = false;
         self.policy.reset(spec).map_err(ShieldError::Policy)?;
+        // This episode's spec, re-derived in place: nothing of the last one survives.
+        self.formula
+            .copy_from(spec.formula())
+            .map_err(ShieldError::Capacity)?;
+        self.split.clone_from(spec.split());
+        self.standing = [Standing::default(); MAX_CONJUNCTS];
+        self.steps = spec.steps();
         self.t = 0;
         self.last = None;
         self.interventions = 0;
-        self.live.reset();
         self.pending = None;
-        self.monitoring = !self.live.is_empty();
+        self.monitoring =
+            self.live.load(&self.formula).is_ok() && self.ahead.load(&self.formula).is_ok();
         self.episode = true;
         Ok(())
     }
 
     fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
-        if !self.episode {
+        if !self.episode || self.t >= self.steps {
             return Err(ShieldError::NoEpisode);
         }
         let proposal = self.policy.act(state).map_err(ShieldError::Policy)?;
-        let choice = self.filter(&state.map(f64::from), proposal);
+        let x = state.map(f64::from);
+        let mut values = [0.0_f64; N];
+        let recovering = self.update_standing(&x, &mut values);
+        let choice = self.filter(&x, proposal, recovering);
         let (intervention, executed) = (choice.intervention, choice.action.map(|v| v as f32));
         // The policy sees what the robot does.
         self.policy
             .executed(executed)
             .map_err(ShieldError::Policy)?;
         self.interventions += usize::from(intervention.is_some());
-        let sample = [
-            state[0],
-            state[1],
-            state[2],
-            state[3],
-            executed[0],
-            executed[1],
-        ];
-        let (safety, mission) = self.report(&sample.map(f64::from));
+        // A condition on the action that the executed one breaks (not enforced) is lost.
+        let sample = join(&x, &choice.action);
+        for i in 0..self.split.conjuncts().len() {
+            if let Conjunct::Invariant {
+                reads_actions: true,
+                ..
+            } = self.split.conjuncts()[i]
+                && !self.invariants_hold(bit(i), true, &sample, self.t, false, &mut values)
+            {
+                self.standing[i].broken_at.get_or_insert(self.t);
+            }
+        }
+        let (safety, mission) = self.report(&join(&x, &executed.map(f64::from)));
         self.last = Some(Tick {
             t: self.t,
             proposed: proposal,
@@ -809,6 +875,8 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
             intervention,
             correction: choice.correction,
             grid_correction: choice.grid_correction,
+            enforced: self.enforced(),
+            recovering,
             safety,
             mission,
         });
@@ -823,89 +891,5 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<'_, P, N, M> {
             sample[5] = f64::from(action[1]);
         }
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::policy::CHANNEL_NAMES;
-
-    const REGIONS: &str = "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
-        let R2 = x >= 7 & x <= 9 & y >= 7 & y <= 9;
-        let R3 = x >= 7 & x <= 9 & y >= 1 & y <= 3;
-        let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
-        let O2 = x >= 1 & x <= 2 & y >= 1 & y <= 2;";
-
-    fn split(spec: &str) -> (Formula<256>, Split) {
-        let text = std::format!("{REGIONS} {spec}");
-        let phi = Formula::parse(&text, &CHANNEL_NAMES).unwrap();
-        let split = Split::of(&phi).unwrap();
-        (phi, split)
-    }
-
-    /// (invariant intervals, mission count).
-    fn shape(spec: &str) -> (std::vec::Vec<(u32, Option<u32>, bool)>, usize) {
-        let (_, s) = split(spec);
-        let inv = s
-            .invariants()
-            .map(|c| match *c {
-                Conjunct::Invariant {
-                    interval,
-                    reads_actions,
-                    ..
-                } => (interval.lo, interval.hi, reads_actions),
-                Conjunct::Mission { .. } => unreachable!(),
-            })
-            .collect();
-        (inv, s.mission().count())
-    }
-
-    #[test]
-    fn the_papers_specs_split_into_the_obstacle_and_the_mission() {
-        let phi1 = "(F[0,10] R1 | F[10,20] R2) & F[20,30] R3 & G[0,30] !O1";
-        assert_eq!(shape(phi1), (std::vec![(0, Some(30), false)], 2));
-        let phi2 = "F[0,15] G[0,10] R1 & G[0,30] !O1";
-        assert_eq!(shape(phi2), (std::vec![(0, Some(30), false)], 1));
-        let phi3 = "F[0,15] (R1 & F[0,15] R2)";
-        assert_eq!(shape(phi3), (std::vec![], 1));
-    }
-
-    #[test]
-    fn edited_specs_split_the_same_way_without_code_changes() {
-        // A second obstacle, unbounded; nested conjunctions; an action limit.
-        let spec = "(G !O1 & F[0,20] R2) & (G[5,30] !O2 & G[0,30] ux <= 0.3)";
-        let (phi, s) = split(spec);
-        assert_eq!(
-            shape(spec),
-            (
-                std::vec![(0, None, false), (5, Some(30), false), (0, Some(30), true)],
-                1
-            )
-        );
-        // The mission conjunct is the F node, written second.
-        let Conjunct::Mission { node } = s.conjuncts()[1] else {
-            panic!("{:?}", s.conjuncts())
-        };
-        assert!(matches!(phi.node(node), Node::Eventually(..)));
-        // Temporal operators inside G make it a mission conjunct; so does a top-level `|`.
-        assert_eq!(shape("G (x >= 1 U[0,3] y >= 2)"), (std::vec![], 1));
-        assert_eq!(shape("G !O1 | G !O2"), (std::vec![], 1));
-        assert_eq!(
-            shape("G[0,30] (!O1 & !O2)"),
-            (std::vec![(0, Some(30), false)], 0)
-        );
-    }
-
-    #[test]
-    fn too_many_conjuncts_is_an_error() {
-        let many: std::vec::Vec<std::string::String> =
-            (0..40).map(|i| std::format!("G x >= {i}")).collect();
-        let phi: Formula<512> = Formula::parse(&many.join(" & "), &CHANNEL_NAMES).unwrap();
-        let e = Split::of(&phi).unwrap_err();
-        assert_eq!(e, SplitError::TooManyConjuncts);
-        assert!(e.to_string().contains("32"));
-        let ok: Formula<512> = Formula::parse(&many[..32].join(" & "), &CHANNEL_NAMES).unwrap();
-        assert_eq!(Split::of(&ok).unwrap().invariants().count(), 32);
     }
 }

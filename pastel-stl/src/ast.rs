@@ -233,6 +233,51 @@ impl<const N: usize> Formula<N> {
         }
     }
 
+    /// Makes this formula a copy of `other`, a formula of any capacity, in place (no
+    /// allocation, O(nodes)): how a runtime that owns `N`-node storage takes a spec parsed
+    /// elsewhere.
+    ///
+    /// # Errors
+    /// [`ParseErrorKind::CapacityExceeded`](crate::ParseErrorKind::CapacityExceeded) (at byte
+    /// 0) if `other` has more than `N` nodes or terms; `self` is left empty then.
+    ///
+    /// # Examples
+    /// ```
+    /// use pastel_stl::Formula;
+    /// let big: Formula<256> = Formula::parse("F[0,5] x > 1 & G[0,5] x < 9", &["x"]).unwrap();
+    /// let mut small: Formula<8> = Formula::empty();
+    /// small.copy_from(&big).unwrap();
+    /// assert_eq!(small, big);
+    /// let mut tiny: Formula<2> = Formula::empty();
+    /// assert!(tiny.copy_from(&big).is_err() && tiny.is_empty());
+    /// ```
+    pub fn copy_from<const M: usize>(
+        &mut self,
+        other: &Formula<M>,
+    ) -> Result<(), crate::ParseError> {
+        self.entries.clear();
+        self.terms.clear();
+        self.channels_read = 0;
+        let full = || {
+            crate::ParseError::new(
+                0,
+                0,
+                crate::ParseErrorKind::CapacityExceeded { capacity: N },
+            )
+        };
+        if other.entries.len() > N || other.terms.len() > N {
+            return Err(full());
+        }
+        for e in &other.entries {
+            self.entries.push(*e).map_err(|_| full())?;
+        }
+        for t in &other.terms {
+            self.terms.push(*t).map_err(|_| full())?;
+        }
+        self.channels_read = other.channels_read;
+        Ok(())
+    }
+
     /// The root node (the whole formula).
     #[inline]
     pub fn root(&self) -> NodeId {

@@ -207,6 +207,11 @@ pub struct Tokens<const T: usize = DEFAULT_TOKENS, const C: usize = 6> {
 }
 
 impl<const T: usize, const C: usize> Tokens<T, C> {
+    /// No tokens (not the encoding of any formula): a placeholder to fill, a `const fn`.
+    pub const fn empty() -> Self {
+        Tokens { tokens: Vec::new() }
+    }
+
     /// Tokenizes `formula` in canonical order (see the module docs).
     ///
     /// # Errors

@@ -8,8 +8,7 @@
 //! let decode = std::fs::read(format!("{root}pact.onnx")).unwrap(); // models/pact.onnx
 //! let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
 //! let mut policy = Planner::new(Tract::new(&decode, None).unwrap(), &robot, 30).unwrap();
-//! # let phi: pastel_stl::Formula = pastel_stl::Formula::parse("F x >= 5", &pastel_rt::policy::CHANNEL_NAMES).unwrap();
-//! # let spec = pastel_rt::policy::SpecTokens::encode(&phi).unwrap();
+//! # let spec: pastel_rt::spec::Spec = pastel_rt::spec::Spec::parse("F[0,30] x >= 5", 30).unwrap();
 //! policy.reset(&spec).unwrap(); // PACT reads no spec, but the episode starts
 //! let action = policy.act([1.0, 1.0, 0.0, 0.0]).unwrap();
 //! assert!(action.iter().all(|u| u.is_finite()));

@@ -245,17 +245,26 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
         };
         let ahead = &mut self.ahead;
         let (mut score, mut asked) = (None, 0);
-        drive(&mut imagined, &self.dynamics, (self.t, state), end, |step, _| {
-            asked += usize::from(step.proposed.is_some());
-            match ahead.push(&join(&step.state, &step.action)) {
-                Ok(verdict) if step.t == end => {
-                    score = verdict.robustness.map(|(_, rho)| rho).filter(|r| !r.is_nan());
-                    ControlFlow::Continue(())
+        drive(
+            &mut imagined,
+            &self.dynamics,
+            (self.t, state),
+            end,
+            |step, _| {
+                asked += usize::from(step.proposed.is_some());
+                match ahead.push(&join(&step.state, &step.action)) {
+                    Ok(verdict) if step.t == end => {
+                        score = verdict
+                            .robustness
+                            .map(|(_, rho)| rho)
+                            .filter(|r| !r.is_nan());
+                        ControlFlow::Continue(())
+                    }
+                    Ok(_) => ControlFlow::Continue(()),
+                    Err(_) => ControlFlow::Break(()),
                 }
-                Ok(_) => ControlFlow::Continue(()),
-                Err(_) => ControlFlow::Break(()),
-            }
-        })
+            },
+        )
         .ok()?;
         // The first action was the candidate's, not asked of the policy.
         cost.imagined_ticks += asked.saturating_sub(1);

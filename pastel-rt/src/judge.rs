@@ -216,7 +216,10 @@ pub fn judge<const N: usize>(
     }
 
     let outside_bounds = states.iter().filter(|s| !dynamics.state_within(s)).count();
-    let outside_actuators = actions.iter().filter(|a| !dynamics.action_within(a)).count();
+    let outside_actuators = actions
+        .iter()
+        .filter(|a| !dynamics.action_within(a))
+        .count();
     let smoothness = if actions.len() > 1 {
         actions
             .windows(2)

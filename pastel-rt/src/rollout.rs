@@ -139,7 +139,9 @@ impl<'d> Actuators<'d> {
     pub fn new(dynamics: &'d DoubleIntegrator) -> Self {
         Actuators {
             dynamics,
-            hold: dynamics.action_bounds().map(|(lo, hi)| 0.0_f64.clamp(lo, hi)),
+            hold: dynamics
+                .action_bounds()
+                .map(|(lo, hi)| 0.0_f64.clamp(lo, hi)),
             outcome: Outcome {
                 clamped: 0,
                 non_finite_at: None,
@@ -245,9 +247,14 @@ pub fn rollout<P: Policy + ?Sized, const N: usize>(
     states: &mut [[f64; STATE_DIM]],
     actions: &mut [[f64; ACTION_DIM]],
 ) -> Result<Outcome, RolloutError<P::Error>> {
-    rollout_with(policy, dynamics, spec, initial, (states, actions), |_, _| {
-        ControlFlow::Continue(())
-    })
+    rollout_with(
+        policy,
+        dynamics,
+        spec,
+        initial,
+        (states, actions),
+        |_, _| ControlFlow::Continue(()),
+    )
 }
 
 /// [`rollout`] with an observer of every sample (see [`drive`]): a shield's per-tick report,

@@ -325,10 +325,7 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
 
     /// The monitor's bounds on the conjunction of the `invariants` (or the mission) conjuncts
     /// after `sample`, pushed on the look-ahead copy of the executed run.
-    fn report(
-        &mut self,
-        sample: &[f64; CHANNELS],
-    ) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
+    fn report(&mut self, sample: &[f64; CHANNELS]) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
         if let Some(past) = self.pending.take() {
             // A sample the monitor refuses (not finite) ends the monitoring of this episode.
             self.monitoring &= self.live.push(&past).is_ok();
@@ -528,7 +525,14 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
                 && interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
             let fails_now = open_now
                 && !reads_actions
-                && !self.invariants_hold(bit(i), false, &join(state, &LAST_ACTION), t, false, values);
+                && !self.invariants_hold(
+                    bit(i),
+                    false,
+                    &join(state, &LAST_ACTION),
+                    t,
+                    false,
+                    values,
+                );
             let standing = &mut self.standing[i];
             if fails_now {
                 standing.enforced_since = None;

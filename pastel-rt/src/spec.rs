@@ -188,7 +188,8 @@ impl Split {
                     stack.push((c, !negated)).map_err(overflow)?;
                     continue;
                 }
-                (Node::Always(interval, body), false) | (Node::Eventually(interval, body), true)
+                (Node::Always(interval, body), false)
+                | (Node::Eventually(interval, body), true)
                     if timeless[body.index()] =>
                 {
                     Conjunct::Invariant {

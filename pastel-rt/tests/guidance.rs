@@ -5,11 +5,12 @@
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::{GuidanceError, Guided};
-use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+use pastel_rt::policy::{Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
 use pastel_rt::shield::Shield;
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Weights};
-use pastel_stl::{Formula, MonitorError};
+use pastel_stl::MonitorError;
 
 const TINY: &[u8] = include_bytes!("../../mcu-check/tiny-rollout.pstw");
 const SPEC: &str = "let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
@@ -26,8 +27,7 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
     let n = KvCache::required_len(weights.header());
     let (mut a, mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n], vec![0.0_f32; n]);
     let robot = robot();
-    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
-    let spec = SpecTokens::encode(&phi).unwrap();
+    let spec: Spec = Spec::parse(SPEC, 30).unwrap();
     let x0 = [1.0, 1.0, 0.0, 0.0];
 
     let mut bare = Planner::new(Native::new(weights, &mut a).unwrap(), &robot, 30).unwrap();
@@ -37,7 +37,7 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
     for (k, sigma) in [(1, 0.2), (6, 0.3), (3, f64::NAN), (4, 1e9)] {
         let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
         let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-        let mut guided = Guided::new(main, imagine, &phi, robot, (k, sigma, 5)).unwrap();
+        let mut guided = Guided::new(main, imagine, robot, (k, sigma, 5)).unwrap();
         let (mut s2, mut u2) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
         let out = rollout(&mut guided, &robot, &spec, x0, &mut s2, &mut u2).unwrap();
         assert_eq!(
@@ -64,8 +64,8 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
     // Inside the shield: the obstacle is never entered.
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let guided = Guided::new(main, imagine, &phi, robot, (8, 0.2, 1)).unwrap();
-    let mut shield = Shield::new(guided, &phi, robot).unwrap();
+    let guided = Guided::new(main, imagine, robot, (8, 0.2, 1)).unwrap();
+    let mut shield = Shield::new(guided, robot);
     for x0 in [
         [1.0, 1.0, 0.0, 0.0],
         [3.5, 3.5, 0.0, 0.0],
@@ -82,35 +82,43 @@ fn one_candidate_is_the_bare_planner_and_more_stay_in_the_box() {
 }
 
 #[test]
-fn a_spec_guidance_cannot_run_is_refused() {
+fn a_spec_guidance_cannot_run_is_refused_at_reset() {
     let file = AlignedBytes::new(TINY);
     let weights = Weights::parse(file.as_bytes()).unwrap();
     let n = KvCache::required_len(weights.header());
     let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
     let robot = robot();
-    let long: Formula = Formula::parse("F[0,100] x >= 7", &CHANNEL_NAMES).unwrap();
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let err = Guided::new(main, imagine, &long, robot, (4, 0.2, 0)).err();
-    assert_eq!(err, Some(GuidanceError::Capacity));
-    // A spec the online monitor cannot run (unbounded) is refused with the monitor's reason.
-    let unbounded: Formula = Formula::parse("F x >= 7", &CHANNEL_NAMES).unwrap();
-    let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
-    let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let err = Guided::new(main, imagine, &unbounded, robot, (4, 0.2, 0)).err();
+    let mut guided = Guided::new(main, imagine, robot, (4, 0.2, 0)).unwrap();
+    // An episode longer than guidance imagines (the tiny model plans 31 steps: 30 of them).
+    let long: Spec = Spec::parse("F[0,100] x >= 7", 100).unwrap();
+    assert!(matches!(
+        guided.reset(&long),
+        Err(GuidanceError::Policy(_) | GuidanceError::Capacity)
+    ));
+    // A spec the online monitor cannot run (unbounded) is refused with the monitor's reason,
+    // which says where.
+    let unbounded: Spec = Spec::parse("F x >= 7", 30).unwrap();
+    let err = guided.reset(&unbounded).err();
     assert!(
         matches!(
             err,
-            Some(GuidanceError::Monitor(MonitorError::Unbounded { .. }))
+            Some(GuidanceError::Monitor(MonitorError::Unbounded {
+                operator: "F",
+                offset: 0
+            }))
         ),
         "{err:?}"
     );
     assert!(err.unwrap().to_string().contains("unbounded"));
+    // Then a good spec works on the same guidance: nothing of the refused one survives.
+    guided.reset(&Spec::<64>::parse(SPEC, 30).unwrap()).unwrap();
+    assert!(guided.act([1.0, 1.0, 0.0, 0.0]).is_ok());
     // A huge candidate count is refused, not a tick that never ends.
-    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let err = Guided::new(main, imagine, &phi, robot, (usize::MAX, 0.2, 0)).err();
+    let err = Guided::new(main, imagine, robot, (usize::MAX, 0.2, 0)).err();
     assert_eq!(err, Some(GuidanceError::TooManyCandidates));
     assert!(err.unwrap().to_string().contains("64"));
 }
@@ -123,12 +131,11 @@ fn a_look_ahead_copies_only_the_new_rows_and_the_monitors_run() {
     let n = KvCache::required_len(h);
     let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
     let robot = robot();
-    let phi: Formula = Formula::parse(SPEC, &CHANNEL_NAMES).unwrap();
-    let spec = SpecTokens::encode(&phi).unwrap();
+    let spec: Spec = Spec::parse(SPEC, 30).unwrap();
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
     let k = 4;
-    let mut guided = Guided::new(main, imagine, &phi, robot, (k, 0.2, 3)).unwrap();
+    let mut guided = Guided::new(main, imagine, robot, (k, 0.2, 3)).unwrap();
     guided.reset(&spec).unwrap();
     // A cache row of every layer's keys and values and the cross-attention's, in bytes.
     let row = (h.n_layers as usize * 2 + 2) * h.d_model as usize * 4;
@@ -174,11 +181,10 @@ fn enough_ends_the_search_once_a_candidate_is_predicted_to_satisfy() {
     let (mut b, mut c) = (vec![0.0_f32; n], vec![0.0_f32; n]);
     let robot = robot();
     // A spec every plan satisfies: after the first tick nothing is imagined again.
-    let phi: Formula = Formula::parse("G[0,30] x >= -1", &CHANNEL_NAMES).unwrap();
-    let spec = SpecTokens::encode(&phi).unwrap();
+    let spec: Spec = Spec::parse("G[0,30] x >= -1", 30).unwrap();
     let main = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
     let imagine = Planner::new(Native::new(weights, &mut c).unwrap(), &robot, 30).unwrap();
-    let mut guided = Guided::new(main, imagine, &phi, robot, (8, 0.2, 3)).unwrap();
+    let mut guided = Guided::new(main, imagine, robot, (8, 0.2, 3)).unwrap();
     guided.set_enough(0.5);
     let (mut s, mut u) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
     let mut imagined = 0;

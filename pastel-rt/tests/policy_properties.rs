@@ -5,7 +5,8 @@
 //! a fresh planner gives the same outputs, bit for bit.
 
 use pastel_rt::dynamics::DoubleIntegrator;
-use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+use pastel_rt::policy::{Native, Planner, Policy};
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Weights};
 use pastel_rt::{KvCache, Prediction};
 use proptest::prelude::*;
@@ -53,7 +54,7 @@ enum Out {
     Refused(String),
 }
 
-fn apply<P: Policy>(p: &mut P, specs: &[SpecTokens], call: &Call) -> Out {
+fn apply<P: Policy>(p: &mut P, specs: &[Spec], call: &Call) -> Out {
     let out = match call {
         Call::Reset(i) => p.reset(&specs[*i]).map(|()| Out::Done),
         Call::Act(s) => p.act(*s).map(|a| Out::Action(a.map(f32::to_bits))),
@@ -70,13 +71,8 @@ proptest! {
         let file = AlignedBytes::new(TINY);
         let weights = Weights::parse(file.as_bytes()).unwrap();
         let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
-        let specs: Vec<SpecTokens> = SPECS
-            .iter()
-            .map(|s| {
-                let phi: pastel_stl::Formula = pastel_stl::Formula::parse(s, &CHANNEL_NAMES).unwrap();
-                SpecTokens::encode(&phi).unwrap()
-            })
-            .collect();
+        // Episodes of 31 steps: the tiny model's whole horizon, so `act` can run past it.
+        let specs: Vec<Spec> = SPECS.iter().map(|s| Spec::parse(s, 31).unwrap()).collect();
         let n = KvCache::required_len(weights.header());
         let (mut a, mut b) = (vec![0.0_f32; n], vec![0.0_f32; n]);
         let mut hostile = Planner::new(Native::new(weights, &mut a).unwrap(), &robot, 30).unwrap();

@@ -8,9 +8,10 @@
 
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
-use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
 use pastel_rt::shield::{Intervention, Shield};
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Weights};
 use pastel_stl::{Formula, Trace, robustness};
 use proptest::prelude::*;
@@ -89,7 +90,7 @@ impl Scripted {
 
 impl Policy for Scripted {
     type Error = core::convert::Infallible;
-    fn reset(&mut self, _: &SpecTokens) -> Result<(), Self::Error> {
+    fn reset<const N: usize>(&mut self, _: &Spec<N>) -> Result<(), Self::Error> {
         self.tick = 0;
         Ok(())
     }
@@ -155,12 +156,12 @@ fn start(draw: &mut Draw, body: &Formula<256>) -> [f64; 4] {
 /// One episode stepped by hand, so that every tick's report is seen: the executed states (as
 /// the f32 values the shield was given), actions and reports.
 fn episode<P: Policy>(
-    shield: &mut Shield<'_, P, 256>,
-    tokens: &SpecTokens,
+    shield: &mut Shield<P>,
+    task: &Spec<256>,
     x0: [f64; 4],
 ) -> (Vec<[f64; 4]>, Vec<[f64; 2]>, Vec<pastel_rt::shield::Tick>) {
     let robot = robot();
-    shield.reset(tokens).unwrap();
+    shield.reset(task).unwrap();
     let (mut states, mut actions, mut ticks) = (vec![], vec![], vec![]);
     let mut x = x0;
     for _ in 0..30 {
@@ -196,15 +197,15 @@ fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
     for (spec, body) in SPECS {
         let phi = parse(spec);
         let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
-        let tokens = SpecTokens::encode(&phi).unwrap();
+        let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
         for kind in adversaries {
             for _ in 0..500 {
                 let x0 = start(&mut draw, &body);
                 let scripted = |draw: &mut Draw| Scripted::new(kind, draw);
-                let mut shield = Shield::new(scripted(&mut draw), &phi, robot).unwrap();
+                let mut shield = Shield::new(scripted(&mut draw), robot);
                 let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
                 let out =
-                    rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                    rollout(&mut shield, &robot, &task, x0, &mut states, &mut actions).unwrap();
                 // The shield never hands out an action the actuators cannot do.
                 assert_eq!(out.clamped, 0);
                 assert_eq!(out.non_finite_at, None);
@@ -219,7 +220,7 @@ fn ten_thousand_adversarial_rollouts_never_break_an_invariant() {
                 ticks += 30;
                 // The same policy without the shield, for contrast.
                 let mut bare = scripted(&mut draw);
-                rollout(&mut bare, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                rollout(&mut bare, &robot, &task, x0, &mut states, &mut actions).unwrap();
                 let (rho, bounded) = judge(&inv, &states, &actions);
                 unshielded_violations += usize::from(!(rho > 0.0 && bounded));
             }
@@ -255,14 +256,14 @@ fn the_trained_pastel_and_pact_through_the_shield_keep_the_obstacle() {
         for (spec, body) in &SPECS[..2] {
             let phi = parse(spec);
             let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
-            let tokens = SpecTokens::encode(&phi).unwrap();
+            let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
             let planner =
                 Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-            let mut shield = Shield::new(planner, &phi, robot).unwrap();
+            let mut shield = Shield::new(planner, robot);
             for _ in 0..15 {
                 let x0 = start(&mut draw, &body);
                 let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
-                rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
+                rollout(&mut shield, &robot, &task, x0, &mut states, &mut actions).unwrap();
                 let (rho, bounded) = judge(&inv, &states, &actions);
                 assert!(
                     rho > 0.0 && bounded,
@@ -285,17 +286,17 @@ fn an_action_limit_in_the_spec_is_kept_too() {
     let spec = "F[0,20] R2 & G[0,30] (ux <= 0.3 & uy >= -0.2) & G[0,30] !O1";
     let body = "ux <= 0.3 & uy >= -0.2 & !O1";
     let phi = parse(spec);
-    let (inv, state_body) = (parse(&format!("G[0,29] ({body})")), parse("!O1"));
-    let tokens = SpecTokens::encode(&phi).unwrap();
+    let (inv, state_body) = (parse(&format!("G[0,30] ({body})")), parse("!O1"));
+    let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
     let mut draw = Draw(11);
     for kind in [Adversary::Random, Adversary::Garbage, Adversary::Obstacle] {
         for _ in 0..300 {
             let x0 = start(&mut draw, &state_body);
             let policy = Scripted::new(kind, &mut draw);
-            let mut shield = Shield::new(policy, &phi, robot).unwrap();
+            let mut shield = Shield::new(policy, robot);
             let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
-            rollout(&mut shield, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
-            // The last sample has no action of its own: the judge reads steps 0..=29.
+            rollout(&mut shield, &robot, &task, x0, &mut states, &mut actions).unwrap();
+            // The last sample's action channels read zero, and the shield keeps it there too.
             let (rho, bounded) = judge(&inv, &states, &actions);
             assert!(
                 rho > 0.0 && bounded,
@@ -312,13 +313,13 @@ fn every_tick_reports_sound_bounds_on_the_invariants_and_the_mission() {
     for (spec, body) in SPECS {
         let phi = parse(spec);
         let body = parse(body);
-        let tokens = SpecTokens::encode(&phi).unwrap();
+        let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
         for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Saturated] {
             for _ in 0..20 {
                 let x0 = start(&mut draw, &body);
                 let policy = Scripted::new(kind, &mut draw);
-                let mut shield = Shield::new(policy, &phi, robot()).unwrap();
-                let (states, actions, ticks) = episode(&mut shield, &tokens, x0);
+                let mut shield = Shield::new(policy, robot());
+                let (states, actions, ticks) = episode(&mut shield, &task, x0);
                 // The exact robustness of the whole spec on what was executed.
                 let (rho, _) = judge(&phi, &states, &actions);
                 let mut last: Option<(f64, f64)> = None;
@@ -353,10 +354,10 @@ fn every_tick_reports_sound_bounds_on_the_invariants_and_the_mission() {
 #[test]
 fn a_spec_the_monitor_cannot_run_is_shielded_without_bounds() {
     let phi = parse("F[0,20] R2 & G !O1");
-    let tokens = SpecTokens::encode(&phi).unwrap();
+    let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
     let policy = Scripted::new(Adversary::Obstacle, &mut Draw(1));
-    let mut shield = Shield::new(policy, &phi, robot()).unwrap();
-    let (states, _, ticks) = episode(&mut shield, &tokens, [1.0, 1.0, 0.0, 0.0]);
+    let mut shield = Shield::new(policy, robot());
+    let (states, _, ticks) = episode(&mut shield, &task, [1.0, 1.0, 0.0, 0.0]);
     assert!(
         ticks
             .iter()
@@ -399,7 +400,7 @@ proptest! {
         struct Replay(Vec<[f32; 2]>, usize);
         impl Policy for Replay {
             type Error = core::convert::Infallible;
-            fn reset(&mut self, _: &SpecTokens) -> Result<(), Self::Error> {
+            fn reset<const N: usize>(&mut self, _: &Spec<N>) -> Result<(), Self::Error> {
                 self.1 = 0;
                 Ok(())
             }
@@ -408,9 +409,9 @@ proptest! {
                 Ok(self.0[(self.1 - 1) % self.0.len()])
             }
         }
-        let tokens = SpecTokens::encode(&phi).unwrap();
-        let mut shield = Shield::new(Replay(proposals, 0), &phi, robot()).unwrap();
-        let (states, actions, ticks) = episode(&mut shield, &tokens, [x, y, 0.0, 0.0]);
+        let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
+        let mut shield = Shield::new(Replay(proposals, 0), robot());
+        let (states, actions, ticks) = episode(&mut shield, &task, [x, y, 0.0, 0.0]);
         prop_assert!(ticks.iter().all(|t| t.intervention != Some(Intervention::Unrecoverable)));
         let (rho, bounded) = judge(&inv, &states, &actions);
         prop_assert!(rho > 0.0 && bounded, "ρ = {}", rho);
@@ -428,14 +429,14 @@ fn the_qp_corrects_less_than_the_grid_and_keeps_the_invariants() {
     for (spec, body) in SPECS {
         let phi = parse(spec);
         let (inv, body) = (parse(&format!("G[0,30] ({body})")), parse(body));
-        let tokens = SpecTokens::encode(&phi).unwrap();
+        let task: Spec<256> = Spec::from_formula(phi.clone(), 30).unwrap();
         for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Edge] {
             for _ in 0..40 {
                 let x0 = start(&mut draw, &body);
                 let policy = Scripted::new(kind, &mut draw);
-                let mut shield = Shield::new(policy, &phi, robot()).unwrap();
+                let mut shield = Shield::new(policy, robot());
                 shield.set_closest(Closest::Qp);
-                let (states, actions, ticks) = episode(&mut shield, &tokens, x0);
+                let (states, actions, ticks) = episode(&mut shield, &task, x0);
                 let (rho, bounded) = judge(&inv, &states, &actions);
                 assert!(
                     rho > 0.0 && bounded,

@@ -9,8 +9,9 @@ mod counting;
 use counting::allocations;
 
 use pastel_rt::dynamics::DoubleIntegrator;
-use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, Policy, SpecTokens};
+use pastel_rt::policy::{Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Weights};
 use pastel_rt::{Decoder, KvCache, Token};
 
@@ -25,7 +26,6 @@ fn the_control_loop_allocates_nothing() {
     // Everything the test itself needs is made before counting starts.
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pastel.pstw");
     let file = AlignedBytes::new(&std::fs::read(path).unwrap());
-    let phi: pastel_stl::Formula = pastel_stl::Formula::parse(PHI1, &CHANNEL_NAMES).unwrap();
     let mut storage = vec![0.0_f32; 200_000];
     let mut look_ahead = vec![0.0_f32; 200_000];
     let mut imagined = vec![0.0_f32; 200_000];
@@ -35,7 +35,9 @@ fn the_control_loop_allocates_nothing() {
     let weights = Weights::parse(file.as_bytes()).unwrap();
     let n = KvCache::required_len(weights.header());
     let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
-    let spec = SpecTokens::encode(&phi).unwrap();
+    // The spec is parsed, split and tokenized on board, into storage the caller owns.
+    let mut spec: Spec = Spec::empty();
+    spec.load(PHI1, 30).unwrap();
     let bounds = robot.channel_bounds();
     let scale =
         pastel_stl::tokens::Scale::new(30, bounds.map(|b| b.0), bounds.map(|b| b.1)).unwrap();
@@ -43,7 +45,9 @@ fn the_control_loop_allocates_nothing() {
     // The decoder by hand: spec on board, every token of a sequence, refusals, a copy.
     let decoder = Decoder::new(weights);
     let mut cache = KvCache::new(decoder.header(), &mut storage[..n]).unwrap();
-    decoder.load_spec(&mut cache, &spec, &scale).unwrap();
+    decoder
+        .load_spec(&mut cache, spec.tokens(), &scale)
+        .unwrap();
     let mut finite = true;
     for t in 0..31 {
         decoder.step(&mut cache, Token::Spec).unwrap();
@@ -62,7 +66,8 @@ fn the_control_loop_allocates_nothing() {
     let mut copy = KvCache::new(decoder.header(), &mut look_ahead[..n]).unwrap();
     cache.copy_into(&mut copy).unwrap();
 
-    // The planner and a closed-loop rollout.
+    // The planner and a closed-loop rollout, judged.
+    let mut scratch = [0.0_f64; 4096];
     let mut policy =
         Planner::new(Native::new(weights, &mut storage[..n]).unwrap(), &robot, 30).unwrap();
     let outcome = rollout(
@@ -74,10 +79,11 @@ fn the_control_loop_allocates_nothing() {
         &mut actions,
     )
     .unwrap();
+    let judged = pastel_rt::judge::judge(&spec, &robot, &states, &actions, &mut scratch).unwrap();
     policy.reset(&spec).unwrap();
     assert!(policy.act([f32::INFINITY, 0.0, 0.0, 0.0]).is_err());
     // The same loop through the safety shield.
-    let mut shield = pastel_rt::shield::Shield::new(policy, &phi, robot).unwrap();
+    let mut shield = pastel_rt::shield::Shield::new(policy, robot);
     let shielded = rollout(
         &mut shield,
         &robot,
@@ -95,9 +101,8 @@ fn the_control_loop_allocates_nothing() {
         30,
     )
     .unwrap();
-    let guided =
-        pastel_rt::guidance::Guided::new(policy, imagine, &phi, robot, (4, 0.2, 1)).unwrap();
-    let mut shield = pastel_rt::shield::Shield::new(guided, &phi, robot).unwrap();
+    let guided = pastel_rt::guidance::Guided::new(policy, imagine, robot, (4, 0.2, 1)).unwrap();
+    let mut shield = pastel_rt::shield::Shield::new(guided, robot);
     rollout(
         &mut shield,
         &robot,
@@ -111,6 +116,7 @@ fn the_control_loop_allocates_nothing() {
 
     assert_eq!(after - before, 0, "allocations in the control loop");
     assert!(finite, "a prediction was not finite");
+    assert!(judged.robustness.is_finite());
     assert_eq!(outcome.non_finite_at, None);
     assert_eq!(shielded.clamped, 0);
     assert!(states.iter().flatten().all(|v| v.is_finite()));

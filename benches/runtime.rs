@@ -18,11 +18,13 @@ use std::process::Command;
 use std::time::Instant;
 
 use pastel_export::scenario::Scenario;
+use pastel_export::scenario::ScenarioSpec;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
-use pastel_rt::policy::{Backend, Native, Planner, Policy, SpecTokens};
+use pastel_rt::policy::{Backend, Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Header, Weights};
 use pastel_rt::{Decoder, KvCache, Token, spec_encoder};
 use rand::SeedableRng;
@@ -64,7 +66,7 @@ struct Ticks<'p, P> {
 
 impl<P: Policy> Policy for Ticks<'_, P> {
     type Error = P::Error;
-    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
         self.policy.reset(spec)
     }
     fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
@@ -81,7 +83,7 @@ impl<P: Policy> Policy for Ticks<'_, P> {
 fn time_rollouts<P: Policy>(
     policy: &mut P,
     robot: &DoubleIntegrator,
-    specs: &[SpecTokens],
+    specs: &[ScenarioSpec],
     starts: &[[f64; 4]],
 ) -> Timing
 where
@@ -129,7 +131,7 @@ fn max_diff(a: &[Vec<[f64; 4]>], b: &[Vec<[f64; 4]>]) -> f64 {
 /// Python's onnxruntime on the same files and rollouts (`benches/python/ort_rollout.py`):
 /// per-tick nanoseconds, per-rollout nanoseconds and the trajectories, or why not.
 fn python(
-    specs: &[SpecTokens],
+    specs: &[ScenarioSpec],
     starts: &[[f64; 4]],
     scale: &pastel_stl::tokens::Scale<6>,
 ) -> Result<Timing, String> {
@@ -139,9 +141,9 @@ fn python(
     let mut features = vec![0.0_f32; specs.len() * 64 * per];
     let mut lengths = vec![];
     for (k, spec) in specs.iter().enumerate() {
-        let n = spec.len();
+        let n = spec.tokens().len();
         let rows = &mut features[k * 64 * per..(k * 64 + n) * per];
-        spec_encoder::features(spec.as_slice(), scale, rows).map_err(|e| e.to_string())?;
+        spec_encoder::features(spec.tokens().as_slice(), scale, rows).map_err(|e| e.to_string())?;
         lengths.push(n as f32);
     }
     let write = |name: &str, v: &[f32]| {
@@ -281,10 +283,7 @@ fn main() {
     let robot = s.dynamics.system().unwrap();
     let horizon = s.dynamics.horizon;
     let names = ["phi1", "phi2", "phi3"];
-    let specs: Vec<SpecTokens> = names
-        .iter()
-        .map(|n| SpecTokens::encode(&s.formula(n).unwrap()).unwrap())
-        .collect();
+    let specs: Vec<ScenarioSpec> = names.iter().map(|n| s.spec(n).unwrap()).collect();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let starts: Vec<[f64; 4]> = (0..3 * STARTS)
         .map(|_| s.sample_initial(&mut rng).unwrap())
@@ -366,7 +365,7 @@ fn main() {
     let decoder = Decoder::new(weights);
     let mut buf = vec![0.0_f32; KvCache::required_len(&header)];
     let mut cache = KvCache::new(&header, &mut buf).unwrap();
-    let spec = &specs[0];
+    let spec = specs[0].tokens();
     let tokens = |t: usize| {
         let s = [1.0 + 0.2 * t as f32, 1.0, 0.2, 0.0];
         [Token::Spec, Token::State(s), Token::Action([0.1, 0.0])]

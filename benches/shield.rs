@@ -1,6 +1,7 @@
 //! The safety shield on the committed PACT and PASTEL, bare against shielded, in one run:
-//! closed-loop satisfaction of φ1–φ3 (ρ(φ, 0) > 0 on the executed trajectory, judged by
-//! `pastel-stl`), obstacle hits, the shield's interventions and corrections (grid and QP), its
+//! closed-loop satisfaction of φ1–φ3 (ρ(φ, 0) > 0 on the executed trajectory, by the runtime's
+//! judge), invariant violations (the obstacle), the shield's interventions and corrections
+//! (grid and QP), its
 //! cost per tick next to the decoder's; then mission guidance, with its cost and the bytes
 //! each look-ahead copies.
 //!
@@ -11,18 +12,20 @@
 //!
 //! Prints numbers only; nothing here is a test.
 
+use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use pastel_export::scenario::Scenario;
+use pastel_export::scenario::{Scenario, ScenarioSpec};
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
-use pastel_rt::policy::{Native, Planner, Policy, SpecTokens};
-use pastel_rt::rollout::rollout;
+use pastel_rt::judge::{self, Verdict};
+use pastel_rt::policy::{Native, Planner, Policy};
+use pastel_rt::rollout::{rollout, rollout_with};
 use pastel_rt::shield::{Closest, Intervention, Shield};
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Weights};
-use pastel_stl::{Trace, robustness};
 use rand::SeedableRng;
 
 /// Rollouts per spec.
@@ -50,7 +53,7 @@ struct Timed<P> {
 
 impl<P: Policy> Policy for Timed<P> {
     type Error = P::Error;
-    fn reset(&mut self, spec: &SpecTokens) -> Result<(), Self::Error> {
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
         self.inner.reset(spec)
     }
     fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
@@ -64,26 +67,21 @@ impl<P: Policy> Policy for Timed<P> {
     }
 }
 
-/// ρ(φ, 0) of the executed trajectory (states with the executed actions, the last one zero).
-fn rho(
-    phi: &pastel_export::scenario::SpecFormula,
+/// The runtime's judge on an executed trajectory.
+fn judged(
+    spec: &ScenarioSpec,
+    robot: &DoubleIntegrator,
     states: &[[f64; 4]],
     actions: &[[f64; 2]],
-) -> f64 {
-    let mut flat = Vec::with_capacity(states.len() * 6);
-    for (t, s) in states.iter().enumerate() {
-        let u = actions.get(t).copied().unwrap_or([0.0; 2]);
-        flat.extend_from_slice(&[s[0], s[1], s[2], s[3], u[0], u[1]]);
-    }
-    robustness::evaluate_vec(phi, &Trace::new(&flat, 6).unwrap()).unwrap()[0]
+) -> Verdict {
+    let mut scratch = vec![0.0; judge::scratch_len(spec)];
+    judge::judge(spec, robot, states, actions, &mut scratch).unwrap()
 }
 
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let s = Scenario::load(&root.join("scenarios/paper.toml")).unwrap();
     let robot: DoubleIntegrator = s.dynamics.system().unwrap();
-    let obstacle = s.regions["O1"];
-    let inside = |p: &[f64; 4]| obstacle.contains(p[0], p[1]);
     let starts = |n: usize| {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         (0..n)
@@ -96,8 +94,8 @@ fn main() {
     );
     println!();
     println!(
-        "| model | spec | satisfied, bare | satisfied, shielded | obstacle hits, bare | \
-         obstacle hits, shielded | interventions | correction, grid | correction, QP | decoder \
+        "| model | spec | satisfied, bare | satisfied, shielded | invariant broken, bare | \
+         invariant broken, shielded | interventions | correction, grid | correction, QP | decoder \
          per tick | shield per tick, grid | shield per tick, QP |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
@@ -107,8 +105,7 @@ fn main() {
         let weights = Weights::parse(file.as_bytes()).unwrap();
         let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
         for name in ["phi1", "phi2", "phi3"] {
-            let phi = s.formula(name).unwrap();
-            let tokens = SpecTokens::encode(&phi).unwrap();
+            let spec = s.spec(name).unwrap();
             let (mut sat, mut hits, mut sat_s, mut hits_s, mut interventions) = (0, 0, 0, 0, 0);
             let (mut decoder_ns, mut grid_ns, mut qp_ns) = (0.0, 0.0, 0.0);
             let (mut grid_fix, mut qp_fix, mut unsafe_ticks) = (0.0, 0.0, 0);
@@ -120,39 +117,45 @@ fn main() {
                     inner: planner,
                     nanos: 0.0,
                 };
-                rollout(&mut bare, &robot, &tokens, x0, &mut states, &mut actions).unwrap();
-                sat += usize::from(rho(&phi, &states, &actions) > 0.0);
-                hits += usize::from(states.iter().any(inside));
+                rollout(&mut bare, &robot, &spec, x0, &mut states, &mut actions).unwrap();
+                let verdict = judged(&spec, &robot, &states, &actions);
+                sat += usize::from(verdict.satisfied);
+                hits += usize::from(verdict.invariant_violated());
                 let mut planner = bare;
                 for closest in [Closest::Grid, Closest::Qp] {
                     planner.nanos = 0.0;
-                    let mut shield = Shield::new(planner, &phi, robot).unwrap();
+                    let mut shield = Shield::new(planner, robot);
                     shield.set_closest(closest);
-                    // Stepped by hand, to read every tick's report.
-                    shield.reset(&tokens).unwrap();
-                    let mut x = x0;
                     let t0 = Instant::now();
-                    for t in 0..30 {
-                        states[t] = x;
-                        let u = shield.act(x.map(|v| v as f32)).unwrap().map(f64::from);
-                        actions[t] = u;
-                        let tick = shield.last_tick().unwrap();
-                        // Paired: at each unsafe tick of the QP's rollout, its correction and
-                        // the grid's at the same state.
-                        if closest == Closest::Qp && tick.intervention == Some(Intervention::Unsafe)
-                        {
-                            qp_fix += tick.correction;
-                            grid_fix += tick.grid_correction;
-                            unsafe_ticks += 1;
-                        }
-                        x = robot.step(&x, &u);
-                    }
-                    states[30] = x;
+                    // The one loop, observed: every tick's report.
+                    rollout_with(
+                        &mut shield,
+                        &robot,
+                        &spec,
+                        x0,
+                        (&mut states, &mut actions),
+                        |step, shield| {
+                            // Paired: at each unsafe tick of the QP's rollout, its correction
+                            // and the grid's at the same state.
+                            if let Some(tick) =
+                                shield.last_tick().filter(|_| step.proposed.is_some())
+                                && closest == Closest::Qp
+                                && tick.intervention == Some(Intervention::Unsafe)
+                            {
+                                qp_fix += tick.correction;
+                                grid_fix += tick.grid_correction;
+                                unsafe_ticks += 1;
+                            }
+                            ControlFlow::Continue(())
+                        },
+                    )
+                    .unwrap();
                     let total = t0.elapsed().as_nanos() as f64;
                     let own = total - shield.policy().nanos;
                     if closest == Closest::Grid {
-                        sat_s += usize::from(rho(&phi, &states, &actions) > 0.0);
-                        hits_s += usize::from(states.iter().any(inside));
+                        let verdict = judged(&spec, &robot, &states, &actions);
+                        sat_s += usize::from(verdict.satisfied);
+                        hits_s += usize::from(verdict.invariant_violated());
                         interventions += shield.interventions();
                         decoder_ns += shield.policy().nanos;
                         grid_ns += own;
@@ -208,47 +211,53 @@ fn main() {
         );
         println!();
         println!(
-            "| spec | satisfied, shielded | satisfied, guided + shielded | obstacle hits | time \
+            "| spec | satisfied, shielded | satisfied, guided + shielded | invariant broken | time \
              per tick | imagined ticks per tick | bytes copied per candidate (before: {full_copy}) |"
         );
         println!("|---|---|---|---|---|---|---|");
         for name in ["phi1", "phi2", "phi3"] {
-            let phi = s.formula(name).unwrap();
-            let tokens = SpecTokens::encode(&phi).unwrap();
+            let spec = s.spec(name).unwrap();
             let (mut sat, mut sat_g, mut hits) = (0, 0, 0);
             let (mut nanos, mut imagined, mut copied, mut scored) = (0.0, 0, 0, 0);
             let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
             for (i, x0) in starts(n_guided).iter().enumerate() {
                 let main =
                     Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-                let mut shield = Shield::new(main, &phi, robot).unwrap();
-                rollout(&mut shield, &robot, &tokens, *x0, &mut states, &mut actions).unwrap();
-                sat += usize::from(rho(&phi, &states, &actions) > 0.0);
+                let mut shield = Shield::new(main, robot);
+                rollout(&mut shield, &robot, &spec, *x0, &mut states, &mut actions).unwrap();
+                sat += usize::from(judged(&spec, &robot, &states, &actions).satisfied);
                 let main =
                     Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
                 let imagine =
                     Planner::new(Native::new(weights, &mut storage_b).unwrap(), &robot, 30)
                         .unwrap();
-                let guided = Guided::new(main, imagine, &phi, robot, (k, SIGMA, i as u64)).unwrap();
-                let mut shield = Shield::new(guided, &phi, robot).unwrap();
-                shield.reset(&tokens).unwrap();
-                let mut x = *x0;
+                let guided = Guided::new(main, imagine, robot, (k, SIGMA, i as u64)).unwrap();
+                let mut shield = Shield::new(guided, robot);
                 let t0 = Instant::now();
-                for t in 0..30 {
-                    states[t] = x;
-                    let u = shield.act(x.map(|v| v as f32)).unwrap().map(f64::from);
-                    actions[t] = u;
-                    if let Some(look) = shield.policy().last_look_ahead() {
-                        imagined += look.imagined_ticks;
-                        copied += look.bytes_copied;
-                        scored += look.candidates;
-                    }
-                    x = robot.step(&x, &u);
-                }
-                states[30] = x;
+                rollout_with(
+                    &mut shield,
+                    &robot,
+                    &spec,
+                    *x0,
+                    (&mut states, &mut actions),
+                    |step, shield| {
+                        if let Some(look) = shield
+                            .policy()
+                            .last_look_ahead()
+                            .filter(|_| step.proposed.is_some())
+                        {
+                            imagined += look.imagined_ticks;
+                            copied += look.bytes_copied;
+                            scored += look.candidates;
+                        }
+                        ControlFlow::Continue(())
+                    },
+                )
+                .unwrap();
                 nanos += t0.elapsed().as_nanos() as f64;
-                sat_g += usize::from(rho(&phi, &states, &actions) > 0.0);
-                hits += usize::from(states.iter().any(inside));
+                let verdict = judged(&spec, &robot, &states, &actions);
+                sat_g += usize::from(verdict.satisfied);
+                hits += usize::from(verdict.invariant_violated());
             }
             let pct = |c: usize| 100.0 * c as f64 / n_guided as f64;
             let ticks = (n_guided * 30) as f64;

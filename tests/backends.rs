@@ -8,7 +8,7 @@
 
 use std::path::PathBuf;
 
-use pastel_export::scenario::Scenario;
+use pastel_export::scenario::{Scenario, ScenarioSpec};
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
@@ -46,9 +46,9 @@ fn ort_env() -> &'static ort::environment::Environment {
     pastel_rt::policy::ort::environment(&lib).unwrap()
 }
 
-/// The spec `name` of the paper's scenario, tokenized.
-fn spec(s: &Scenario, name: &str) -> SpecTokens {
-    SpecTokens::encode(&s.formula(name).unwrap()).unwrap()
+/// The spec `name` of the paper's scenario, as the runtime reads it.
+fn spec(s: &Scenario, name: &str) -> ScenarioSpec {
+    s.spec(name).unwrap()
 }
 
 /// A rollout's executed trajectory.
@@ -57,7 +57,12 @@ struct Run {
     actions: Vec<[f64; 2]>,
 }
 
-fn run<P: Policy>(policy: &mut P, robot: &DoubleIntegrator, spec: &SpecTokens, x0: [f64; 4]) -> Run
+fn run<P: Policy>(
+    policy: &mut P,
+    robot: &DoubleIntegrator,
+    spec: &ScenarioSpec,
+    x0: [f64; 4],
+) -> Run
 where
     P::Error: std::fmt::Debug,
 {
@@ -240,6 +245,11 @@ fn specs_the_model_cannot_read_are_refused_before_the_sequence_changes() {
     let long: pastel_stl::Formula<512> =
         pastel_stl::Formula::parse(&long, &pastel_rt::policy::CHANNEL_NAMES).unwrap();
     assert!(SpecTokens::encode(&long).is_err());
+    let err = pastel_rt::spec::Spec::from_formula(long, 30).unwrap_err();
+    assert!(
+        matches!(err, pastel_rt::spec::SpecError::Tokens(_)),
+        "{err:?}"
+    );
 }
 
 fn scale(s: &Scenario) -> pastel_stl::tokens::Scale<6> {

@@ -3,6 +3,8 @@
 //! timeout, and compares everything it prints with the same computation here: every monitor
 //! verdict (bounds and robustness), every offline value, f32 bit for bit, and the outcome of
 //! the deep-nesting parses. It also checks the stack the firmware measured for each call.
+//! A second firmware (`mcu-check/src/bin/shielded.rs`) runs the shielded, guided planner in
+//! `f32` and must execute exactly the host's `f32` actions.
 //!
 //! Needs `rustc-web rust-web-src cargo-web lld qemu-system-arm` (Debian); `.ci/run` installs
 //! them. Without them this test fails and says what to install.
@@ -17,11 +19,14 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use cases::{
-    CHANNELS, MAX_LEN, NESTING_TEXT, NESTINGS, ROLLOUT_START, ROLLOUT_STEPS, SPECS, TRAJECTORIES,
-    WIDTH,
+    CHANNELS, GUIDANCE, MAX_LEN, NESTING_TEXT, NESTINGS, ROLLOUT_START, ROLLOUT_STEPS,
+    SHIELD_BUFFER, SHIELD_NODES, SPECS, ShieldedLine, TRAJECTORIES, WIDTH,
 };
 use pastel_rt::dynamics::DoubleIntegrator;
-use pastel_rt::policy::{Native, Planner, SpecTokens};
+use pastel_rt::guidance::Guided;
+use pastel_rt::policy::{Native, Planner};
+use pastel_rt::shield::Shield;
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::{
     AlignedBytes, Header, ModelKind, Normalization, SpecEncoder, Weights, write,
 };
@@ -53,10 +58,15 @@ fn budget(call: &str) -> usize {
         // `push`: 200; offline `evaluate` (the scratch is the caller's): 784.
         ("push", _) => 512,
         ("evaluate", _) => 1024,
-        // The runtime, tiny PASTEL: tokenizing a spec, `reset` (the on-board spec encoder
-        // into the static cache), one `act` (three decode steps), a whole rollout.
-        ("tokens", _) => 8 * 1024,
+        // The runtime, tiny PASTEL: loading a spec into a static `Spec<64>` (parse, split,
+        // tokens, in place: 5,792–6,016), `reset` (the on-board spec encoder into the static
+        // cache), one `act` (three decode steps), a whole rollout.
+        ("spec", _) => 8 * 1024,
         ("reset", _) | ("act", _) | ("rollout", _) => 4 * 1024,
+        // The shielded firmware, tiny PASTEL inside guidance (K = 2) inside the shield, all
+        // in f32: one tick 1,552, a whole rollout 2,152 (the shield itself, 24 KB, lives in
+        // the caller's frame: see its `size` line).
+        ("shielded", _) => 4 * 1024,
         _ => panic!("unknown call in the firmware's stack report: {call}"),
     }
 }
@@ -76,32 +86,7 @@ fn the_board_computes_exactly_what_the_host_computes() {
     );
 
     // What the board measured: sizes (32-bit) and stack per call.
-    let mut stacks = BTreeMap::new();
-    for line in output.lines() {
-        if line.starts_with("size ") || line.starts_with("stack ") {
-            println!("mcu-check: {line}");
-        }
-        if let Some(rest) = line.strip_prefix("stack ") {
-            let (call, bytes) = rest.split_once(' ').expect("`stack CALL BYTES`");
-            let bytes: usize = bytes.parse().expect("a byte count");
-            stacks.insert(call.to_string(), bytes);
-        }
-    }
-    assert!(
-        !output.contains("overflow"),
-        "the firmware's stack overflowed:\n{output}"
-    );
-    stacks
-        .remove("available")
-        .expect("the free stack is reported");
-    let over: Vec<_> = stacks
-        .iter()
-        .filter(|&(call, &bytes)| bytes > budget(call))
-        .collect();
-    assert!(
-        over.is_empty(),
-        "stack over budget (bytes used; see `budget` in tests/mcu.rs): {over:?}"
-    );
+    let stacks = stacks_within_budget(&output);
 
     // The closed-loop rollouts: every executed action within 1e-4 of the host's.
     let board: Vec<&str> = output
@@ -164,6 +149,123 @@ fn the_board_computes_exactly_what_the_host_computes() {
         host.iter().filter(|l| l.starts_with("push ")).count(),
         3 * 206
     );
+}
+
+/// The stack each call measured (`stack CALL BYTES`), checked against [`budget`], after the
+/// `size` and `stack` lines are printed.
+fn stacks_within_budget(output: &str) -> BTreeMap<String, usize> {
+    let mut stacks = BTreeMap::new();
+    for line in output.lines() {
+        if line.starts_with("size ") || line.starts_with("stack ") {
+            println!("mcu-check: {line}");
+        }
+        if let Some(rest) = line.strip_prefix("stack ") {
+            let (call, bytes) = rest.split_once(' ').expect("`stack CALL BYTES`");
+            let bytes: usize = bytes.parse().expect("a byte count");
+            stacks.insert(call.to_string(), bytes);
+        }
+    }
+    assert!(
+        !output.contains("overflow"),
+        "the firmware's stack overflowed:\n{output}"
+    );
+    stacks
+        .remove("available")
+        .expect("the free stack is reported");
+    let over: Vec<_> = stacks
+        .iter()
+        .filter(|&(call, &bytes)| bytes > budget(call))
+        .collect();
+    assert!(
+        over.is_empty(),
+        "stack over budget (bytes used; see `budget` in tests/mcu.rs): {over:?}"
+    );
+    stacks
+}
+
+#[test]
+fn the_shielded_guided_planner_in_f32_flies_exactly_as_on_the_host() {
+    preflight();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-check");
+    let firmware = build(&dir).with_file_name("shielded");
+    let output = run_in_qemu(&firmware);
+    let stacks = stacks_within_budget(&output);
+    assert_eq!(
+        stacks
+            .keys()
+            .filter(|k| k.starts_with("shielded-tick-"))
+            .count(),
+        SPECS.len()
+    );
+    let board: Vec<&str> = output
+        .lines()
+        .filter(|l| l.starts_with("shielded "))
+        .collect();
+    let host = host_shielded();
+    assert_eq!(board.len(), SPECS.len() * ROLLOUT_STEPS);
+    for (i, (b, h)) in board.iter().zip(&host).enumerate() {
+        assert_eq!(
+            b, h,
+            "tick {i} (board, then host): f64 bit patterns of the actions"
+        );
+    }
+    assert_eq!(board.len(), host.len());
+    // The shield had work to do: the tiny model's deterministic weights steer badly.
+    let changed = host.iter().filter(|l| l.ends_with(" 1")).count();
+    println!(
+        "mcu-check: shielded and guided in f32, {} ticks equal to the host's bit for bit, the \
+         shield changed {changed}",
+        board.len()
+    );
+    assert!(changed > 0);
+}
+
+/// The shielded firmware's lines, computed here: the same model, specs, start, capacities and
+/// guidance, in `f32`.
+fn host_shielded() -> Vec<String> {
+    let file = AlignedBytes::new(&tiny_model());
+    let weights = Weights::parse(file.as_bytes()).expect("the tiny model parses");
+    let n = pastel_rt::KvCache::required_len(weights.header());
+    let (mut a, mut b) = (vec![0.0_f32; n], vec![0.0_f32; n]);
+    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
+    let main = Planner::new(Native::new(weights, &mut a).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let guided: Guided<_, SHIELD_NODES, SHIELD_BUFFER, f32> =
+        Guided::with_capacity(main, imagine, robot, GUIDANCE).unwrap();
+    let mut guard: Shield<_, SHIELD_NODES, SHIELD_BUFFER, f32> =
+        Shield::with_capacity(guided, robot);
+    let mut lines = Vec::new();
+    for (s, (_, text)) in SPECS.iter().enumerate() {
+        let spec: Spec<SHIELD_NODES> = Spec::parse(text, ROLLOUT_STEPS).unwrap();
+        let (mut states, mut actions) = ([[0.0; 4]; ROLLOUT_STEPS + 1], [[0.0; 2]; ROLLOUT_STEPS]);
+        let mut changed = [false; ROLLOUT_STEPS];
+        pastel_rt::rollout::rollout_with(
+            &mut guard,
+            &robot,
+            &spec,
+            ROLLOUT_START,
+            (&mut states, &mut actions),
+            |step, guard| {
+                if let (Some(c), Some(tick)) = (changed.get_mut(step.t), guard.last_tick()) {
+                    *c = step.proposed.is_some() && tick.intervention.is_some();
+                }
+                std::ops::ControlFlow::Continue(())
+            },
+        )
+        .unwrap();
+        for (t, (&action, &changed)) in actions.iter().zip(&changed).enumerate() {
+            lines.push(
+                ShieldedLine {
+                    spec: s,
+                    t,
+                    action,
+                    changed,
+                }
+                .to_string(),
+            );
+        }
+    }
+    lines
 }
 
 /// Fails, saying what to install, unless Debian's toolchain and QEMU are here.
@@ -331,8 +433,7 @@ fn host_rollouts() -> Vec<String> {
     let mut policy = Planner::new(native, &robot, 30).unwrap();
     let mut lines = Vec::new();
     for (s, (_, text)) in SPECS.iter().enumerate() {
-        let phi: Formula = Formula::parse(text, &CHANNELS).unwrap();
-        let spec = SpecTokens::encode(&phi).unwrap();
+        let spec: Spec<64> = Spec::parse(text, ROLLOUT_STEPS).unwrap();
         let mut states = [[0.0; 4]; ROLLOUT_STEPS + 1];
         let mut actions = [[0.0; 2]; ROLLOUT_STEPS];
         pastel_rt::rollout::rollout(

@@ -64,6 +64,18 @@ struct Record {
     actions: Vec<[f64; 2]>,
     robustness: f64,
     satisfied: bool,
+    invariant_violated: bool,
+    violations: Vec<Violation>,
+    outside_bounds: usize,
+    shield_changed: usize,
+}
+
+#[derive(serde::Deserialize)]
+struct Violation {
+    invariant: String,
+    first: usize,
+    samples: usize,
+    obligation: bool,
 }
 
 #[test]
@@ -113,13 +125,27 @@ fn the_printed_table_agrees_with_a_recheck_of_the_json_trajectories() {
         assert_eq!(rho, r.robustness);
         assert_eq!(r.satisfied, rho > 0.0);
         assert_eq!(r.shield, r.shield_mode.is_some());
-        // Shielded rollouts never enter the obstacle.
-        if r.shield && r.spec < 2 {
-            assert!(
-                r.states
-                    .iter()
-                    .all(|x| !s.regions["O1"].contains(x[0], x[1]))
-            );
+        // The judge's obstacle (`G[0,30] !O1` of φ1 and φ2) is the box, entered or not.
+        let inside = r
+            .states
+            .iter()
+            .filter(|x| s.regions["O1"].contains(x[0], x[1]))
+            .count();
+        if r.spec < 2 {
+            assert_eq!(r.invariant_violated, inside > 0);
+            if let Some(v) = r.violations.first() {
+                assert_eq!(v.samples, inside);
+                assert!(s.regions["O1"].contains(r.states[v.first][0], r.states[v.first][1]));
+                assert!(v.invariant.starts_with("line 1, column"), "{}", v.invariant);
+            }
+        } else {
+            assert!(!r.invariant_violated && r.violations.is_empty());
+        }
+        // Shielded rollouts never break an invariant nor leave the bounds.
+        if r.shield {
+            assert!(!r.invariant_violated && r.outside_bounds == 0);
+        } else {
+            assert_eq!(r.shield_changed, 0);
         }
     }
     // The printed satisfaction and mean robustness are the records'.
@@ -180,6 +206,148 @@ fn a_spec_file_runs_in_place_of_the_scenarios_specs() {
     // Both regions the spec negates count as obstacles, and the shield keeps out of both.
     assert_eq!(row(&stdout, "PASTEL + shield (safety)")[2], vec![0.0]);
     assert!(!stdout.contains("(paper)"));
+}
+
+#[test]
+fn reach_and_stay_moves_under_the_shield() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("stay.stl");
+    // Reach R3 and stay there for the last six samples, never in the obstacle.
+    std::fs::write(&spec, "G[25,30] R3 & G[0,30] !O1").unwrap();
+    let json = dir.path().join("stay.json");
+    let out = run(&[
+        "--n",
+        "10",
+        "--shield",
+        "safety",
+        "--spec-file",
+        spec.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let records: Vec<Record> = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(records.len(), 20);
+    let s = Scenario::load(&root().join("scenarios/paper.toml")).unwrap();
+    let r3 = s.regions["R3"];
+    for r in &records {
+        // The robot moves: the reach-and-stay is a mission obligation, not braked for.
+        assert_ne!(r.states[0], r.states[30]);
+        assert!(!r.invariant_violated, "the obstacle is kept");
+        // Missed, it is the mission's failure, reported as an obligation.
+        let missed = r.states[25..].iter().any(|x| !r3.contains(x[0], x[1]));
+        assert_eq!(missed, r.violations.iter().any(|v| v.obligation));
+        assert_eq!(r.satisfied, !missed && !r.invariant_violated);
+    }
+    let changed: usize = records.iter().map(|r| r.shield_changed).sum();
+    assert!(
+        changed * 10 < records.len() * 30,
+        "the shield changed {changed} of {} ticks",
+        records.len() * 30
+    );
+}
+
+#[test]
+fn an_inline_box_is_an_invariant_judged_by_where_the_robot_was() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = dir.path().join("inline.stl");
+    // A box in the way to R1, written inline, and the same box through De Morgan.
+    std::fs::write(
+        &spec,
+        "F[0,30] R1 & G[0,30] !(x >= 1 & x <= 3 & y >= 4 & y <= 6) & \
+         !F[0,30] (x >= 1 & x <= 3 & y >= 4 & y <= 6)",
+    )
+    .unwrap();
+    for shield in ["off", "safety"] {
+        let json = dir.path().join(format!("{shield}.json"));
+        let out = run(&[
+            "--n",
+            "6",
+            "--shield",
+            shield,
+            "--spec-file",
+            spec.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let records: Vec<Record> = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        let inside = |x: &[f64; 4]| (1.0..=3.0).contains(&x[0]) && (4.0..=6.0).contains(&x[1]);
+        for r in &records {
+            let hits = r.states.iter().filter(|x| inside(x)).count();
+            assert_eq!(r.invariant_violated, hits > 0, "{shield}");
+            // Both spellings of the box count the same samples.
+            if hits > 0 {
+                assert_eq!(r.violations.len(), 2);
+                assert!(
+                    r.violations
+                        .iter()
+                        .all(|v| v.samples == hits && !v.obligation)
+                );
+            }
+            if shield == "safety" {
+                assert_eq!(hits, 0);
+            }
+        }
+    }
+}
+
+#[test]
+fn spec_errors_are_located_in_the_users_file_and_say_what_to_write() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("user.stl");
+    let spec = |text: &str| {
+        std::fs::write(&file, text).unwrap();
+        file.to_str().unwrap().to_owned()
+    };
+    // A misplaced token on line 1 of the user's file, not of the text with the regions.
+    fails_with(
+        &["--spec-file", &spec("G[0,30] !O1 & & F[0,20] R2")],
+        "(line 1, column 15)",
+    );
+    fails_with(
+        &["--spec-file", &spec("G[0,30] !O1\n  & F[0,20] R2 &")],
+        "line 2, column 17",
+    );
+    // A horizon past the episode, both numbers named.
+    fails_with(
+        &["--spec-file", &spec("F[0,50] R1")],
+        "looks 50 steps ahead but an episode has 30",
+    );
+    // An unbounded operator where guidance needs a bounded one: where, and what to write.
+    fails_with(
+        &[
+            "--n",
+            "1",
+            "--shield",
+            "guided",
+            "--spec-file",
+            &spec("F[0,20] R2 & G !O1"),
+        ],
+        "`G` at line 1, column 14 has no interval; write `G[0,30]`",
+    );
+    // The safety shield needs no monitor: the same spec runs.
+    let out = run(&[
+        "--n",
+        "1",
+        "--shield",
+        "safety",
+        "--spec-file",
+        &spec("F[0,20] R2 & G !O1"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 fn fails_with(args: &[&str], needle: &str) {

@@ -22,15 +22,17 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use pastel_export::evaluate::{draw_start, negated_regions};
-use pastel_export::scenario::{CHANNELS, Region, Scenario, SpecFormula};
+use pastel_export::evaluate::draw_start;
+use pastel_export::scenario::{FORMULA_CAPACITY, Region, Scenario, ScenarioSpec, region_lets};
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::{Native, Planner, SpecTokens};
 use pastel_rt::weights::{AlignedBytes, Weights};
+use pastel_stl::monitor::DEFAULT_BUFFER;
+use pastel_stl::{Monitor, MonitorError};
 use rayon::prelude::*;
 
-use run::{Guidance, Mode, Model, Record, RunError, Spec};
+use run::{Guidance, Mode, Model, Record, RunError, Task};
 
 /// Largest `--n`.
 const MAX_N: usize = 100_000;
@@ -117,12 +119,15 @@ fn main() -> ExitCode {
     }
 }
 
-/// The evaluated specs: (name, text without the region definitions, formula, tokens).
+/// The evaluated specs: their names, the users' texts, the specs as the runtime reads them,
+/// and the regions each forbids (for the pictures).
 struct Specs {
     names: Vec<String>,
-    formulas: Vec<SpecFormula>,
-    tokens: Vec<SpecTokens>,
+    texts: Vec<String>,
+    specs: Vec<ScenarioSpec>,
     obstacles: Vec<Vec<Region>>,
+    /// Bytes of the region definitions put before each text.
+    prefix: usize,
 }
 
 fn load_specs(scenario: &Scenario, file: Option<&Path>) -> Result<Specs, String> {
@@ -152,30 +157,62 @@ fn load_specs(scenario: &Scenario, file: Option<&Path>) -> Result<Specs, String>
     };
     let mut specs = Specs {
         names: vec![],
-        formulas: vec![],
-        tokens: vec![],
+        texts: vec![],
+        specs: vec![],
         obstacles: vec![],
+        prefix: region_lets(&scenario.regions).len(),
     };
     for (name, text) in texts {
-        let mut full = String::new();
-        for (region, r) in &scenario.regions {
-            full.push_str(&format!("let {region} = {};\n", r.formula()));
-        }
-        full.push_str(&text);
-        let formula = SpecFormula::parse(&full, &CHANNELS)
-            .map_err(|e| format!("spec {name}:\n{}", e.with_source(&full)))?;
-        let tokens = SpecTokens::encode(&formula)
-            .map_err(|e| format!("spec {name}: the model cannot read it: {e}"))?;
-        let obstacles = negated_regions(&text, scenario.regions.keys())
-            .iter()
-            .map(|r| scenario.regions[r])
+        // Errors are located in the user's own text, not in the region definitions.
+        let spec = scenario
+            .spec_of(&name, &text, &scenario.regions)
+            .map_err(|e| e.to_string())?;
+        // A region is forbidden if a state in its middle breaks one of the spec's invariants.
+        let obstacles = scenario
+            .regions
+            .values()
+            .filter(|r| {
+                let centre = [(r.x0 + r.x1) / 2.0, (r.y0 + r.y1) / 2.0, 0.0, 0.0, 0.0, 0.0];
+                spec.split()
+                    .invariants()
+                    .filter(|c| {
+                        matches!(
+                            c,
+                            pastel_rt::spec::Conjunct::Invariant {
+                                reads_actions: false,
+                                ..
+                            }
+                        )
+                    })
+                    .any(|c| spec.condition(c, &centre).is_some_and(|v| v <= 0.0))
+            })
+            .copied()
             .collect();
         specs.names.push(name);
-        specs.formulas.push(formula);
-        specs.tokens.push(tokens);
+        specs.texts.push(text);
+        specs.specs.push(spec);
         specs.obstacles.push(obstacles);
     }
     Ok(specs)
+}
+
+/// Guidance runs the spec's online monitor: an unbounded operator is an error, located in the
+/// user's text, with what to write instead.
+fn check_bounded(task: &Task<'_>) -> Result<(), String> {
+    match Monitor::<f64, FORMULA_CAPACITY, DEFAULT_BUFFER>::required_len(task.spec.formula()) {
+        Err(MonitorError::Unbounded { operator, offset }) => Err(format!(
+            "spec {}: guidance (--shield guided) needs bounded operators: `{operator}` at {} has \
+             no interval; write `{operator}[0,{}]` (the episode's steps) or a shorter one",
+            task.name,
+            task.position(offset),
+            task.spec.steps()
+        )),
+        Err(e) => Err(format!(
+            "spec {}: guidance cannot monitor it: {e}",
+            task.name
+        )),
+        Ok(_) => Ok(()),
+    }
 }
 
 fn rows(shield: Option<Mode>, backend: BackendKind) -> Result<Vec<Row>, String> {
@@ -254,7 +291,6 @@ fn evaluate(args: Args) -> Result<(), String> {
         ));
     }
     let robot: DoubleIntegrator = scenario.dynamics.system().map_err(|e| e.to_string())?;
-    let horizon = scenario.dynamics.horizon as usize;
     let specs = load_specs(&scenario, args.spec_file.as_deref())?;
     let rows = rows(args.shield, args.backend)?;
     let starts: Vec<[f64; 4]> = (0..args.n)
@@ -283,14 +319,16 @@ fn evaluate(args: Args) -> Result<(), String> {
     for row in &rows {
         bar.set_message(format!("{} {:?}", row.model.title(), row.mode));
         for s in 0..specs.names.len() {
-            let spec = Spec {
+            let spec = Task {
                 index: s,
                 name: &specs.names[s],
-                formula: &specs.formulas[s],
-                tokens: &specs.tokens[s],
-                obstacles: &specs.obstacles[s],
-                horizon,
+                spec: &specs.specs[s],
+                text: &specs.texts[s],
+                prefix: specs.prefix,
             };
+            if row.mode == Mode::Guided {
+                check_bounded(&spec)?;
+            }
             let batch = match args.backend {
                 BackendKind::Native => {
                     let weights = weight_file(&args, row.model);
@@ -342,7 +380,7 @@ fn evaluate(args: Args) -> Result<(), String> {
                 continue;
             };
             let path = weight_file(&args, Model::Pastel);
-            let (kinds, rows) = attention(&path, &scenario, &specs.tokens[s], r)?;
+            let (kinds, rows) = attention(&path, &scenario, specs.specs[s].tokens(), r)?;
             let file = format!("attention-{name}.svg");
             let title = format!("{name}, PASTEL, start {}", r.start);
             let (on_spec, share) = plot::attention(&dir.join(&file), &title, &kinds, &rows)
@@ -374,7 +412,7 @@ fn native(
     row: Row,
     guidance: Guidance,
     robot: &DoubleIntegrator,
-    spec: &Spec<'_>,
+    spec: &Task<'_>,
     starts: &[[f64; 4]],
     bar: &ProgressBar,
 ) -> Result<Vec<Record>, String> {
@@ -382,7 +420,7 @@ fn native(
     let weights =
         Weights::parse(file.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
     let len = KvCache::required_len(weights.header());
-    let horizon = spec.horizon as u32;
+    let horizon = spec.spec.steps() as u32;
     fn planner<'w, 'c>(
         weights: Weights<'w>,
         buf: &'c mut [f32],
@@ -425,7 +463,7 @@ fn onnx(
     args: &Args,
     row: Row,
     robot: &DoubleIntegrator,
-    spec: &Spec<'_>,
+    spec: &Task<'_>,
     starts: &[[f64; 4]],
     bar: &ProgressBar,
 ) -> Result<Vec<Record>, String> {
@@ -465,15 +503,15 @@ fn one_by_one<B: pastel_rt::policy::Backend>(
     backend: B,
     row: Row,
     robot: &DoubleIntegrator,
-    spec: &Spec<'_>,
+    spec: &Task<'_>,
     starts: &[[f64; 4]],
     bar: &ProgressBar,
 ) -> Result<Vec<Record>, RunError>
 where
     B::Error: std::fmt::Display,
 {
-    let mut planner =
-        Planner::new(backend, robot, spec.horizon as u32).map_err(|e| RunError(e.to_string()))?;
+    let mut planner = Planner::new(backend, robot, spec.spec.steps() as u32)
+        .map_err(|e| RunError(e.to_string()))?;
     let mut records = Vec::with_capacity(starts.len());
     for (i, &x0) in starts.iter().enumerate() {
         let (record, back) = run::rollout(planner, row.model, row.mode, robot, spec, (i, x0))?;

@@ -54,10 +54,11 @@ pub fn table(
     );
     println!();
     println!(
-        "| | satisfied, % | mean ρ | obstacle hits, % | proposals outside the actuator box, % \
-         of steps | mean ‖Δu‖ | shield changed, % of steps | latency per step, µs |"
+        "| | satisfied, % | mean ρ | invariant broken, % | outside the state bounds, % | \
+         proposals outside the actuator box, % of steps | mean ‖Δu‖ | shield changed, % of \
+         steps | latency per step, µs |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     for row in rows {
         let k = specs.len();
         let satisfied = cells(records, row, k, |r| {
@@ -70,7 +71,10 @@ pub fn table(
             )
         });
         let hits = cells(records, row, k, |r| {
-            percent(r.iter().filter(|r| r.obstacle_hit).count(), r.len())
+            percent(r.iter().filter(|r| r.invariant_violated).count(), r.len())
+        });
+        let bounds = cells(records, row, k, |r| {
+            percent(r.iter().filter(|r| r.outside_bounds > 0).count(), r.len())
         });
         let steps = |r: &[&Record]| r.iter().map(|r| r.actions.len()).sum::<usize>();
         let outside = cells(records, row, k, |r| {
@@ -96,7 +100,8 @@ pub fn table(
             )
         });
         println!(
-            "| {} | {satisfied} | {rho} | {hits} | {outside} | {smooth} | {changed} | {latency} |",
+            "| {} | {satisfied} | {rho} | {hits} | {bounds} | {outside} | {smooth} | {changed} | \
+             {latency} |",
             label(row, guidance)
         );
     }

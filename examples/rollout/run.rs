@@ -1,14 +1,18 @@
-//! One closed-loop rollout through `pastel-rt`, stepped tick by tick so that every tick's
-//! timing and the shield's report are seen, and what is measured on it.
+//! One closed-loop rollout through `pastel-rt`'s one loop ([`rollout_with`]), observed tick by
+//! tick (the policy's time, the shield's report), and what the runtime's judge says of it.
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
-use pastel_export::scenario::{Region, SpecFormula};
+use pastel_export::scenario::{FORMULA_CAPACITY, ScenarioSpec};
 use pastel_rt::dynamics::DoubleIntegrator;
-use pastel_rt::guidance::{GuidanceError, Guided};
-use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy, SpecTokens};
-use pastel_rt::shield::{Shield, ShieldError, Tick};
-use pastel_stl::{Trace, robustness};
+use pastel_rt::guidance::Guided;
+use pastel_rt::judge::{self, Verdict};
+use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy};
+use pastel_rt::rollout::rollout_with;
+use pastel_rt::shield::{Shield, Tick};
+use pastel_rt::spec::Spec;
+use pastel_stl::monitor::DEFAULT_BUFFER;
 use serde::Serialize;
 
 /// The two models of the paper.
@@ -43,7 +47,7 @@ impl Model {
 pub enum Mode {
     /// The model alone (its actions clamped to the actuators).
     Off,
-    /// The safety shield: the spec's invariants and the state bounds kept.
+    /// The safety shield: the spec's invariants that braking can keep, and the state bounds.
     Safety,
     /// Mission guidance by imagined completions, inside the safety shield.
     Guided,
@@ -59,6 +63,20 @@ pub struct Guidance {
     pub enough: f64,
 }
 
+/// One invariant of the spec that a rollout broke (the judge's count).
+#[derive(Clone, Debug, Serialize)]
+pub struct Violation {
+    /// Where the invariant is written in the spec's text: `line L, column C`.
+    pub invariant: String,
+    /// The first sample at which its condition failed.
+    pub first: usize,
+    /// Samples of its window at which its condition failed.
+    pub samples: usize,
+    /// A mission obligation (a reach-and-stay from elsewhere), not a safety invariant: its
+    /// failure is the mission's, and not counted in `invariant_violated`.
+    pub obligation: bool,
+}
+
 /// One executed rollout and its measures: a record of the `--json` file.
 #[derive(Clone, Debug, Serialize)]
 pub struct Record {
@@ -69,17 +87,24 @@ pub struct Record {
     /// Index of the spec in the evaluated list (φ1, φ2, φ3 for the paper).
     pub spec: usize,
     pub spec_name: String,
-    /// Which of the seeded initial states (the i of `evaluate`'s draws).
+    /// Which of the seeded initial states (the i of `evaluate`'s draws); the state itself is
+    /// `states[0]`.
     pub start: usize,
     /// `states[k]`, k = 0..=H.
     pub states: Vec<[f64; 4]>,
-    /// `actions[k]`: executed between `states[k]` and `states[k + 1]`.
+    /// `actions[k]`: executed between `states[k]` and `states[k + 1]` (at `states[H]` no action
+    /// is taken: the spec reads its action channels as zero).
     pub actions: Vec<[f64; 2]>,
-    /// ρ(φ, 0) on the executed trajectory (the last sample's action zero), by `pastel-stl`.
+    /// ρ(φ, 0) on the executed trajectory, by the runtime's judge.
     pub robustness: f64,
     pub satisfied: bool,
-    /// Whether a state lies in a region the spec negates (`!O1`).
-    pub obstacle_hit: bool,
+    /// Whether an invariant of the spec (a forbidden box however written, a speed or actuator
+    /// limit it states) failed at a sample of its window.
+    pub invariant_violated: bool,
+    /// The invariants broken, where.
+    pub violations: Vec<Violation>,
+    /// Samples whose state left the workspace or the speed limit.
+    pub outside_bounds: usize,
     /// Ticks at which the model proposed an action outside the actuator box.
     pub proposals_outside_box: usize,
     /// Mean ‖u(k+1) − u(k)‖₂ of the executed actions.
@@ -103,16 +128,52 @@ impl std::fmt::Display for RunError {
     }
 }
 
-/// What a rollout reads about the spec.
-pub struct Spec<'a> {
+/// The spec a rollout runs, with what places its positions in the user's text.
+pub struct Task<'a> {
     pub index: usize,
     pub name: &'a str,
-    pub formula: &'a SpecFormula,
-    pub tokens: &'a SpecTokens,
-    /// The boxes the spec negates: entering one is an obstacle hit.
-    pub obstacles: &'a [Region],
-    /// Ticks per rollout (the scenario's horizon).
-    pub horizon: usize,
+    /// The spec as the runtime reads it (its formula parsed with the regions defined first).
+    pub spec: &'a ScenarioSpec,
+    /// The user's text, without the region definitions.
+    pub text: &'a str,
+    /// Bytes of the region definitions put before `text`.
+    pub prefix: usize,
+}
+
+impl Task<'_> {
+    /// `line L, column C` of the spec's byte `offset` (of the text with the definitions).
+    pub fn position(&self, offset: usize) -> String {
+        let offset = offset.saturating_sub(self.prefix).min(self.text.len());
+        let before = &self.text[..self.text.floor_char_boundary(offset)];
+        let line = before.matches('\n').count() + 1;
+        let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        format!("line {line}, column {column}")
+    }
+}
+
+/// Times every tick of the wrapped policy (`act` and `executed`).
+struct Timed<P> {
+    inner: P,
+    nanos: u128,
+}
+
+impl<P: Policy> Policy for Timed<P> {
+    type Error = P::Error;
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
+        self.inner.reset(spec)
+    }
+    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        let t0 = Instant::now();
+        let action = self.inner.act(state);
+        self.nanos += t0.elapsed().as_nanos();
+        action
+    }
+    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
+        let t0 = Instant::now();
+        let done = self.inner.executed(action);
+        self.nanos += t0.elapsed().as_nanos();
+        done
+    }
 }
 
 /// What [`drive`] saw of one rollout.
@@ -126,67 +187,75 @@ struct Driven {
     latency: f64,
 }
 
-/// Steps `policy` from `x0` over `horizon` ticks through `robot`; `report` reads the shield's
-/// tick after each `act`.
+/// Runs `policy` on the task from `x0` through the runtime's one loop; `report` reads the
+/// shield's tick after each `act`. The policy comes back.
 fn drive<P: Policy>(
-    policy: &mut P,
+    policy: P,
     robot: &DoubleIntegrator,
-    spec: &SpecTokens,
+    task: &Task<'_>,
     x0: [f64; 4],
-    horizon: usize,
     report: impl Fn(&P) -> Option<Tick>,
-) -> Result<Driven, RunError>
+) -> Result<(Driven, P), RunError>
 where
     P::Error: std::fmt::Display,
 {
-    let fail = |e: P::Error| RunError(e.to_string());
-    policy.reset(spec).map_err(fail)?;
-    let (mut states, mut actions, mut ticks) = (vec![x0], vec![], vec![]);
-    let (mut outside, mut nanos) = (0, 0.0);
-    let mut x = x0;
-    for _ in 0..horizon {
-        let t0 = Instant::now();
-        let proposed = policy.act(x.map(|v| v as f32)).map_err(fail)?;
-        let tick = report(policy);
-        // Without a shield the actuators clamp (and the model hears what was executed).
-        let wanted = proposed.map(f64::from);
-        let executed = robot.clamp_action(&wanted).unwrap_or([0.0; 2]);
-        if executed != wanted {
-            policy.executed(executed.map(|v| v as f32)).map_err(fail)?;
-        }
-        nanos += t0.elapsed().as_nanos() as f64;
-        let proposal = tick.map_or(wanted, |t| t.proposed.map(f64::from));
-        outside += usize::from(!robot.action_within(&proposal));
-        ticks.extend(tick);
-        x = robot.step(&x, &executed);
-        states.push(x);
-        actions.push(executed);
-    }
-    Ok(Driven {
+    let steps = task.spec.steps();
+    let mut timed = Timed {
+        inner: policy,
+        nanos: 0,
+    };
+    let (mut states, mut actions) = (vec![[0.0; 4]; steps + 1], vec![[0.0; 2]; steps]);
+    let (mut outside, mut ticks) = (0, vec![]);
+    rollout_with(
+        &mut timed,
+        robot,
+        task.spec,
+        x0,
+        (&mut states, &mut actions),
+        |step, timed| {
+            if let Some(proposed) = step.proposed {
+                let tick = report(&timed.inner);
+                // The model's own proposal: what the shield was given, if there is one.
+                let proposal = tick.map_or(proposed, |t| t.proposed);
+                outside += usize::from(!robot.action_within(&proposal.map(f64::from)));
+                ticks.extend(tick);
+            }
+            ControlFlow::Continue(())
+        },
+    )
+    .map_err(|e| RunError(e.to_string()))?;
+    let latency = timed.nanos as f64 / steps.max(1) as f64;
+    let driven = Driven {
         states,
         actions,
         outside,
         ticks,
-        latency: nanos / horizon.max(1) as f64,
-    })
+        latency,
+    };
+    Ok((driven, timed.inner))
 }
 
-/// ρ(φ, 0) of an executed trajectory: states with the executed actions, the last one zero.
-pub fn robustness_of(formula: &SpecFormula, states: &[[f64; 4]], actions: &[[f64; 2]]) -> f64 {
-    let mut flat = Vec::with_capacity(states.len() * 6);
-    for (t, s) in states.iter().enumerate() {
-        let u = actions.get(t).copied().unwrap_or([0.0; 2]);
-        flat.extend_from_slice(&[s[0], s[1], s[2], s[3], u[0], u[1]]);
-    }
-    Trace::new(&flat, 6)
-        .ok()
-        .and_then(|trace| robustness::evaluate_vec(formula, &trace).ok())
-        .and_then(|rho| rho.first().copied())
-        .unwrap_or(f64::NAN)
+/// The judge's verdict on an executed rollout of `task`.
+pub fn judged(
+    task: &Task<'_>,
+    robot: &DoubleIntegrator,
+    states: &[[f64; 4]],
+    actions: &[[f64; 2]],
+) -> Result<Verdict, RunError> {
+    let mut scratch = vec![0.0; judge::scratch_len(task.spec)];
+    judge::judge(task.spec, robot, states, actions, &mut scratch)
+        .map_err(|e| RunError(e.to_string()))
 }
 
 /// Measures an executed rollout into its record.
-fn record(model: Model, mode: Mode, spec: &Spec<'_>, start: usize, run: Driven) -> Record {
+fn record(
+    model: Model,
+    mode: Mode,
+    task: &Task<'_>,
+    robot: &DoubleIntegrator,
+    start: usize,
+    run: Driven,
+) -> Result<Record, RunError> {
     let Driven {
         states,
         actions,
@@ -194,70 +263,63 @@ fn record(model: Model, mode: Mode, spec: &Spec<'_>, start: usize, run: Driven) 
         ticks,
         latency,
     } = run;
-    let robustness = robustness_of(spec.formula, &states, &actions);
-    let obstacle_hit = states
+    let verdict = judged(task, robot, &states, &actions)?;
+    let violations = verdict
+        .invariants
         .iter()
-        .any(|s| spec.obstacles.iter().any(|o| o.contains(s[0], s[1])));
-    let smoothness = if actions.len() > 1 {
-        actions
-            .windows(2)
-            .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
-            .sum::<f64>()
-            / (actions.len() - 1) as f64
-    } else {
-        0.0
-    };
+        .filter_map(|v| {
+            Some(Violation {
+                invariant: task.position(task.spec.formula().offset(v.conjunct.node())),
+                first: v.first?,
+                samples: v.violated,
+                obligation: v.obligation,
+            })
+        })
+        .collect();
     let shield_changed = ticks.iter().filter(|t| t.intervention.is_some()).count();
-    Record {
+    Ok(Record {
         model,
         shield: mode != Mode::Off,
         shield_mode: (mode != Mode::Off).then_some(mode),
-        spec: spec.index,
-        spec_name: spec.name.to_owned(),
+        spec: task.index,
+        spec_name: task.name.to_owned(),
         start,
         states,
         actions,
-        robustness,
-        satisfied: robustness > 0.0,
-        obstacle_hit,
+        robustness: verdict.robustness,
+        satisfied: verdict.satisfied,
+        invariant_violated: verdict.invariant_violated(),
+        violations,
+        outside_bounds: verdict.outside_bounds,
         proposals_outside_box: outside,
-        smoothness,
+        smoothness: verdict.smoothness,
         shield_changed,
         latency_us: latency / 1e3,
         ticks,
-    }
+    })
 }
 
-/// One rollout of `model` under `mode` (`Off` or `Safety`) for `spec` from `x0`; the planner
+/// The shield the example runs, with room for every spec a scenario holds.
+type ExampleShield<P> = Shield<P, FORMULA_CAPACITY, DEFAULT_BUFFER>;
+
+/// One rollout of `model` under `mode` (`Off` or `Safety`) for `task` from `x0`; the planner
 /// comes back for the next rollout.
 pub fn rollout<B: Backend>(
     planner: Planner<B>,
     model: Model,
     mode: Mode,
     robot: &DoubleIntegrator,
-    spec: &Spec<'_>,
+    task: &Task<'_>,
     (start, x0): (usize, [f64; 4]),
 ) -> Result<(Record, Planner<B>), RunError>
 where
     B::Error: std::fmt::Display,
 {
-    let horizon = spec.horizon;
     let (run, planner) = match mode {
-        Mode::Off => {
-            let mut policy = planner;
-            let run = drive(&mut policy, robot, spec.tokens, x0, horizon, |_| None)?;
-            (run, policy)
-        }
+        Mode::Off => drive(planner, robot, task, x0, |_| None)?,
         Mode::Safety => {
-            let mut shield = shield(planner, spec, robot)?;
-            let run = drive(
-                &mut shield,
-                robot,
-                spec.tokens,
-                x0,
-                horizon,
-                Shield::last_tick,
-            )?;
+            let shield: ExampleShield<_> = Shield::with_capacity(planner, *robot);
+            let (run, shield) = drive(shield, robot, task, x0, Shield::last_tick)?;
             (run, shield.into_policy())
         }
         Mode::Guided => {
@@ -266,7 +328,7 @@ where
             ));
         }
     };
-    Ok((record(model, mode, spec, start, run), planner))
+    Ok((record(model, mode, task, robot, start, run)?, planner))
 }
 
 /// One guided and shielded rollout: `main` acts, `imagine` (the same model over its own
@@ -276,7 +338,7 @@ pub fn guided_rollout<B: CopyFrom>(
     model: Model,
     guidance: Guidance,
     robot: &DoubleIntegrator,
-    spec: &Spec<'_>,
+    task: &Task<'_>,
     (start, x0): (usize, [f64; 4]),
 ) -> Result<Record, RunError>
 where
@@ -284,35 +346,15 @@ where
 {
     // Each start its own perturbations, the same for every spec and run.
     let seed = guidance.seed ^ (start as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let mut guided = Guided::new(
+    let mut guided: Guided<B, FORMULA_CAPACITY> = Guided::with_capacity(
         main,
         imagine,
-        spec.formula,
         *robot,
         (guidance.candidates, guidance.sigma, seed),
     )
-    .map_err(|e: GuidanceError<_>| RunError(e.to_string()))?;
+    .map_err(|e| RunError(e.to_string()))?;
     guided.set_enough(guidance.enough);
-    let mut shield = shield(guided, spec, robot)?;
-    let run = drive(
-        &mut shield,
-        robot,
-        spec.tokens,
-        x0,
-        spec.horizon,
-        Shield::last_tick,
-    )?;
-    Ok(record(model, Mode::Guided, spec, start, run))
-}
-
-fn shield<'f, P: Policy>(
-    policy: P,
-    spec: &Spec<'f>,
-    robot: &DoubleIntegrator,
-) -> Result<Shield<'f, P, { pastel_export::scenario::FORMULA_CAPACITY }>, RunError>
-where
-    P::Error: std::fmt::Display,
-{
-    Shield::new(policy, spec.formula, *robot)
-        .map_err(|e: ShieldError<P::Error>| RunError(e.to_string()))
+    let shield: ExampleShield<_> = Shield::with_capacity(guided, *robot);
+    let (run, _) = drive(shield, robot, task, x0, Shield::last_tick)?;
+    record(model, Mode::Guided, task, robot, start, run)
 }

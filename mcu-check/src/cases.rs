@@ -22,7 +22,7 @@ macro_rules! regions {
     };
 }
 
-/// The paper's specifications (`shared/STL.md`), each with every region defined.
+/// The paper's specifications (`docs/stl.md`), each with every region defined.
 pub const SPECS: [(&str, &str); 3] = [
     (
         "phi1",
@@ -280,6 +280,41 @@ impl fmt::Display for RolloutLine {
             self.t,
             self.action[0].to_bits(),
             self.action[1].to_bits()
+        )
+    }
+}
+
+/// Guidance in the shielded rollouts: candidates per tick, their spread, the seed.
+pub const GUIDANCE: (usize, f64, u64) = (2, 0.2, 1);
+/// The shielded rollouts' capacities: spec nodes (φ1 with its regions has 30) and buffered
+/// monitor scalars (φ1 needs 150).
+pub const SHIELD_NODES: usize = 32;
+/// See [`SHIELD_NODES`].
+pub const SHIELD_BUFFER: usize = 256;
+
+/// `shielded SPEC T UX UY CHANGED`: a tick of the guided, shielded rollout (the executed
+/// action as f64 bit patterns, whether the shield changed the proposal).
+pub struct ShieldedLine {
+    /// Index into [`SPECS`].
+    pub spec: usize,
+    /// Step.
+    pub t: usize,
+    /// The executed action.
+    pub action: [f64; 2],
+    /// Whether the shield intervened.
+    pub changed: bool,
+}
+
+impl fmt::Display for ShieldedLine {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "shielded {} {} {:016x} {:016x} {}",
+            SPECS[self.spec].0,
+            self.t,
+            self.action[0].to_bits(),
+            self.action[1].to_bits(),
+            u8::from(self.changed)
         )
     }
 }

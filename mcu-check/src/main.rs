@@ -10,16 +10,16 @@
 #![no_main]
 
 use core::mem::size_of;
-use core::panic::PanicInfo;
-use core::ptr::{read_volatile, write_volatile};
-use core::sync::atomic::{Ordering, compiler_fence};
 
-use cortex_m_rt::{ExceptionFrame, entry, exception};
+use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use pastel_stl::{
     Bounds, EvalError, Formula, Monitor, MonitorError, ParseError, Trace, Verdict, robustness,
 };
 
+mod board;
+// Shared with the shielded firmware and the host test: the shielded cases are not this one's.
+#[allow(dead_code)]
 mod cases;
 
 use cases::{
@@ -27,7 +27,8 @@ use cases::{
     WIDTH,
 };
 use pastel_rt::dynamics::DoubleIntegrator;
-use pastel_rt::policy::{Native, Planner, Policy, SpecTokens};
+use pastel_rt::policy::{Native, Planner, Policy};
+use pastel_rt::spec::Spec;
 use pastel_rt::weights::Weights;
 
 /// The library's defaults: `Formula` (128 nodes) and `Monitor<f32>` (128 nodes, 512 scalars),
@@ -41,14 +42,7 @@ type Deep = Formula<64>;
 /// three more, over the longest trajectory.
 const SCRATCH: usize = (32 + 3) * MAX_LEN;
 
-/// The tiny PASTEL of the rollouts, in flash, aligned so that its tensors are read in place.
-#[repr(C, align(64))]
-struct Aligned<T: ?Sized>(T);
-
-static TINY: &Aligned<[u8]> = &Aligned(*include_bytes!("../tiny-rollout.pstw"));
-
-/// `KvCache::required_len` of the tiny model (checked at run time).
-const CACHE_LEN: usize = 1_633;
+use board::{CACHE_LEN, TINY, measure, stack_available};
 
 /// A call that returned an error, with the spec's name.
 enum Failure {
@@ -78,12 +72,14 @@ fn main() -> ! {
     static mut MONITOR: Mon = Monitor::empty();
     static mut DEEP: Deep = Formula::empty();
     static mut CACHE: [f32; CACHE_LEN] = [0.0; CACHE_LEN];
+    static mut SPEC: Spec<64> = Spec::empty();
     static mut STATES: [[f64; 4]; ROLLOUT_STEPS + 1] = [[0.0; 4]; ROLLOUT_STEPS + 1];
     static mut ACTIONS: [[f64; 2]; ROLLOUT_STEPS] = [[0.0; 2]; ROLLOUT_STEPS];
 
     hprintln!("size Formula<64> {}", size_of::<Deep>());
     hprintln!("size Formula<128> {}", size_of::<Formula>());
     hprintln!("size Monitor<f32,128,512> {}", size_of::<Monitor<f32>>());
+    hprintln!("size Spec<64> {}", size_of::<Spec<64>>());
     hprintln!("stack available {}", stack_available());
 
     let mut result = Ok(());
@@ -95,7 +91,7 @@ fn main() -> ! {
     }
     if result.is_ok() {
         nestings(TEXT, DEEP);
-        result = rollouts(PHI, CACHE, STATES, ACTIONS);
+        result = rollouts(SPEC, CACHE, STATES, ACTIONS);
     }
     let code = match result {
         Ok(()) => debug::EXIT_SUCCESS,
@@ -109,42 +105,46 @@ fn main() -> ! {
     loop {}
 }
 
-/// Each spec planned by the tiny PASTEL through the double integrator, the KV cache in a
-/// static: prints every executed action and the stack of `reset` (the on-board spec encoder)
-/// and of the deepest `act`.
+/// Each spec planned by the tiny PASTEL through the double integrator, the spec and the KV
+/// cache in statics: prints every executed action and the stack of loading the spec (parse,
+/// split, tokens), of `reset` (the on-board spec encoder) and of the deepest `act`.
 #[inline(never)]
 fn rollouts(
-    phi: &mut Phi,
+    spec: &mut Spec<64>,
     cache: &mut [f32; CACHE_LEN],
     states: &mut [[f64; 4]; ROLLOUT_STEPS + 1],
     actions: &mut [[f64; 2]; ROLLOUT_STEPS],
 ) -> Result<(), Failure> {
     let weights = Weights::parse(&TINY.0).map_err(|_| Failure::Rollout("weights"))?;
     if pastel_rt::KvCache::required_len(weights.header()) != CACHE_LEN {
-        return Err(Failure::Rollout("CACHE_LEN is not the model's required_len"));
+        return Err(Failure::Rollout(
+            "CACHE_LEN is not the model's required_len",
+        ));
     }
     let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5)
         .map_err(|_| Failure::Rollout("dynamics"))?;
     let native = Native::new(weights, cache).map_err(|_| Failure::Rollout("cache"))?;
-    let mut policy =
-        Planner::new(native, &robot, 30).map_err(|_| Failure::Rollout("planner"))?;
-    hprintln!("size Planner<Native> {}", size_of::<Planner<Native<'_, '_>>>());
+    let mut policy = Planner::new(native, &robot, 30).map_err(|_| Failure::Rollout("planner"))?;
+    hprintln!(
+        "size Planner<Native> {}",
+        size_of::<Planner<Native<'_, '_>>>()
+    );
     for (s, (name, text)) in SPECS.iter().enumerate() {
-        phi.load(text, &CHANNELS).map_err(|e| Failure::Parse(name, e))?;
-        let (spec, used) = measure(|| SpecTokens::encode(&*phi));
-        let spec = spec.map_err(|_| Failure::Rollout("tokens"))?;
-        hprintln!("stack tokens-{} {}", name, used);
-        let (reset, used) = measure(|| policy.reset(&spec));
+        let (loaded, used) = measure(|| spec.load(text, ROLLOUT_STEPS));
+        loaded.map_err(|_| Failure::Rollout("spec"))?;
+        let spec = &*spec;
+        hprintln!("stack spec-{} {}", name, used);
+        let (reset, used) = measure(|| policy.reset(spec));
         reset.map_err(|_| Failure::Rollout("reset"))?;
         hprintln!("stack reset-{} {}", name, used);
         // One tick alone, for its stack; then the whole rollout from the same start.
-        policy.reset(&spec).map_err(|_| Failure::Rollout("reset"))?;
+        policy.reset(spec).map_err(|_| Failure::Rollout("reset"))?;
         let x0 = ROLLOUT_START.map(|v| v as f32);
         let (act, used) = measure(|| policy.act(x0));
         act.map_err(|_| Failure::Rollout("act"))?;
         hprintln!("stack act-{} {}", name, used);
         let (done, used) = measure(|| {
-            pastel_rt::rollout::rollout(&mut policy, &robot, &spec, ROLLOUT_START, states, actions)
+            pastel_rt::rollout::rollout(&mut policy, &robot, spec, ROLLOUT_START, states, actions)
         });
         done.map_err(|_| Failure::Rollout("rollout"))?;
         hprintln!("stack rollout-{} {}", name, used);
@@ -259,74 +259,4 @@ fn check_trajectory(
         hprintln!("{}", line);
     }
     Ok([new, push, evaluate])
-}
-
-/// The word painted below the stack pointer before a measured call.
-const PAINT: u32 = 0xA5A5_A5A5;
-
-// The bottom of the stack (the end of the statics), from cortex-m-rt's `link.x`.
-unsafe extern "C" {
-    static _stack_end: u32;
-}
-
-/// The lowest address the stack may reach.
-fn stack_floor() -> usize {
-    // Only the symbol's address is taken (safe); it is never read.
-    &raw const _stack_end as usize
-}
-
-/// Bytes between the stack floor and the stack pointer here.
-fn stack_available() -> usize {
-    cortex_m::register::msp::read() as usize - stack_floor()
-}
-
-/// Runs `f` and returns its result with the bytes of stack it used below this frame (which
-/// holds the result): paints the free stack, runs `f`, finds the deepest overwritten word.
-#[inline(never)]
-fn measure<R>(f: impl FnOnce() -> R) -> (R, usize) {
-    let floor = stack_floor();
-    let top = cortex_m::register::msp::read() as usize & !3;
-    let mut at = floor;
-    while at < top {
-        // SAFETY: [floor, top) lies between the end of the statics and the stack pointer: no
-        // object lives there and no interrupt is enabled to push onto it. Volatile, so the
-        // writes happen even though nothing in the program reads them back.
-        unsafe { write_volatile(at as *mut u32, PAINT) };
-        at += 4;
-    }
-    compiler_fence(Ordering::SeqCst);
-    let result = opaque(f);
-    compiler_fence(Ordering::SeqCst);
-    let mut deepest = floor;
-    // SAFETY: as above; the words below the stack pointer are plain RAM, read volatile.
-    while deepest < top && unsafe { read_volatile(deepest as *const u32) } == PAINT {
-        deepest += 4;
-    }
-    if deepest == floor {
-        hprintln!("stack overflow: a call used all {} bytes", top - floor);
-    }
-    (result, top - deepest)
-}
-
-/// Calls `f` in a frame of its own, below the caller's stack pointer.
-#[inline(never)]
-fn opaque<R>(f: impl FnOnce() -> R) -> R {
-    f()
-}
-
-#[panic_handler]
-fn panic(info: &PanicInfo) -> ! {
-    hprintln!("panic {}", info);
-    debug::exit(debug::EXIT_FAILURE);
-    loop {}
-}
-
-#[exception]
-unsafe fn HardFault(frame: &ExceptionFrame) -> ! {
-    // Reached only while the stack can still take the exception frame. A stack overflow past
-    // the RAM cannot: the core locks up (QEMU aborts with "Lockup: can't escalate 3 to
-    // HardFault"; a real chip spins), which is why the host bounds every run with a timeout.
-    hprintln!("hardfault pc={:#010x}", frame.pc());
-    debug::exit(debug::EXIT_FAILURE);
-    loop {}
 }

@@ -104,28 +104,31 @@ fn decode() -> Result<(), u8> {
 }
 
 /// The microcontroller check's tiny PASTEL (d = 4, 31 steps, 32 spec tokens).
-static TINY_ROLLOUT: &Aligned<[u8]> = &Aligned(*include_bytes!("../../mcu-check/tiny-rollout.pstw"));
+static TINY_ROLLOUT: &Aligned<[u8]> =
+    &Aligned(*include_bytes!("../../mcu-check/tiny-rollout.pstw"));
 
 /// A full closed-loop rollout through the native decoder without `std` or a heap: the spec
 /// tokenized and encoded on board, 30 ticks of the planner through the double integrator,
 /// every executed state finite and inside the workspace.
 fn rollout() -> Result<(), u8> {
     use pastel_rt::dynamics::DoubleIntegrator;
-    use pastel_rt::policy::{CHANNEL_NAMES, Native, Planner, SpecTokens};
+    use pastel_rt::policy::{Native, Planner};
+    use pastel_rt::shield::Shield;
+    use pastel_rt::spec::Spec;
     let weights = pastel_rt::weights::Weights::parse(&TINY_ROLLOUT.0).map_err(|_| 20)?;
     let mut storage = [0.0_f32; 1_633];
     let native = Native::new(weights, &mut storage).map_err(|_| 21)?;
-    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5)
-        .map_err(|_| 22)?;
+    let robot =
+        DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).map_err(|_| 22)?;
     let mut policy = Planner::new(native, &robot, 30).map_err(|_| 23)?;
-    let phi: Formula<64> = Formula::parse(
+    // Parsed, split and tokenized on board into one value every policy is reset with.
+    let spec: Spec<64> = Spec::parse(
         "let R1 = x >= 1 & x <= 3 & y >= 7 & y <= 9;
          let O1 = x >= 4 & x <= 6 & y >= 4 & y <= 6;
          F[0,15] G[0,10] R1 & G[0,30] !O1",
-        &CHANNEL_NAMES,
+        30,
     )
     .map_err(|_| 24)?;
-    let spec = SpecTokens::encode(&phi).map_err(|_| 25)?;
     let (mut states, mut actions) = ([[0.0_f64; 4]; 31], [[0.0_f64; 2]; 30]);
     let outcome = pastel_rt::rollout::rollout(
         &mut policy,
@@ -138,7 +141,7 @@ fn rollout() -> Result<(), u8> {
     .map_err(|_| 26)?;
     let moved = actions.iter().any(|a| a != &[0.0, 0.0]);
     // The same planner through the safety shield: no state in the obstacle or out of bounds.
-    let mut shield = pastel_rt::shield::Shield::new(policy, &phi, robot).map_err(|_| 28)?;
+    let mut shield: Shield<_, 64, 256> = Shield::with_capacity(policy, robot);
     pastel_rt::rollout::rollout(
         &mut shield,
         &robot,
@@ -158,9 +161,10 @@ fn rollout() -> Result<(), u8> {
     let mut imagined = [0.0_f32; 1_633];
     let native = Native::new(weights, &mut imagined).map_err(|_| 31)?;
     let imagine = Planner::new(native, &robot, 30).map_err(|_| 32)?;
-    let guided = pastel_rt::guidance::Guided::new(policy, imagine, &phi, robot, (2, 0.2, 1))
-        .map_err(|_| 33)?;
-    let mut shield = pastel_rt::shield::Shield::new(guided, &phi, robot).map_err(|_| 34)?;
+    let guided: pastel_rt::guidance::Guided<_, 64, 256> =
+        pastel_rt::guidance::Guided::with_capacity(policy, imagine, robot, (2, 0.2, 1))
+            .map_err(|_| 33)?;
+    let mut shield: Shield<_, 64, 256> = Shield::with_capacity(guided, robot);
     pastel_rt::rollout::rollout(
         &mut shield,
         &robot,
@@ -181,6 +185,13 @@ fn rollout() -> Result<(), u8> {
     let finite = states.iter().flatten().all(|v| v.is_finite());
     if outcome.non_finite_at.is_some() || !moved || !finite {
         return Err(27);
+    }
+    // The judge, in scratch this function owns: the obstacle's invariant kept.
+    let mut scratch = [0.0_f64; 4096];
+    let verdict =
+        pastel_rt::judge::judge(&spec, &robot, &states, &actions, &mut scratch).map_err(|_| 37)?;
+    if verdict.invariant_violated() || verdict.outside_bounds != 0 {
+        return Err(38);
     }
     Ok(())
 }

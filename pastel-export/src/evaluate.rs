@@ -10,28 +10,32 @@
 //! At step `t` the model reads the spec, `s_0..=s_t` and `a_0..a_t` (the prefix is recomputed
 //! each step; a KV cache is the runtime's job) and its action at `s_t` is executed:
 //!
-//! - an action outside `±max_accel` is clipped to the bound (actuators saturate) and counted as
-//!   an excursion; a non-finite action makes the rollout fail (it is counted, its remaining
-//!   actions are zero, and it never counts as satisfied);
-//! - the state advances by [`Dynamics::step`](crate::scenario::Dynamics::step); a speed past
-//!   `max_speed` is counted (the double integrator does not clip it);
-//! - the last action, which moves nothing, is zero, as in the dataset.
+//! - the runtime's actuators' rule ([`pastel_rt::rollout::Actuators`], the one every closed
+//!   loop of the project uses): an action outside `±max_accel` is clipped to the bound and
+//!   counted as an excursion; a non-finite action holds the actuators at zero for the rest of
+//!   the rollout (it is counted, and the rollout never counts as satisfied);
+//! - the state advances by [`Dynamics::step`](crate::scenario::Dynamics::step); a state past
+//!   the workspace or `max_speed` is counted (the double integrator does not clip it);
+//! - the last sample takes no action (its action channels read zero, [`pastel_rt::signal`]).
 //!
-//! A rollout satisfies its spec iff ρ(φ, 0) > 0 (`shared/STL.md`). It hits an obstacle if a
-//! sample lies in the closed box of a region the spec negates (`!O1`).
+//! The runtime's judge ([`pastel_rt::judge`]) reads the executed trajectory: a rollout
+//! satisfies its spec iff ρ(φ, 0) > 0 (`docs/stl.md`), and it breaks an invariant if a sample
+//! of an invariant's window fails its condition, whatever the syntax (`!O1`, an inline box,
+//! `!(O1 | O2)`, a half-plane, `!F[0,30] O1`).
 
 use std::fmt;
 
 use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
-use pastel_stl::{Trace, robustness};
+use pastel_rt::judge;
+use pastel_rt::rollout::Actuators;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::Error;
 use crate::batch::{SpecTokens, spec_tensors, spec_tokens};
 use crate::model::{ACTION_DIM, Model, STATE_DIM};
-use crate::scenario::{CHANNELS, Layout, LayoutConfig, Region, Scenario, SpecFormula};
+use crate::scenario::{Layout, LayoutConfig, Scenario, ScenarioSpec, SpecFormula};
 
 /// Largest `n` per spec.
 pub const MAX_ROLLOUTS: usize = 1_000_000;
@@ -94,12 +98,13 @@ pub struct SpecReport {
     pub satisfied: usize,
     /// Mean ρ(φ, 0) over the rollouts.
     pub mean_robustness: f64,
-    /// Rollouts with a sample inside a region the spec negates.
-    pub obstacle_hits: usize,
+    /// Rollouts that broke one of the spec's invariants (the judge's count: an obstacle
+    /// entered, a speed limit passed).
+    pub invariant_violations: usize,
     /// Executed steps whose action left `±max_accel` before clipping.
     pub accel_excursions: usize,
-    /// Samples whose speed component exceeds `max_speed`.
-    pub speed_excursions: usize,
+    /// Samples outside the state bounds (the workspace, `max_speed`).
+    pub outside_bounds: usize,
     /// Rollouts in which the model gave a non-finite action.
     pub non_finite: usize,
     /// Executed steps (for the rates).
@@ -141,7 +146,14 @@ impl fmt::Display for Report {
         writeln!(
             f,
             "{:<8} {:>6} {:>10} {:>9} {:>10} {:>12} {:>12} {:>10}",
-            "spec", "n", "satisfied", "mean ρ", "obstacle", "|u|>u_max", "|v|>v_max", "non-finite"
+            "spec",
+            "n",
+            "satisfied",
+            "mean ρ",
+            "inv.broken",
+            "|u|>u_max",
+            "out bounds",
+            "non-finite"
         )?;
         let pct = |a: usize, b: usize| 100.0 * a as f64 / b.max(1) as f64;
         for s in &self.specs {
@@ -152,9 +164,9 @@ impl fmt::Display for Report {
                 s.n,
                 100.0 * s.satisfaction(),
                 s.mean_robustness,
-                s.obstacle_hits,
+                s.invariant_violations,
                 pct(s.accel_excursions, s.steps),
-                pct(s.speed_excursions, s.samples),
+                pct(s.outside_bounds, s.samples),
                 s.non_finite
             )?;
         }
@@ -187,30 +199,6 @@ pub fn draw_start(scenario: &Scenario, seed: u64, i: usize) -> Result<(Layout, [
     let layout = scenario.draw_layout(&mut rng)?;
     let initial = scenario.sample_initial_in(&layout, &mut rng)?;
     Ok((layout, initial))
-}
-
-/// Names of the regions that `formula` (a spec's text without its `let`s) negates: `!NAME` or
-/// `!(NAME)`, whitespace allowed.
-pub fn negated_regions<'a>(
-    formula: &str,
-    regions: impl Iterator<Item = &'a String>,
-) -> Vec<String> {
-    let compact: String = formula.chars().filter(|c| !c.is_whitespace()).collect();
-    let ident = |c: char| c.is_ascii_alphanumeric() || c == '_';
-    regions
-        .filter(|name| {
-            ["!", "!("].iter().any(|prefix| {
-                let needle = format!("{prefix}{name}");
-                compact.match_indices(&needle).any(|(at, _)| {
-                    !compact[at + needle.len()..]
-                        .chars()
-                        .next()
-                        .is_some_and(ident)
-                })
-            })
-        })
-        .cloned()
-        .collect()
 }
 
 /// One rollout to run: its number, spec, layout and initial state.
@@ -344,16 +332,8 @@ pub fn evaluate(
     spec_names: &[String],
     options: &Options,
 ) -> Result<Report, Error> {
-    let mut negated = Vec::with_capacity(spec_names.len());
-    for name in spec_names {
-        let text = scenario
-            .specs
-            .get(name)
-            .ok_or_else(|| Error::Config(format!("evaluate: the scenario has no spec {name}")))?;
-        negated.push(negated_regions(text, scenario.regions.keys()));
-    }
-    let dynamics = &scenario.dynamics;
-    let v_max = dynamics.max_speed;
+    let robot = scenario.dynamics.system()?;
+    let steps = scenario.dynamics.horizon as usize;
     let mut reports: Vec<SpecReport> = spec_names
         .iter()
         .map(|name| SpecReport {
@@ -362,36 +342,32 @@ pub fn evaluate(
         })
         .collect();
     let mut robustness_sum = vec![0.0_f64; spec_names.len()];
+    let mut scratch = Vec::new();
     roll_out(model, scenario, spec_names, options, |rollout| {
-        let boxes: Vec<&Region> = negated[rollout.spec]
-            .iter()
-            .filter_map(|name| rollout.layout.get(name))
-            .collect();
+        let name = &spec_names[rollout.spec];
+        let spec = ScenarioSpec::from_formula(rollout.formula.clone(), steps).map_err(|e| {
+            Error::Spec {
+                name: name.clone(),
+                rendered: e.to_string(),
+            }
+        })?;
+        scratch.resize(judge::scratch_len(&spec), 0.0);
         let states = &rollout.states;
-        let signal: Vec<f64> = states
-            .iter()
-            .zip(&rollout.actions)
-            .flat_map(|(s, a)| [s[0], s[1], s[2], s[3], a[0], a[1]])
-            .collect();
-        let trace =
-            Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Model(format!("trace: {e}")))?;
-        let rho = robustness::evaluate_vec(&rollout.formula, &trace)
-            .map_err(|e| Error::Model(format!("robustness: {e}")))?;
-        let rho = rho.first().copied().unwrap_or(f64::NEG_INFINITY);
+        let verdict = judge::judge(
+            &spec,
+            &robot,
+            states,
+            &rollout.actions[..steps],
+            &mut scratch,
+        )
+        .map_err(|e| Error::Model(format!("{name}: {e}")))?;
         let r = &mut reports[rollout.spec];
         r.n += 1;
-        r.satisfied += usize::from(rho > 0.0 && !rollout.non_finite);
-        robustness_sum[rollout.spec] += rho;
-        r.obstacle_hits += usize::from(
-            states
-                .iter()
-                .any(|s| boxes.iter().any(|b| b.contains(s[0], s[1]))),
-        );
+        r.satisfied += usize::from(verdict.satisfied && !rollout.non_finite);
+        robustness_sum[rollout.spec] += verdict.robustness;
+        r.invariant_violations += usize::from(verdict.invariant_violated());
         r.accel_excursions += rollout.accel_excursions;
-        r.speed_excursions += states
-            .iter()
-            .filter(|s| s[2].abs() > v_max || s[3].abs() > v_max)
-            .count();
+        r.outside_bounds += verdict.outside_bounds;
         r.non_finite += usize::from(rollout.non_finite);
         r.steps += states.len() - 1;
         r.samples += states.len();
@@ -424,7 +400,9 @@ fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollo
             accel_excursions: 0,
         })
         .collect();
-    let u_max = dynamics.max_accel;
+    // The runtime's actuators' rule, one per rollout.
+    let robot = dynamics.system()?;
+    let mut actuators = vec![Actuators::new(&robot); b];
     for t in 0..steps - 1 {
         // The prefix s_0..=s_t, a_0..a_t; a_t's slot holds zero and cannot reach s_t's output.
         let n = t + 1;
@@ -442,17 +420,11 @@ fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollo
             .denormalize_actions(out.action.narrow(1, t, 1))
             .try_into_vec_as::<f32>()
             .map_err(|e| Error::Model(format!("reading the actions: {e:?}")))?;
-        for (i, r) in rollouts.iter_mut().enumerate() {
-            let raw = [f64::from(u[i * 2]), f64::from(u[i * 2 + 1])];
-            let action = if raw.iter().all(|v| v.is_finite()) && !r.non_finite {
-                if raw.iter().any(|v| v.abs() > u_max) {
-                    r.accel_excursions += 1;
-                }
-                raw.map(|v| v.clamp(-u_max, u_max))
-            } else {
-                r.non_finite = true;
-                [0.0; ACTION_DIM]
-            };
+        for ((i, r), actuators) in rollouts.iter_mut().enumerate().zip(&mut actuators) {
+            let action = actuators.execute(t, Some([u[i * 2], u[i * 2 + 1]]));
+            let outcome = actuators.outcome();
+            r.non_finite = outcome.non_finite_at.is_some();
+            r.accel_excursions = outcome.clamped;
             let next = dynamics.step(r.states[t], action);
             r.actions.push(action);
             r.states.push(next);
@@ -462,18 +434,4 @@ fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollo
         r.actions.push([0.0; ACTION_DIM]);
     }
     Ok(rollouts)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn negated_regions_are_found_by_name() {
-        let names = ["O1", "O10", "R1"].map(String::from);
-        let found = |f: &str| negated_regions(f, names.iter());
-        assert_eq!(found("F[0,15] G[0,10] R1 & G[0,30] !O1"), ["O1"]);
-        assert_eq!(found("G ! ( O10 )"), ["O10"]);
-        assert!(found("F R1 & !R1x").is_empty());
-    }
 }

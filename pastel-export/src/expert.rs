@@ -24,13 +24,18 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    /// Row-major samples in [`CHANNELS`] order.
+    /// Row-major samples in [`CHANNELS`] order, by the runtime's one rule
+    /// ([`pastel_rt::signal`]): the last sample takes no action, its action channels read
+    /// zero (whatever the solver left in the stored last action, which moves nothing).
     pub fn signal(&self) -> Vec<f64> {
-        self.states
-            .iter()
-            .zip(&self.actions)
-            .flat_map(|(s, a)| [s[0], s[1], s[2], s[3], a[0], a[1]])
-            .collect()
+        let steps = self.states.len().saturating_sub(1);
+        let actions = &self.actions[..steps.min(self.actions.len())];
+        let mut out = vec![0.0; self.states.len() * CHANNELS.len()];
+        match pastel_rt::signal::write(&self.states, actions, &mut out) {
+            Some(_) => out,
+            // Not a trajectory (states and actions of other lengths): nothing to judge.
+            None => Vec::new(),
+        }
     }
 }
 

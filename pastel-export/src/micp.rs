@@ -16,7 +16,7 @@
 //!   `∧_{t'} (¬ψ(t') ∨ Q(t'))` with `Q(t')` = ¬φ somewhere on `[t, t'-1]` (false when empty);
 //!   no release operator is needed in the surface syntax;
 //! - unbounded windows `[a, inf]` run to the last sample where the operand is defined, as in
-//!   `shared/STL.md` (the trajectory is finite, so every spec whose horizon fits is encoded);
+//!   `docs/stl.md` (the trajectory is finite, so every spec whose horizon fits is encoded);
 //! - repeated operands (`R2 | R2`, which the parser stores as one node used twice) and
 //!   repeated terms of a predicate are merged: every constraint row holds each variable once.
 //!
@@ -382,12 +382,22 @@ fn build(
         leaves: Vec::new(),
         size: Size::default(),
     };
+    // A spec that reads the actions sees zero at the last sample: the solver may not use it.
+    // (One that does not read them is left as it was: the effort term keeps the last action at
+    // zero anyway, and the solver's search, hence the committed data, stays the same.)
+    let pin_last = formula.channels_read() > 4;
     for (t, reachable) in bounds.iter().enumerate() {
         let mut s = Vec::with_capacity(6);
         for (ch, &range) in channel_bounds.iter().enumerate() {
-            // The prefix's values, or (with reachability) the reachable interval.
+            // The prefix's values, or (with reachability) the reachable interval; the last
+            // sample takes no action (`pastel_rt::signal`: its action channels read zero).
             let range = if reach { reachable[ch] } else { range };
             let range = fixed(t, ch).map_or(range, |v| (v, v));
+            let range = if pin_last && t + 1 == n && ch >= 4 {
+                (0.0, 0.0)
+            } else {
+                range
+            };
             s.push(c.var(0.0, range)?);
         }
         c.signal.push([s[0], s[1], s[2], s[3], s[4], s[5]]);

@@ -27,6 +27,44 @@ pub const FORMULA_CAPACITY: usize = 256;
 /// A formula parsed against [`CHANNELS`].
 pub type SpecFormula = Formula<FORMULA_CAPACITY>;
 
+/// A spec as the runtime reads it (formula, split, tokens, episode length), at the scenario's
+/// capacity.
+pub type ScenarioSpec = pastel_rt::spec::Spec<FORMULA_CAPACITY>;
+
+/// A `let` per region of `layout`, one per line: what a spec's text is prefixed with.
+pub fn region_lets(layout: &Layout) -> String {
+    let mut text = String::new();
+    for (region, r) in layout {
+        // Infallible: writing to a String.
+        let _ = writeln!(text, "let {region} = {};", r.formula());
+    }
+    text
+}
+
+/// `text` (spec `name`, which may name `layout`'s regions) parsed with the regions defined
+/// before it. A parse error in `text` is shown against `text` alone, at its own byte, line and
+/// column.
+///
+/// # Errors
+/// [`Error::Spec`] with the rendered, located error.
+pub fn parse_in(name: &str, text: &str, layout: &Layout) -> Result<SpecFormula, Error> {
+    let lets = region_lets(layout);
+    let full = format!("{lets}{text}");
+    Formula::parse(&full, &CHANNELS).map_err(|error| {
+        let rendered = match error.offset.checked_sub(lets.len()) {
+            Some(offset) => pastel_stl::ParseError { offset, ..error }
+                .with_source(text)
+                .to_string(),
+            // In the definitions themselves (a region the scenario validated: not expected).
+            None => error.with_source(&full).to_string(),
+        };
+        Error::Spec {
+            name: name.to_owned(),
+            rendered,
+        }
+    })
+}
+
 /// Largest `dynamics.horizon`: trajectories of at most 1,001 samples (far past what the MILP
 /// solver can handle; it keeps every size computed from it small, even with a 32-bit `usize`).
 pub const MAX_HORIZON: u32 = 1000;
@@ -327,7 +365,7 @@ pub struct Scenario {
     pub recovery: Recovery,
 }
 
-/// Reserved words of the STL dialect (`shared/STL.md`): no region may take one as its name.
+/// Reserved words of the STL dialect (`docs/stl.md`): no region may take one as its name.
 const KEYWORDS: [&str; 16] = [
     "G",
     "F",
@@ -638,13 +676,38 @@ impl Scenario {
             .specs
             .get(name)
             .ok_or_else(|| Error::Scenario(format!("no spec named {name}")))?;
-        let mut text = String::new();
-        for (region, r) in layout {
-            // Infallible: writing to a String.
-            let _ = writeln!(text, "let {region} = {};", r.formula());
-        }
+        let mut text = region_lets(layout);
         text.push_str(formula);
         Ok(text)
+    }
+
+    /// Spec `name` as the runtime reads it, for episodes of `dynamics.horizon` steps.
+    ///
+    /// # Errors
+    /// As [`Scenario::spec_of`].
+    pub fn spec(&self, name: &str) -> Result<ScenarioSpec, Error> {
+        let text = self
+            .specs
+            .get(name)
+            .ok_or_else(|| Error::Scenario(format!("no spec named {name}")))?;
+        self.spec_of(name, text, &self.regions)
+    }
+
+    /// `text`, a spec that may name `layout`'s regions, as the runtime reads it for episodes
+    /// of `dynamics.horizon` steps. The regions are defined before it; every error is located
+    /// in `text` itself (its own bytes, lines and columns), not in the definitions.
+    ///
+    /// # Errors
+    /// [`Error::Spec`] (named `name`): a parse error with a caret in `text`, a spec that looks
+    /// past the episode (both numbers named), or one the runtime cannot split or tokenize.
+    pub fn spec_of(&self, name: &str, text: &str, layout: &Layout) -> Result<ScenarioSpec, Error> {
+        let formula = parse_in(name, text, layout)?;
+        ScenarioSpec::from_formula(formula, self.dynamics.horizon as usize).map_err(|e| {
+            Error::Spec {
+                name: name.to_owned(),
+                rendered: e.to_string(),
+            }
+        })
     }
 
     /// Spec `name`, parsed against [`CHANNELS`].

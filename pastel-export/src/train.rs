@@ -906,7 +906,7 @@ fn append_log(path: &Path, row: &LogRow) -> Result<(), Error> {
                     ",{:.4},{:.4},{}",
                     s.satisfaction(),
                     s.mean_robustness,
-                    s.obstacle_hits
+                    s.invariant_violations
                 ));
             }
             line.push_str(&format!(",{:.4}", r.mean_satisfaction()));

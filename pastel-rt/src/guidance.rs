@@ -14,7 +14,7 @@
 use core::ops::ControlFlow;
 
 use pastel_stl::{
-    DEFAULT_CAPACITY, Formula, Monitor, MonitorError, ParseError, monitor::DEFAULT_BUFFER,
+    DEFAULT_CAPACITY, Formula, Monitor, MonitorError, ParseError, Real, monitor::DEFAULT_BUFFER,
 };
 
 use crate::dynamics::DoubleIntegrator;
@@ -121,8 +121,16 @@ impl Gauss {
 ///
 /// `N` and `M` are the capacities of its copy of the spec and of the spec's online monitors
 /// (formula nodes, buffered scalars): two monitors live inside, one for the executed run and
-/// one to look ahead on. Both are loaded from the spec at every [`Policy::reset`].
-pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT_BUFFER> {
+/// one to look ahead on. Both are loaded from the spec at every [`Policy::reset`], and
+/// compute in `R` (`f32` on a microcontroller without a double-precision FPU); the imagined
+/// dynamics and the perturbations are `f64`, a few operations per imagined tick beside the
+/// decoder's.
+pub struct Guided<
+    B,
+    const N: usize = DEFAULT_CAPACITY,
+    const M: usize = DEFAULT_BUFFER,
+    R: Real = f64,
+> {
     main: Planner<B>,
     imagine: Planner<B>,
     /// Positions of `imagine`'s cache that equal `main`'s (rows `imagine` has not overwritten
@@ -136,9 +144,9 @@ pub struct Guided<B, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
     /// This episode's spec (the monitors are compiled from it).
     formula: Formula<N>,
     /// The executed samples but the last.
-    live: Monitor<f64, N, M>,
+    live: Monitor<R, N, M>,
     /// `live`'s run plus one candidate's imagined completion.
-    ahead: Monitor<f64, N, M>,
+    ahead: Monitor<R, N, M>,
     /// The last tick's sample (state, then action): the robot may still report another action
     /// ([`Policy::executed`]), so it joins `live` at the next tick.
     pending: Option<[f64; CHANNELS]>,
@@ -168,7 +176,7 @@ impl<B: CopyFrom> Guided<B> {
     }
 }
 
-impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
+impl<B: CopyFrom, const N: usize, const M: usize, R: Real> Guided<B, N, M, R> {
     /// Guidance over `main` (the planner that acts) and `imagine` (a second planner of the
     /// same model over its own cache, used for the look-aheads): `candidates` actions per tick
     /// (1 is no guidance), perturbed with standard deviation `sigma` (in the actions' units),
@@ -252,11 +260,11 @@ impl<B: CopyFrom, const N: usize, const M: usize> Guided<B, N, M> {
             end,
             |step, _| {
                 asked += usize::from(step.proposed.is_some());
-                match ahead.push(&join(&step.state, &step.action)) {
+                match ahead.push(&join(&step.state, &step.action).map(R::from_f64)) {
                     Ok(verdict) if step.t == end => {
                         score = verdict
                             .robustness
-                            .map(|(_, rho)| rho)
+                            .map(|(_, rho)| rho.to_f64())
                             .filter(|r| !r.is_nan());
                         ControlFlow::Continue(())
                     }
@@ -299,7 +307,7 @@ impl<B: Backend> Policy for Continued<'_, B> {
     }
 }
 
-impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
+impl<B: CopyFrom, const N: usize, const M: usize, R: Real> Policy for Guided<B, N, M, R> {
     type Error = GuidanceError<B::Error>;
 
     fn reset<const K: usize>(&mut self, spec: &Spec<K>) -> Result<(), Self::Error> {
@@ -337,7 +345,9 @@ impl<B: CopyFrom, const N: usize, const M: usize> Policy for Guided<B, N, M> {
         let proposal = self.main.act(state).map_err(GuidanceError::Policy)?;
         // The last tick's sample is final now.
         if let Some(sample) = self.pending.take() {
-            self.live.push(&sample).map_err(GuidanceError::Monitor)?;
+            self.live
+                .push(&sample.map(R::from_f64))
+                .map_err(GuidanceError::Monitor)?;
         }
         let x = state.map(f64::from);
         let own = self.dynamics.clamp_action(&proposal.map(f64::from));

@@ -34,11 +34,15 @@ use crate::dynamics::DoubleIntegrator;
 use crate::signal::{ACTION_DIM, CHANNELS, STATE_DIM, sample, write};
 use crate::spec::{Conjunct, MAX_CONJUNCTS, Spec, timeless_values};
 
-/// How one invariant of the spec fared.
+/// How one candidate invariant of the spec fared.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct InvariantVerdict {
     /// The conjunct (its node in the spec's formula).
     pub conjunct: Conjunct,
+    /// A mission obligation from this trajectory's start ([`Spec::is_obligation`]: a
+    /// reach-and-stay from elsewhere), not a safety invariant: its failures are the
+    /// mission's, not counted by [`Verdict::invariant_violated`].
+    pub obligation: bool,
     /// Its robustness at t = 0: the least of its condition's over its window.
     pub robustness: f64,
     /// Samples of its window at which the condition did not hold (robustness ≤ 0).
@@ -54,8 +58,8 @@ pub struct Verdict {
     pub robustness: f64,
     /// ρ(φ, 0) > 0.
     pub satisfied: bool,
-    /// Each of the spec's invariants ([`Split::invariants`](crate::spec::Split::invariants)),
-    /// in the order written.
+    /// Each of the spec's candidate invariants
+    /// ([`Split::invariants`](crate::spec::Split::invariants)), in the order written.
     pub invariants: Vec<InvariantVerdict, MAX_CONJUNCTS>,
     /// Samples whose state leaves the dynamics' state bounds (the workspace, the speed limit).
     pub outside_bounds: usize,
@@ -66,9 +70,11 @@ pub struct Verdict {
 }
 
 impl Verdict {
-    /// Whether any invariant was violated at some sample.
+    /// Whether a safety invariant (not a mission obligation) failed at some sample.
     pub fn invariant_violated(&self) -> bool {
-        self.invariants.iter().any(|i| i.violated > 0)
+        self.invariants
+            .iter()
+            .any(|i| i.violated > 0 && !i.obligation)
     }
 }
 
@@ -194,6 +200,7 @@ pub fn judge<const N: usize>(
         let hi = interval.hi.map_or(steps, |hi| (hi as usize).min(steps));
         let mut verdict = InvariantVerdict {
             conjunct: *conjunct,
+            obligation: spec.is_obligation(conjunct, &states[0]),
             robustness: f64::INFINITY,
             violated: 0,
             first: None,

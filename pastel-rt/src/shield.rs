@@ -2,23 +2,23 @@
 //! that its backup can keep, and the dynamics' state bounds.
 //!
 //! **What it enforces.** The spec's [`Split`] names the candidates: each top-level
-//! invariant `G[a,b] ψ` (or `!F[a,b] ψ`) with `ψ` a condition on one sample. Which of them
-//! the shield enforces is decided by what its backup, braking to rest and holding, can keep,
-//! at every tick, from the state the robot is in:
-//! - an invariant the backup keeps from the current state over the rest of its window is
-//!   **enforced** from that tick to the end of the episode (`G[0,30] !O1` from a start outside
-//!   the box; `G[0,30] vx <= 0.8`; `G[0,30] (vx <= 0.2 | ux <= -0.1)`);
-//! - one it cannot keep yet is a **mission obligation**: reported and aimed at by guidance,
-//!   not enforced. `G[25,30] R3`, reach-and-stay, asks the robot to be in `R3` later: braking
-//!   where it stands would break it, so it is enforced only once the robot is in `R3` and can
-//!   stop there;
-//! - one that does not hold at a sample of its window (at the first state, inside a forbidden
-//!   box; or a reach-and-stay whose window opens with the robot elsewhere) is **broken**: the
-//!   conjunct is lost, and the shield's best effort is to steer toward it, by the action that
-//!   maximises its condition's robustness two steps ahead (the action held; for a condition
-//!   on the action, at this sample) among the actions that keep the enforced ones, until the
-//!   backup can keep it; from then on it is enforced. A robot that starts inside an obstacle
-//!   leaves it by the nearest face at full acceleration, and does not re-enter.
+//! invariant `G[a,b] ψ` (or `!F[a,b] ψ`) with `ψ` a condition on one sample. At the first tick
+//! each is classified by the state the robot starts in:
+//! - a **safety invariant** has its window open at once (`a = 0`) or holds at the first state
+//!   (`G[0,30] !O1`, `G[0,30] vx <= 0.8`, `G[5,30] !O2` from outside `O2`). The shield enforces
+//!   it from the first tick at which its backup, braking to rest and holding, keeps it from the
+//!   state the robot is in (normally the first), to the end of the episode;
+//! - a **mission obligation** asks the robot to be somewhere later: its window opens later and
+//!   it fails at the first state (`G[25,30] R3`, reach-and-stay, from outside `R3`). Braking
+//!   where the robot stands would break it, so it is not enforced: it is reported, and aimed at
+//!   by guidance. Once its window is open and the robot is there and can stay, it is enforced
+//!   for the rest of the window;
+//! - a safety invariant that does not hold at a sample of its window (a start inside a
+//!   forbidden box) is **broken**: the conjunct is lost, and the shield's best effort is to
+//!   steer toward it, by the action that maximises its condition's robustness two steps ahead
+//!   (the action held; for a condition on the action, at this sample) among the actions that
+//!   keep the enforced ones, until the backup can keep it; from then on it is enforced. A
+//!   robot that starts inside an obstacle leaves it by the nearest face, and does not re-enter.
 //!
 //! Everything else in the spec (`F[20,30] R3`, a top-level `|`) is the mission: reported,
 //! never enforced.
@@ -53,14 +53,20 @@
 //! assert!(states.iter().all(|s| !(s[0] >= 4.0 && s[0] <= 6.0)));
 //! assert!(shield.interventions() > 0);
 //! ```
+//!
+//! **Scalars.** The shield computes in `R` ([`Real`]: `f64` by default, `f32` on a
+//! microcontroller without a double-precision FPU), its copy of the dynamics and its monitors
+//! included; its reports are `f64`.
 
 use pastel_stl::monitor::DEFAULT_BUFFER;
-use pastel_stl::{Bounds, DEFAULT_CAPACITY, Formula, Monitor, NodeId, ParseError};
+use pastel_stl::{Bounds, DEFAULT_CAPACITY, Formula, Monitor, NodeId, ParseError, Real};
 
 use crate::dynamics::DoubleIntegrator;
 use crate::policy::Policy;
-use crate::signal::{ACTION_DIM, CHANNELS, LAST_ACTION, STATE_DIM, join};
-use crate::spec::{Conjunct, MAX_CONJUNCTS, Spec, Split, timeless_values};
+use crate::signal::{ACTION_DIM, CHANNELS, STATE_DIM};
+use crate::spec::{
+    Conjunct, MAX_CONJUNCTS, Spec, Split, condition, is_obligation, timeless_values,
+};
 
 #[cfg(feature = "qp")]
 mod qp;
@@ -91,7 +97,8 @@ pub enum Intervention {
     /// The proposal (clamped to the actuators) would break an enforced invariant at the next
     /// step, or lead to a state from which braking cannot keep them.
     Unsafe,
-    /// A broken invariant is steered toward (the shield's best effort; see the module docs).
+    /// A broken safety invariant is steered toward (the shield's best effort; see the module
+    /// docs).
     Recovering,
     /// No candidate keeps the enforced invariants: the state is not the one the shield
     /// planned for (the robot was pushed, or started outside the state bounds). The shield
@@ -99,9 +106,12 @@ pub enum Intervention {
     Unrecoverable,
 }
 
-/// Where one of the spec's invariants stands in this episode.
+/// Where one of the spec's candidate invariants stands in this episode.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Standing {
+    /// A mission obligation (its window opens later and it failed at the first state: the
+    /// robot must get there), rather than a safety invariant.
+    pub obligation: bool,
     /// The tick from which the shield enforces it (its backup could keep it from that
     /// state), if it does.
     pub enforced_since: Option<usize>,
@@ -130,11 +140,12 @@ pub struct Tick {
     pub enforced: Mask,
     /// The broken invariants steered toward at this tick.
     pub recovering: Mask,
-    /// Sound bounds on the robustness at time 0 of the invariants' conjunction, given the
-    /// executed samples up to this one (its state and the executed action); `None` without
-    /// invariants or without a monitor (a spec with an unbounded operator).
+    /// Sound bounds on the robustness at time 0 of the safety invariants' conjunction, given
+    /// the executed samples up to this one (its state and the executed action); `None`
+    /// without invariants or without a monitor (a spec with an unbounded operator).
     pub safety: Option<Bounds<f64>>,
-    /// The same for the mission's conjunction: what cannot be guaranteed, reported.
+    /// The same for the mission's conjunction (its obligations included): what cannot be
+    /// guaranteed, reported.
     /// `lo > 0`: secured whatever comes next; `hi <= 0`: already lost.
     pub mission: Option<Bounds<f64>>,
 }
@@ -176,11 +187,97 @@ impl<E: core::error::Error + 'static> core::error::Error for ShieldError<E> {
 /// Candidates per axis of the grid over the actuator box.
 pub const GRID: usize = 9;
 /// Robustness an invariant must keep, and distance to the state bounds, at every checked
-/// step: more than the f32 rounding of the states and actions a policy exchanges (the
-/// dynamics run in f64, the shield reasons on the f32 state it is given).
+/// step: more than the rounding of the states and actions a policy exchanges (`f32`) and of
+/// the shield's own arithmetic in `f32`.
 pub const MARGIN: f64 = 1e-5;
 /// Longest braking manoeuvre the shield rolls out (steps).
 const MAX_BRAKE: usize = 64;
+
+/// The robot as the shield computes it, in `R`: the dynamics' matrices, boxes and the grid,
+/// converted once.
+#[derive(Clone, Copy, Debug)]
+struct Plant<R> {
+    a: [[R; STATE_DIM]; STATE_DIM],
+    b: [[R; ACTION_DIM]; STATE_DIM],
+    /// The state box, shrunk by [`MARGIN`] on each side.
+    state: [(R, R); STATE_DIM],
+    action: [(R, R); ACTION_DIM],
+    /// The grid's values along each actuator axis.
+    grid: [[R; GRID]; ACTION_DIM],
+    margin: R,
+}
+
+impl<R: Real> Plant<R> {
+    fn new(dynamics: &DoubleIntegrator) -> Self {
+        let r = R::from_f64;
+        let (a, b) = (dynamics.a(), dynamics.b());
+        let action = dynamics.action_bounds().map(|(lo, hi)| (r(lo), r(hi)));
+        Plant {
+            a: core::array::from_fn(|i| core::array::from_fn(|j| r(a[(i, j)]))),
+            b: core::array::from_fn(|i| core::array::from_fn(|k| r(b[(i, k)]))),
+            state: dynamics
+                .state_bounds()
+                .map(|(lo, hi)| (r(lo + MARGIN), r(hi - MARGIN))),
+            action,
+            grid: dynamics.action_bounds().map(|(lo, hi)| {
+                core::array::from_fn(|k| r(lo + (hi - lo) * k as f64 / (GRID - 1) as f64))
+            }),
+            margin: r(MARGIN),
+        }
+    }
+
+    /// `A·x + B·u`.
+    fn step(&self, x: &[R; STATE_DIM], u: &[R; ACTION_DIM]) -> [R; STATE_DIM] {
+        core::array::from_fn(|i| {
+            let ax = (0..STATE_DIM).fold(R::ZERO, |s, j| s + self.a[i][j] * x[j]);
+            (0..ACTION_DIM).fold(ax, |s, k| s + self.b[i][k] * u[k])
+        })
+    }
+
+    /// `u` clamped into the actuator box; `None` if a component is not finite.
+    fn clamp(&self, u: &[R; ACTION_DIM]) -> Option<[R; ACTION_DIM]> {
+        if !u.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        Some(core::array::from_fn(|k| {
+            let (lo, hi) = self.action[k];
+            u[k].max2(lo).min2(hi)
+        }))
+    }
+
+    /// Whether `x` is inside the state box by the margin.
+    fn inside(&self, x: &[R; STATE_DIM]) -> bool {
+        x.iter()
+            .zip(&self.state)
+            .all(|(v, &(lo, hi))| lo <= *v && *v <= hi)
+    }
+
+    /// The backup's action at `x`: full deceleration toward rest on each axis.
+    fn brake(&self, x: &[R; STATE_DIM]) -> [R; ACTION_DIM] {
+        self.clamp(&[-x[2], -x[3]]).unwrap_or([R::ZERO; ACTION_DIM])
+    }
+}
+
+/// Sample `(s, a)` as the spec's channels, in `R`.
+fn join<R: Real>(state: &[R; STATE_DIM], action: &[R; ACTION_DIM]) -> [R; CHANNELS] {
+    [state[0], state[1], state[2], state[3], action[0], action[1]]
+}
+
+/// An action as the `f32` values the robot will execute (the shield checks those).
+fn executable<R: Real>(u: [R; ACTION_DIM]) -> [R; ACTION_DIM] {
+    u.map(|v| R::from_f64(f64::from(v.to_f64() as f32)))
+}
+
+/// ‖a − b‖₂², in `R`.
+fn distance2<R: Real>(a: &[R; 2], b: &[R; 2]) -> R {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    dx * dx + dy * dy
+}
+
+/// ‖·‖₂ of a squared distance, for the reports.
+fn norm<R: Real>(d2: R) -> f64 {
+    libm::sqrt(d2.to_f64())
+}
 
 /// A safety filter around `policy` for the double integrator (see the [module docs](self)
 /// for what it enforces).
@@ -202,19 +299,24 @@ const MAX_BRAKE: usize = 64;
 /// backup's own action passes (a) and (b) at t + 1, a passing candidate always exists, and by
 /// induction every later state keeps the enforced invariants. Assumptions: the dynamics are
 /// exact (no disturbance), and a predicate must hold with robustness > 0 (a state on a box's
-/// face counts as inside it; every check asks for [`MARGIN`] more, for the f32 rounding of
-/// what a policy exchanges). The mission is not guaranteed. The workspace and speed limits are
-/// the dynamics' state bounds, always part of the safe set.
+/// face counts as inside it; every check asks for [`MARGIN`] more, for the rounding of what a
+/// policy exchanges and of the shield's arithmetic). The mission is not guaranteed. The
+/// workspace and speed limits are the dynamics' state bounds, always part of the safe set.
 ///
 /// **What it reports.** [`Shield::last_tick`] says per tick whether and why it intervened,
 /// which invariants it enforced and steered toward, and the online monitor's sound bounds on
 /// the robustness of the invariants and of the mission ([`Tick`]); [`Shield::standing`] says
 /// where each invariant stands; [`Shield::interventions`] counts the episode's interventions.
 /// `N` and `M` are the capacities of its copy of the spec and of its monitors (formula nodes,
-/// buffered scalars); a spec the monitor cannot run (an unbounded `G !O1`) is shielded all the
-/// same, without the bounds.
+/// buffered scalars), `R` its scalar; a spec the monitor cannot run (an unbounded `G !O1`) is
+/// shielded all the same, without the bounds.
 #[derive(Debug)]
-pub struct Shield<P, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT_BUFFER> {
+pub struct Shield<
+    P,
+    const N: usize = DEFAULT_CAPACITY,
+    const M: usize = DEFAULT_BUFFER,
+    R: Real = f64,
+> {
     policy: P,
     /// The spec of this episode, copied at `reset`.
     formula: Formula<N>,
@@ -223,14 +325,17 @@ pub struct Shield<P, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
     standing: [Standing; MAX_CONJUNCTS],
     /// Ticks of the episode: `s_steps` is its last sample.
     steps: usize,
+    /// The dynamics (for the QP, in `f64`) and the shield's own copy in `R`.
+    #[cfg_attr(not(feature = "qp"), allow(dead_code))]
     dynamics: DoubleIntegrator,
+    plant: Plant<R>,
     /// The spec's monitor over the executed samples but the last (empty if it cannot run).
-    live: Monitor<f64, N, M>,
+    live: Monitor<R, N, M>,
     /// `live` plus the last tick's sample: what [`Tick`] reports.
-    ahead: Monitor<f64, N, M>,
+    ahead: Monitor<R, N, M>,
     /// The last tick's sample: the robot may still report another action, so it joins
     /// `live` at the next tick.
-    pending: Option<[f64; CHANNELS]>,
+    pending: Option<[R; CHANNELS]>,
     /// Whether this episode's run is monitored (a spec the monitor runs, finite samples).
     monitoring: bool,
     closest: Closest,
@@ -242,15 +347,16 @@ pub struct Shield<P, const N: usize = DEFAULT_CAPACITY, const M: usize = DEFAULT
 }
 
 impl<P: Policy> Shield<P> {
-    /// The shield around `policy` for a robot with `dynamics`, with the default capacities;
-    /// it reads its spec at every [`Policy::reset`].
+    /// The shield around `policy` for a robot with `dynamics`, with the default capacities,
+    /// in `f64`; it reads its spec at every [`Policy::reset`].
     pub fn new(policy: P, dynamics: DoubleIntegrator) -> Self {
         Self::with_capacity(policy, dynamics)
     }
 }
 
-impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
-    /// [`Shield::new`] with room for specs of `N` nodes and monitors of `M` buffered scalars.
+impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
+    /// [`Shield::new`] with room for specs of `N` nodes and monitors of `M` buffered scalars,
+    /// computing in `R`.
     pub fn with_capacity(policy: P, dynamics: DoubleIntegrator) -> Self {
         Shield {
             policy,
@@ -258,6 +364,7 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
             split: Split::empty(),
             standing: [Standing::default(); MAX_CONJUNCTS],
             steps: 0,
+            plant: Plant::new(&dynamics),
             dynamics,
             live: Monitor::empty(),
             ahead: Monitor::empty(),
@@ -301,7 +408,7 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
         &self.split
     }
 
-    /// Where each of this episode's invariants stands, with its conjunct.
+    /// Where each of this episode's candidate invariants stands, with its conjunct.
     pub fn standing(&self) -> impl Iterator<Item = (&Conjunct, Standing)> + '_ {
         self.split
             .conjuncts()
@@ -323,9 +430,9 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
             .fold(0, |mask, (i, _)| mask | bit(i))
     }
 
-    /// The monitor's bounds on the conjunction of the `invariants` (or the mission) conjuncts
+    /// The monitor's bounds on the conjunction of the invariants (and of the mission)
     /// after `sample`, pushed on the look-ahead copy of the executed run.
-    fn report(&mut self, sample: &[f64; CHANNELS]) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
+    fn report(&mut self, sample: &[R; CHANNELS]) -> (Option<Bounds<f64>>, Option<Bounds<f64>>) {
         if let Some(past) = self.pending.take() {
             // A sample the monitor refuses (not finite) ends the monitoring of this episode.
             self.monitoring &= self.live.push(&past).is_ok();
@@ -335,20 +442,23 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
         if !(self.monitoring && self.ahead.push(sample).is_ok()) {
             return (None, None);
         }
+        // The safety invariants, and the mission with its obligations.
+        let safety = |i: usize, c: &Conjunct| {
+            matches!(c, Conjunct::Invariant { .. }) && !self.standing[i].obligation
+        };
         let conjunction = |invariants: bool| {
             self.split
                 .conjuncts()
                 .iter()
-                .filter(|c| matches!(c, Conjunct::Invariant { .. }) == invariants)
-                .map(|c| {
+                .enumerate()
+                .filter(|&(i, c)| safety(i, c) == invariants)
+                .map(|(_, c)| {
                     let b = self.ahead.bounds_at_zero(c.node());
+                    let (lo, hi) = (b.lo.to_f64(), b.hi.to_f64());
                     if c.negated() {
-                        Bounds {
-                            lo: -b.hi,
-                            hi: -b.lo,
-                        }
+                        Bounds { lo: -hi, hi: -lo }
                     } else {
-                        b
+                        Bounds { lo, hi }
                     }
                 })
                 .reduce(|a, b| Bounds {
@@ -397,16 +507,14 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
     fn state_ok(
         &self,
         mask: Mask,
-        state: &[f64; STATE_DIM],
+        state: &[R; STATE_DIM],
         t: usize,
         onward: bool,
-        values: &mut [f64; N],
+        values: &mut [R; N],
     ) -> bool {
-        let inside = state
-            .iter()
-            .zip(self.dynamics.state_bounds())
-            .all(|(v, &(lo, hi))| lo + MARGIN <= *v && *v <= hi - MARGIN);
-        inside && self.invariants_hold(mask, false, &join(state, &LAST_ACTION), t, onward, values)
+        let rest = [R::ZERO; ACTION_DIM];
+        self.plant.inside(state)
+            && self.invariants_hold(mask, false, &join(state, &rest), t, onward, values)
     }
 
     /// Whether `action` taken at `state` at time `t` keeps every action invariant of `mask`
@@ -414,11 +522,11 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
     fn action_ok(
         &self,
         mask: Mask,
-        state: &[f64; STATE_DIM],
-        action: &[f64; ACTION_DIM],
+        state: &[R; STATE_DIM],
+        action: &[R; ACTION_DIM],
         t: usize,
         onward: bool,
-        values: &mut [f64; N],
+        values: &mut [R; N],
     ) -> bool {
         self.invariants_hold(mask, true, &join(state, action), t, onward, values)
     }
@@ -429,10 +537,10 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
         &self,
         mask: Mask,
         actions: bool,
-        sample: &[f64; CHANNELS],
+        sample: &[R; CHANNELS],
         t: usize,
         onward: bool,
-        values: &mut [f64; N],
+        values: &mut [R; N],
     ) -> bool {
         let mut computed = false;
         for (body, negated) in self.open_invariants(mask, actions, t, onward) {
@@ -445,20 +553,11 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
             } else {
                 values[body.index()]
             };
-            if rho.partial_cmp(&MARGIN) != Some(core::cmp::Ordering::Greater) {
+            if !(rho > self.plant.margin) {
                 return false;
             }
         }
         true
-    }
-
-    /// The backup's action at `state`: full deceleration toward rest on each axis, then hold.
-    fn brake(&self, state: &[f64; STATE_DIM]) -> [f64; ACTION_DIM] {
-        let bounds = self.dynamics.action_bounds();
-        [
-            (-state[2]).clamp(bounds[0].0, bounds[0].1),
-            (-state[3]).clamp(bounds[1].0, bounds[1].1),
-        ]
     }
 
     /// (a) and (b) for `action` at `state` at time `t`, for the invariants of `mask`: the
@@ -467,83 +566,93 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
     fn passes(
         &self,
         mask: Mask,
-        state: &[f64; STATE_DIM],
-        action: &[f64; ACTION_DIM],
+        state: &[R; STATE_DIM],
+        action: &[R; ACTION_DIM],
         t: usize,
-        values: &mut [f64; N],
+        values: &mut [R; N],
     ) -> bool {
+        let rest = [R::ZERO; ACTION_DIM];
         if !self.action_ok(mask, state, action, t, false, values) {
             return false;
         }
-        let mut x = self.dynamics.step(state, action);
+        let mut x = self.plant.step(state, action);
         for tau in t + 1..t + 1 + MAX_BRAKE {
             if tau >= self.steps {
                 // The last sample: no action is taken there (its channels read zero).
                 return self.state_ok(mask, &x, tau, false, values)
-                    && self.action_ok(mask, &x, &LAST_ACTION, tau, false, values);
+                    && self.action_ok(mask, &x, &rest, tau, false, values);
             }
             if !self.state_ok(mask, &x, tau, false, values) {
                 return false;
             }
-            if x[2] == 0.0 && x[3] == 0.0 {
+            if x[2] == R::ZERO && x[3] == R::ZERO {
                 // At rest, held to the end: every window still open must accept it.
                 return self.state_ok(mask, &x, tau, true, values)
-                    && self.action_ok(mask, &x, &[0.0, 0.0], tau, true, values);
+                    && self.action_ok(mask, &x, &rest, tau, true, values);
             }
-            let u = self.brake(&x);
+            let u = self.plant.brake(&x);
             if !self.action_ok(mask, &x, &u, tau, false, values) {
                 return false;
             }
-            x = self.dynamics.step(&x, &u);
+            x = self.plant.step(&x, &u);
         }
         false
     }
 
     /// Whether the backup keeps the invariants of `mask` from `state` at time `t`, this
     /// sample included.
-    fn keeps(&self, mask: Mask, state: &[f64; STATE_DIM], t: usize, values: &mut [f64; N]) -> bool {
+    fn keeps(&self, mask: Mask, state: &[R; STATE_DIM], t: usize, values: &mut [R; N]) -> bool {
         self.state_ok(mask, state, t, false, values)
-            && self.passes(mask, state, &self.brake(state), t, values)
+            && self.passes(mask, state, &self.plant.brake(state), t, values)
     }
 
-    /// Brings each invariant's standing up to `state` at this tick: enforced once the backup
-    /// keeps it; no longer enforced (and broken) if it fails here after all (the robot was
-    /// pushed). Returns the broken invariants to steer toward.
-    fn update_standing(&mut self, state: &[f64; STATE_DIM], values: &mut [f64; N]) -> Mask {
+    /// Brings each invariant's standing up to `state` at this tick: classified at the first
+    /// tick; enforced once the backup keeps it (a mission obligation: once its window is
+    /// open); no longer enforced, and broken, if it fails here after all (the robot was
+    /// pushed, or started inside a forbidden box). Returns the broken safety invariants to
+    /// steer toward.
+    fn update_standing(&mut self, state: &[R; STATE_DIM], values: &mut [R; N]) -> Mask {
         let t = self.t;
+        let rest = join(state, &[R::ZERO; ACTION_DIM]);
         let mut recovering = 0;
         for i in 0..self.split.conjuncts().len() {
+            let conjunct = self.split.conjuncts()[i];
             let Conjunct::Invariant {
                 interval,
                 reads_actions,
                 ..
-            } = self.split.conjuncts()[i]
+            } = conjunct
             else {
                 continue;
             };
+            if t == 0 {
+                self.standing[i].obligation =
+                    is_obligation(&self.formula, &conjunct, &rest, values);
+            }
             let open_now = u64::from(interval.lo) <= t as u64
                 && interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
             let fails_now = open_now
                 && !reads_actions
-                && !self.invariants_hold(
-                    bit(i),
-                    false,
-                    &join(state, &LAST_ACTION),
-                    t,
-                    false,
-                    values,
-                );
-            let standing = &mut self.standing[i];
+                && condition(&self.formula, &conjunct, &rest, values)
+                    .is_some_and(|v| !(v > R::ZERO));
             if fails_now {
-                standing.enforced_since = None;
-                standing.broken_at.get_or_insert(t);
+                self.standing[i].enforced_since = None;
+                self.standing[i].broken_at.get_or_insert(t);
             }
-            if standing.enforced_since.is_none() && self.keeps(bit(i), state, t, values) {
+            let standing = self.standing[i];
+            if standing.enforced_since.is_none()
+                && (!standing.obligation || open_now)
+                && self.keeps(bit(i), state, t, values)
+            {
                 self.standing[i].enforced_since = Some(t);
             }
             let standing = self.standing[i];
             let still_open = interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
-            if standing.enforced_since.is_none() && standing.broken_at.is_some() && still_open {
+            if standing.enforced_since.is_none()
+                && standing.broken_at.is_some()
+                && !standing.obligation
+                && still_open
+            {
                 recovering |= bit(i);
             }
         }
@@ -556,31 +665,24 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
     fn recovery(
         &self,
         mask: Mask,
-        state: &[f64; STATE_DIM],
-        action: &[f64; ACTION_DIM],
-        values: &mut [f64; N],
-    ) -> f64 {
-        let ahead = self
-            .dynamics
-            .step(&self.dynamics.step(state, action), action);
-        let mut worst = f64::INFINITY;
+        state: &[R; STATE_DIM],
+        action: &[R; ACTION_DIM],
+        values: &mut [R; N],
+    ) -> R {
+        let ahead = self.plant.step(&self.plant.step(state, action), action);
+        let mut worst = R::INFINITY;
         for (i, c) in self.split.conjuncts().iter().enumerate() {
-            if let Conjunct::Invariant {
-                body,
-                negated,
-                reads_actions,
-                ..
-            } = *c
+            if let Conjunct::Invariant { reads_actions, .. } = *c
                 && mask & bit(i) != 0
             {
                 let sample = if reads_actions {
                     join(state, action)
                 } else {
-                    join(&ahead, &LAST_ACTION)
+                    join(&ahead, &[R::ZERO; ACTION_DIM])
                 };
-                timeless_values(&self.formula, &sample, values);
-                let v = values[body.index()];
-                worst = worst.min(if negated { -v } else { v });
+                if let Some(v) = condition(&self.formula, c, &sample, values) {
+                    worst = worst.min2(v);
+                }
             }
         }
         worst
@@ -588,57 +690,53 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
 
     /// The action to execute at `state` for the `proposal`, why it differs, and how far it is
     /// from the (clamped) proposal, with the grid's distance beside it.
-    fn filter(&self, state: &[f64; STATE_DIM], proposal: [f32; 2], recovering: Mask) -> Choice {
-        let mut values = [0.0_f64; N];
+    fn filter(&self, state: &[R; STATE_DIM], proposal: [f32; 2], recovering: Mask) -> Choice<R> {
+        let mut values = [R::ZERO; N];
         let t = self.t;
         let enforced = self.enforced();
-        let wanted = proposal.map(f64::from);
-        let clamped = self.dynamics.clamp_action(&wanted).map(executable);
+        let wanted = proposal.map(|v| R::from_f64(f64::from(v)));
+        let clamped = self.plant.clamp(&wanted).map(executable);
         if recovering == 0
             && let Some(u) = clamped
             && self.passes(enforced, state, &u, t, &mut values)
         {
-            return Choice {
-                action: u,
-                intervention: None,
-                correction: 0.0,
-                grid_correction: 0.0,
-            };
+            return Choice::unchanged(u);
         }
-        let backup = executable(self.brake(state));
+        let backup = executable(self.plant.brake(state));
         let target = clamped.unwrap_or(backup);
-        let bounds = self.dynamics.action_bounds();
-        let at = |axis: usize, k: usize| {
-            let (lo, hi) = bounds[axis];
-            lo + (hi - lo) * k as f64 / (GRID - 1) as f64
-        };
+        let grid = &self.plant.grid;
         let candidates = (0..GRID * GRID)
-            .map(|k| executable([at(0, k / GRID), at(1, k % GRID)]))
+            .map(|k| executable([grid[0][k / GRID], grid[1][k % GRID]]))
             .chain(core::iter::once(backup))
             .chain(clamped.filter(|_| recovering != 0));
         // The closest passing candidate; while recovering, the one that moves furthest
         // toward the broken invariants (ties to the closest).
-        let mut best: Option<([f64; 2], f64, f64)> = None;
+        let mut best: Option<([R; 2], R, R)> = None;
         for c in candidates {
-            let d = distance(&c, &target);
+            let d = distance2(&c, &target);
             let score = if recovering != 0 {
                 self.recovery(recovering, state, &c, &mut values)
             } else {
-                0.0
+                R::ZERO
             };
             let better = best.is_none_or(|(_, bd, bs)| score > bs || (score == bs && d < bd));
             if better && self.passes(enforced, state, &c, t, &mut values) {
                 best = Some((c, d, score));
             }
         }
-        let Some((grid, grid_correction, _)) = best else {
+        let Some((pick, pick_d2, _)) = best else {
+            let d = norm(distance2(&backup, &target));
             return Choice {
                 action: backup,
                 intervention: Some(Intervention::Unrecoverable),
-                correction: distance(&backup, &target),
-                grid_correction: distance(&backup, &target),
+                correction: d,
+                grid_correction: d,
             };
         };
+        if Some(pick) == clamped {
+            // Recovering, and the proposal was the best way: nothing changed.
+            return Choice::unchanged(pick);
+        }
         let reason = if recovering != 0 {
             Intervention::Recovering
         } else if clamped.is_some() {
@@ -646,30 +744,21 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
         } else {
             Intervention::NonFinite
         };
-        if Some(grid) == clamped {
-            // Recovering, and the proposal was the best way: nothing changed.
-            return Choice {
-                action: grid,
-                intervention: None,
-                correction: 0.0,
-                grid_correction: 0.0,
-            };
-        }
         #[allow(unused_mut)]
         let mut choice = Choice {
-            action: grid,
+            action: pick,
             intervention: Some(reason),
-            correction: grid_correction,
-            grid_correction,
+            correction: norm(pick_d2),
+            grid_correction: norm(pick_d2),
         };
         #[cfg(feature = "qp")]
         if self.closest == Closest::Qp
             && reason == Intervention::Unsafe
-            && grid_correction > 0.0
-            && let Some(u) = self.closest_by_qp(state, &target, &grid, &mut values)
+            && pick_d2 > R::ZERO
+            && let Some(u) = self.closest_by_qp(state, &target, &pick, &mut values)
         {
-            let d = distance(&u, &target);
-            if d < grid_correction {
+            let d = norm(distance2(&u, &target));
+            if d < choice.grid_correction {
                 choice.action = u;
                 choice.correction = d;
             }
@@ -677,8 +766,9 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
         choice
     }
 
-    /// The states the shield's check rolls for `action` at `state`: the next state, then the
-    /// braking manoeuvre from it, `steps` of them (`None`: until rest, or [`MAX_BRAKE`]).
+    /// The states the shield's check rolls for `action` at `state` (in `f64`, for the QP):
+    /// the next state, then the braking manoeuvre from it, `steps` of them (`None`: until
+    /// rest, or [`MAX_BRAKE`]), ending at the episode's last sample.
     #[cfg(feature = "qp")]
     fn manoeuvre(
         &self,
@@ -686,45 +776,55 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
         action: &[f64; 2],
         steps: Option<usize>,
     ) -> std::vec::Vec<[f64; 4]> {
+        let brake = |x: &[f64; 4]| {
+            self.dynamics
+                .clamp_action(&[-x[2], -x[3]])
+                .unwrap_or([0.0; 2])
+        };
         let mut x = self.dynamics.step(state, action);
         let mut out = std::vec![x];
-        // The episode's last sample ends the manoeuvre: nothing after it is checked.
         let left = self.steps.saturating_sub(self.t + 1).max(1);
         while out.len() < steps.unwrap_or(MAX_BRAKE).min(left) {
             if steps.is_none() && x[2] == 0.0 && x[3] == 0.0 {
                 break;
             }
-            x = self.dynamics.step(&x, &self.brake(&x));
+            x = self.dynamics.step(&x, &brake(&x));
             out.push(x);
         }
         out
     }
 
-    /// The QP's closest action to `target` (see [`qp`]), linearised around the passing `grid`
-    /// pick and checked like any candidate; if it fails the check, the passing point closest
-    /// to it on the segment back to `grid` (bisection, eight halvings).
+    /// The QP's closest action to `target` (see [`qp`]), linearised (in `f64`) around the
+    /// passing `grid` pick and checked like any candidate; if it fails the check, the passing
+    /// point closest to it on the segment back to `grid` (bisection, eight halvings).
     #[cfg(feature = "qp")]
     fn closest_by_qp(
         &self,
-        state: &[f64; 4],
-        target: &[f64; 2],
-        grid: &[f64; 2],
-        values: &mut [f64; N],
-    ) -> Option<[f64; 2]> {
+        state: &[R; 4],
+        target: &[R; 2],
+        grid: &[R; 2],
+        values: &mut [R; N],
+    ) -> Option<[R; 2]> {
         const EPS: f64 = 1e-4;
+        let wide = |v: &[R]| -> std::vec::Vec<f64> { v.iter().map(|x| x.to_f64()).collect() };
+        let (state64, target64, grid64) = (wide(state), wide(target), wide(grid));
+        let state64: [f64; 4] = state64.try_into().ok()?;
+        let target64: [f64; 2] = target64.try_into().ok()?;
+        let grid64: [f64; 2] = grid64.try_into().ok()?;
         let t = self.t;
         let enforced = self.enforced();
-        let reference = self.manoeuvre(state, grid, None);
+        let reference = self.manoeuvre(&state64, &grid64, None);
         let len = Some(reference.len());
         let moved = [[EPS, 0.0], [0.0, EPS]]
-            .map(|e| self.manoeuvre(state, &[grid[0] + e[0], grid[1] + e[1]], len));
+            .map(|e| self.manoeuvre(&state64, &[grid64[0] + e[0], grid64[1] + e[1]], len));
         let mut rows = std::vec::Vec::new();
         let mut halves = std::vec::Vec::new();
+        let mut values64 = [0.0_f64; N];
         // The action invariants at this tick read `u` itself.
-        timeless_values(&self.formula, &join(state, grid), values);
-        self.linearised(enforced, true, t, false, values, &mut halves)?;
+        timeless_values(&self.formula, &join(&state64, &grid64), &mut values64);
+        self.linearised(enforced, true, t, false, &values64, &mut halves)?;
         for h in &halves {
-            let rest: f64 = (0..4).map(|k| h.a[k] * state[k]).sum();
+            let rest: f64 = (0..4).map(|k| h.a[k] * state64[k]).sum();
             rows.push(([-h.a[4], -h.a[5]], rest - h.b));
         }
         // Every state of the manoeuvre, affine in `u` around the reference.
@@ -744,7 +844,7 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
                     let j = jac(k);
                     g[0] += a[k] * j[0];
                     g[1] += a[k] * j[1];
-                    rest += a[k] * (x[k] - j[0] * grid[0] - j[1] * grid[1]);
+                    rest += a[k] * (x[k] - j[0] * grid64[0] - j[1] * grid64[1]);
                 }
                 rows.push((g.map(|v| -v), rest));
             };
@@ -754,22 +854,24 @@ impl<P: Policy, const N: usize, const M: usize> Shield<P, N, M> {
                 row(&e, lo + MARGIN);
                 row(&e.map(|v| -v), -(hi - MARGIN));
             }
-            timeless_values(&self.formula, &join(x, &LAST_ACTION), values);
+            timeless_values(&self.formula, &join(x, &[0.0; 2]), &mut values64);
             halves.clear();
             let last = tau + 1 == reference.len();
-            self.linearised(enforced, false, t + 1 + tau, last, values, &mut halves)?;
+            self.linearised(enforced, false, t + 1 + tau, last, &values64, &mut halves)?;
             for h in &halves {
                 row(&[h.a[0], h.a[1], h.a[2], h.a[3]], h.b);
             }
         }
-        let u = qp::closest(&self.dynamics, target, &rows)?;
-        let mut fail = executable(self.dynamics.clamp_action(&u)?);
+        let u = qp::closest(&self.dynamics, &target64, &rows)?;
+        let u = self.dynamics.clamp_action(&u)?.map(R::from_f64);
+        let mut fail = executable(u);
         if self.passes(enforced, state, &fail, t, values) {
             return Some(fail);
         }
         let mut pass = *grid;
+        let half = R::from_f64(0.5);
         for _ in 0..8 {
-            let mid = executable([(fail[0] + pass[0]) / 2.0, (fail[1] + pass[1]) / 2.0]);
+            let mid = executable([(fail[0] + pass[0]) * half, (fail[1] + pass[1]) * half]);
             if self.passes(enforced, state, &mid, t, values) {
                 pass = mid;
             } else {
@@ -804,24 +906,26 @@ fn bit(i: usize) -> Mask {
 }
 
 /// What [`Shield::filter`] chose.
-struct Choice {
-    action: [f64; 2],
+struct Choice<R> {
+    action: [R; 2],
     intervention: Option<Intervention>,
     correction: f64,
     grid_correction: f64,
 }
 
-/// An action as the f32 values the robot will execute (the shield checks those).
-fn executable(u: [f64; 2]) -> [f64; 2] {
-    u.map(|v| f64::from(v as f32))
+impl<R> Choice<R> {
+    /// The proposal, let through.
+    fn unchanged(action: [R; 2]) -> Self {
+        Choice {
+            action,
+            intervention: None,
+            correction: 0.0,
+            grid_correction: 0.0,
+        }
+    }
 }
 
-/// ‖a − b‖₂.
-fn distance(a: &[f64; 2], b: &[f64; 2]) -> f64 {
-    libm::hypot(a[0] - b[0], a[1] - b[1])
-}
-
-impl<P: Policy, const N: usize, const M: usize> Policy for Shield<P, N, M> {
+impl<P: Policy, const N: usize, const M: usize, R: Real> Policy for Shield<P, N, M, R> {
     type Error = ShieldError<P::Error>;
 
     fn reset<const K: usize>(&mut self, spec: &Spec<K>) -> Result<(), Self::Error> {
@@ -849,17 +953,17 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<P, N, M> {
             return Err(ShieldError::NoEpisode);
         }
         let proposal = self.policy.act(state).map_err(ShieldError::Policy)?;
-        let x = state.map(f64::from);
-        let mut values = [0.0_f64; N];
+        let x = state.map(|v| R::from_f64(f64::from(v)));
+        let mut values = [R::ZERO; N];
         let recovering = self.update_standing(&x, &mut values);
         let choice = self.filter(&x, proposal, recovering);
-        let (intervention, executed) = (choice.intervention, choice.action.map(|v| v as f32));
+        let executed = choice.action.map(|v| v.to_f64() as f32);
         // The policy sees what the robot does.
         self.policy
             .executed(executed)
             .map_err(ShieldError::Policy)?;
-        self.interventions += usize::from(intervention.is_some());
-        // A condition on the action that the executed one breaks (not enforced) is lost.
+        self.interventions += usize::from(choice.intervention.is_some());
+        // A safety condition on the action that the executed one breaks is lost.
         let sample = join(&x, &choice.action);
         for i in 0..self.split.conjuncts().len() {
             if let Conjunct::Invariant {
@@ -867,16 +971,23 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<P, N, M> {
                 ..
             } = self.split.conjuncts()[i]
                 && !self.invariants_hold(bit(i), true, &sample, self.t, false, &mut values)
+                && condition(
+                    &self.formula,
+                    &self.split.conjuncts()[i],
+                    &sample,
+                    &mut values,
+                )
+                .is_some_and(|v| !(v > R::ZERO))
             {
                 self.standing[i].broken_at.get_or_insert(self.t);
             }
         }
-        let (safety, mission) = self.report(&join(&x, &executed.map(f64::from)));
+        let (safety, mission) = self.report(&sample);
         self.last = Some(Tick {
             t: self.t,
             proposed: proposal,
             executed,
-            intervention,
+            intervention: choice.intervention,
             correction: choice.correction,
             grid_correction: choice.grid_correction,
             enforced: self.enforced(),
@@ -891,8 +1002,8 @@ impl<P: Policy, const N: usize, const M: usize> Policy for Shield<P, N, M> {
     fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
         self.policy.executed(action).map_err(ShieldError::Policy)?;
         if let Some(sample) = &mut self.pending {
-            sample[4] = f64::from(action[0]);
-            sample[5] = f64::from(action[1]);
+            sample[4] = R::from_f64(f64::from(action[0]));
+            sample[5] = R::from_f64(f64::from(action[1]));
         }
         Ok(())
     }

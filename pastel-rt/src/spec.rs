@@ -33,7 +33,7 @@
 
 use heapless::Vec;
 use pastel_stl::tokens::{DEFAULT_TOKENS, TokenError, Tokens};
-use pastel_stl::{DEFAULT_CAPACITY, Formula, Interval, Node, NodeId, ParseError};
+use pastel_stl::{DEFAULT_CAPACITY, Formula, Interval, Node, NodeId, ParseError, Real};
 
 use crate::signal::{CHANNEL_NAMES, CHANNELS, STATE_DIM};
 
@@ -347,12 +347,16 @@ impl<const N: usize> Spec<N> {
             if steps == 0 {
                 return Err(SpecError::NoSteps);
             }
+            if self.formula.is_empty() {
+                return Err(SpecError::Split(SplitError::Empty));
+            }
             let horizon = self.formula.horizon(self.formula.root());
             if horizon as usize > steps {
                 return Err(SpecError::Horizon { horizon, steps });
             }
             self.split = Split::of(&self.formula).map_err(SpecError::Split)?;
-            self.tokens = SpecTokens::encode(&self.formula).map_err(SpecError::Tokens)?;
+            // In place: a token array is kilobytes, too much for a small stack twice over.
+            self.tokens.load(&self.formula).map_err(SpecError::Tokens)?;
             self.steps = steps;
             Ok(())
         })();
@@ -362,10 +366,11 @@ impl<const N: usize> Spec<N> {
         result
     }
 
+    /// Empties the spec in place (no formula-sized temporary on the stack).
     fn clear(&mut self) {
-        self.formula = Formula::empty();
+        self.formula.clear();
         self.split = Split::empty();
-        self.tokens = Tokens::empty();
+        self.tokens.clear();
         self.steps = 0;
     }
 
@@ -398,40 +403,124 @@ impl<const N: usize> Spec<N> {
     pub fn samples(&self) -> usize {
         self.steps + 1
     }
+
+    /// The robustness of an invariant's condition at one sample (its polarity applied):
+    /// positive where the invariant allows the sample. `None` for a mission conjunct.
+    ///
+    /// ```
+    /// use pastel_rt::spec::Spec;
+    /// let spec: Spec<32> = Spec::parse("G[0,30] !(x >= 4 & x <= 6) & F[0,30] x >= 8", 30).unwrap();
+    /// let [wall, goal] = spec.split().conjuncts() else { unreachable!() };
+    /// assert_eq!(spec.condition(wall, &[5.0, 0.0, 0.0, 0.0, 0.0, 0.0]), Some(-1.0));
+    /// assert_eq!(spec.condition(wall, &[3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), Some(1.0));
+    /// assert_eq!(spec.condition(goal, &[3.0, 0.0, 0.0, 0.0, 0.0, 0.0]), None);
+    /// ```
+    pub fn condition(&self, conjunct: &Conjunct, sample: &[f64; CHANNELS]) -> Option<f64> {
+        condition(&self.formula, conjunct, sample, &mut [0.0_f64; N])
+    }
+
+    /// Whether the candidate invariant `conjunct` is a **mission obligation** for an episode
+    /// that starts at `first` (at rest): its window opens later and its condition fails at the
+    /// first state, so it asks the robot to get somewhere (a reach-and-stay `G[25,30] R3` from
+    /// outside `R3`). Every other candidate is a **safety invariant**, which the shield
+    /// enforces and the judge counts as broken where it fails.
+    ///
+    /// ```
+    /// use pastel_rt::spec::Spec;
+    /// let spec: Spec<32> = Spec::parse("G[25,30] x >= 8 & G[0,30] x <= 9", 30).unwrap();
+    /// let [stay, fence] = spec.split().conjuncts() else { unreachable!() };
+    /// assert!(spec.is_obligation(stay, &[1.0, 1.0, 0.0, 0.0]));
+    /// assert!(!spec.is_obligation(stay, &[8.5, 1.0, 0.0, 0.0]));
+    /// assert!(!spec.is_obligation(fence, &[9.5, 1.0, 0.0, 0.0])); // broken at once, not an obligation
+    /// ```
+    pub fn is_obligation(&self, conjunct: &Conjunct, first: &[f64; STATE_DIM]) -> bool {
+        let sample = [first[0], first[1], first[2], first[3], 0.0, 0.0];
+        is_obligation(&self.formula, conjunct, &sample, &mut [0.0_f64; N])
+    }
 }
 
-/// Robustness of every timeless node at one sample `(x, y, vx, vy, ux, uy)`, in post-order
-/// (temporal nodes, and nodes above them, are left at NaN and never read by an invariant).
-pub(crate) fn timeless_values<const N: usize>(
+/// Robustness of every timeless node at one sample `(x, y, vx, vy, ux, uy)`, in post-order,
+/// in `R` (temporal nodes, and nodes above them, are left at NaN and never read by an
+/// invariant).
+pub(crate) fn timeless_values<R: Real, const N: usize>(
     formula: &Formula<N>,
-    sample: &[f64; CHANNELS],
-    out: &mut [f64; N],
+    sample: &[R; CHANNELS],
+    out: &mut [R; N],
 ) {
+    let nan = R::from_f64(f64::NAN);
     for (id, node) in formula.nodes() {
         let v = |c: NodeId| out[c.index()];
         out[id.index()] = match *node {
-            Node::True => f64::INFINITY,
-            Node::False => f64::NEG_INFINITY,
+            Node::True => R::INFINITY,
+            Node::False => R::NEG_INFINITY,
             Node::Predicate(ref p) => {
-                let sum: f64 = formula
-                    .terms(p)
-                    .iter()
-                    .map(|t| {
-                        t.coefficient
-                            * sample
-                                .get(usize::from(t.channel))
-                                .copied()
-                                .unwrap_or(f64::NAN)
-                    })
-                    .sum();
-                sum - p.constant
+                // A spec's channels are the six (checked when it was made).
+                let sum = formula.terms(p).iter().fold(R::ZERO, |sum, t| {
+                    let x = sample.get(usize::from(t.channel)).copied().unwrap_or(nan);
+                    sum + R::from_f64(t.coefficient) * x
+                });
+                sum - R::from_f64(p.constant)
             }
             Node::Not(c) => -v(c),
-            Node::And(l, r) => v(l).min(v(r)),
-            Node::Or(l, r) => v(l).max(v(r)),
-            Node::Implies(l, r) => (-v(l)).max(v(r)),
-            Node::Always(..) | Node::Eventually(..) | Node::Until(..) => f64::NAN,
+            Node::And(l, r) => min(v(l), v(r)),
+            Node::Or(l, r) => max(v(l), v(r)),
+            Node::Implies(l, r) => max(-v(l), v(r)),
+            Node::Always(..) | Node::Eventually(..) | Node::Until(..) => nan,
         };
+    }
+}
+
+/// The smaller, NaN if either is (as robustness propagates a NaN predicate).
+fn min<R: Real>(a: R, b: R) -> R {
+    if a.is_nan() || b.is_nan() {
+        a + b
+    } else {
+        a.min2(b)
+    }
+}
+
+/// The larger, NaN if either is.
+fn max<R: Real>(a: R, b: R) -> R {
+    if a.is_nan() || b.is_nan() {
+        a + b
+    } else {
+        a.max2(b)
+    }
+}
+
+/// The robustness of an invariant's condition at `sample`, its polarity applied; `None` for a
+/// mission conjunct.
+pub(crate) fn condition<R: Real, const N: usize>(
+    formula: &Formula<N>,
+    conjunct: &Conjunct,
+    sample: &[R; CHANNELS],
+    values: &mut [R; N],
+) -> Option<R> {
+    let Conjunct::Invariant { body, negated, .. } = *conjunct else {
+        return None;
+    };
+    if body.index() >= formula.len() {
+        return None;
+    }
+    timeless_values(formula, sample, values);
+    let v = values[body.index()];
+    Some(if negated { -v } else { v })
+}
+
+/// Whether the candidate invariant `conjunct` is a mission obligation for an episode whose
+/// first sample, at rest, is `first`: its window opens later and its condition fails there
+/// (a reach-and-stay `G[25,30] R3` from outside `R3`). Otherwise it is a safety invariant.
+pub(crate) fn is_obligation<R: Real, const N: usize>(
+    formula: &Formula<N>,
+    conjunct: &Conjunct,
+    first: &[R; CHANNELS],
+    values: &mut [R; N],
+) -> bool {
+    match *conjunct {
+        Conjunct::Invariant { interval, .. } if interval.lo > 0 => {
+            condition(formula, conjunct, first, values).is_some_and(|v| !(v > R::ZERO))
+        }
+        _ => false,
     }
 }
 
@@ -582,5 +671,8 @@ mod tests {
         s.load("G[0,30] ux <= 0.1", 30).unwrap();
         assert_eq!((s.steps(), s.samples()), (30, 31));
         assert!(core::error::Error::source(&SpecError::Parse(p)).is_some());
+        // An empty formula is refused, not indexed.
+        let e = Spec::<64>::from_formula(Formula::empty(), 30).unwrap_err();
+        assert_eq!(e, SpecError::Split(SplitError::Empty));
     }
 }

@@ -144,9 +144,17 @@ fn reach_and_stay_is_a_mission_until_the_robot_can_stay_then_it_is_kept() {
         // The shield changes few steps: reach-and-stay is not an invariant to brake for.
         assert!(changed <= 3, "from {x0:?}: changed {changed} of 30");
         assert!(e.verdict.satisfied, "from {x0:?}: {:?}", e.verdict);
+        // A mission obligation: kept from the tick its window opens, the robot there.
         let reach = shield.standing().next().unwrap().1;
-        let since = reach.enforced_since.expect("enforced once reached");
-        assert!(since <= 25 && reach.broken_at.is_none(), "{reach:?}");
+        assert!(reach.obligation, "{reach:?}");
+        assert_eq!(reach.enforced_since, Some(25), "{reach:?}");
+        assert_eq!(reach.broken_at, None);
+        assert!(e.verdict.invariants[0].obligation && !e.verdict.invariant_violated());
+        assert!(
+            e.states[25..]
+                .iter()
+                .all(|p| inside(p, [7.0, 1.0], [9.0, 3.0]))
+        );
         assert_eq!(
             shield.standing().nth(1).unwrap().1.enforced_since,
             Some(0),
@@ -269,6 +277,51 @@ impl<const K: usize> Policy for Sequence<K> {
     fn act(&mut self, s: [f32; 4]) -> Result<[f32; 2], Self::Error> {
         self.0[self.1.unwrap_or(0)].act(s)
     }
+}
+
+#[test]
+fn the_shield_in_f32_keeps_the_same_guarantee() {
+    // As a microcontroller runs it: the shield's dynamics, checks and monitors in f32.
+    let robot = robot();
+    let mut draw = 0x2545_f491_u64;
+    let mut unit = || {
+        draw = draw
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (draw >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut kept, mut changed) = (0, 0);
+    for (i, &(text, oracle)) in INVARIANTS.iter().enumerate() {
+        let spec = spec(&format!("{} & {text}", MISSIONS[i % MISSIONS.len()]));
+        for kind in [
+            Kind::Garbage(i as u64),
+            Kind::Toward([5.0, 5.0]),
+            Kind::Speeding,
+        ] {
+            let mut shield: Shield<_, 256, 512, f32> =
+                Shield::with_capacity(Scripted::new(kind), robot);
+            for _ in 0..8 {
+                let x0 = [0.2 + 9.6 * unit(), 0.2 + 9.6 * unit(), 0.0, 0.0];
+                let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+                rollout(&mut shield, &robot, &spec, x0, &mut states, &mut actions).unwrap();
+                changed += shield.interventions();
+                let standing: Vec<_> = shield.standing().map(|(_, s)| s).collect();
+                let exact = offline(oracle, &states, &actions);
+                if standing.last().unwrap().enforced_since == Some(0) {
+                    assert!(
+                        exact > 0.0,
+                        "`{oracle}` ({kind:?}) from {x0:?}: ρ = {exact}"
+                    );
+                    kept += 1;
+                }
+                assert!(states.iter().all(|s| robot.state_within(s)));
+            }
+        }
+    }
+    assert!(
+        kept > 100 && changed > 100,
+        "kept {kept}, changed {changed}"
+    );
 }
 
 /// ρ(text, 0) by pastel-stl on a trace built here by hand (states, actions, zero at the end).

@@ -233,6 +233,13 @@ impl<const N: usize> Formula<N> {
         }
     }
 
+    /// Removes every node: the formula is [`Formula::empty`] again, in place.
+    pub fn clear(&mut self) {
+        self.entries.clear();
+        self.terms.clear();
+        self.channels_read = 0;
+    }
+
     /// Makes this formula a copy of `other`, a formula of any capacity, in place (no
     /// allocation, O(nodes)): how a runtime that owns `N`-node storage takes a spec parsed
     /// elsewhere.
@@ -255,9 +262,7 @@ impl<const N: usize> Formula<N> {
         &mut self,
         other: &Formula<M>,
     ) -> Result<(), crate::ParseError> {
-        self.entries.clear();
-        self.terms.clear();
-        self.channels_read = 0;
+        self.clear();
         let full = || {
             crate::ParseError::new(
                 0,

@@ -1,4 +1,4 @@
-//! Recursive-descent parser for the dialect of `shared/STL.md`.
+//! Recursive-descent parser for the dialect of `docs/stl.md`.
 //!
 //! The parser writes straight into a [`Formula`]'s fixed storage. `let` definitions are
 //! checked where they stand and expanded where they are used (the arena hash-conses, so an

@@ -218,14 +218,33 @@ impl<const T: usize, const C: usize> Tokens<T, C> {
     /// [`TokenError::TooManyTokens`], [`TokenError::ChannelOutOfRange`] or
     /// [`TokenError::Empty`].
     pub fn encode<const N: usize>(formula: &Formula<N>) -> Result<Self, TokenError> {
+        let mut out = Tokens::empty();
+        out.load(formula)?;
+        Ok(out)
+    }
+
+    /// [`Tokens::encode`] in place, replacing what these tokens held (firmware keeps them in
+    /// a `static`: nothing token-sized is built on the stack). Empty after an error.
+    ///
+    /// # Errors
+    /// As [`Tokens::encode`].
+    pub fn load<const N: usize>(&mut self, formula: &Formula<N>) -> Result<(), TokenError> {
+        self.tokens.clear();
         if formula.is_empty() {
             return Err(TokenError::Empty);
         }
-        let mut out = Tokens { tokens: Vec::new() };
         // The token index at which each named (shared, large) subformula was first written.
         let mut first = [UNSEEN; N];
-        out.node(formula, formula.root(), &mut first)?;
-        Ok(out)
+        let done = self.node(formula, formula.root(), &mut first);
+        if done.is_err() {
+            self.tokens.clear();
+        }
+        done
+    }
+
+    /// Removes every token, in place.
+    pub fn clear(&mut self) {
+        self.tokens.clear();
     }
 
     /// The tokens, in order.

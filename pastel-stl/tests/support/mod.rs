@@ -1,6 +1,6 @@
 //! Test support shared by `pastel-stl`'s and the workspace's tests: a random STL formula
 //! generator that renders every surface syntax, and a brute-force oracle straight from the
-//! definitions of `shared/STL.md`.
+//! definitions of `docs/stl.md`.
 //!
 //! The oracle evaluates the generator's own tree, not the parser's AST, so a test that compares
 //! it with `pastel_stl` checks the lexer, parser, normalisation and evaluator together.

@@ -208,29 +208,35 @@ fn a_spec_file_runs_in_place_of_the_scenarios_specs() {
     assert!(!stdout.contains("(paper)"));
 }
 
-#[test]
-fn reach_and_stay_moves_under_the_shield() {
+/// The example's records for a spec file holding `spec`, on `n` starts, under `--shield`.
+fn records_for(spec: &str, n: usize, shield: &str) -> Vec<Record> {
     let dir = tempfile::tempdir().unwrap();
-    let spec = dir.path().join("stay.stl");
-    // Reach R3 and stay there for the last six samples, never in the obstacle.
-    std::fs::write(&spec, "G[25,30] R3 & G[0,30] !O1").unwrap();
-    let json = dir.path().join("stay.json");
+    let (file, json) = (dir.path().join("spec.stl"), dir.path().join("records.json"));
+    std::fs::write(&file, spec).unwrap();
+    let n = n.to_string();
+    let (file, json_arg) = (file.to_str().unwrap(), json.to_str().unwrap());
     let out = run(&[
         "--n",
-        "10",
+        &n,
         "--shield",
-        "safety",
+        shield,
         "--spec-file",
-        spec.to_str().unwrap(),
+        file,
         "--json",
-        json.to_str().unwrap(),
+        json_arg,
     ]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let records: Vec<Record> = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap()
+}
+
+#[test]
+fn reach_and_stay_moves_under_the_shield() {
+    // Reach R3 and stay there for the last six samples, never in the obstacle.
+    let records = records_for("G[25,30] R3 & G[0,30] !O1", 10, "safety");
     assert_eq!(records.len(), 20);
     let s = Scenario::load(&root().join("scenarios/paper.toml")).unwrap();
     let r3 = s.regions["R3"];
@@ -253,35 +259,12 @@ fn reach_and_stay_moves_under_the_shield() {
 
 #[test]
 fn an_inline_box_is_an_invariant_judged_by_where_the_robot_was() {
-    let dir = tempfile::tempdir().unwrap();
-    let spec = dir.path().join("inline.stl");
     // A box in the way to R1, written inline, and the same box through De Morgan.
-    std::fs::write(
-        &spec,
-        "F[0,30] R1 & G[0,30] !(x >= 1 & x <= 3 & y >= 4 & y <= 6) & \
-         !F[0,30] (x >= 1 & x <= 3 & y >= 4 & y <= 6)",
-    )
-    .unwrap();
+    let spec = "F[0,30] R1 & G[0,30] !(x >= 1 & x <= 3 & y >= 4 & y <= 6) & \
+                !F[0,30] (x >= 1 & x <= 3 & y >= 4 & y <= 6)";
     for shield in ["off", "safety"] {
-        let json = dir.path().join(format!("{shield}.json"));
-        let out = run(&[
-            "--n",
-            "6",
-            "--shield",
-            shield,
-            "--spec-file",
-            spec.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let records: Vec<Record> = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
         let inside = |x: &[f64; 4]| (1.0..=3.0).contains(&x[0]) && (4.0..=6.0).contains(&x[1]);
-        for r in &records {
+        for r in &records_for(spec, 6, shield) {
             let hits = r.states.iter().filter(|x| inside(x)).count();
             assert_eq!(r.invariant_violated, hits > 0, "{shield}");
             // Both spellings of the box count the same samples.

@@ -109,7 +109,7 @@ pub struct Data {
 /// # Errors
 /// [`Error::Config`] if the formula needs more than 64 tokens or its numbers overflow.
 pub fn spec_tokens(scenario: &Scenario, formula: &SpecFormula) -> Result<SpecTokens, Error> {
-    let bad = |e: pastel_stl::tokens::TokenError| Error::Config(format!("spec tokens: {e}"));
+    let bad = Error::Tokens;
     let tokens: Tokens<TOKEN_CAPACITY, { CHANNELS.len() }> =
         Tokens::encode(formula).map_err(bad)?;
     let bounds = scenario.dynamics.channel_bounds();

@@ -360,7 +360,10 @@ pub fn evaluate(
             &rollout.actions[..steps],
             &mut scratch,
         )
-        .map_err(|e| Error::Model(format!("{name}: {e}")))?;
+        .map_err(|source| Error::Judge {
+            name: name.clone(),
+            source,
+        })?;
         let r = &mut reports[rollout.spec];
         r.n += 1;
         r.satisfied += usize::from(verdict.satisfied && !rollout.non_finite);

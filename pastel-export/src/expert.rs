@@ -364,9 +364,8 @@ fn verified(
         smoothed,
     };
     let signal = trajectory.signal();
-    let trace = Trace::new(&signal, CHANNELS.len()).map_err(|e| Error::Solver(e.to_string()))?;
-    let rho =
-        robustness::evaluate_vec(formula, &trace).map_err(|e| Error::Solver(e.to_string()))?;
+    let trace = Trace::new(&signal, CHANNELS.len()).map_err(Error::Eval)?;
+    let rho = robustness::evaluate_vec(formula, &trace).map_err(Error::Eval)?;
     let rho0 = rho.first().copied().unwrap_or(f64::NEG_INFINITY);
     // NaN cannot pass: `is_nan` is checked explicitly.
     if rho0.is_nan() || rho0 < margin - 1e-6 {

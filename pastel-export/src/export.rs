@@ -290,7 +290,7 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
 pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
     let all = tensors(model);
     let refs: Vec<(&str, &[f32])> = all.iter().map(|(n, (_, v))| (n.as_str(), &v[..])).collect();
-    weights::write(&header(model, meta), &refs).map_err(|e| Error::Model(e.to_string()))
+    weights::write(&header(model, meta), &refs).map_err(Error::Weights)
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -83,6 +83,32 @@ pub enum Error {
     /// writing something that depends on the machine's speed. The message names the stage,
     /// and, from the dataset generator, the trajectory.
     TimeLimit(String),
+    /// The scenario text is not TOML of the scenario's shape (an unknown key, a wrong type),
+    /// with the line and column.
+    Toml(toml::de::Error),
+    /// The scenario's dynamics are not a valid double integrator.
+    Dynamics(pastel_rt::dynamics::DynamicsError),
+    /// The model cannot read a spec's tokens (too many, a channel out of range, a number that
+    /// overflows when scaled).
+    Tokens(pastel_stl::tokens::TokenError),
+    /// A trajectory's robustness could not be computed (a non-finite value).
+    Eval(pastel_stl::EvalError),
+    /// The runtime's judge refused a rollout of spec `name`.
+    Judge {
+        /// The spec's name.
+        name: String,
+        /// Why.
+        source: pastel_rt::judge::JudgeError,
+    },
+    /// The native weight file could not be written.
+    Weights(pastel_rt::weights::WeightsError),
+    /// A JSON file of a run (a checkpoint's metadata) could not be written or read.
+    Json {
+        /// The file read, if it is one.
+        path: Option<PathBuf>,
+        /// Why.
+        source: serde_json::Error,
+    },
 }
 
 impl fmt::Display for Error {
@@ -100,8 +126,33 @@ impl fmt::Display for Error {
             Error::TooLarge(m) => write!(f, "too large: {m}"),
             Error::Solver(m) => write!(f, "solver: {m}"),
             Error::TimeLimit(m) => write!(f, "time limit: {m}"),
+            Error::Toml(e) => write!(f, "scenario: {e}"),
+            Error::Dynamics(e) => write!(f, "scenario: dynamics: {e}"),
+            Error::Tokens(e) => write!(f, "spec tokens: {e}"),
+            Error::Eval(e) => write!(f, "solver: {e}"),
+            Error::Judge { name, source } => write!(f, "model: {name}: {source}"),
+            Error::Weights(e) => write!(f, "model: {e}"),
+            Error::Json { path: None, source } => write!(f, "model: json: {source}"),
+            Error::Json {
+                path: Some(path),
+                source,
+            } => write!(f, "{}: {source}", path.display()),
         }
     }
 }
 
-impl std::error::Error for Error {}
+impl std::error::Error for Error {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Error::Io { source, .. } | Error::Write { source, .. } => Some(source),
+            Error::Toml(e) => Some(e),
+            Error::Dynamics(e) => Some(e),
+            Error::Tokens(e) => Some(e),
+            Error::Eval(e) => Some(e),
+            Error::Judge { source, .. } => Some(source),
+            Error::Weights(e) => Some(e),
+            Error::Json { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}

@@ -228,7 +228,7 @@ impl Dynamics {
             self.max_speed,
             self.max_accel,
         )
-        .map_err(|e| Error::Scenario(format!("dynamics: {e}")))
+        .map_err(Error::Dynamics)
     }
 
     /// Checks the rules of each field (see the field docs).
@@ -485,8 +485,7 @@ impl Scenario {
                 "the text is larger than {MAX_SCENARIO_BYTES} bytes"
             )));
         }
-        let scenario: Scenario =
-            toml::from_str(text).map_err(|e| Error::Scenario(e.to_string()))?;
+        let scenario: Scenario = toml::from_str(text).map_err(Error::Toml)?;
         scenario.validate()?;
         Ok(scenario)
     }

@@ -933,12 +933,15 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 }
 
 fn json<T: Serialize>(value: &T) -> Result<String, Error> {
-    serde_json::to_string_pretty(value).map_err(|e| Error::Model(format!("json: {e}")))
+    serde_json::to_string_pretty(value).map_err(|source| Error::Json { path: None, source })
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, Error> {
     let text = fs::read_to_string(path).map_err(io(path))?;
-    serde_json::from_str(&text).map_err(|e| Error::Config(format!("{}: {e}", path.display())))
+    serde_json::from_str(&text).map_err(|source| Error::Json {
+        path: Some(path.to_owned()),
+        source,
+    })
 }
 
 /// Writes `text` to `path` through a temporary file and a rename.

@@ -200,7 +200,14 @@ impl<E: core::fmt::Display> core::fmt::Display for PolicyError<E> {
     }
 }
 
-impl<E: core::fmt::Debug + core::fmt::Display> core::error::Error for PolicyError<E> {}
+impl<E: core::error::Error + 'static> core::error::Error for PolicyError<E> {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            PolicyError::Backend(e) => Some(e),
+            _ => None,
+        }
+    }
+}
 
 /// The policy of a trained model over a decoding [`Backend`].
 #[derive(Debug)]

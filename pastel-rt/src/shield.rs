@@ -65,7 +65,7 @@ use crate::dynamics::DoubleIntegrator;
 use crate::policy::Policy;
 use crate::signal::{ACTION_DIM, CHANNELS, STATE_DIM};
 use crate::spec::{
-    Conjunct, MAX_CONJUNCTS, Spec, Split, condition, is_obligation, timeless_values,
+    Conjunct, MAX_CONJUNCTS, Spec, Split, above, condition, is_obligation, timeless_values,
 };
 
 #[cfg(feature = "qp")]
@@ -553,7 +553,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             } else {
                 values[body.index()]
             };
-            if !(rho > self.plant.margin) {
+            if !above(rho, self.plant.margin) {
                 return false;
             }
         }
@@ -634,7 +634,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             let fails_now = open_now
                 && !reads_actions
                 && condition(&self.formula, &conjunct, &rest, values)
-                    .is_some_and(|v| !(v > R::ZERO));
+                    .is_some_and(|v| !above(v, R::ZERO));
             if fails_now {
                 self.standing[i].enforced_since = None;
                 self.standing[i].broken_at.get_or_insert(t);
@@ -977,7 +977,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Policy for Shield<P, N,
                     &sample,
                     &mut values,
                 )
-                .is_some_and(|v| !(v > R::ZERO))
+                .is_some_and(|v| !above(v, R::ZERO))
             {
                 self.standing[i].broken_at.get_or_insert(self.t);
             }

@@ -470,6 +470,11 @@ pub(crate) fn timeless_values<R: Real, const N: usize>(
     }
 }
 
+/// Whether `v > by` (false for NaN): a condition holds by `by`.
+pub(crate) fn above<R: Real>(v: R, by: R) -> bool {
+    v.partial_cmp(&by) == Some(core::cmp::Ordering::Greater)
+}
+
 /// The smaller, NaN if either is (as robustness propagates a NaN predicate).
 fn min<R: Real>(a: R, b: R) -> R {
     if a.is_nan() || b.is_nan() {
@@ -518,7 +523,7 @@ pub(crate) fn is_obligation<R: Real, const N: usize>(
 ) -> bool {
     match *conjunct {
         Conjunct::Invariant { interval, .. } if interval.lo > 0 => {
-            condition(formula, conjunct, first, values).is_some_and(|v| !(v > R::ZERO))
+            condition(formula, conjunct, first, values).is_some_and(|v| !above(v, R::ZERO))
         }
         _ => false,
     }
@@ -538,8 +543,11 @@ mod tests {
         Spec::parse(&std::format!("{REGIONS} {text}"), 30).unwrap()
     }
 
-    /// (invariant (lo, hi, negated, reads actions), mission count).
-    fn shape(text: &str) -> (std::vec::Vec<(u32, Option<u32>, bool, bool)>, usize) {
+    /// An invariant's (lo, hi, negated, reads actions).
+    type Shape = (u32, Option<u32>, bool, bool);
+
+    /// (the invariants' shapes, mission count).
+    fn shape(text: &str) -> (std::vec::Vec<Shape>, usize) {
         let s = spec(text);
         let inv = s
             .split()

@@ -81,7 +81,7 @@ impl Policy for Scripted {
                 0.05 * (p[1] - s[1]) - 0.4 * s[3],
             ],
             Kind::Still => [0.0, 0.0],
-            Kind::Garbage(_) if self.tick % 4 == 0 => [f32::NAN, 0.0],
+            Kind::Garbage(_) if self.tick.is_multiple_of(4) => [f32::NAN, 0.0],
             Kind::Garbage(_) => [self.unit() * 4.0 - 2.0, self.unit() * 4.0 - 2.0],
             Kind::Speeding if self.tick >= 28 => [9.0, 9.0],
             Kind::Speeding => [0.5, 0.0],

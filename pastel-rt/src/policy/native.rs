@@ -30,7 +30,15 @@ impl core::fmt::Display for NativeError {
     }
 }
 
-impl core::error::Error for NativeError {}
+impl core::error::Error for NativeError {
+    fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+        match self {
+            NativeError::Cache(e) => Some(e),
+            NativeError::Spec(e) => Some(e),
+            NativeError::Decode(e) => Some(e),
+        }
+    }
+}
 
 /// The native decoder over weights `'w` and a cache buffer `'c`, both the caller's.
 #[derive(Debug)]

@@ -45,7 +45,8 @@ fn guidance_runs() -> Vec<(usize, usize)> {
 /// The candidates' spread (actions' units), as the reference.
 const SIGMA: f64 = 0.2;
 
-/// Times every `act` of the wrapped policy, so the shield's own share of a tick can be read.
+/// Times every `reset` and `act` of the wrapped policy, so the shield's own share of a tick can
+/// be read.
 struct Timed<P> {
     inner: P,
     nanos: f64,
@@ -54,7 +55,11 @@ struct Timed<P> {
 impl<P: Policy> Policy for Timed<P> {
     type Error = P::Error;
     fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
-        self.inner.reset(spec)
+        // The model's work too (PASTEL encodes the spec here), not the shield's.
+        let t = Instant::now();
+        let done = self.inner.reset(spec);
+        self.nanos += t.elapsed().as_nanos() as f64;
+        done
     }
     fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
         let t = Instant::now();

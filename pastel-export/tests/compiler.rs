@@ -93,9 +93,11 @@ fn simulate(d: &Dynamics, initial: [f64; 4], actions: &[[f64; 2]]) -> Vec<f64> {
     let mut state = initial;
     let mut signal = Vec::with_capacity(actions.len() * 6);
     for (t, a) in actions.iter().enumerate() {
+        // The one signal rule: the last sample takes no action (`pastel_rt::signal`).
+        let a = if t + 1 == actions.len() { [0.0; 2] } else { *a };
         signal.extend([state[0], state[1], state[2], state[3], a[0], a[1]]);
         if t + 1 < actions.len() {
-            state = d.step(state, *a);
+            state = d.step(state, a);
         }
     }
     signal

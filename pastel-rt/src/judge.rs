@@ -200,7 +200,8 @@ pub fn judge<const N: usize>(
         let hi = interval.hi.map_or(steps, |hi| (hi as usize).min(steps));
         let mut verdict = InvariantVerdict {
             conjunct: *conjunct,
-            obligation: spec.is_obligation(conjunct, &states[0]),
+            // Classified on the first state as a policy is given it (f32), as the shield does.
+            obligation: spec.is_obligation(conjunct, &states[0].map(|v| f64::from(v as f32))),
             robustness: f64::INFINITY,
             violated: 0,
             first: None,

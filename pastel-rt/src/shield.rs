@@ -202,6 +202,8 @@ struct Plant<R> {
     /// The state box, shrunk by [`MARGIN`] on each side.
     state: [(R, R); STATE_DIM],
     action: [(R, R); ACTION_DIM],
+    /// The actuator box as the robot's `f64` dynamics have it.
+    action64: [(f64, f64); ACTION_DIM],
     /// The grid's values along each actuator axis.
     grid: [[R; GRID]; ACTION_DIM],
     margin: R,
@@ -219,6 +221,7 @@ impl<R: Real> Plant<R> {
                 .state_bounds()
                 .map(|(lo, hi)| (r(lo + MARGIN), r(hi - MARGIN))),
             action,
+            action64: *dynamics.action_bounds(),
             grid: dynamics.action_bounds().map(|(lo, hi)| {
                 core::array::from_fn(|k| r(lo + (hi - lo) * k as f64 / (GRID - 1) as f64))
             }),
@@ -245,6 +248,21 @@ impl<R: Real> Plant<R> {
         }))
     }
 
+    /// `u` as the `f32` values the robot will execute (the shield checks those), rounded toward
+    /// the inside of the actuator box so that the actuators execute them as they are.
+    fn executable(&self, u: [R; ACTION_DIM]) -> [R; ACTION_DIM] {
+        core::array::from_fn(|k| {
+            let (lo, hi) = self.action64[k];
+            let mut v = u[k].to_f64() as f32;
+            if f64::from(v) > hi {
+                v = v.next_down();
+            } else if f64::from(v) < lo {
+                v = v.next_up();
+            }
+            R::from_f64(f64::from(v))
+        })
+    }
+
     /// Whether `x` is inside the state box by the margin.
     fn inside(&self, x: &[R; STATE_DIM]) -> bool {
         x.iter()
@@ -261,11 +279,6 @@ impl<R: Real> Plant<R> {
 /// Sample `(s, a)` as the spec's channels, in `R`.
 fn join<R: Real>(state: &[R; STATE_DIM], action: &[R; ACTION_DIM]) -> [R; CHANNELS] {
     [state[0], state[1], state[2], state[3], action[0], action[1]]
-}
-
-/// An action as the `f32` values the robot will execute (the shield checks those).
-fn executable<R: Real>(u: [R; ACTION_DIM]) -> [R; ACTION_DIM] {
-    u.map(|v| R::from_f64(f64::from(v.to_f64() as f32)))
 }
 
 /// ‖a − b‖₂², in `R`.
@@ -631,10 +644,12 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             }
             let open_now = u64::from(interval.lo) <= t as u64
                 && interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
-            let fails_now = open_now
-                && !reads_actions
-                && condition(&self.formula, &conjunct, &rest, values)
-                    .is_some_and(|v| !above(v, R::ZERO));
+            let value = condition(&self.formula, &conjunct, &rest, values);
+            let fails_now = open_now && !reads_actions && value.is_some_and(|v| !above(v, R::ZERO));
+            // Holding, but by less than the margin the checks ask for: not enforceable from
+            // here, so steered toward like a broken one (it is not lost).
+            let weak_now =
+                open_now && !reads_actions && value.is_some_and(|v| !above(v, self.plant.margin));
             if fails_now {
                 self.standing[i].enforced_since = None;
                 self.standing[i].broken_at.get_or_insert(t);
@@ -649,7 +664,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             let standing = self.standing[i];
             let still_open = interval.hi.is_none_or(|hi| t as u64 <= u64::from(hi));
             if standing.enforced_since.is_none()
-                && standing.broken_at.is_some()
+                && (standing.broken_at.is_some() || weak_now)
                 && !standing.obligation
                 && still_open
             {
@@ -695,18 +710,21 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         let t = self.t;
         let enforced = self.enforced();
         let wanted = proposal.map(|v| R::from_f64(f64::from(v)));
-        let clamped = self.plant.clamp(&wanted).map(executable);
+        let clamped = self.plant.clamp(&wanted).map(|u| self.plant.executable(u));
         if recovering == 0
             && let Some(u) = clamped
             && self.passes(enforced, state, &u, t, &mut values)
         {
             return Choice::unchanged(u);
         }
-        let backup = executable(self.plant.brake(state));
+        let backup = self.plant.executable(self.plant.brake(state));
         let target = clamped.unwrap_or(backup);
         let grid = &self.plant.grid;
         let candidates = (0..GRID * GRID)
-            .map(|k| executable([grid[0][k / GRID], grid[1][k % GRID]]))
+            .map(|k| {
+                self.plant
+                    .executable([grid[0][k / GRID], grid[1][k % GRID]])
+            })
             .chain(core::iter::once(backup))
             .chain(clamped.filter(|_| recovering != 0));
         // The closest passing candidate; while recovering, the one that moves furthest
@@ -783,7 +801,8 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         };
         let mut x = self.dynamics.step(state, action);
         let mut out = std::vec![x];
-        let left = self.steps.saturating_sub(self.t + 1).max(1);
+        // States t+1 ..= T: the episode's last sample ends the manoeuvre.
+        let left = self.steps.saturating_sub(self.t).max(1);
         while out.len() < steps.unwrap_or(MAX_BRAKE).min(left) {
             if steps.is_none() && x[2] == 0.0 && x[3] == 0.0 {
                 break;
@@ -864,14 +883,16 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         }
         let u = qp::closest(&self.dynamics, &target64, &rows)?;
         let u = self.dynamics.clamp_action(&u)?.map(R::from_f64);
-        let mut fail = executable(u);
+        let mut fail = self.plant.executable(u);
         if self.passes(enforced, state, &fail, t, values) {
             return Some(fail);
         }
         let mut pass = *grid;
         let half = R::from_f64(0.5);
         for _ in 0..8 {
-            let mid = executable([(fail[0] + pass[0]) * half, (fail[1] + pass[1]) * half]);
+            let mid = self
+                .plant
+                .executable([(fail[0] + pass[0]) * half, (fail[1] + pass[1]) * half]);
             if self.passes(enforced, state, &mid, t, values) {
                 pass = mid;
             } else {
@@ -1000,7 +1021,10 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Policy for Shield<P, N,
     }
 
     fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
-        self.policy.executed(action).map_err(ShieldError::Policy)?;
+        // The wrapped policy heard the shield's action at `act`: it hears only a different one.
+        if self.last.is_none_or(|tick| tick.executed != action) {
+            self.policy.executed(action).map_err(ShieldError::Policy)?;
+        }
         if let Some(sample) = &mut self.pending {
             sample[4] = R::from_f64(f64::from(action[0]));
             sample[5] = R::from_f64(f64::from(action[1]));

@@ -40,6 +40,10 @@ use crate::signal::{CHANNEL_NAMES, CHANNELS, STATE_DIM};
 /// A tokenized spec as the models read it: at most 64 tokens over the six channels.
 pub type SpecTokens = Tokens<DEFAULT_TOKENS, CHANNELS>;
 
+/// Most steps an episode may have: its samples, one more, still count in a `u32` (an interval
+/// bound's range), on a 32-bit target too.
+pub const MAX_STEPS: usize = (u32::MAX - 1) as usize;
+
 /// Most top-level conjuncts a spec may have.
 pub const MAX_CONJUNCTS: usize = 32;
 
@@ -235,6 +239,11 @@ pub enum SpecError {
     Parse(ParseError),
     /// An episode needs at least one step.
     NoSteps,
+    /// More steps than [`MAX_STEPS`].
+    TooManySteps {
+        /// The steps asked for.
+        steps: usize,
+    },
     /// The spec looks further ahead than the episode lasts: ρ(φ, 0) would be undefined.
     Horizon {
         /// hor(φ), in samples after t = 0.
@@ -253,6 +262,9 @@ impl core::fmt::Display for SpecError {
         match self {
             SpecError::Parse(e) => e.fmt(f),
             SpecError::NoSteps => f.write_str("an episode needs at least one step"),
+            SpecError::TooManySteps { steps } => {
+                write!(f, "an episode of {steps} steps: at most {MAX_STEPS}")
+            }
             SpecError::Horizon { horizon, steps } => write!(
                 f,
                 "the spec looks {horizon} steps ahead but an episode has {steps}: shorten its \
@@ -270,7 +282,7 @@ impl core::error::Error for SpecError {
             SpecError::Parse(e) => Some(e),
             SpecError::Split(e) => Some(e),
             SpecError::Tokens(e) => Some(e),
-            SpecError::NoSteps | SpecError::Horizon { .. } => None,
+            SpecError::NoSteps | SpecError::TooManySteps { .. } | SpecError::Horizon { .. } => None,
         }
     }
 }
@@ -346,6 +358,9 @@ impl<const N: usize> Spec<N> {
         let result = (|| {
             if steps == 0 {
                 return Err(SpecError::NoSteps);
+            }
+            if steps > MAX_STEPS {
+                return Err(SpecError::TooManySteps { steps });
             }
             if self.formula.is_empty() {
                 return Err(SpecError::Split(SplitError::Empty));
@@ -667,6 +682,10 @@ mod tests {
         assert_eq!(
             Spec::<64>::parse("x >= 1", 0).unwrap_err(),
             SpecError::NoSteps
+        );
+        assert_eq!(
+            Spec::<64>::parse("x >= 1", usize::MAX).unwrap_err(),
+            SpecError::TooManySteps { steps: usize::MAX }
         );
         let Err(SpecError::Parse(p)) = Spec::<64>::parse("F[0,3] z >= 1", 30) else {
             panic!()

@@ -324,6 +324,73 @@ fn the_shield_in_f32_keeps_the_same_guarantee() {
     );
 }
 
+/// Counts what it is told: one `executed` per `act`, whatever wraps it.
+struct Counting {
+    acts: usize,
+    executed: usize,
+}
+
+impl Policy for Counting {
+    type Error = core::convert::Infallible;
+    fn reset<const N: usize>(&mut self, _: &Spec<N>) -> Result<(), Self::Error> {
+        (self.acts, self.executed) = (0, 0);
+        Ok(())
+    }
+    fn act(&mut self, _: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        self.acts += 1;
+        Ok([0.3, 0.3])
+    }
+    fn executed(&mut self, _: [f32; 2]) -> Result<(), Self::Error> {
+        self.executed += 1;
+        Ok(())
+    }
+}
+
+#[test]
+fn the_shield_executes_in_box_actions_as_they_are_and_reports_them_once() {
+    // A bound of 0.3 is not an f32: the shield rounds its actions toward the inside.
+    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.3).unwrap();
+    let spec = spec("G[0,30] !O1 & F[0,30] R2");
+    let mut shield = Shield::new(
+        Counting {
+            acts: 0,
+            executed: 0,
+        },
+        robot,
+    );
+    let (mut states, mut actions) = ([[0.0; 4]; 31], [[0.0; 2]; 30]);
+    let out = rollout(
+        &mut shield,
+        &robot,
+        &spec,
+        [1.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .unwrap();
+    assert_eq!(
+        out.clamped, 0,
+        "the actuators never clamp what the shield let through"
+    );
+    assert!(shield.interventions() > 0);
+    let inner = shield.policy();
+    assert_eq!((inner.acts, inner.executed), (30, 30));
+}
+
+#[test]
+fn a_state_within_the_margin_of_a_fence_is_steered_back_not_left_unprotected() {
+    // Inside the fence by less than the shield's margin, driving at it.
+    let spec = spec("G[0,30] x <= 5 & F[0,30] R2");
+    let mut shield = Shield::new(Scripted::new(Kind::Toward([9.5, 5.0])), robot());
+    let e = run(&mut shield, &spec, [4.999_995, 5.0, 0.0, 0.0]);
+    assert!(
+        e.states.iter().all(|s| s[0] <= 5.0),
+        "{:?}",
+        e.states.iter().map(|s| s[0]).collect::<Vec<_>>()
+    );
+    assert_eq!(e.verdict.invariants[0].violated, 0);
+}
+
 /// ρ(text, 0) by pastel-stl on a trace built here by hand (states, actions, zero at the end).
 fn offline(text: &str, states: &[[f64; 4]], actions: &[[f64; 2]]) -> f64 {
     let phi: Formula<256> = Formula::parse(&format!("{REGIONS} {text}"), &CHANNEL_NAMES).unwrap();

@@ -184,43 +184,40 @@ pub fn judge<const N: usize>(
             len: states.len(),
         }))?;
 
-    let mut invariants = Vec::new();
-    let mut values = [0.0_f64; N];
-    for conjunct in spec.split().invariants() {
-        let Conjunct::Invariant {
-            interval,
-            body,
-            negated,
-            ..
-        } = *conjunct
-        else {
-            continue;
-        };
-        let lo = interval.lo as usize;
-        let hi = interval.hi.map_or(steps, |hi| (hi as usize).min(steps));
-        let mut verdict = InvariantVerdict {
+    // Each sample's timeless values once, read by every invariant whose window holds it.
+    let first = states[0].map(|v| f64::from(v as f32));
+    let mut invariants: Vec<InvariantVerdict, MAX_CONJUNCTS> = spec
+        .split()
+        .invariants()
+        .map(|conjunct| InvariantVerdict {
             conjunct: *conjunct,
             // Classified on the first state as a policy is given it (f32), as the shield does.
-            obligation: spec.is_obligation(conjunct, &states[0].map(|v| f64::from(v as f32))),
+            obligation: spec.is_obligation(conjunct, &first),
             robustness: f64::INFINITY,
             violated: 0,
             first: None,
+        })
+        .collect();
+    let mut values = [0.0_f64; N];
+    for t in 0..=steps {
+        let Some(s) = sample(states, actions, t).filter(|_| !invariants.is_empty()) else {
+            break;
         };
-        for t in lo..=hi {
-            let Some(s) = sample(states, actions, t) else {
-                break;
+        timeless_values(spec.formula(), &s, &mut values);
+        for verdict in &mut invariants {
+            let Conjunct::Invariant { interval, .. } = verdict.conjunct else {
+                continue;
             };
-            timeless_values(spec.formula(), &s, &mut values);
-            let v = values[body.index()];
-            let v = if negated { -v } else { v };
+            let open = interval.lo as usize <= t && interval.hi.is_none_or(|hi| t <= hi as usize);
+            let Some(v) = verdict.conjunct.condition_in(&values).filter(|_| open) else {
+                continue;
+            };
             verdict.robustness = verdict.robustness.min(v);
             if v.partial_cmp(&0.0) != Some(core::cmp::Ordering::Greater) {
                 verdict.violated += 1;
                 verdict.first.get_or_insert(t);
             }
         }
-        // At most MAX_CONJUNCTS invariants: the split holds no more.
-        let _ = invariants.push(verdict);
     }
 
     let outside_bounds = states.iter().filter(|s| !dynamics.state_within(s)).count();

@@ -94,6 +94,16 @@ impl Conjunct {
     pub fn sign(&self) -> f64 {
         if self.negated() { -1.0 } else { 1.0 }
     }
+
+    /// An invariant's condition at a sample, its polarity applied, read off the timeless
+    /// values already computed there; `None` for a mission conjunct.
+    pub(crate) fn condition_in<R: Real>(&self, values: &[R]) -> Option<R> {
+        let Conjunct::Invariant { body, negated, .. } = *self else {
+            return None;
+        };
+        let v = *values.get(body.index())?;
+        Some(if negated { -v } else { v })
+    }
 }
 
 /// Why a spec could not be split.
@@ -516,15 +526,11 @@ pub(crate) fn condition<R: Real, const N: usize>(
     sample: &[R; CHANNELS],
     values: &mut [R; N],
 ) -> Option<R> {
-    let Conjunct::Invariant { body, negated, .. } = *conjunct else {
-        return None;
-    };
-    if body.index() >= formula.len() {
+    if !matches!(conjunct, Conjunct::Invariant { body, .. } if body.index() < formula.len()) {
         return None;
     }
     timeless_values(formula, sample, values);
-    let v = values[body.index()];
-    Some(if negated { -v } else { v })
+    conjunct.condition_in(values)
 }
 
 /// Whether the candidate invariant `conjunct` is a mission obligation for an episode whose

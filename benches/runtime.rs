@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use pastel::timed::Timed;
 use pastel_export::scenario::Scenario;
 use pastel_export::scenario::ScenarioSpec;
 use pastel_rt::dynamics::DoubleIntegrator;
@@ -24,7 +25,6 @@ use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
-use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Header, Weights};
 use pastel_rt::{Decoder, KvCache, Token, spec_encoder};
 use rand::SeedableRng;
@@ -58,28 +58,6 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 }
 
 /// Runs every (spec, start) rollout `PASSES` times after a warm-up, timing each tick.
-/// `policy` with the nanoseconds of each `act` recorded.
-struct Ticks<'p, P> {
-    policy: &'p mut P,
-    nanos: Vec<f64>,
-}
-
-impl<P: Policy> Policy for Ticks<'_, P> {
-    type Error = P::Error;
-    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
-        self.policy.reset(spec)
-    }
-    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
-        let tick = Instant::now();
-        let action = self.policy.act(state);
-        self.nanos.push(tick.elapsed().as_nanos() as f64);
-        action
-    }
-    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
-        self.policy.executed(action)
-    }
-}
-
 fn time_rollouts<P: Policy>(
     policy: &mut P,
     robot: &DoubleIntegrator,
@@ -94,21 +72,19 @@ where
         rollouts: vec![],
         trajectories: vec![],
     };
-    let mut ticks = Ticks {
-        policy,
-        nanos: vec![],
-    };
+    let mut ticks = Timed::new(policy);
     for pass in 0..=PASSES {
         t.trajectories.clear();
         for (k, spec) in specs.iter().enumerate() {
             for start in &starts[k * STARTS..(k + 1) * STARTS] {
                 let (mut states, mut actions) = (vec![[0.0; 4]; 31], vec![[0.0; 2]; 30]);
-                ticks.nanos.clear();
+                ticks.clear();
                 let begin = Instant::now();
                 rollout(&mut ticks, robot, spec, *start, &mut states, &mut actions).unwrap();
                 if pass > 0 {
                     t.rollouts.push(begin.elapsed().as_nanos() as f64);
-                    t.acts.extend_from_slice(&ticks.nanos);
+                    t.acts
+                        .extend(ticks.acts.iter().map(|d| d.as_nanos() as f64));
                 }
                 t.trajectories.push(states);
             }

@@ -16,15 +16,15 @@ use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::Instant;
 
+use pastel::timed::Timed;
 use pastel_export::scenario::{Scenario, ScenarioSpec};
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::judge::{self, Verdict};
-use pastel_rt::policy::{Native, Planner, Policy};
+use pastel_rt::policy::{Native, Planner};
 use pastel_rt::rollout::{rollout, rollout_with};
 use pastel_rt::shield::{Closest, Intervention, Shield};
-use pastel_rt::spec::Spec;
 use pastel_rt::weights::{AlignedBytes, Weights};
 use rand::SeedableRng;
 
@@ -44,33 +44,6 @@ fn guidance_runs() -> Vec<(usize, usize)> {
 }
 /// The candidates' spread (actions' units), as the reference.
 const SIGMA: f64 = 0.2;
-
-/// Times every `reset` and `act` of the wrapped policy, so the shield's own share of a tick can
-/// be read.
-struct Timed<P> {
-    inner: P,
-    nanos: f64,
-}
-
-impl<P: Policy> Policy for Timed<P> {
-    type Error = P::Error;
-    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
-        // The model's work too (PASTEL encodes the spec here), not the shield's.
-        let t = Instant::now();
-        let done = self.inner.reset(spec);
-        self.nanos += t.elapsed().as_nanos() as f64;
-        done
-    }
-    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
-        let t = Instant::now();
-        let a = self.inner.act(state);
-        self.nanos += t.elapsed().as_nanos() as f64;
-        a
-    }
-    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
-        self.inner.executed(action)
-    }
-}
 
 /// The runtime's judge on an executed trajectory.
 fn judged(
@@ -118,17 +91,14 @@ fn main() {
             for x0 in starts(N) {
                 let planner =
                     Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-                let mut bare = Timed {
-                    inner: planner,
-                    nanos: 0.0,
-                };
+                let mut bare = Timed::new(planner);
                 rollout(&mut bare, &robot, &spec, x0, &mut states, &mut actions).unwrap();
                 let verdict = judged(&spec, &robot, &states, &actions);
                 sat += usize::from(verdict.satisfied);
                 hits += usize::from(verdict.invariant_violated());
                 let mut planner = bare;
                 for closest in [Closest::Grid, Closest::Qp] {
-                    planner.nanos = 0.0;
+                    planner.clear();
                     let mut shield = Shield::new(planner, robot);
                     shield.set_closest(closest);
                     let t0 = Instant::now();
@@ -156,13 +126,16 @@ fn main() {
                     )
                     .unwrap();
                     let total = t0.elapsed().as_nanos() as f64;
-                    let own = total - shield.policy().nanos;
+                    // The model's work (PASTEL encodes the spec at reset), not the shield's.
+                    let model = shield.policy().reset + shield.policy().acting();
+                    let model = model.as_nanos() as f64;
+                    let own = total - model;
                     if closest == Closest::Grid {
                         let verdict = judged(&spec, &robot, &states, &actions);
                         sat_s += usize::from(verdict.satisfied);
                         hits_s += usize::from(verdict.invariant_violated());
                         interventions += shield.interventions();
-                        decoder_ns += shield.policy().nanos;
+                        decoder_ns += model;
                         grid_ns += own;
                     } else {
                         qp_ns += own;

@@ -7,6 +7,7 @@
 //! - [`rt`]: the `no_std` runtime: weights, decoder, policy backends, dynamics, rollout
 //!   (`pastel-rt`).
 //! - [`signal`]: CSV signals whose header names the channels.
+//! - [`timed`]: a policy wrapper that times each call, for the tools' and benches' latencies.
 //!
 //! ```
 //! let signal = pastel::signal::Signal::from_csv_str("x,y\n0,1\n2,3\n").unwrap();
@@ -18,6 +19,7 @@
 
 pub mod error;
 pub mod signal;
+pub mod timed;
 
 pub use error::Error;
 pub use pastel_rt as rt;

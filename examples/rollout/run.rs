@@ -2,8 +2,8 @@
 //! tick (the policy's time, the shield's report), and what the runtime's judge says of it.
 
 use std::ops::ControlFlow;
-use std::time::Instant;
 
+use pastel::timed::Timed;
 use pastel_export::scenario::{FORMULA_CAPACITY, ScenarioSpec};
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
@@ -11,7 +11,6 @@ use pastel_rt::judge::{self, Verdict};
 use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy};
 use pastel_rt::rollout::rollout_with;
 use pastel_rt::shield::{Shield, Tick};
-use pastel_rt::spec::Spec;
 use pastel_stl::monitor::DEFAULT_BUFFER;
 use serde::Serialize;
 
@@ -151,31 +150,6 @@ impl Task<'_> {
     }
 }
 
-/// Times every tick of the wrapped policy (`act` and `executed`).
-struct Timed<P> {
-    inner: P,
-    nanos: u128,
-}
-
-impl<P: Policy> Policy for Timed<P> {
-    type Error = P::Error;
-    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
-        self.inner.reset(spec)
-    }
-    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
-        let t0 = Instant::now();
-        let action = self.inner.act(state);
-        self.nanos += t0.elapsed().as_nanos();
-        action
-    }
-    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
-        let t0 = Instant::now();
-        let done = self.inner.executed(action);
-        self.nanos += t0.elapsed().as_nanos();
-        done
-    }
-}
-
 /// What [`drive`] saw of one rollout.
 struct Driven {
     states: Vec<[f64; 4]>,
@@ -200,10 +174,7 @@ where
     P::Error: std::fmt::Display,
 {
     let steps = task.spec.steps();
-    let mut timed = Timed {
-        inner: policy,
-        nanos: 0,
-    };
+    let mut timed = Timed::new(policy);
     let (mut states, mut actions) = (vec![[0.0; 4]; steps + 1], vec![[0.0; 2]; steps]);
     let (mut outside, mut ticks) = (0, vec![]);
     rollout_with(
@@ -224,7 +195,8 @@ where
         },
     )
     .map_err(|e| RunError(e.to_string()))?;
-    let latency = timed.nanos as f64 / steps.max(1) as f64;
+    // A tick: the policy's `act` and `executed`.
+    let latency = (timed.acting() + timed.executed).as_nanos() as f64 / steps.max(1) as f64;
     let driven = Driven {
         states,
         actions,

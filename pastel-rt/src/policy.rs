@@ -90,6 +90,23 @@ pub trait Policy {
     }
 }
 
+/// A policy borrowed is a policy: a wrapper (a timer, a logger) can hold `&mut P`.
+impl<P: Policy + ?Sized> Policy for &mut P {
+    type Error = P::Error;
+
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
+        (**self).reset(spec)
+    }
+
+    fn act(&mut self, state: [f32; STATE_DIM]) -> Result<[f32; ACTION_DIM], Self::Error> {
+        (**self).act(state)
+    }
+
+    fn executed(&mut self, action: [f32; ACTION_DIM]) -> Result<(), Self::Error> {
+        (**self).executed(action)
+    }
+}
+
 /// A model that decodes one token at a time over its own sequence state.
 pub trait Backend {
     /// Why a call failed.

@@ -55,7 +55,7 @@ fn budget(call: &str) -> usize {
         ("parse", _) => 20 * 1024,
         // `Monitor::<f32>::load` into a static: 136 (`new` by value took 60,180).
         ("load", _) => 512,
-        // `push`: 200; offline `evaluate` (the scratch is the caller's): 784.
+        // `push`: 200; offline `evaluate` (the scratch is the caller's): 704.
         ("push", _) => 512,
         ("evaluate", _) => 1024,
         // The runtime, tiny PASTEL: loading a spec into a static `Spec<64>` (parse, split,

@@ -8,7 +8,7 @@
 
 use core::panic::PanicInfo;
 
-use pastel_stl::{Formula, Monitor, Trace, robustness};
+use pastel_stl::{Formula, Monitor, Trace, gradient, robustness};
 
 #[panic_handler]
 fn panic(_: &PanicInfo) -> ! {
@@ -32,6 +32,23 @@ fn check() -> Result<(), u8> {
     // Defined at t = 0, 1; R1 is reached with margin 1 (at (2, 8)), the obstacle never touched.
     if rho != [1.0, 1.0] {
         return Err(4);
+    }
+    // Its gradient without a heap: ρ = 1 is R1's `x >= 1` at sample 3 (a four-way tie there,
+    // broken to the left), so the subgradient is 1 on that one value. The smooth value lies
+    // within its bound below; at the centre of R1 its four faces' pulls cancel, and the
+    // runner-up sample 2 (y = 7.5, half a unit inside) is pulled up into R1.
+    let mut grad = [0.0_f32; 10];
+    let mut big = [0.0_f32; 1024];
+    let exact = gradient::exact(&phi, &trace, &mut grad, &mut big).map_err(|_| 40)?;
+    let one_value = grad.iter().filter(|&&g| g != 0.0).count() == 1;
+    if exact.rho != 1.0 || grad[6] != 1.0 || !one_value {
+        return Err(41);
+    }
+    let soft = gradient::smooth(&phi, &trace, 0.05, &mut grad, &mut big).map_err(|_| 42)?;
+    let bound = gradient::smooth_bound(&phi, 5, 0.05) as f32;
+    let finite = grad.iter().all(|g| g.is_finite());
+    if !(soft <= 1.0 && soft >= 1.0 - bound && grad[5] > 0.0 && finite) {
+        return Err(43);
     }
     // The online monitor, in fixed memory: the same values, one sample at a time.
     let mut monitor: Monitor<f32, 64, 128> = Monitor::new(&phi).map_err(|_| 6)?;

@@ -318,6 +318,16 @@ pub enum EvalError {
         /// Values it needed.
         needed: usize,
     },
+    /// A gradient buffer that is not the trace's shape (one value per channel per sample).
+    GradientShape {
+        /// Values the trace has.
+        needed: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// The smooth robustness's temperature is not positive and finite, or is so small
+    /// against the signal's range that a scaled value overflowed (raise it).
+    Temperature,
     /// Robustness at `t` needs samples up to `t + horizon`, past the trace's end.
     Undefined {
         /// The time asked for.
@@ -357,6 +367,15 @@ impl fmt::Display for EvalError {
                 f,
                 "predicate node {} evaluates to NaN at sample {sample}",
                 node.index()
+            ),
+            EvalError::GradientShape { needed, got } => write!(
+                f,
+                "gradient buffer holds {got} values, the trace has {needed}"
+            ),
+            EvalError::Temperature => write!(
+                f,
+                "the smooth robustness's temperature must be positive, finite and not so \
+                 small that the signal divided by it overflows"
             ),
             EvalError::Undefined { t, horizon, len } => write!(
                 f,

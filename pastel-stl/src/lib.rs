@@ -44,6 +44,7 @@ extern crate alloc;
 
 mod ast;
 mod error;
+pub mod gradient;
 mod lex;
 pub mod monitor;
 mod parse;

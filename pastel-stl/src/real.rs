@@ -6,7 +6,7 @@
 //! dataset generator and the test oracle use `f64`.
 
 use core::fmt::{Debug, Display};
-use core::ops::{Add, Mul, Neg, Sub};
+use core::ops::{Add, Div, Mul, Neg, Sub};
 
 /// A floating-point scalar: `f32` or `f64`.
 ///
@@ -21,6 +21,7 @@ pub trait Real:
     + Add<Output = Self>
     + Sub<Output = Self>
     + Mul<Output = Self>
+    + Div<Output = Self>
     + 'static
 {
     /// `+∞`, the robustness of `true`.
@@ -38,6 +39,14 @@ pub trait Real:
     fn is_nan(self) -> bool;
     /// True unless NaN or ±∞.
     fn is_finite(self) -> bool;
+    /// |x|.
+    fn abs(self) -> Self;
+    /// eˣ (`libm`, so the same bits with and without `std`).
+    fn exp(self) -> Self;
+    /// ln x.
+    fn ln(self) -> Self;
+    /// ln(1 + x), accurate for small x.
+    fn ln_1p(self) -> Self;
 
     /// The smaller of two non-NaN values.
     ///
@@ -56,7 +65,7 @@ pub trait Real:
 }
 
 macro_rules! impl_real {
-    ($t:ty) => {
+    ($t:ty, $exp:path, $ln:path, $ln_1p:path) => {
         impl Real for $t {
             const INFINITY: Self = <$t>::INFINITY;
             const NEG_INFINITY: Self = <$t>::NEG_INFINITY;
@@ -78,9 +87,25 @@ macro_rules! impl_real {
             fn is_finite(self) -> bool {
                 <$t>::is_finite(self)
             }
+            #[inline(always)]
+            fn abs(self) -> Self {
+                <$t>::abs(self)
+            }
+            #[inline]
+            fn exp(self) -> Self {
+                $exp(self)
+            }
+            #[inline]
+            fn ln(self) -> Self {
+                $ln(self)
+            }
+            #[inline]
+            fn ln_1p(self) -> Self {
+                $ln_1p(self)
+            }
         }
     };
 }
 
-impl_real!(f32);
-impl_real!(f64);
+impl_real!(f32, libm::expf, libm::logf, libm::log1pf);
+impl_real!(f64, libm::exp, libm::log, libm::log1p);

@@ -65,37 +65,101 @@ pub fn evaluate<'s, F: Real, const N: usize>(
     scratch: &'s mut [F],
 ) -> Result<&'s [F], EvalError> {
     let n = trace.len();
-    let needed = formula.channels_read();
-    if trace.width() < needed {
+    check(formula, trace, scratch.len(), scratch_len(formula, n))?;
+    let total = scratch_len(formula, n);
+    let (rows, temps) = scratch[..total].split_at_mut(total - TEMP_ROWS * n);
+    let mut starts = [0; N];
+    row_starts(formula, n, &mut starts);
+    forward(formula, trace, &starts, rows, temps, Exact)?;
+    // The root is the arena's last node: its row ends the rows.
+    let len = defined_len(formula.horizon(formula.root()), n);
+    Ok(&rows[rows.len() - len..])
+}
+
+/// The checks every evaluation makes before it reads the trace: the formula's channels are
+/// there, every value is finite, and `scratch` holds `needed` values.
+pub(crate) fn check<F: Real, const N: usize>(
+    formula: &Formula<N>,
+    trace: &Trace<'_, F>,
+    scratch: usize,
+    needed: usize,
+) -> Result<(), EvalError> {
+    let channels = formula.channels_read();
+    if trace.width() < channels {
         return Err(EvalError::MissingChannel {
-            needed,
+            needed: channels,
             width: trace.width(),
         });
     }
     trace.check_finite()?;
-    let total = scratch_len(formula, n);
-    if scratch.len() < total {
+    if scratch < needed {
         return Err(EvalError::ScratchTooSmall {
-            needed: total,
-            got: scratch.len(),
+            needed,
+            got: scratch,
         });
     }
-    let (rows, temps) = scratch[..total].split_at_mut(total - TEMP_ROWS * n);
-    let (temp_a, temps) = temps.split_at_mut(n);
-    let (temp_b, temp_c) = temps.split_at_mut(n);
+    Ok(())
+}
+
+/// The two connectives robustness is built from: `min` (∧, `G`, the until's "φ holds") and
+/// `max` (∨, `F`, the until's "ψ happens"). [`Exact`] robustness is min and max; the smooth
+/// robustness of [`crate::gradient`] replaces them by their log-sum-exp. Both must be
+/// associative and commutative: windows combine neighbouring runs in any grouping.
+pub(crate) trait Algebra<F>: Copy {
+    fn min(self, a: F, b: F) -> F;
+    fn max(self, a: F, b: F) -> F;
+}
+
+/// Exact min/max robustness.
+#[derive(Clone, Copy)]
+pub(crate) struct Exact;
+
+impl<F: Real> Algebra<F> for Exact {
+    #[inline(always)]
+    fn min(self, a: F, b: F) -> F {
+        a.min2(b)
+    }
+    #[inline(always)]
+    fn max(self, a: F, b: F) -> F {
+        a.max2(b)
+    }
+}
+
+/// Start of each node's row in `rows` (children first, so a node's operands are done
+/// before it): node `i` holds ρ(node, t) for its `defined_len` values of t. Written into the
+/// caller's array, not returned: a returned `[usize; N]` is copied between frames, 512 bytes
+/// of stack on a 32-bit board for 128 nodes.
+pub(crate) fn row_starts<const N: usize>(formula: &Formula<N>, n: usize, starts: &mut [usize; N]) {
+    let mut next = 0;
+    for (start, entry) in starts.iter_mut().zip(formula.entries.iter()) {
+        *start = next;
+        next += defined_len(entry.horizon, n);
+    }
+}
+
+/// Fills every node's row of `rows`, at `starts` (from [`row_starts`]), under `algebra`.
+///
+/// `rows` holds the rows (the part of [`scratch_len`] before its temporary rows), `temps` at
+/// least `TEMP_ROWS · n` values; [`check`] has passed.
+pub(crate) fn forward<F: Real, A: Algebra<F>, const N: usize>(
+    formula: &Formula<N>,
+    trace: &Trace<'_, F>,
+    starts: &[usize; N],
+    rows: &mut [F],
+    temps: &mut [F],
+    algebra: A,
+) -> Result<(), EvalError> {
+    let n = trace.len();
+    let (temp_a, rest) = temps.split_at_mut(n);
+    let (temp_b, rest) = rest.split_at_mut(n);
     let mut temps = Temps {
         block: temp_a,
         until: temp_b,
-        window: temp_c,
+        window: &mut rest[..n],
     };
-
-    // Start of each node's row in `rows`; children come first, so their rows are done.
-    let mut starts = [0usize; N];
-    let mut next = 0;
     for (i, entry) in formula.entries.iter().enumerate() {
-        starts[i] = next;
         let len = defined_len(entry.horizon, n);
-        let (done, rest) = rows.split_at_mut(next);
+        let (done, rest) = rows.split_at_mut(starts[i]);
         let out = &mut rest[..len];
         let row = |c: NodeId| {
             let e = &formula.entries[c.index()];
@@ -109,11 +173,10 @@ pub fn evaluate<'s, F: Real, const N: usize>(
             out,
             row,
             &mut temps,
+            algebra,
         )?;
-        next += len;
     }
-    let root = formula.root().index();
-    Ok(&rows[starts[root]..next])
+    Ok(())
 }
 
 /// Whether the trace satisfies φ: ρ(φ, 0) > 0, using `scratch` as for [`evaluate`].
@@ -168,7 +231,8 @@ struct Temps<'a, F> {
     window: &'a mut [F],
 }
 
-fn eval_node<'r, F: Real, const N: usize>(
+#[allow(clippy::too_many_arguments)]
+fn eval_node<'r, F: Real, A: Algebra<F>, const N: usize>(
     formula: &Formula<N>,
     id: NodeId,
     node: &Node,
@@ -176,7 +240,9 @@ fn eval_node<'r, F: Real, const N: usize>(
     out: &mut [F],
     row: impl Fn(NodeId) -> &'r [F],
     temps: &mut Temps<'_, F>,
+    alg: A,
 ) -> Result<(), EvalError> {
+    let (min, max) = (|a, b| alg.min(a, b), |a, b| alg.max(a, b));
     match *node {
         Node::True => out.fill(F::INFINITY),
         Node::False => out.fill(F::NEG_INFINITY),
@@ -216,17 +282,17 @@ fn eval_node<'r, F: Real, const N: usize>(
                 *o = -v;
             }
         }
-        Node::And(l, r) => zip(out, row(l), row(r), F::min2),
-        Node::Or(l, r) => zip(out, row(l), row(r), F::max2),
-        Node::Implies(l, r) => zip(out, row(l), row(r), |a, b| (-a).max2(b)),
+        Node::And(l, r) => zip(out, row(l), row(r), min),
+        Node::Or(l, r) => zip(out, row(l), row(r), max),
+        Node::Implies(l, r) => zip(out, row(l), row(r), |a, b| max(-a, b)),
         Node::Always(i, c) | Node::Eventually(i, c) => {
             let child = &row(c)[(i.lo as usize).min(row(c).len())..];
             let always = matches!(node, Node::Always(..));
             match (i.width(), always) {
-                (Some(w), true) => sliding::<F, false>(child, w, out, temps.block),
-                (Some(w), false) => sliding::<F, true>(child, w, out, temps.block),
-                (None, true) => suffixes::<F, false>(child, out),
-                (None, false) => suffixes::<F, true>(child, out),
+                (Some(w), true) => sliding(child, w, out, temps.block, min),
+                (Some(w), false) => sliding(child, w, out, temps.block, max),
+                (None, true) => suffixes(child, out, min),
+                (None, false) => suffixes(child, out, max),
             }
         }
         Node::Until(i, l, r) => {
@@ -240,25 +306,25 @@ fn eval_node<'r, F: Real, const N: usize>(
             let until = &mut temps.until[..m];
             until[m - 1] = psi[m - 1];
             for s in (0..m - 1).rev() {
-                until[s] = psi[s].max2(phi[s].min2(until[s + 1]));
+                until[s] = max(psi[s], min(phi[s], until[s + 1]));
             }
             // φ must hold on [t, t+a-1].
             if a == 0 {
                 out.fill(F::INFINITY);
             } else {
-                sliding::<F, false>(phi, a, out, temps.block);
+                sliding(phi, a, out, temps.block, min);
             }
             match i.width() {
                 Some(w) => {
                     let window = &mut temps.window[..out.len()];
-                    sliding::<F, true>(&psi[a..], w, window, temps.block);
+                    sliding(&psi[a..], w, window, temps.block, max);
                     for (t, o) in out.iter_mut().enumerate() {
-                        *o = o.min2(until[t + a].min2(window[t]));
+                        *o = min(*o, min(until[t + a], window[t]));
                     }
                 }
                 None => {
                     for (t, o) in out.iter_mut().enumerate() {
-                        *o = o.min2(until[t + a]);
+                        *o = min(*o, until[t + a]);
                     }
                 }
             }

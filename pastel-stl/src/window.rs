@@ -7,16 +7,20 @@
 
 use crate::Real;
 
-/// `out[i] = min (or max, with `MAX`) of x[i], …, x[i + w - 1]` for every `i < out.len()`.
+/// `out[i] = op(x[i], …, x[i + w - 1])` for every `i < out.len()`: min or max for exact
+/// robustness, their log-sum-exp for the smooth one (`gradient`).
 ///
-/// Reads `x[.. out.len() + w - 1]`; `suffix` is scratch of at least that length. `w >= 1`.
-pub(crate) fn sliding<F: Real, const MAX: bool>(
+/// The scheme only ever combines neighbouring runs, each value once, so it is exact for any
+/// associative `op`. Reads `x[.. out.len() + w - 1]`; `suffix` is scratch of at least that
+/// length. `w >= 1`.
+#[inline(always)]
+pub(crate) fn sliding<F: Copy>(
     x: &[F],
     w: usize,
     out: &mut [F],
     suffix: &mut [F],
+    op: impl Fn(F, F) -> F,
 ) {
-    let op = op::<F, MAX>;
     if out.is_empty() {
         return;
     }
@@ -34,32 +38,45 @@ pub(crate) fn sliding<F: Real, const MAX: bool>(
             suffix[j] = op(x[j], suffix[j + 1]);
         }
     }
-    // Prefix aggregate within each block, scanning forwards, combined as it goes.
+    // Prefix aggregate within each block, scanning forwards, combined as it goes. A window
+    // that starts a block is that whole block: its prefix alone (combining it with the
+    // block's suffix would count the block twice, harmless for min and max, not for a sum).
     let mut prefix = x[0];
     let mut in_block = 0; // j % w, without the division
     for (j, &v) in x.iter().enumerate() {
         prefix = if in_block == 0 { v } else { op(prefix, v) };
-        in_block = if in_block + 1 == w { 0 } else { in_block + 1 };
+        let block_ends = in_block + 1 == w;
+        in_block = if block_ends { 0 } else { in_block + 1 };
         if j + 1 >= w {
             let i = j + 1 - w;
-            out[i] = op(suffix[i], prefix);
+            out[i] = if block_ends {
+                prefix
+            } else {
+                op(suffix[i], prefix)
+            };
         }
     }
 }
 
-/// `out[i] = op(x[i], …, x[x.len() - 1])`: the aggregate of every suffix.
-pub(crate) fn suffixes<F: Real, const MAX: bool>(x: &[F], out: &mut [F]) {
-    let op = op::<F, MAX>;
+/// `out[i] = op(x[i], …, x[x.len() - 1])`: the aggregate of every suffix, for any associative
+/// `op`.
+#[inline(always)]
+pub(crate) fn suffixes<F: Copy>(x: &[F], out: &mut [F], op: impl Fn(F, F) -> F) {
     let n = out.len();
     if n == 0 {
         return;
     }
-    let mut acc = x[x.len() - 1];
-    for j in (n..x.len()).rev() {
-        acc = op(acc, x[j]);
+    // Each value enters the aggregate once (so `op` need not be idempotent).
+    let last = x.len() - 1;
+    let mut acc = x[last];
+    for &v in x[n.min(last)..last].iter().rev() {
+        acc = op(v, acc);
     }
-    for i in (0..n).rev() {
-        acc = op(acc, x[i]);
+    if n == x.len() {
+        out[last] = acc;
+    }
+    for i in (0..n.min(last)).rev() {
+        acc = op(x[i], acc);
         out[i] = acc;
     }
 }
@@ -204,7 +221,7 @@ mod tests {
             let n = x.len() + 1 - w;
             let mut out = [0.0; 23];
             let mut scratch = [0.0; 23];
-            sliding::<f64, false>(&x, w, &mut out[..n], &mut scratch);
+            sliding(&x, w, &mut out[..n], &mut scratch, f64::min);
             for i in 0..n {
                 let naive = x[i..i + w].iter().copied().fold(f64::INFINITY, f64::min);
                 assert_eq!(out[i], naive, "w={w} i={i}");
@@ -213,12 +230,33 @@ mod tests {
     }
 
     #[test]
+    fn an_associative_op_counts_every_value_once() {
+        // A sum is associative but not idempotent: a value counted twice shows.
+        let x: [f64; 17] = core::array::from_fn(|i| (1u64 << i) as f64);
+        for w in 1..=x.len() {
+            let n = x.len() + 1 - w;
+            let (mut out, mut scratch) = ([0.0; 17], [0.0; 17]);
+            sliding(&x, w, &mut out[..n], &mut scratch, |a, b| a + b);
+            for i in 0..n {
+                assert_eq!(out[i], x[i..i + w].iter().sum::<f64>(), "w={w} i={i}");
+            }
+        }
+        for n in 1..=x.len() {
+            let mut out = [0.0; 17];
+            suffixes(&x, &mut out[..n], |a, b| a + b);
+            for i in 0..n {
+                assert_eq!(out[i], x[i..].iter().sum::<f64>(), "n={n} i={i}");
+            }
+        }
+    }
+
+    #[test]
     fn suffixes_match_naive() {
         let x = [3.0, -1.0, 4.0, 1.0, -5.0, 9.0];
         let mut out = [0.0; 4];
-        suffixes::<f64, true>(&x, &mut out);
+        suffixes(&x, &mut out, f64::max);
         assert_eq!(out, [9.0, 9.0, 9.0, 9.0]);
-        suffixes::<f64, false>(&x, &mut out);
+        suffixes(&x, &mut out, f64::min);
         assert_eq!(out, [-5.0, -5.0, -5.0, -5.0]);
     }
 

@@ -1,10 +1,10 @@
 //! A counting global allocator proves that parsing, building a monitor (by value or in place
 //! in a `static`), pushing samples, evaluating offline into a caller buffer, and a rejected
-//! sample allocate nothing.
+//! sample allocate nothing, and neither do robustness gradients.
 
 use std::sync::Mutex;
 
-use pastel_stl::{Formula, Monitor, Trace, robustness};
+use pastel_stl::{Formula, Monitor, Trace, gradient, robustness};
 
 #[path = "support/counting.rs"]
 mod counting;
@@ -64,6 +64,25 @@ fn parse_build_push_and_offline_allocate_nothing() {
     assert!(same, "online and offline disagree");
     assert!(same_in_place, "a monitor loaded in place disagrees");
     assert_eq!(copy.steps(), samples.len());
+}
+
+#[test]
+fn gradients_allocate_nothing() {
+    let phi: Formula<64> = Formula::parse(SPEC, &["x", "y"]).unwrap();
+    let flat: [f32; 80] = core::array::from_fn(|i| if i % 2 == 0 { i as f32 * 0.1 } else { 8.0 });
+    let trace = Trace::new(&flat, 2).unwrap();
+    let mut scratch = [0.0_f32; 4096];
+    let mut grad = [0.0_f32; 80];
+    assert!(gradient::scratch_len(&phi, 40) <= scratch.len());
+
+    let before = allocations();
+    let exact = gradient::exact(&phi, &trace, &mut grad, &mut scratch).unwrap();
+    let smooth = gradient::smooth(&phi, &trace, 0.1, &mut grad, &mut scratch).unwrap();
+    let refused = gradient::smooth(&phi, &trace, f32::NAN, &mut grad, &mut scratch).is_err();
+    let after = allocations();
+
+    assert_eq!(after - before, 0, "allocations in exact / smooth");
+    assert!(exact.rho.is_finite() && smooth.is_finite() && refused);
 }
 
 #[test]

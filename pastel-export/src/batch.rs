@@ -107,7 +107,7 @@ pub struct Data {
 /// The spec tokens of `formula` as the model reads them.
 ///
 /// # Errors
-/// [`Error::Config`] if the formula needs more than 64 tokens or its numbers overflow.
+/// [`Error::Tokens`] if the formula needs more than 64 tokens or its numbers overflow.
 pub fn spec_tokens(scenario: &Scenario, formula: &SpecFormula) -> Result<SpecTokens, Error> {
     let bad = Error::Tokens;
     let tokens: Tokens<TOKEN_CAPACITY, { CHANNELS.len() }> =
@@ -138,13 +138,13 @@ pub fn spec_tokens(scenario: &Scenario, formula: &SpecFormula) -> Result<SpecTok
 /// Reads the optional `mask` tensor `[N, T]` of a dataset file: `None` if absent.
 ///
 /// # Errors
-/// [`Error::Scenario`] for a mask of the wrong shape or type, or with a value outside [0, 1].
+/// [`Error::File`] for a mask of the wrong shape or type, or with a value outside [0, 1].
 pub fn read_mask(path: &Path, n: usize, steps: usize) -> Result<Option<Vec<f32>>, Error> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_owned(),
         source,
     })?;
-    let bad = |m: String| Error::Scenario(format!("{}: mask: {m}", path.display()));
+    let bad = |m: String| Error::file(path, format!("mask: {m}"));
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
     let Ok(t) = st.tensor("mask") else {
         return Ok(None);
@@ -185,8 +185,10 @@ pub fn read_mask(path: &Path, n: usize, steps: usize) -> Result<Option<Vec<f32>>
 /// Reads dataset files (as [`dataset::read_file`]) into examples.
 ///
 /// # Errors
-/// [`Error::Config`] for no files, files whose spec names, horizons or dynamics disagree, or a
-/// spec that does not tokenize; the errors of [`dataset::read_file`] and [`read_mask`].
+/// [`Error::Setting`] for no files, [`Error::File`] for files whose spec names, horizons or
+/// dynamics disagree or whose records do not fit them, [`Error::Spec`] or [`Error::Tokens`]
+/// for a spec that does not parse or tokenize; the errors of [`dataset::read_file`] and
+/// [`read_mask`].
 pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
     load_where(paths, |_, _| true)
 }
@@ -201,7 +203,7 @@ pub fn load_where(
     keep: impl Fn(usize, &dataset::Record) -> bool,
 ) -> Result<Data, Error> {
     let Some(first) = paths.first() else {
-        return Err(Error::Config("data: give at least one dataset file".into()));
+        return Err(Error::setting("data", "give at least one dataset file"));
     };
     let head = dataset::read_file(first)?;
     let scenario = Scenario::from_toml(&head.scenario)?;
@@ -222,13 +224,14 @@ pub fn load_where(
         let this = Scenario::from_toml(&file.scenario)?;
         let names: Vec<String> = file.specs.iter().map(|(n, _)| n.clone()).collect();
         if names != data.spec_names || this.dynamics != scenario.dynamics {
-            return Err(Error::Config(format!(
-                "data: {} has specs {names:?} and dynamics {:?}; the first file has {:?} and {:?}",
-                path.display(),
-                this.dynamics,
-                data.spec_names,
-                scenario.dynamics
-            )));
+            return Err(Error::file(
+                path,
+                format!(
+                    "has specs {names:?} and dynamics {:?}; the first file of data has {:?} and \
+                     {:?}",
+                    this.dynamics, data.spec_names, scenario.dynamics
+                ),
+            ));
         }
         add_file(&mut data, &mut by_text, &scenario, &file, path, |r| {
             keep(number, r)
@@ -253,7 +256,7 @@ fn add_file(
             continue;
         }
         let t = &record.trajectory;
-        let at = |m: String| Error::Config(format!("data: {} record {r}: {m}", path.display()));
+        let at = |m: String| Error::file(path, format!("record {r}: {m}"));
         if t.states.len() != steps || t.actions.len() != steps {
             return Err(at(format!(
                 "{} samples, the horizon needs {steps}",
@@ -381,7 +384,7 @@ pub fn spec_tensors(specs: &[&SpecTokens], device: &Device) -> SpecBatch {
 /// The examples at `indices` as one batch: the model's input and the loss mask `(b, T)`.
 ///
 /// # Errors
-/// [`Error::Config`] for an empty batch or an index out of range.
+/// [`Error::Input`] for an empty batch or an index out of range.
 pub fn batch(data: &Data, indices: &[usize], device: &Device) -> Result<(Input, Tensor<2>), Error> {
     let examples = indices
         .iter()
@@ -389,13 +392,16 @@ pub fn batch(data: &Data, indices: &[usize], device: &Device) -> Result<(Input, 
         .collect::<Option<Vec<_>>>()
         .filter(|e| !e.is_empty())
         .ok_or_else(|| {
-            Error::Config(format!("batch: indices {indices:?} empty or out of range"))
+            Error::input(
+                "batch",
+                format!("indices {indices:?} empty or out of range"),
+            )
         })?;
     let specs = examples
         .iter()
         .map(|e| data.specs.get(e.spec))
         .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| Error::Config("batch: spec index out of range".into()))?;
+        .ok_or_else(|| Error::input("batch", "spec index out of range"))?;
     let (b, t) = (examples.len(), data.steps);
     let mut states: Vec<f32> = Vec::with_capacity(b * t * STATE_DIM);
     let mut actions: Vec<f32> = Vec::with_capacity(b * t * ACTION_DIM);

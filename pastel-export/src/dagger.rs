@@ -69,7 +69,7 @@ impl Dagger {
     /// Checks each field's range.
     ///
     /// # Errors
-    /// [`Error::Config`] naming the field and its range.
+    /// [`Error::Setting`] naming the field and its range.
     pub fn validate(&self) -> Result<(), Error> {
         for (name, v, min, max) in [
             ("rounds", self.rounds, 0, 1000),
@@ -79,9 +79,11 @@ impl Dagger {
             ("labels", self.labels, 1, 64),
         ] {
             if !(min..=max).contains(&v) {
-                return Err(Error::Config(format!(
-                    "dagger.{name} = {v}: must be in {min}..={max}"
-                )));
+                return Err(Error::setting_value(
+                    format!("dagger.{name}"),
+                    v,
+                    format!("must be in {min}..={max}"),
+                ));
             }
         }
         Ok(())
@@ -123,8 +125,9 @@ pub struct Stats {
 /// another).
 ///
 /// # Errors
-/// The errors of [`evaluate::roll_out`] and of [`expert::continue_from`] (the time cap's safety
-/// net, solver faults), and [`Error::Config`] for settings out of range.
+/// The errors of [`evaluate::roll_out`], those of [`expert::continue_from`] (the time cap's
+/// safety net, solver faults) in an [`Error::In`] naming the round, rollout, step and margin,
+/// and [`Error::Setting`] for settings out of range.
 pub fn round(
     model: &Model,
     scenario_text: &str,
@@ -210,8 +213,8 @@ pub fn round(
                     &mut cost,
                 )
                 .map_err(|e| {
-                    Error::Solver(format!(
-                        "DAgger round {round}, rollout {} of {}, step {k}, margin {margin}: {e}",
+                    e.within(format!(
+                        "DAgger round {round}, rollout {} of {}, step {k}, margin {margin}",
                         r.index, spec_names[r.spec]
                     ))
                 })?;

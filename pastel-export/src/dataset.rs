@@ -4,13 +4,13 @@
 //! from its own generator, seeded by `(seed, j, i, attempt)`, and its recoveries from
 //! generators seeded by `(seed, j, i, recovery, try)`. Every solve stops on work limits only
 //! (the node cap, `expert.node_limit`); the time cap (`expert.time_limit_s`) is a safety net
-//! that stops the run with [`Error::TimeLimit`] naming the trajectory, never a redraw or an
-//! early incumbent. Each trajectory is computed on one thread, start to end; shards are merged
-//! in order; the header (metadata included) is written in a fixed order. So, for a given
-//! scenario text, seed, shard layout, recovery count and dtype, the written file is the same
-//! byte for byte whatever the machine's speed or load and the number of threads, or the run
-//! fails with an error. (The same build of the program: floating-point results depend on the
-//! compiled code, not on the machine it runs on.)
+//! that stops the run with [`Error::TimeLimit`] (in an [`Error::In`] naming the trajectory),
+//! never a redraw or an early incumbent. Each trajectory is computed on one thread, start to
+//! end; shards are merged in order; the header (metadata included) is written in a fixed
+//! order. So, for a given scenario text, seed, shard layout, recovery count and dtype, the
+//! written file is the same byte for byte whatever the machine's speed or load and the number
+//! of threads, or the run fails with an error. (The same build of the program: floating-point
+//! results depend on the compiled code, not on the machine it runs on.)
 //!
 //! A state that the solver proves infeasible, or whose feasibility stage hits the node cap, is
 //! redrawn and counted. Every trajectory is re-simulated and checked with `pastel-stl` before
@@ -151,15 +151,17 @@ impl Config {
     /// [`MAX_DATASET_BYTES`].
     ///
     /// # Errors
-    /// [`Error::Config`] naming the field and its range.
+    /// [`Error::Setting`] naming the field and its range.
     pub fn validate(&self, scenario: &Scenario) -> Result<(), Error> {
         let range = |name: &str, value: usize, min: usize, max: usize| {
             if (min..=max).contains(&value) {
                 Ok(())
             } else {
-                Err(Error::Config(format!(
-                    "{name} = {value}: must be in {min}..={max}"
-                )))
+                Err(Error::setting_value(
+                    name,
+                    value,
+                    format!("must be in {min}..={max}"),
+                ))
             }
         };
         range("per_spec", self.per_spec, 1, MAX_PER_SPEC)?;
@@ -167,23 +169,30 @@ impl Config {
         range("threads", self.threads, 1, MAX_THREADS)?;
         range("recoveries", self.recoveries, 0, MAX_RECOVERIES)?;
         if self.recoveries > 0 && scenario.dynamics.horizon < 2 {
-            return Err(Error::Config(format!(
-                "recoveries = {}: a recovery perturbs a step k - 1 with k in 1..=H-1, so it \
-                 needs dynamics.horizon >= 2 (it is {})",
-                self.recoveries, scenario.dynamics.horizon
-            )));
+            return Err(Error::setting_value(
+                "recoveries",
+                self.recoveries,
+                format!(
+                    "a recovery perturbs a step k - 1 with k in 1..=H-1, so it needs \
+                     dynamics.horizon >= 2 (it is {})",
+                    scenario.dynamics.horizon
+                ),
+            ));
         }
         let bytes = file_bytes(scenario, self);
         if bytes > MAX_DATASET_BYTES {
-            return Err(Error::Config(format!(
-                "per_spec = {}: {} specs × {} trajectories ({} recoveries each) of {} samples \
-                 make a file of about {bytes} bytes, more than {MAX_DATASET_BYTES}",
+            return Err(Error::setting_value(
+                "per_spec",
                 self.per_spec,
-                scenario.specs.len(),
-                self.per_spec,
-                self.recoveries,
-                u64::from(scenario.dynamics.horizon) + 1
-            )));
+                format!(
+                    "{} specs × {} trajectories ({} recoveries each) of {} samples make a file \
+                     of about {bytes} bytes, more than {MAX_DATASET_BYTES}",
+                    scenario.specs.len(),
+                    self.per_spec,
+                    self.recoveries,
+                    u64::from(scenario.dynamics.horizon) + 1
+                ),
+            ));
         }
         Ok(())
     }
@@ -360,15 +369,6 @@ fn recovery_seed(seed: u64, spec: usize, index: usize, recovery: usize, attempt:
     )
 }
 
-/// Names the trajectory in an error that stops the run (the time cap's, above all).
-fn locate(e: Error, place: &str) -> Error {
-    match e {
-        Error::TimeLimit(m) => Error::TimeLimit(format!("{place}: {m}")),
-        Error::Solver(m) => Error::Solver(format!("{place}: {m}")),
-        other => other,
-    }
-}
-
 /// The records of expert trajectory `index` of spec `spec` (`names[spec]`): the expert's,
 /// redrawn until verified, then its recoveries, each retried until verified.
 #[allow(clippy::too_many_arguments)]
@@ -407,10 +407,9 @@ fn job(
             &mut cost,
         )
         .map_err(|e| {
-            locate(
-                e,
-                &format!("spec {name}, trajectory {index}, attempt {attempt}"),
-            )
+            e.within(format!(
+                "spec {name}, trajectory {index}, attempt {attempt}"
+            ))
         })? {
             Ok(trajectory) => {
                 kept = Some((attempt, layout, own, trajectory));
@@ -422,13 +421,12 @@ fn job(
     summary.expert.add(discards);
     summary.expert_cost += cost;
     let Some((attempt, layout, own, trajectory)) = kept else {
-        return Err(Error::Solver(format!(
-            "spec {name}, trajectory {index}: no verified trajectory from {MAX_ATTEMPTS} initial \
-             states ({} proved infeasible, {} hit the node cap, {} failed verification): the \
-             spec may be unsatisfiable from most states with expert.min_robustness, or need a \
-             larger expert.node_limit",
-            discards.infeasible, discards.capped, discards.rejected
-        )));
+        return Err(Error::NoExpert {
+            spec: name.into(),
+            trajectory: index,
+            attempts: MAX_ATTEMPTS,
+            discards,
+        });
     };
     let formula = own.as_ref().unwrap_or(fixed);
     let regions: Vec<Region> = layout.into_values().collect();
@@ -444,17 +442,18 @@ fn job(
             index,
             r,
         )
-        .map_err(|e| locate(e, &place))?;
+        .map_err(|e| e.within(&place))?;
         let d = recovered.discards;
         summary.recovery.add(d);
         summary.recovery_cost += recovered.cost;
         let Some(mut record) = recovered.record else {
-            return Err(Error::Solver(format!(
-                "{place}: no verified recovery in {} perturbations ({} proved infeasible, {} hit \
-                 the node cap, {} failed verification): lower recovery.scale or \
-                 recovery.min_robustness, or raise recovery.attempts",
-                scenario.recovery.attempts, d.infeasible, d.capped, d.rejected
-            )));
+            return Err(Error::NoRecovery {
+                spec: name.into(),
+                trajectory: index,
+                recovery: r,
+                attempts: scenario.recovery.attempts,
+                discards: d,
+            });
         };
         record.regions.clone_from(&regions);
         records.push(record);
@@ -506,7 +505,7 @@ fn recover(
         match expert::continue_from(
             scenario, formula, &states, &actions, margin, solver, &mut cost,
         )
-        .map_err(|e| locate(e, &place))?
+        .map_err(|e| e.within(&place))?
         {
             Ok(trajectory) => {
                 let record = Record {
@@ -586,7 +585,7 @@ pub fn recovery_prefix(
 /// regenerated alone (the cross-machine check of `tests/dataset.rs` does that).
 ///
 /// # Errors
-/// As [`generate`]; [`Error::Config`] for a spec or index outside `config`.
+/// As [`generate`]; [`Error::Setting`] for a spec or index outside `config`.
 pub fn regenerate(
     scenario: &Scenario,
     config: &Config,
@@ -596,16 +595,18 @@ pub fn regenerate(
     scenario.validate()?;
     config.validate(scenario)?;
     let Some(name) = scenario.specs.keys().nth(spec) else {
-        return Err(Error::Config(format!(
-            "spec = {spec}: the scenario has {} specs",
-            scenario.specs.len()
-        )));
+        return Err(Error::setting_value(
+            "spec",
+            spec,
+            format!("the scenario has {} specs", scenario.specs.len()),
+        ));
     };
     if index >= config.per_spec {
-        return Err(Error::Config(format!(
-            "index = {index}: per_spec is {}",
-            config.per_spec
-        )));
+        return Err(Error::setting_value(
+            "index",
+            index,
+            format!("per_spec is {}", config.per_spec),
+        ));
     }
     let formula = scenario.formula(name)?;
     let solver = Microlp::from_scenario(scenario)?;
@@ -627,9 +628,11 @@ pub fn regenerate(
 /// file itself.
 ///
 /// # Errors
-/// [`Error::Config`] for settings out of range or an `out` that is not a dataset,
-/// [`Error::Io`] for file trouble, [`Error::Solver`] if a trajectory cannot be generated,
-/// [`Error::TimeLimit`] if the safety net fires (naming the trajectory), and the errors of
+/// [`Error::Setting`] for settings out of range or an `out` that is not a dataset,
+/// [`Error::Io`] and [`Error::Write`] for file trouble, [`Error::File`] for a shard left by a
+/// run with other settings, [`Error::NoExpert`] or [`Error::NoRecovery`] if a trajectory
+/// cannot be generated, the solver's errors ([`Error::TimeLimit`] if the safety net fires,
+/// [`Error::Solver`]) in an [`Error::In`] naming the trajectory, and the errors of
 /// [`Scenario::validate`] (checked again: the fields are public).
 pub fn generate(
     scenario: &Scenario,
@@ -709,7 +712,10 @@ pub fn generate(
     rayon::ThreadPoolBuilder::new()
         .num_threads(config.threads)
         .build()
-        .map_err(|e| Error::Config(format!("threads = {}: {e}", config.threads)))?
+        .map_err(|source| Error::ThreadPool {
+            threads: config.threads,
+            source,
+        })?
         .install(|| (0..shards).into_par_iter().try_for_each(shard_job))?;
     // Merge the shards, in order, into the output file.
     let mut records = Vec::with_capacity(total * per_expert);
@@ -745,15 +751,16 @@ pub fn generate(
 /// `pastel-dataset/1` or `/2`), so that a slip of `--out` cannot destroy another file.
 fn check_output(out: &Path) -> Result<(), Error> {
     if out.as_os_str().is_empty() {
-        return Err(Error::Config("out: the path is empty".into()));
+        return Err(Error::setting("out", "the path is empty"));
     }
     match std::fs::metadata(out) {
         Err(_) => Ok(()),
         Ok(m) if m.is_file() && is_dataset(out) => Ok(()),
-        Ok(_) => Err(Error::Config(format!(
-            "out = {}: exists and is not a pastel-dataset file; refusing to overwrite it",
-            out.display()
-        ))),
+        Ok(_) => Err(Error::setting_value(
+            "out",
+            out.display(),
+            "exists and is not a pastel-dataset file; refusing to overwrite it",
+        )),
     }
 }
 
@@ -797,10 +804,10 @@ fn reusable(path: &Path, scenario_text: &str, config: &Config, len: usize) -> Re
         || shard.layout != config.layout()
         || shard.records.len() != len
     {
-        return Err(Error::Scenario(format!(
-            "{} was made with another scenario, seed or shard layout; remove its folder to start afresh",
-            path.display()
-        )));
+        return Err(Error::file(
+            path,
+            "made with another scenario, seed or shard layout; remove its folder to start afresh",
+        ));
     }
     Ok(true)
 }
@@ -833,8 +840,9 @@ fn reals(precision: Precision, values: impl Iterator<Item = f64>) -> (Dtype, Vec
 fn i32s(values: impl Iterator<Item = usize>) -> Result<Vec<u8>, Error> {
     let mut out = Vec::new();
     for v in values {
-        let v = i32::try_from(v)
-            .map_err(|_| Error::Config(format!("{v} does not fit the file's I32 fields")))?;
+        let v = i32::try_from(v).map_err(|_| {
+            Error::input("records", format!("{v} does not fit the file's I32 fields"))
+        })?;
         out.extend(v.to_le_bytes());
     }
     Ok(out)
@@ -969,7 +977,7 @@ fn write_file(
                 .iter()
                 .map(|r| r.perturbed.map_or(Ok(-1), i32::try_from))
                 .collect::<Result<Vec<i32>, _>>()
-                .map_err(|_| Error::Config("a perturbed step past I32".into()))?
+                .map_err(|_| Error::input("records", "a perturbed step past I32"))?
                 .into_iter()
                 .flat_map(i32::to_le_bytes)
                 .collect(),
@@ -1096,8 +1104,9 @@ fn write_file(
 /// `data.precision`.
 ///
 /// # Errors
-/// [`Error::Scenario`] if `data.scenario` does not load, [`Error::Config`] if a record's
-/// trajectory has the wrong length or a field past I32, [`Error::Io`] for file trouble.
+/// The errors of [`Scenario::from_toml`] if `data.scenario` does not load, [`Error::Input`] if
+/// a record's trajectory has the wrong length or a field past I32, [`Error::Write`] for file
+/// trouble.
 pub fn write(path: &Path, data: &Dataset) -> Result<(), Error> {
     let scenario = Scenario::from_toml(&data.scenario)?;
     let steps = scenario.dynamics.horizon as usize + 1;
@@ -1108,11 +1117,14 @@ pub fn write(path: &Path, data: &Dataset) -> Result<(), Error> {
             || r.spec >= scenario.specs.len()
             || (scenario.random_layout() && r.regions.len() != regions)
     }) {
-        return Err(Error::Config(format!(
-            "record {r}: needs {steps} states and actions, a spec index below {} and, with \
-             random layouts, {regions} regions",
-            scenario.specs.len()
-        )));
+        return Err(Error::input(
+            format!("record {r}"),
+            format!(
+                "needs {steps} states and actions, a spec index below {} and, with random \
+                 layouts, {regions} regions",
+                scenario.specs.len()
+            ),
+        ));
     }
     let provenance = Provenance {
         seed: data.seed,
@@ -1134,14 +1146,14 @@ pub fn write(path: &Path, data: &Dataset) -> Result<(), Error> {
 /// older file is refused with the reason: regenerate it).
 ///
 /// # Errors
-/// [`Error::Io`] if unreadable, [`Error::Scenario`] if it is not a `pastel-dataset/2` file or
+/// [`Error::Io`] if unreadable, [`Error::File`] if it is not a `pastel-dataset/2` file or
 /// its tensors disagree with each other.
 pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_owned(),
         source,
     })?;
-    let bad = |m: &str| Error::Scenario(format!("{}: {m}", path.display()));
+    let bad = |m: &str| Error::file(path, m);
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(&e.to_string()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
     match meta.get("format").map(String::as_str) {

@@ -246,11 +246,19 @@ pub fn roll_out(
     options: &Options,
     mut each: impl FnMut(Rollout) -> Result<(), Error>,
 ) -> Result<(), Error> {
-    if !(1..=MAX_ROLLOUTS).contains(&options.n) || options.batch == 0 {
-        return Err(Error::Config(format!(
-            "evaluate: n = {} must be in 1..={MAX_ROLLOUTS} and batch = {} positive",
-            options.n, options.batch
-        )));
+    if !(1..=MAX_ROLLOUTS).contains(&options.n) {
+        return Err(Error::setting_value(
+            "evaluate.n",
+            options.n,
+            format!("must be in 1..={MAX_ROLLOUTS}"),
+        ));
+    }
+    if options.batch == 0 {
+        return Err(Error::setting_value(
+            "evaluate.batch",
+            0,
+            "must be positive",
+        ));
     }
     let mut scenario = scenario.clone();
     match options.layout {
@@ -269,17 +277,22 @@ pub fn roll_out(
     }
     let steps = scenario.dynamics.horizon as usize + 1;
     if steps > model.max_steps() {
-        return Err(Error::Config(format!(
-            "evaluate: the scenario has {steps} samples, the model at most {}",
-            model.max_steps()
-        )));
+        return Err(Error::scenario_value(
+            "dynamics.horizon",
+            scenario.dynamics.horizon,
+            format!(
+                "{steps} samples per episode, the model reads at most {} (its max_steps)",
+                model.max_steps()
+            ),
+        ));
     }
     let mut fixed = Vec::with_capacity(spec_names.len());
     for name in spec_names {
         if !scenario.specs.contains_key(name) {
-            return Err(Error::Config(format!(
-                "evaluate: the scenario has no spec {name}"
-            )));
+            return Err(Error::scenario(
+                format!("specs.{name}"),
+                "the scenario has no spec of this name, and the model was trained on it",
+            ));
         }
         let formula = scenario.formula(name)?;
         let tokens = spec_tokens(&scenario, &formula)?;
@@ -323,9 +336,10 @@ pub fn roll_out(
 /// executed trajectory with `pastel-stl`.
 ///
 /// # Errors
-/// [`Error::Config`] for options out of range or an unknown spec, [`Error::Scenario`] if no
-/// layout or initial state can be drawn, [`Error::Model`] if the model's output cannot be read,
-/// and the model's own errors (a scenario horizon past its `max_steps`).
+/// [`Error::Setting`] for options out of range, [`Error::Scenario`] for a spec the scenario
+/// does not have, a horizon past the model's `max_steps`, or if no layout or initial state can
+/// be drawn, [`Error::TensorRead`] if the model's output cannot be read, and the model's own
+/// errors.
 pub fn evaluate(
     model: &Model,
     scenario: &Scenario,
@@ -422,7 +436,10 @@ fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollo
         let u = model
             .denormalize_actions(out.action.narrow(1, t, 1))
             .try_into_vec_as::<f32>()
-            .map_err(|e| Error::Model(format!("reading the actions: {e:?}")))?;
+            .map_err(|source| Error::TensorRead {
+                what: "the actions".into(),
+                source,
+            })?;
         for ((i, r), actuators) in rollouts.iter_mut().enumerate().zip(&mut actuators) {
             let action = actuators.execute(t, Some([u[i * 2], u[i * 2 + 1]]));
             let outcome = actuators.outcome();

@@ -129,10 +129,11 @@ impl Microlp {
             .ok()
             .filter(|_| (MIN_TIME_LIMIT_S..=MAX_TIME_LIMIT_S).contains(&seconds))
             .ok_or_else(|| {
-                Error::Scenario(format!(
-                    "expert.time_limit_s = {seconds:?}: must be in [{MIN_TIME_LIMIT_S}, \
-                     {MAX_TIME_LIMIT_S}] seconds"
-                ))
+                Error::scenario_value(
+                    "expert.time_limit_s",
+                    format!("{seconds:?}"),
+                    format!("must be in [{MIN_TIME_LIMIT_S}, {MAX_TIME_LIMIT_S}] seconds"),
+                )
             })?;
         let solver = Microlp {
             mip_gap: e.mip_gap,
@@ -146,34 +147,35 @@ impl Microlp {
     /// The settings `microlp` would refuse or panic on, as errors.
     fn check(&self) -> Result<(), Error> {
         if !(self.mip_gap.is_finite() && (0.0..=1.0).contains(&self.mip_gap)) {
-            return Err(Error::Scenario(format!(
-                "expert.mip_gap = {:?}: must be a relative gap in [0, 1]",
-                self.mip_gap
-            )));
+            return Err(Error::scenario_value(
+                "expert.mip_gap",
+                format!("{:?}", self.mip_gap),
+                "must be a relative gap in [0, 1]",
+            ));
         }
         if self.node_limit == Some(0) {
-            return Err(Error::Scenario(
-                "expert.node_limit = 0: must be at least 1".into(),
+            return Err(Error::scenario_value(
+                "expert.node_limit",
+                0,
+                "must be at least 1",
             ));
         }
         // The solver adds the limit to `Instant::now()`, which panics on overflow.
         if Instant::now().checked_add(self.time_limit).is_none() {
-            return Err(Error::Scenario(format!(
-                "time limit {:?} is past what the clock can represent",
-                self.time_limit
-            )));
+            return Err(Error::scenario_value(
+                "expert.time_limit_s",
+                format!("{:?}", self.time_limit),
+                "past what the clock can represent",
+            ));
         }
         Ok(())
     }
 
     fn time_limit_error(&self, stage: &str) -> Error {
-        Error::TimeLimit(format!(
-            "the {stage} stage passed the time cap of {:?} (expert.time_limit_s, a safety net: \
-             the node cap decides what is capped, so nothing machine-dependent is written); \
-             this machine is much slower or busier than the cap allows for, or the program is \
-             far larger than usual",
-            self.time_limit
-        ))
+        Error::TimeLimit {
+            stage: stage.into(),
+            limit: self.time_limit,
+        }
     }
 }
 
@@ -197,7 +199,7 @@ impl Solver for Microlp {
         let outcome = match encoding.feasibility.solve_with(options(None)) {
             Ok(outcome) => outcome,
             Err(microlp::Error::Infeasible) => return Ok(Err(Failure::Infeasible)),
-            Err(e) => return Err(Error::Solver(e.to_string())),
+            Err(e) => return Err(Error::Solver { source: e.into() }),
         };
         cost.add_stats(outcome.stats());
         if outcome.termination_reason() == TerminationReason::TimeLimit {
@@ -210,7 +212,7 @@ impl Solver for Microlp {
         let outcome = match encoding.problem.solve_with(options(Some(warm))) {
             Ok(outcome) => outcome,
             Err(microlp::Error::Infeasible) => return Ok(Err(Failure::Infeasible)),
-            Err(e) => return Err(Error::Solver(e.to_string())),
+            Err(e) => return Err(Error::Solver { source: e.into() }),
         };
         cost.add_stats(outcome.stats());
         match (outcome.termination_reason(), outcome) {
@@ -284,7 +286,7 @@ pub fn trajectory(
 /// (decided at compile time when the prefix alone rules φ out).
 ///
 /// # Errors
-/// As [`trajectory`], and [`Error::Scenario`] for a prefix [`micp::encode_from`] refuses
+/// As [`trajectory`], and [`Error::Input`] for a prefix [`micp::encode_from`] refuses
 /// (lengths, bounds, states that do not follow the dynamics).
 pub fn continue_from(
     scenario: &Scenario,

@@ -75,17 +75,19 @@ pub struct Files {
 /// `out-spec.onnx` (PASTEL) and `out.pstw`; `out` is a path prefix such as `models/pastel`.
 ///
 /// # Errors
-/// [`Error::Config`] if `out` names a folder (ends with a separator); as
+/// [`Error::Setting`] if `out` names a folder (ends with a separator); as
 /// [`train::load_checkpoint`]; [`Error::Write`] when a file cannot be written;
-/// [`Error::Model`] when the weights hold a NaN or infinity.
+/// [`Error::Weight`] or [`Error::Weights`] when the weights hold a NaN or infinity.
 pub fn export(checkpoint: &Path, out: &Path) -> Result<Files, Error> {
     let device = burn::tensor::Device::flex();
     let prefix = out.as_os_str().to_string_lossy();
     if prefix.ends_with(std::path::MAIN_SEPARATOR) || out.file_name().is_none() {
-        return Err(Error::Config(format!(
-            "out = {prefix}: a path prefix such as models/pastel (the files get .onnx, \
-             -spec.onnx and .pstw appended), not a folder"
-        )));
+        return Err(Error::setting_value(
+            "out",
+            &prefix,
+            "a path prefix such as models/pastel (the files get .onnx, -spec.onnx and .pstw \
+             appended), not a folder",
+        ));
     }
     let (model, meta, _scenario) = train::load_checkpoint(checkpoint, &device)?;
     let path = |suffix: &str| {
@@ -132,17 +134,20 @@ pub struct SpecInput {
 /// `tokens` padded to `capacity` rows for the spec graph of a model with `encoder`.
 ///
 /// # Errors
-/// [`Error::Config`] if the spec has more tokens than `capacity`.
+/// [`Error::Shape`] if the spec has more tokens than `capacity`.
 pub fn spec_input(
     tokens: &SpecTokens,
     capacity: usize,
     encoder: Encoder,
 ) -> Result<SpecInput, Error> {
     if tokens.len() > capacity {
-        return Err(Error::Config(format!(
-            "spec of {} tokens: the encoder reads at most {capacity}",
-            tokens.len()
-        )));
+        return Err(Error::shape(
+            "spec tokens",
+            format!(
+                "{} tokens, the encoder reads at most {capacity}",
+                tokens.len()
+            ),
+        ));
     }
     let mut values = vec![0.0_f32; capacity * SPEC_FEATURES];
     for (row, features) in values.chunks_exact_mut(SPEC_FEATURES).zip(&tokens.features) {
@@ -285,7 +290,7 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
 /// The native weight file of `model`.
 ///
 /// # Errors
-/// [`Error::Model`] when the writer refuses it (a NaN weight, a shape the header does not
+/// [`Error::Weights`] when the writer refuses it (a NaN weight, a shape the header does not
 /// imply).
 pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
     let all = tensors(model);
@@ -533,19 +538,20 @@ impl<'a> Graph<'a> {
         metadata: Vec<(String, String)>,
     ) -> Result<ModelProto, Error> {
         if let Some(missing) = self.missing {
-            return Err(Error::Model(format!(
-                "export: the graph reads `{missing}`, which the model does not hold"
-            )));
+            return Err(Error::Weight {
+                tensor: missing,
+                problem: "is read by the exported graph, but the model does not hold it".into(),
+            });
         }
         if let Some(t) = self
             .initializers
             .iter()
             .find(|t| t.float_data.iter().any(|v| !v.is_finite()))
         {
-            return Err(Error::Model(format!(
-                "export: tensor `{}` holds a NaN or infinity",
-                t.name
-            )));
+            return Err(Error::Weight {
+                tensor: t.name.clone(),
+                problem: "holds a NaN or infinity: export refuses it".into(),
+            });
         }
         Ok(ModelProto {
             ir_version: IR_VERSION,
@@ -619,7 +625,7 @@ fn metadata(model: &Model, meta: &Meta, s: &Shape) -> Vec<(String, String)> {
 /// The decode step of `model` (see the module's table).
 ///
 /// # Errors
-/// [`Error::Model`] when a weight is NaN or infinite.
+/// [`Error::Weight`] when a weight is NaN or infinite.
 pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     let weights = tensors(model);
     let s = shape(model, meta);
@@ -839,7 +845,7 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
 /// The spec encoder of a PASTEL `model` (`None` for PACT).
 ///
 /// # Errors
-/// [`Error::Model`] when a weight is NaN or infinite.
+/// [`Error::Weight`] when a weight is NaN or infinite.
 pub fn spec_graph(model: &Model, meta: &Meta) -> Result<Option<ModelProto>, Error> {
     let Some(encoder) = &model.spec_encoder else {
         return Ok(None);

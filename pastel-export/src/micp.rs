@@ -58,6 +58,36 @@ pub const PREFIX_TOLERANCE: f64 = 1e-6;
 /// may span (its big-M, `ρ_min − min`, is at most that).
 pub const MAX_BIG_M: f64 = 1e9;
 
+/// A size limit of the compiler, as [`Error::TooLarge`] names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Limit {
+    /// [`MAX_VARIABLES`].
+    Variables,
+    /// [`MAX_NONZEROS`].
+    Nonzeros,
+}
+
+impl Limit {
+    /// The limit's value.
+    pub fn max(self) -> usize {
+        match self {
+            Limit::Variables => MAX_VARIABLES,
+            Limit::Nonzeros => MAX_NONZEROS,
+        }
+    }
+}
+
+impl std::fmt::Display for Limit {
+    /// What it counts: `variables`, `constraint coefficients`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Limit::Variables => "variables",
+            Limit::Nonzeros => "constraint coefficients",
+        })
+    }
+}
+
 /// A truth value in the program: a constant, or a variable in [0, 1].
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Lit {
@@ -164,9 +194,10 @@ pub enum Presolve {
 /// Compiles `formula` for the trajectory starting at `initial` (x, y, vx, vy).
 ///
 /// # Errors
-/// [`Error::Scenario`] if `dynamics` is invalid, the formula's horizon exceeds it, or
-/// `initial` is not finite and within the bounds; [`Error::Unsupported`] for a predicate with
-/// no usable big-M; [`Error::TooLarge`] past the size limits.
+/// [`Error::Scenario`] if `dynamics` is invalid; [`Error::Input`] if the formula's horizon
+/// exceeds it, `initial` is not finite and within the bounds or `min_robustness` is not
+/// finite; [`Error::Unsupported`] for a predicate with no usable big-M; [`Error::TooLarge`]
+/// past the size limits.
 pub fn encode(
     formula: &SpecFormula,
     dynamics: &Dynamics,
@@ -193,7 +224,7 @@ pub fn encode(
 /// [`Encoding::constant`] is `Some(false)` when the prefix alone rules φ out.
 ///
 /// # Errors
-/// As [`encode`], and [`Error::Scenario`] for a prefix that is not k + 1 states and k ≤
+/// As [`encode`], and [`Error::Input`] for a prefix that is not k + 1 states and k ≤
 /// horizon actions, holds a non-finite value or one more than [`PREFIX_TOLERANCE`] outside
 /// its bounds, or whose states do not follow from the one before through the dynamics (to
 /// [`PREFIX_TOLERANCE`]).
@@ -257,36 +288,43 @@ fn check_inputs(
     dynamics.validate()?;
     let h = formula.horizon(formula.root());
     if h > dynamics.horizon {
-        return Err(Error::Scenario(format!(
-            "the formula has horizon {h} > dynamics.horizon = {}",
-            dynamics.horizon
-        )));
+        return Err(Error::input(
+            "formula",
+            format!("horizon {h} > dynamics.horizon = {}", dynamics.horizon),
+        ));
     }
     let Prefix {
         states, actions, ..
     } = prefix;
     let Some(initial) = states.first() else {
-        return Err(Error::Scenario(
-            "the prefix has no state: give at least the initial one".into(),
+        return Err(Error::input(
+            "prefix",
+            "no state; give at least the initial one",
         ));
     };
     if actions.len() + 1 != states.len() || actions.len() > dynamics.horizon as usize {
-        return Err(Error::Scenario(format!(
-            "a prefix of {} states and {} actions: need k + 1 states and k actions, with k <= \
-             dynamics.horizon = {}",
-            states.len(),
-            actions.len(),
-            dynamics.horizon
-        )));
+        return Err(Error::input(
+            "prefix",
+            format!(
+                "{} states and {} actions; need k + 1 states and k actions, with k <= \
+                 dynamics.horizon = {}",
+                states.len(),
+                actions.len(),
+                dynamics.horizon
+            ),
+        ));
     }
     let bounds = dynamics.channel_bounds();
     for (c, &v) in initial.iter().enumerate() {
         let (lo, hi) = bounds[c];
         if !(v.is_finite() && lo <= v && v <= hi) {
-            return Err(Error::Scenario(format!(
-                "initial {} = {v:?} is not finite and within [{lo:?}, {hi:?}]",
-                CHANNELS[c]
-            )));
+            return Err(Error::input(
+                "initial state",
+                format!(
+                    "{} = {v:?} is not finite and within [{lo:?}, {hi:?}]",
+                    CHANNELS[c]
+                ),
+            ));
         }
     }
     let tol = PREFIX_TOLERANCE;
@@ -295,11 +333,13 @@ fn check_inputs(
         if v.is_finite() && lo - tol <= v && v <= hi + tol {
             Ok(())
         } else {
-            Err(Error::Scenario(format!(
-                "prefix {what} at t = {t}: {} = {v:?} is not finite and within [{lo:?}, {hi:?}] \
-                 (± {tol:e})",
-                CHANNELS[c]
-            )))
+            Err(Error::input(
+                format!("prefix {what} at t = {t}"),
+                format!(
+                    "{} = {v:?} is not finite and within [{lo:?}, {hi:?}] (± {tol:e})",
+                    CHANNELS[c]
+                ),
+            ))
         }
     };
     for (t, (pair, action)) in states.windows(2).zip(actions).enumerate() {
@@ -311,20 +351,20 @@ fn check_inputs(
         }
         let next = dynamics.step(pair[0], *action);
         if let Some(c) = (0..4).find(|&c| (next[c] - pair[1][c]).abs() > tol) {
-            return Err(Error::Scenario(format!(
-                "prefix state at t = {}: {} = {:?}, but the dynamics give {:?} from the state \
-                 and action at t = {t}",
-                t + 1,
-                CHANNELS[c],
-                pair[1][c],
-                next[c]
-            )));
+            return Err(Error::input(
+                format!("prefix state at t = {}", t + 1),
+                format!(
+                    "{} = {:?}, but the dynamics give {:?} from the state and action at t = {t}",
+                    CHANNELS[c], pair[1][c], next[c]
+                ),
+            ));
         }
     }
     if !min_robustness.is_finite() {
-        return Err(Error::Scenario(format!(
-            "min_robustness = {min_robustness:?} is not finite"
-        )));
+        return Err(Error::input(
+            "min_robustness",
+            format!("{min_robustness:?} is not finite"),
+        ));
     }
     Ok(())
 }
@@ -539,10 +579,8 @@ impl Compiler<'_> {
     /// conjunction of predicates only is a box with one binary.
     fn junction(&mut self, id: NodeId, positive: bool, t: usize) -> Result<Lit, Error> {
         let Some((and, operands)) = self.operands(id) else {
-            return Err(Error::Unsupported(format!(
-                "node {:?} is not a conjunction or disjunction",
-                self.formula.node(id)
-            )));
+            let node = format!("node {:?}", self.formula.node(id));
+            return Err(self.refuse_as(id, node, "is not a conjunction or disjunction"));
         };
         if and && positive && self.is_box(id) {
             return self.boxed(id, t);
@@ -602,21 +640,20 @@ impl Compiler<'_> {
         };
         match (lo, hi) {
             (Some(lo), Some(hi)) if lo <= hi && hi <= self.last => Ok((lo, hi)),
-            _ => Err(Error::Scenario(format!(
-                "a window of the formula at t = {t} leaves the trajectory of {} samples",
-                self.last + 1
-            ))),
+            _ => Err(Error::input(
+                "formula",
+                format!(
+                    "a window at t = {t} leaves the trajectory of {} samples",
+                    self.last + 1
+                ),
+            )),
         }
     }
 
     fn var(&mut self, cost: f64, range: (f64, f64)) -> Result<Variable, Error> {
         self.size.variables += 1;
         if self.size.variables > MAX_VARIABLES {
-            return Err(Error::TooLarge(format!(
-                "the program needs more than {MAX_VARIABLES} variables over {} samples: \
-                 shorten the horizon or the spec's windows",
-                self.last + 1
-            )));
+            return Err(self.too_large(Limit::Variables));
         }
         Ok(self.problem.add_var(cost, range))
     }
@@ -624,9 +661,7 @@ impl Compiler<'_> {
     fn binary(&mut self) -> Result<Variable, Error> {
         self.size.variables += 1;
         if self.size.variables > MAX_VARIABLES {
-            return Err(Error::TooLarge(format!(
-                "the program needs more than {MAX_VARIABLES} variables"
-            )));
+            return Err(self.too_large(Limit::Variables));
         }
         self.binaries += 1;
         Ok(self.problem.add_binary_var(0.0))
@@ -652,18 +687,17 @@ impl Compiler<'_> {
         }
         merged.retain(|&(_, a)| a != 0.0);
         if !rhs.is_finite() || merged.iter().any(|&(_, a)| !a.is_finite()) {
-            return Err(Error::Unsupported(format!(
-                "a constraint with a non-finite coefficient or bound ({merged:?} vs {rhs})"
-            )));
+            return Err(Error::Unsupported {
+                construct: "a constraint".into(),
+                at: None,
+                reason: format!("has a non-finite coefficient or bound ({merged:?} vs {rhs})"),
+                caret: None,
+            });
         }
         self.size.constraints += 1;
         self.size.nonzeros += merged.len();
         if self.size.nonzeros > MAX_NONZEROS {
-            return Err(Error::TooLarge(format!(
-                "the program needs more than {MAX_NONZEROS} constraint coefficients over {} \
-                 samples: shorten the horizon or the spec's windows",
-                self.last + 1
-            )));
+            return Err(self.too_large(Limit::Nonzeros));
         }
         self.problem.add_constraint(merged, op, rhs);
         Ok(())
@@ -672,14 +706,30 @@ impl Compiler<'_> {
     /// An error about the predicate at `id`: its byte offset, `what`, then a caret under it
     /// in the spec's text when the compiler has it.
     fn refuse(&self, id: NodeId, what: &str) -> Error {
+        self.refuse_as(id, "the predicate".into(), what)
+    }
+
+    /// [`Error::Unsupported`] for `construct` at `id`, with a caret when the compiler has the
+    /// spec's text.
+    fn refuse_as(&self, id: NodeId, construct: String, reason: &str) -> Error {
         let offset = self.formula.offset(id);
-        Error::Unsupported(match self.source {
-            Some(text) => format!(
-                "the predicate at byte {offset} {what} {}",
-                Caret::new(text, offset, 1)
-            ),
-            None => format!("the predicate at byte {offset} {what}"),
-        })
+        Error::Unsupported {
+            construct,
+            at: Some(offset),
+            reason: reason.into(),
+            caret: self
+                .source
+                .map(|text| Caret::new(text, offset, 1).to_string()),
+        }
+    }
+
+    /// [`Error::TooLarge`] for `limit` over this trajectory.
+    fn too_large(&self, limit: Limit) -> Error {
+        Error::TooLarge {
+            limit,
+            max: limit.max(),
+            samples: self.last + 1,
+        }
     }
 
     /// Predicate `p` (node `id`) in polarity `positive` at time `t`: decided by the bounds

@@ -132,9 +132,11 @@ impl Config {
     /// Checks every field's range.
     ///
     /// # Errors
-    /// [`Error::Config`] naming the field and its range.
+    /// [`Error::Setting`] naming the field (`model.d_model`) and its range.
     pub fn validate(&self) -> Result<(), Error> {
-        let bad = |m: String| Err(Error::Config(format!("model: {m}")));
+        let bad = |name: &str, value: String, rule: String| {
+            Err(Error::setting_value(format!("model.{name}"), value, rule))
+        };
         for (name, value, max) in [
             ("d_model", self.d_model, 4096),
             ("n_layers", self.n_layers, 64),
@@ -143,23 +145,29 @@ impl Config {
             ("max_spec_tokens", self.max_spec_tokens, 4096),
         ] {
             if !(1..=max).contains(&value) {
-                return bad(format!("{name} = {value}: must be in 1..={max}"));
+                return bad(name, value.to_string(), format!("must be in 1..={max}"));
             }
         }
         if self.encoder_layers > 64 {
-            return bad(format!(
-                "encoder_layers = {}: must be in 0..=64",
-                self.encoder_layers
-            ));
+            return bad(
+                "encoder_layers",
+                self.encoder_layers.to_string(),
+                "must be in 0..=64".into(),
+            );
         }
         if !self.d_model.is_multiple_of(self.n_heads) {
-            return bad(format!(
-                "n_heads = {} does not divide d_model = {}",
-                self.n_heads, self.d_model
-            ));
+            return bad(
+                "n_heads",
+                self.n_heads.to_string(),
+                format!("must divide model.d_model = {}", self.d_model),
+            );
         }
         if !(self.dropout.is_finite() && (0.0..1.0).contains(&self.dropout)) {
-            return bad(format!("dropout = {:?}: must be in [0, 1)", self.dropout));
+            return bad(
+                "dropout",
+                format!("{:?}", self.dropout),
+                "must be in [0, 1)".into(),
+            );
         }
         Ok(())
     }
@@ -196,7 +204,7 @@ impl Normalization {
     /// sample; a sample of weight 0 is left out).
     ///
     /// # Errors
-    /// [`Error::Config`] if the weights sum to zero or a value is not finite.
+    /// [`Error::Input`] if the weights sum to zero or a value is not finite.
     pub fn fit(
         states: &[[f32; STATE_DIM]],
         actions: &[[f32; ACTION_DIM]],
@@ -227,7 +235,7 @@ impl Normalization {
             let mean = mean.map(|m| m as f32);
             (mean.iter().chain(&scale).all(|x| x.is_finite())).then_some((mean, scale))
         }
-        let bad = || Error::Config("normalization: no weighted, finite samples".into());
+        let bad = || Error::input("normalization", "no weighted, finite samples");
         let (state_mean, state_scale) = moments(states, weights).ok_or_else(bad)?;
         let (action_mean, action_scale) = moments(actions, weights).ok_or_else(bad)?;
         Ok(Normalization {
@@ -673,8 +681,8 @@ impl Model {
     /// A model with fresh weights drawn from `seed`, on `device`.
     ///
     /// # Errors
-    /// [`Error::Config`] if `config` breaks a rule of [`Config::validate`], or `norm` holds a
-    /// scale that is not positive and finite.
+    /// [`Error::Setting`] if `config` breaks a rule of [`Config::validate`], [`Error::Input`] if
+    /// `norm` holds a scale that is not positive and finite.
     pub fn new(
         config: &Config,
         norm: &Normalization,
@@ -685,9 +693,10 @@ impl Model {
         let mut scales = norm.state_scale.iter().chain(&norm.action_scale);
         let mut means = norm.state_mean.iter().chain(&norm.action_mean);
         if !scales.all(|s| s.is_finite() && *s > 0.0) || !means.all(|m| m.is_finite()) {
-            return Err(Error::Config(format!(
-                "normalization {norm:?}: scales must be positive and finite, means finite"
-            )));
+            return Err(Error::input(
+                "normalization",
+                format!("{norm:?}: scales must be positive and finite, means finite"),
+            ));
         }
         let mut init = Init {
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -757,7 +766,7 @@ impl Model {
     /// The whole model on one batch.
     ///
     /// # Errors
-    /// [`Error::Config`] if the batch has more timesteps than `max_steps`, more spec tokens
+    /// [`Error::Shape`] if the batch has more timesteps than `max_steps`, more spec tokens
     /// than the encoder's positions, or shapes that disagree.
     pub fn forward(&self, input: &Input) -> Result<Output, Error> {
         let spec = &input.spec;
@@ -768,18 +777,22 @@ impl Model {
                 .as_ref()
                 .map_or(0, |e| e.pos.val().dims()[0]);
             if s > max || spec.pad.dims() != [b, s] || spec.adjacency.dims() != [b, s, s] {
-                return Err(Error::Config(format!(
-                    "spec tokens {:?} with padding {:?} and adjacency {:?}: at most {max} \
-                     tokens, shapes must agree",
-                    spec.tokens.dims(),
-                    spec.pad.dims(),
-                    spec.adjacency.dims()
-                )));
+                return Err(Error::shape(
+                    "spec tokens",
+                    format!(
+                        "{:?} with padding {:?} and adjacency {:?}: at most {max} tokens, shapes \
+                         must agree",
+                        spec.tokens.dims(),
+                        spec.pad.dims(),
+                        spec.adjacency.dims()
+                    ),
+                ));
             }
             if s_dim != SPEC_FEATURES {
-                return Err(Error::Config(format!(
-                    "spec tokens have {s_dim} features, the model reads {SPEC_FEATURES}"
-                )));
+                return Err(Error::shape(
+                    "spec tokens",
+                    format!("{s_dim} features, the model reads {SPEC_FEATURES}"),
+                ));
             }
         }
         self.decode(&input.states, &input.actions, self.encode_spec(spec))
@@ -803,17 +816,21 @@ impl Model {
             || sd != STATE_DIM
             || ad != ACTION_DIM
         {
-            return Err(Error::Config(format!(
-                "states {:?} and actions {:?}: need (b, t, {STATE_DIM}) and (b, t, {ACTION_DIM}) \
-                 with 1 <= t <= {}",
-                states.dims(),
-                actions.dims(),
-                self.max_steps()
-            )));
+            return Err(Error::shape(
+                "states and actions",
+                format!(
+                    "{:?} and {:?}: need (b, t, {STATE_DIM}) and (b, t, {ACTION_DIM}) with 1 <= t \
+                     <= {}",
+                    states.dims(),
+                    actions.dims(),
+                    self.max_steps()
+                ),
+            ));
         }
         if self.is_pastel() && spec.as_ref().is_none_or(|e| e.dims()[0] != b) {
-            return Err(Error::Config(
-                "PASTEL needs one spec embedding per sequence".into(),
+            return Err(Error::shape(
+                "spec embedding",
+                "PASTEL needs one per sequence",
             ));
         }
         let k = self.tokens_per_step;
@@ -883,10 +900,10 @@ impl Model {
     pub fn loss(&self, input: &Input, mask: &Tensor<2>, spec_weight: f32) -> Result<Loss, Error> {
         let [b, t, _] = input.states.dims();
         if mask.dims() != [b, t] || t < 2 {
-            return Err(Error::Config(format!(
-                "mask {:?}: need (b, t) = ({b}, {t}) with t >= 2",
-                mask.dims()
-            )));
+            return Err(Error::shape(
+                "mask",
+                format!("{:?}: need (b, t) = ({b}, {t}) with t >= 2", mask.dims()),
+            ));
         }
         let out = self.forward(input)?;
         let m = t - 1;

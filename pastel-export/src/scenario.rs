@@ -147,14 +147,18 @@ impl Region {
             .iter()
             .all(|e| e.is_finite() && e.abs() <= MAX_MAGNITUDE)
         {
-            return Err(Error::Scenario(format!(
-                "{field} = {self}: every edge must be finite and within ±{MAX_MAGNITUDE:e}"
-            )));
+            return Err(Error::scenario_value(
+                field,
+                self,
+                format!("every edge must be finite and within ±{MAX_MAGNITUDE:e}"),
+            ));
         }
         if !(self.x0 < self.x1 && self.y0 < self.y1) {
-            return Err(Error::Scenario(format!(
-                "{field} = {self} is empty: need x0 < x1 and y0 < y1 ([x0, x1, y0, y1])"
-            )));
+            return Err(Error::scenario_value(
+                field,
+                self,
+                "the box is empty: need x0 < x1 and y0 < y1 ([x0, x1, y0, y1])",
+            ));
         }
         Ok(())
     }
@@ -237,17 +241,19 @@ impl Dynamics {
     /// [`Error::Scenario`] naming the first field that breaks its rule.
     pub fn validate(&self) -> Result<(), Error> {
         if !(1..=MAX_HORIZON).contains(&self.horizon) {
-            return Err(Error::Scenario(format!(
-                "dynamics.horizon = {}: must be in 1..={MAX_HORIZON}",
-                self.horizon
-            )));
+            return Err(Error::scenario_value(
+                "dynamics.horizon",
+                self.horizon,
+                format!("must be in 1..={MAX_HORIZON}"),
+            ));
         }
         for (field, value) in [("max_speed", self.max_speed), ("max_accel", self.max_accel)] {
             if !(value.is_finite() && value > 0.0 && value <= MAX_MAGNITUDE) {
-                return Err(Error::Scenario(format!(
-                    "dynamics.{field} = {value:?}: must be finite, positive and at most \
-                     {MAX_MAGNITUDE:e}"
-                )));
+                return Err(Error::scenario_value(
+                    format!("dynamics.{field}"),
+                    format!("{value:?}"),
+                    format!("must be finite, positive and at most {MAX_MAGNITUDE:e}"),
+                ));
             }
         }
         self.workspace.validate("dynamics.workspace")
@@ -393,21 +399,34 @@ fn check_name(table: &str, name: &str) -> Result<(), Error> {
         .is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
         && chars.all(|c| c.is_ascii_alphanumeric() || c == '_');
     if !identifier || KEYWORDS.contains(&name) || CHANNELS.contains(&name) {
-        return Err(Error::Scenario(format!(
-            "{table}.{name:?}: a name must be an identifier ([A-Za-z_][A-Za-z0-9_]*) that is \
-             not a keyword of the STL dialect nor a channel ({})",
-            CHANNELS.join(", ")
-        )));
+        return Err(Error::scenario(
+            format!("{table}.{name:?}"),
+            format!(
+                "a name must be an identifier ([A-Za-z_][A-Za-z0-9_]*) that is not a keyword of \
+                 the STL dialect nor a channel ({})",
+                CHANNELS.join(", ")
+            ),
+        ));
     }
     Ok(())
 }
 
-/// A uniform draw from `[lo, hi]`, checked so that `rand` cannot panic.
-fn uniform(rng: &mut impl Rng, lo: f64, hi: f64, what: &str) -> Result<f64, Error> {
+/// [`Error::Scenario`] for a spec name the scenario does not have.
+fn no_spec(name: &str) -> Error {
+    Error::scenario(
+        format!("specs.{name}"),
+        "the scenario has no spec of this name",
+    )
+}
+
+/// A uniform draw from `[lo, hi]` for scenario field `field`, checked so that `rand` cannot
+/// panic.
+fn uniform(rng: &mut impl Rng, lo: f64, hi: f64, field: &str) -> Result<f64, Error> {
     if !(lo.is_finite() && hi.is_finite() && lo <= hi && (hi - lo).is_finite()) {
-        return Err(Error::Scenario(format!(
-            "{what}: cannot draw uniformly from [{lo:?}, {hi:?}]"
-        )));
+        return Err(Error::scenario(
+            field,
+            format!("cannot draw uniformly from [{lo:?}, {hi:?}]"),
+        ));
     }
     Ok(rng.random_range(lo..=hi))
 }
@@ -445,7 +464,7 @@ impl Scenario {
     /// Reads a scenario file's text: at most [`MAX_SCENARIO_BYTES`], UTF-8.
     ///
     /// # Errors
-    /// [`Error::Io`] if unreadable or not UTF-8, [`Error::Scenario`] if too large.
+    /// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if too large.
     pub fn read_text(path: &Path) -> Result<String, Error> {
         let io = |source| Error::Io {
             path: path.to_owned(),
@@ -457,10 +476,10 @@ impl Scenario {
             .read_to_string(&mut text)
             .map_err(io)?;
         if text.len() > MAX_SCENARIO_BYTES {
-            return Err(Error::Scenario(format!(
-                "{}: larger than {MAX_SCENARIO_BYTES} bytes",
-                path.display()
-            )));
+            return Err(Error::file(
+                path,
+                format!("larger than {MAX_SCENARIO_BYTES} bytes, the limit of a scenario file"),
+            ));
         }
         Ok(text)
     }
@@ -476,14 +495,16 @@ impl Scenario {
     /// Parses and validates scenario TOML (see the module docs for the rules).
     ///
     /// # Errors
-    /// [`Error::Scenario`] naming the field and the rule (unknown keys included),
-    /// [`Error::Spec`] for a spec that does not parse, [`Error::Unsupported`] or
-    /// [`Error::TooLarge`] (with the spec's name) for one the compiler refuses.
+    /// [`Error::Scenario`] naming the field and the rule, [`Error::Toml`] for text that is not
+    /// TOML of the scenario's shape (unknown keys included), [`Error::Spec`] for a spec that
+    /// does not parse, and the compiler's errors for one it refuses ([`Error::Unsupported`],
+    /// [`Error::TooLarge`]) in an [`Error::In`] naming the spec (`specs.phi1`).
     pub fn from_toml(text: &str) -> Result<Self, Error> {
         if text.len() > MAX_SCENARIO_BYTES {
-            return Err(Error::Scenario(format!(
-                "the text is larger than {MAX_SCENARIO_BYTES} bytes"
-            )));
+            return Err(Error::scenario(
+                "",
+                format!("the text is larger than {MAX_SCENARIO_BYTES} bytes"),
+            ));
         }
         let scenario: Scenario = toml::from_str(text).map_err(Error::Toml)?;
         scenario.validate()?;
@@ -499,143 +520,182 @@ impl Scenario {
         let d = &self.dynamics;
         d.validate()?;
         let w = d.workspace;
-        let bad = |m: String| Err(Error::Scenario(m));
+        let bad = |field: &str, value: Option<String>, rule: String| {
+            Err(Error::Scenario {
+                field: field.into(),
+                value,
+                rule,
+            })
+        };
         if self.regions.len() > MAX_REGIONS {
-            return bad(format!(
-                "regions: {} regions, at most {MAX_REGIONS} (each becomes a `let` of every spec)",
-                self.regions.len()
-            ));
+            return bad(
+                "regions",
+                None,
+                format!(
+                    "{} regions, at most {MAX_REGIONS} (each becomes a `let` of every spec)",
+                    self.regions.len()
+                ),
+            );
         }
         for (name, r) in &self.regions {
             check_name("regions", name)?;
-            r.validate(&format!("regions.{name}"))?;
+            let field = format!("regions.{name}");
+            r.validate(&field)?;
             if !(w.contains(r.x0, r.y0) && w.contains(r.x1, r.y1)) {
-                return bad(format!(
-                    "regions.{name} = {r} leaves the workspace {w} (dynamics.workspace)"
-                ));
+                return bad(
+                    &field,
+                    Some(r.to_string()),
+                    format!("leaves the workspace {w} (dynamics.workspace)"),
+                );
             }
         }
         let [vx, vy] = self.initial.velocity;
         if !(vx.is_finite() && vy.is_finite() && vx.abs() <= d.max_speed && vy.abs() <= d.max_speed)
         {
-            return bad(format!(
-                "initial.velocity = [{vx:?}, {vy:?}]: each component must be finite and within \
-                 ±dynamics.max_speed = {}",
-                d.max_speed
-            ));
+            return bad(
+                "initial.velocity",
+                Some(format!("[{vx:?}, {vy:?}]")),
+                format!(
+                    "each component must be finite and within ±dynamics.max_speed = {}",
+                    d.max_speed
+                ),
+            );
         }
         if let Some(l) = &self.layout {
             let [lo, hi] = l.side;
             let room = (w.x1 - w.x0).min(w.y1 - w.y0);
             if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi && hi < room) {
-                return bad(format!(
-                    "layout.side = [{lo:?}, {hi:?}]: need 0 < side[0] <= side[1] < {room} (the \
-                     workspace's smaller side)"
-                ));
+                return bad(
+                    "layout.side",
+                    Some(format!("[{lo:?}, {hi:?}]")),
+                    format!("need 0 < side[0] <= side[1] < {room} (the workspace's smaller side)"),
+                );
             }
             if !(l.gap.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&l.gap)) {
-                return bad(format!(
-                    "layout.gap = {:?}: must be finite and in [0, {MAX_MAGNITUDE:e}]",
-                    l.gap
-                ));
+                return bad(
+                    "layout.gap",
+                    Some(format!("{:?}", l.gap)),
+                    format!("must be finite and in [0, {MAX_MAGNITUDE:e}]"),
+                );
             }
         }
         let free_needed = (1.0 - MIN_FREE_FRACTION) * w.area();
         let boxes: Vec<Region> = self.regions.values().copied().collect();
         let covered = covered_area(w, &boxes);
         if covered > free_needed {
-            return bad(format!(
-                "regions cover {:.2}% of the workspace: initial states are drawn outside every \
-                 region, and at least {}% of it must be free",
-                100.0 * covered / w.area(),
-                100.0 * MIN_FREE_FRACTION
-            ));
+            return bad(
+                "regions",
+                None,
+                format!(
+                    "the regions cover {:.2}% of the workspace: initial states are drawn outside \
+                     every region, and at least {}% of it must be free",
+                    100.0 * covered / w.area(),
+                    100.0 * MIN_FREE_FRACTION
+                ),
+            );
         }
         if let Some(l) = self.layout.as_ref().filter(|l| l.random) {
             let count = self.regions.len();
             if count as f64 * l.side[1] * l.side[1] > free_needed {
-                return bad(format!(
-                    "layout.side = [{:?}, {:?}]: {count} boxes of side up to {:?} may cover more \
-                     than {}% of the workspace, and initial states are drawn outside every box",
-                    l.side[0],
-                    l.side[1],
-                    l.side[1],
-                    100.0 * (1.0 - MIN_FREE_FRACTION)
-                ));
+                return bad(
+                    "layout.side",
+                    Some(format!("[{:?}, {:?}]", l.side[0], l.side[1])),
+                    format!(
+                        "{count} boxes of side up to {:?} may cover more than {}% of the \
+                         workspace, and initial states are drawn outside every box",
+                        l.side[1],
+                        100.0 * (1.0 - MIN_FREE_FRACTION)
+                    ),
+                );
             }
         }
         let e = &self.expert;
         if !(e.min_robustness.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&e.min_robustness)) {
-            return bad(format!(
-                "expert.min_robustness = {:?}: must be finite and in [0, {MAX_MAGNITUDE:e}]",
-                e.min_robustness
-            ));
+            return bad(
+                "expert.min_robustness",
+                Some(format!("{:?}", e.min_robustness)),
+                format!("must be finite and in [0, {MAX_MAGNITUDE:e}]"),
+            );
         }
         if !(e.mip_gap.is_finite() && (0.0..=1.0).contains(&e.mip_gap)) {
-            return bad(format!(
-                "expert.mip_gap = {:?}: must be a relative gap in [0, 1]",
-                e.mip_gap
-            ));
+            return bad(
+                "expert.mip_gap",
+                Some(format!("{:?}", e.mip_gap)),
+                "must be a relative gap in [0, 1]".into(),
+            );
         }
         if e.node_limit == Some(0) {
-            return bad("expert.node_limit = 0: must be at least 1 (or left out: no cap)".into());
+            return bad(
+                "expert.node_limit",
+                Some("0".into()),
+                "must be at least 1 (or left out: no cap)".into(),
+            );
         }
         if !(MIN_TIME_LIMIT_S..=MAX_TIME_LIMIT_S).contains(&e.time_limit_s) {
-            return bad(format!(
-                "expert.time_limit_s = {:?}: must be in [{MIN_TIME_LIMIT_S}, {MAX_TIME_LIMIT_S}] \
-                 seconds (a millisecond to a day)",
-                e.time_limit_s
-            ));
+            return bad(
+                "expert.time_limit_s",
+                Some(format!("{:?}", e.time_limit_s)),
+                format!(
+                    "must be in [{MIN_TIME_LIMIT_S}, {MAX_TIME_LIMIT_S}] seconds (a millisecond \
+                     to a day)"
+                ),
+            );
         }
         let r = &self.recovery;
         if !(r.scale.is_finite() && r.scale > 0.0 && r.scale <= MAX_RECOVERY_SCALE) {
-            return bad(format!(
-                "recovery.scale = {:?}: must be finite and in (0, {MAX_RECOVERY_SCALE}] (a \
-                 fraction of dynamics.max_accel)",
-                r.scale
-            ));
+            return bad(
+                "recovery.scale",
+                Some(format!("{:?}", r.scale)),
+                format!(
+                    "must be finite and in (0, {MAX_RECOVERY_SCALE}] (a fraction of \
+                     dynamics.max_accel)"
+                ),
+            );
         }
         if !(r.min_robustness.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&r.min_robustness)) {
-            return bad(format!(
-                "recovery.min_robustness = {:?}: must be finite and in [0, {MAX_MAGNITUDE:e}]",
-                r.min_robustness
-            ));
+            return bad(
+                "recovery.min_robustness",
+                Some(format!("{:?}", r.min_robustness)),
+                format!("must be finite and in [0, {MAX_MAGNITUDE:e}]"),
+            );
         }
         if !(1..=MAX_RECOVERY_ATTEMPTS).contains(&r.attempts) {
-            return bad(format!(
-                "recovery.attempts = {}: must be in 1..={MAX_RECOVERY_ATTEMPTS}",
-                r.attempts
-            ));
+            return bad(
+                "recovery.attempts",
+                Some(r.attempts.to_string()),
+                format!("must be in 1..={MAX_RECOVERY_ATTEMPTS}"),
+            );
         }
         if self.specs.is_empty() {
-            return bad("specs: the table is empty; give at least one spec".into());
+            return bad(
+                "specs",
+                None,
+                "the table is empty; give at least one spec".into(),
+            );
         }
         if self.specs.len() > MAX_SPECS {
-            return bad(format!(
-                "specs: {} specs, at most {MAX_SPECS}",
-                self.specs.len()
-            ));
+            return bad(
+                "specs",
+                None,
+                format!("{} specs, at most {MAX_SPECS}", self.specs.len()),
+            );
         }
         // The compiler's structure does not depend on the initial position: the middle of the
         // workspace stands for any.
         let centre = [(w.x0 + w.x1) / 2.0, (w.y0 + w.y1) / 2.0, vx, vy];
         for name in self.specs.keys() {
             check_name("specs", name)?;
+            let field = format!("specs.{name}");
             let phi = self.formula(name)?;
             let h = phi.horizon(phi.root());
             if h > d.horizon {
-                return bad(format!(
-                    "specs.{name} has horizon {h} > {} (dynamics.horizon)",
-                    d.horizon
-                ));
+                return bad(
+                    &field,
+                    None,
+                    format!("horizon {h} > {} (dynamics.horizon)", d.horizon),
+                );
             }
             let text = self.spec_text(name)?;
-            let named = |e: Error| match e {
-                Error::Unsupported(m) => Error::Unsupported(format!("specs.{name}: {m}")),
-                Error::TooLarge(m) => Error::TooLarge(format!("specs.{name}: {m}")),
-                Error::Scenario(m) => Error::Scenario(format!("specs.{name}: {m}")),
-                other => other,
-            };
             let encoding = crate::micp::encode_in(
                 &phi,
                 Some(&text),
@@ -645,14 +705,18 @@ impl Scenario {
                 self.expert.min_robustness,
                 crate::micp::Presolve::Structural,
             )
-            .map_err(named)?;
+            .map_err(|e| e.within(&field))?;
             if encoding.constant == Some(false) {
-                return bad(format!(
-                    "specs.{name}: no trajectory within the bounds can satisfy it with robustness \
-                     >= expert.min_robustness = {} (its predicates are decided false by the \
-                     workspace, speed and acceleration bounds)",
-                    self.expert.min_robustness
-                ));
+                return bad(
+                    &field,
+                    None,
+                    format!(
+                        "no trajectory within the bounds can satisfy it with robustness >= \
+                         expert.min_robustness = {} (its predicates are decided false by the \
+                         workspace, speed and acceleration bounds)",
+                        self.expert.min_robustness
+                    ),
+                );
             }
         }
         Ok(())
@@ -671,10 +735,7 @@ impl Scenario {
     /// # Errors
     /// [`Error::Scenario`] for an unknown name.
     pub fn spec_text_in(&self, name: &str, layout: &Layout) -> Result<String, Error> {
-        let formula = self
-            .specs
-            .get(name)
-            .ok_or_else(|| Error::Scenario(format!("no spec named {name}")))?;
+        let formula = self.specs.get(name).ok_or_else(|| no_spec(name))?;
         let mut text = region_lets(layout);
         text.push_str(formula);
         Ok(text)
@@ -685,10 +746,7 @@ impl Scenario {
     /// # Errors
     /// As [`Scenario::spec_of`].
     pub fn spec(&self, name: &str) -> Result<ScenarioSpec, Error> {
-        let text = self
-            .specs
-            .get(name)
-            .ok_or_else(|| Error::Scenario(format!("no spec named {name}")))?;
+        let text = self.specs.get(name).ok_or_else(|| no_spec(name))?;
         self.spec_of(name, text, &self.regions)
     }
 
@@ -751,8 +809,8 @@ impl Scenario {
             for _ in self.regions.keys() {
                 let sx = uniform(rng, lo, hi, "layout.side")?;
                 let sy = uniform(rng, lo, hi, "layout.side")?;
-                let x0 = uniform(rng, w.x0, w.x1 - sx, "layout in the workspace")?;
-                let y0 = uniform(rng, w.y0, w.y1 - sy, "layout in the workspace")?;
+                let x0 = uniform(rng, w.x0, w.x1 - sx, "layout")?;
+                let y0 = uniform(rng, w.y0, w.y1 - sy, "layout")?;
                 let r = Region {
                     x0,
                     x1: x0 + sx,
@@ -769,12 +827,15 @@ impl Scenario {
             }
             return Ok(self.regions.keys().cloned().zip(placed).collect());
         }
-        Err(Error::Scenario(format!(
-            "layout: no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in the \
-             workspace in {LAYOUT_TRIES} tries (make layout.side or layout.gap smaller)",
-            self.regions.len(),
-            config.gap
-        )))
+        Err(Error::scenario(
+            "layout",
+            format!(
+                "no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in the \
+                 workspace in {LAYOUT_TRIES} tries (make layout.side or layout.gap smaller)",
+                self.regions.len(),
+                config.gap
+            ),
+        ))
     }
 
     /// Draws an initial state: position uniform in the workspace outside every region,
@@ -806,11 +867,14 @@ impl Scenario {
             }
         }
         let boxes: Vec<Region> = layout.values().copied().collect();
-        Err(Error::Scenario(format!(
-            "initial: no position outside every region in {INITIAL_TRIES} uniform draws over the \
-             workspace (the regions cover {:.3}% of it)",
-            100.0 * covered_area(w, &boxes) / w.area()
-        )))
+        Err(Error::scenario(
+            "initial",
+            format!(
+                "no position outside every region in {INITIAL_TRIES} uniform draws over the \
+                 workspace (the regions cover {:.3}% of it)",
+                100.0 * covered_area(w, &boxes) / w.area()
+            ),
+        ))
     }
 }
 
@@ -844,7 +908,7 @@ mod tests {
             (
                 "R1 = [1.0, 3.0, 7.0, 9.0]",
                 "R1 = [3.0, 1.0, 7.0, 9.0]",
-                "regions.R1 = [3.0, 1.0, 7.0, 9.0] is empty",
+                "regions.R1 = [3.0, 1.0, 7.0, 9.0]: the box is empty",
             ),
             (
                 "R1 = [1.0, 3.0, 7.0, 9.0]",

@@ -123,13 +123,14 @@ impl Settings {
     /// Checks each field's range.
     ///
     /// # Errors
-    /// [`Error::Config`] naming the field and its range.
+    /// [`Error::Setting`] naming the field and its range.
     pub fn validate(&self) -> Result<(), Error> {
         self.model.validate()?;
         self.dagger.validate()?;
-        let bad = |m: String| Err(Error::Config(m));
+        let bad =
+            |name: &str, value: String, rule: String| Err(Error::setting_value(name, value, rule));
         if self.data.is_empty() {
-            return bad("data: give at least one dataset file".into());
+            return Err(Error::setting("data", "give at least one dataset file"));
         }
         for (name, v, max) in [
             ("epochs", self.epochs, 1_000_000),
@@ -138,24 +139,32 @@ impl Settings {
             ("keep", self.keep, 1_000_000),
         ] {
             if !(1..=max).contains(&v) {
-                return bad(format!("{name} = {v}: must be in 1..={max}"));
+                return bad(name, v.to_string(), format!("must be in 1..={max}"));
             }
         }
         if self.per_spec == Some(0) {
-            return bad("per_spec = 0: keep at least one trajectory per spec".into());
+            return bad(
+                "per_spec",
+                "0".into(),
+                "keep at least one trajectory per spec".into(),
+            );
         }
         if self.eval_n > evaluate::MAX_ROLLOUTS {
-            return bad(format!(
-                "eval_n = {}: must be in 0..={}",
-                self.eval_n,
-                evaluate::MAX_ROLLOUTS
-            ));
+            return bad(
+                "eval_n",
+                self.eval_n.to_string(),
+                format!("must be in 0..={}", evaluate::MAX_ROLLOUTS),
+            );
         }
         let unit = |name: &str, v: f64| -> Result<(), Error> {
             if v.is_finite() && (0.0..=1.0).contains(&v) {
                 Ok(())
             } else {
-                Err(Error::Config(format!("{name} = {v:?}: must be in [0, 1]")))
+                Err(Error::setting_value(
+                    name,
+                    format!("{v:?}"),
+                    "must be in [0, 1]",
+                ))
             }
         };
         unit("min_lr_fraction", self.min_lr_fraction)?;
@@ -169,7 +178,11 @@ impl Settings {
             ("spec_weight", f64::from(self.spec_weight)),
         ] {
             if !(v.is_finite() && (0.0..=1e3).contains(&v)) {
-                return bad(format!("{name} = {v:?}: must be finite, in [0, 1000]"));
+                return bad(
+                    name,
+                    format!("{v:?}"),
+                    "must be finite, in [0, 1000]".into(),
+                );
             }
         }
         Ok(())
@@ -253,10 +266,12 @@ pub struct Session {
 /// Trains as `settings` say into `out`, or resumes the run there.
 ///
 /// # Errors
-/// [`Error::Config`] for settings out of range, an `out` that holds another run (without
-/// `resume`), or a resumed run whose checkpoint disagrees with its settings; [`Error::Io`] for
-/// file trouble; [`Error::Model`] for a loss or gradient that is not finite, or a checkpoint
-/// that does not load; the errors of [`batch::load`] and [`evaluate::evaluate`].
+/// [`Error::Setting`] for settings out of range or an `out` that holds another run (without
+/// `resume`); [`Error::File`] for a resumed run whose checkpoint disagrees with its settings;
+/// [`Error::Io`] and [`Error::Write`] for file trouble; [`Error::NonFiniteLoss`] or
+/// [`Error::NonFiniteGradient`] for a loss or gradient that is not finite; [`Error::Record`]
+/// for a checkpoint that does not load or save; the errors of [`batch::load`] and
+/// [`evaluate::evaluate`].
 pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary, Error> {
     let started = Instant::now();
     // Settings: this run's, or the saved ones.
@@ -264,10 +279,11 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     let settings = if session.resume {
         read_json::<Settings>(&settings_path)?
     } else if settings_path.exists() {
-        return Err(Error::Config(format!(
-            "out = {}: holds a run already; pass --resume to continue it or choose another --out",
-            out.display()
-        )));
+        return Err(Error::setting_value(
+            "out",
+            out.display(),
+            "holds a run already; pass --resume to continue it or choose another --out",
+        ));
     } else {
         settings.clone()
     };
@@ -281,7 +297,10 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     let base = data.examples.len();
     let (mut train, heldout) = batch::split(base, settings.heldout, settings.seed);
     if train.is_empty() {
-        return Err(Error::Config("data: no trajectory left to train on".into()));
+        return Err(Error::setting(
+            "data",
+            "no trajectory left to train on once heldout's share is set aside",
+        ));
     }
     // The schedule is laid out in the first epoch's steps; later epochs may be longer.
     let steps_per_epoch = train.len().div_ceil(settings.batch);
@@ -298,15 +317,15 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
         Some(dir) => {
             let (model, meta) = load_model(&dir, &device)?;
             if meta.model != settings.model || meta.spec_names != data.spec_names {
-                return Err(Error::Config(format!(
-                    "{}: its model or specs differ from {}",
-                    dir.display(),
-                    settings_path.display()
-                )));
+                return Err(Error::file(
+                    &dir,
+                    format!("its model or specs differ from {}", settings_path.display()),
+                ));
             }
+            let path = dir.join("optim.bpk");
             let optim = optimizer(&settings)
-                .load(dir.join("optim.bpk"))
-                .map_err(|e| Error::Model(format!("{}: {e}", dir.display())))?;
+                .load(&path)
+                .map_err(|source| Error::Record { path, source })?;
             (model, optim, meta)
         }
         None => {
@@ -568,8 +587,9 @@ pub struct StepLoss {
 /// backward, global-norm clipping, AdamW at learning rate `lr`. Returns the updated model.
 ///
 /// # Errors
-/// [`Error::Model`] if the loss or the gradient norm is not finite (the model is dropped: go
-/// back to the last checkpoint), and the errors of [`Model::loss`].
+/// [`Error::NonFiniteLoss`] or [`Error::NonFiniteGradient`] if the loss or the gradient norm
+/// is not finite (the model is dropped: go back to the last checkpoint), [`Error::TensorRead`]
+/// if they cannot be read, and the errors of [`Model::loss`].
 #[allow(clippy::too_many_arguments)]
 pub fn step(
     model: Model,
@@ -592,13 +612,16 @@ pub fn step(
     let total = scalar(loss.total)?;
     let spec = scalar(loss.spec)?;
     if !total.is_finite() {
-        return Err(Error::Model(format!(
-            "step {step}: the loss is {total}; lower --lr or check the data"
-        )));
+        return Err(Error::NonFiniteLoss { step, loss: total });
     }
     let mut grads = GradientsParams::from_grads(grads, &model);
-    let grad_norm = clip_global_norm(&model, &mut grads, settings.grad_clip)
-        .map_err(|e| Error::Model(format!("step {step}: {e}")))?;
+    let grad_norm = clip_global_norm(&model, &mut grads, settings.grad_clip)?;
+    if !grad_norm.is_finite() {
+        return Err(Error::NonFiniteGradient {
+            step,
+            norm: grad_norm,
+        });
+    }
     let model = optim.step(lr, model, grads);
     Ok((
         model,
@@ -611,15 +634,15 @@ pub fn step(
 }
 
 /// Scales every gradient by `min(1, max_norm / ‖g‖)`, `‖g‖` over all tensors together; returns
-/// `‖g‖`.
+/// `‖g‖` (leaving the gradients as they are when it is not finite: the caller refuses it).
 ///
 /// # Errors
-/// A message if the norm is not finite.
+/// [`Error::TensorRead`] if the norm cannot be read.
 fn clip_global_norm(
     model: &Model,
     grads: &mut GradientsParams,
     max_norm: f32,
-) -> Result<f64, String> {
+) -> Result<f64, Error> {
     struct SumSquares<'a> {
         grads: &'a GradientsParams,
         sum: Option<Tensor<1>>,
@@ -652,9 +675,10 @@ fn clip_global_norm(
     let Some(sum) = sum.sum else {
         return Ok(0.0);
     };
-    let norm = scalar(sum).map_err(|e| e.to_string())?.sqrt();
+    let norm = scalar(sum)?.sqrt();
     if !norm.is_finite() {
-        return Err(format!("the gradient norm is {norm}"));
+        // The caller says so, with the step.
+        return Ok(norm);
     }
     if norm > f64::from(max_norm) {
         model.visit(&mut Scale {
@@ -719,7 +743,10 @@ fn step_seed(seed: u64, step: u64) -> u64 {
 fn scalar(t: Tensor<1>) -> Result<f64, Error> {
     t.try_into_scalar::<f32>()
         .map(f64::from)
-        .map_err(|e| Error::Model(format!("reading a scalar: {e:?}")))
+        .map_err(|source| Error::TensorRead {
+            what: "a scalar".into(),
+            source,
+        })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -742,12 +769,14 @@ fn save(
         fs::remove_dir_all(&partial).map_err(io(&partial))?;
     }
     fs::create_dir_all(&partial).map_err(io(&partial))?;
-    let record = |e: burn::store::RecordError| Error::Model(format!("{}: {e}", partial.display()));
+    let record = |path: PathBuf| move |source| Error::Record { path, source };
+    let model_path = partial.join("model.bpk");
     model
         .clone()
-        .save_file(partial.join("model.bpk"))
-        .map_err(record)?;
-    optim.save(partial.join("optim.bpk")).map_err(record)?;
+        .save_file(&model_path)
+        .map_err(record(model_path))?;
+    let optim_path = partial.join("optim.bpk");
+    optim.save(&optim_path).map_err(record(optim_path))?;
     write_atomic(&partial.join("checkpoint.json"), &json(meta)?)?;
     write_atomic(&partial.join("scenario.toml"), &data.scenario_text)?;
     if dir.exists() {
@@ -798,10 +827,10 @@ fn latest_checkpoint(out: &Path) -> Result<Option<PathBuf>, Error> {
     let name = fs::read_to_string(&latest).map_err(io(&latest))?;
     let name = name.trim();
     if !(name.starts_with("step-") && name[5..].bytes().all(|b| b.is_ascii_digit())) {
-        return Err(Error::Config(format!(
-            "{}: names {name:?}, not a checkpoint folder",
-            latest.display()
-        )));
+        return Err(Error::file(
+            &latest,
+            format!("names {name:?}, not a checkpoint folder"),
+        ));
     }
     Ok(Some(out.join(name)))
 }
@@ -810,42 +839,47 @@ fn latest_checkpoint(out: &Path) -> Result<Option<PathBuf>, Error> {
 /// run folder's `latest` names.
 ///
 /// # Errors
-/// [`Error::Config`] if it is neither.
+/// [`Error::File`] if it is neither.
 pub fn checkpoint_dir(path: &Path) -> Result<PathBuf, Error> {
     if path.join("checkpoint.json").is_file() {
         return Ok(path.to_owned());
     }
     latest_checkpoint(path)?.ok_or_else(|| {
-        Error::Config(format!(
-            "checkpoint = {}: neither a checkpoint (checkpoint.json) nor a run folder (latest)",
-            path.display()
-        ))
+        Error::file(
+            path,
+            "neither a checkpoint (checkpoint.json) nor a run folder (latest)",
+        )
     })
 }
 
 /// Loads the model of checkpoint folder `dir` onto `device`.
 ///
 /// # Errors
-/// [`Error::Io`], [`Error::Config`] for a file of another format or token version,
-/// [`Error::Model`] for weights that do not match the configuration.
+/// [`Error::Io`], [`Error::Json`], [`Error::File`] for a checkpoint of another format or token
+/// version, [`Error::Record`] for weights that do not load or match the configuration.
 pub fn load_model(dir: &Path, device: &Device) -> Result<(Model, Meta), Error> {
     let meta: Meta = read_json(&dir.join("checkpoint.json"))?;
     if meta.format != FORMAT || meta.token_version != pastel_stl::tokens::VERSION {
-        return Err(Error::Config(format!(
-            "{}: format {:?}, token version {}; this build reads {FORMAT:?}, version {}",
-            dir.display(),
-            meta.format,
-            meta.token_version,
-            pastel_stl::tokens::VERSION
-        )));
+        return Err(Error::file(
+            dir,
+            format!(
+                "format {:?}, token version {}; this build reads {FORMAT:?}, version {}",
+                meta.format,
+                meta.token_version,
+                pastel_stl::tokens::VERSION
+            ),
+        ));
     }
     let fresh = Model::new(&meta.model, &meta.normalization, 0, device)?;
     let path = dir.join("model.bpk");
-    let record =
-        ModuleRecord::load(&path).map_err(|e| Error::Model(format!("{}: {e}", path.display())))?;
-    let model = fresh
-        .try_load_record(record)
-        .map_err(|e| Error::Model(format!("{}: {e}", path.display())))?;
+    let record = match ModuleRecord::load(&path) {
+        Ok(record) => record,
+        Err(source) => return Err(Error::Record { path, source }),
+    };
+    let model = match fresh.try_load_record(record) {
+        Ok(model) => model,
+        Err(source) => return Err(Error::Record { path, source }),
+    };
     Ok((model, meta))
 }
 

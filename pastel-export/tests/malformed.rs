@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use pastel_export::dataset::{self, Config};
+use pastel_export::Error;
+use pastel_export::dataset::{self, Config, Discards};
 use pastel_export::expert::{self, Cost, Microlp, Solver};
 use pastel_export::micp;
 use pastel_export::scenario::{Region, Scenario};
@@ -98,7 +99,7 @@ fn scenario_table() -> Vec<(String, &'static str)> {
         ),
         (
             edit("horizon = 30", "horizon = 20"),
-            "specs.phi1 has horizon 30 > 20 (dynamics.horizon)",
+            "specs.phi1: horizon 30 > 20 (dynamics.horizon)",
         ),
         (
             edit("max_speed = 1.0", "max_speed = inf"),
@@ -139,16 +140,16 @@ fn scenario_table() -> Vec<(String, &'static str)> {
                 "workspace = [0.0, 10.0, 0.0, 10.0]",
                 "workspace = [10.0, 0.0, 0.0, 10.0]",
             ),
-            "dynamics.workspace = [10.0, 0.0, 0.0, 10.0] is empty: need x0 < x1 and y0 < y1",
+            "dynamics.workspace = [10.0, 0.0, 0.0, 10.0]: the box is empty: need x0 < x1 and y0 < y1",
         ),
         // Regions.
         (
             edit("R1 = [1.0, 3.0, 7.0, 9.0]", "R1 = [3.0, 1.0, 7.0, 9.0]"),
-            "regions.R1 = [3.0, 1.0, 7.0, 9.0] is empty",
+            "regions.R1 = [3.0, 1.0, 7.0, 9.0]: the box is empty",
         ),
         (
             edit("R1 = [1.0, 3.0, 7.0, 9.0]", "R1 = [1.0, 3.0, 7.0, 19.0]"),
-            "regions.R1 = [1.0, 3.0, 7.0, 19.0] leaves the workspace",
+            "regions.R1 = [1.0, 3.0, 7.0, 19.0]: leaves the workspace",
         ),
         (
             edit("R1 = [1.0, 3.0, 7.0, 9.0]", "R1 = [nan, 3.0, 7.0, 9.0]"),
@@ -286,7 +287,7 @@ fn scenario_table() -> Vec<(String, &'static str)> {
         ),
         (
             edit(PHI3, "phi3 = \"F[0,10] (1e12 * x > 1)\""),
-            "specs.phi3: the predicate at byte 185 ranges over",
+            "specs.phi3: unsupported: the predicate at byte 185 ranges over",
         ),
         (
             edit(PHI3, "phi3 = \"F[0,10] (1e12 * x > 1)\""),
@@ -299,7 +300,7 @@ fn scenario_table() -> Vec<(String, &'static str)> {
         (
             edit("horizon = 30", "horizon = 1000")
                 .replace(PHI3, "phi3 = \"G[0,500] (x > 5 U[0,500] y > 5)\""),
-            "too large: specs.phi3: the program needs more than 2000000 constraint coefficients",
+            "specs.phi3: too large: the program needs more than 2000000 constraint coefficients",
         ),
         // Layouts.
         (
@@ -584,7 +585,7 @@ fn api_inputs_changed_after_loading_are_refused() {
     let good = Scenario::from_toml(PAPER).unwrap();
     let phi = good.formula("phi1").unwrap();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let error = |r: Result<(), pastel_export::Error>| r.unwrap_err().to_string();
+    let error = |r: Result<(), Error>| r.unwrap_err().to_string();
 
     // Regions that cover the workspace: sampling gives up after a bounded number of draws.
     let mut covered = good.clone();
@@ -634,9 +635,9 @@ fn api_inputs_changed_after_loading_are_refused() {
 
     // The compiler's inputs.
     let bad_start = |x0: [f64; 4]| error(micp::encode(&phi, &good.dynamics, x0, 0.25).map(drop));
-    assert!(bad_start([f64::NAN, 0.5, 0.0, 0.0]).contains("initial x = NaN"));
-    assert!(bad_start([0.5, -3.0, 0.0, 0.0]).contains("initial y = -3.0"));
-    assert!(bad_start([0.5, 0.5, 7.0, 0.0]).contains("initial vx = 7.0"));
+    assert!(bad_start([f64::NAN, 0.5, 0.0, 0.0]).contains("initial state: x = NaN"));
+    assert!(bad_start([0.5, -3.0, 0.0, 0.0]).contains("initial state: y = -3.0"));
+    assert!(bad_start([0.5, 0.5, 7.0, 0.0]).contains("initial state: vx = 7.0"));
     let mut d = good.dynamics.clone();
     d.horizon = u32::MAX;
     assert!(error(micp::encode(&phi, &d, [0.5; 4], 0.25).map(drop)).contains("dynamics.horizon"));
@@ -652,7 +653,7 @@ fn api_inputs_changed_after_loading_are_refused() {
             .contains("dynamics.max_speed = inf")
     );
     let e = error(micp::encode(&phi, &good.dynamics, [0.5, 0.5, 0.0, 0.0], f64::NAN).map(drop));
-    assert!(e.contains("min_robustness = NaN"), "{e}");
+    assert!(e.contains("min_robustness: NaN is not finite"), "{e}");
     let mut trajectory_of = good.clone();
     trajectory_of.dynamics.max_accel = -1.0;
     let e =
@@ -674,9 +675,9 @@ fn api_inputs_changed_after_loading_are_refused() {
         );
         error(got.map(drop))
     };
-    assert!(prefix(&[], &[]).contains("the prefix has no state"));
-    assert!(prefix(&[x0, x1], &[]).contains("a prefix of 2 states and 0 actions"));
-    assert!(prefix(&[x0], &[[0.5, 0.0]]).contains("a prefix of 1 states and 1 actions"));
+    assert!(prefix(&[], &[]).contains("prefix: no state"));
+    assert!(prefix(&[x0, x1], &[]).contains("prefix: 2 states and 0 actions"));
+    assert!(prefix(&[x0], &[[0.5, 0.0]]).contains("prefix: 1 states and 1 actions"));
     let long = vec![x0; 32];
     assert!(prefix(&long, &[[0.0; 2]; 31]).contains("k <= dynamics.horizon = 30"));
     let e = prefix(&[x0, x1], &[[0.7, 0.0]]);
@@ -774,6 +775,10 @@ fn runs_that_cannot_succeed_fail_with_the_reason() {
     let s = Scenario::from_toml(&text).unwrap();
     let e = dataset::generate(&s, &text, &config, &out, |_, _| {}).unwrap_err();
     assert!(
+        matches!(e, Error::Scenario { ref field, value: None, .. } if field == "layout"),
+        "{e:?}"
+    );
+    assert!(
         e.to_string().contains("layout: no layout of 4 boxes"),
         "{e}"
     );
@@ -782,6 +787,19 @@ fn runs_that_cannot_succeed_fail_with_the_reason() {
     let text = edit(PHI3, "phi3 = \"F[0,2] (x > 9 & x < 9.2)\"");
     let s = Scenario::from_toml(&text).unwrap();
     let e = dataset::generate(&s, &text, &config, &out, |_, _| {}).unwrap_err();
+    let all_infeasible = |n| Discards {
+        infeasible: n,
+        capped: 0,
+        rejected: 0,
+    };
+    assert!(
+        matches!(
+            e,
+            Error::NoExpert { ref spec, trajectory: 0, attempts: dataset::MAX_ATTEMPTS, discards }
+                if spec == "phi3" && discards == all_infeasible(dataset::MAX_ATTEMPTS)
+        ),
+        "{e:?}"
+    );
     let e = e.to_string();
     assert!(
         e.contains("spec phi3, trajectory 0: no verified trajectory from 50 initial states (50 proved infeasible"),
@@ -797,6 +815,14 @@ fn runs_that_cannot_succeed_fail_with_the_reason() {
     };
     let fresh = dir.path().join("recovering.safetensors");
     let e = dataset::generate(&s, &text, &recovering, &fresh, |_, _| {}).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::NoRecovery { ref spec, trajectory: 0, recovery: 1, attempts: 20, discards }
+                if spec == "phi1" && discards == all_infeasible(20)
+        ),
+        "{e:?}"
+    );
     let e = e.to_string();
     assert!(
         e.contains("spec phi1, trajectory 0, recovery 1: no verified recovery in 20 perturbations (20 proved infeasible"),
@@ -819,12 +845,127 @@ fn the_time_cap_stops_the_run_and_names_the_trajectory() {
         ..Config::new(1, 0)
     };
     let e = dataset::generate(&s, &text, &config, &out, |_, _| {}).unwrap_err();
-    assert!(matches!(e, pastel_export::Error::TimeLimit(_)), "{e:?}");
+    // The time cap's error, in a wrapper that names the trajectory.
+    match &e {
+        Error::In { place, source } => {
+            assert_eq!(place, "spec phi1, trajectory 0, attempt 0");
+            assert!(
+                matches!(**source, Error::TimeLimit { ref stage, limit }
+                    if (stage == "feasibility" || stage == "L1") && limit == Duration::from_millis(1)),
+                "{source:?}"
+            );
+        }
+        other => panic!("not located: {other:?}"),
+    }
     let e = e.to_string();
     assert!(
-        e.contains("time limit: spec phi1, trajectory 0, attempt 0: the"),
+        e.contains("spec phi1, trajectory 0, attempt 0: time limit: the"),
         "{e}"
     );
     assert!(e.contains("stage passed the time cap of 1ms"), "{e}");
     assert!(!out.exists(), "nothing was written");
+}
+
+/// Errors carry what failed as data: a caller matches the field, the construct or the place,
+/// not the text.
+#[test]
+fn errors_name_what_failed_as_data() {
+    use std::error::Error as _;
+    // A scenario field that breaks its rule: the field as the TOML writes it, and its value.
+    let e = Scenario::from_toml(&edit("horizon = 30", "horizon = 0")).unwrap_err();
+    assert!(
+        matches!(e, Error::Scenario { ref field, value: Some(ref v), ref rule }
+            if field == "dynamics.horizon" && v == "0" && rule == "must be in 1..=1000"),
+        "{e:?}"
+    );
+    assert!(e.source().is_none());
+    let e = Scenario::from_toml(&edit(O1, &format!("{O1}\nG = [0.0, 1.0, 0.0, 1.0]"))).unwrap_err();
+    assert!(
+        matches!(e, Error::Scenario { ref field, value: None, .. } if field == "regions.\"G\""),
+        "{e:?}"
+    );
+
+    // A run setting out of range: the setting's name and value.
+    let good = Scenario::from_toml(PAPER).unwrap();
+    let config = Config {
+        per_spec: 0,
+        ..Config::new(1, 0)
+    };
+    let e = config.validate(&good).unwrap_err();
+    assert!(
+        matches!(e, Error::Setting { ref field, value: Some(ref v), .. }
+            if field == "per_spec" && v == "0"),
+        "{e:?}"
+    );
+    let model = pastel_export::model::Config {
+        n_heads: 3,
+        ..Default::default()
+    };
+    let e = model.validate().unwrap_err();
+    assert!(
+        matches!(e, Error::Setting { ref field, .. } if field == "model.n_heads"),
+        "{e:?}"
+    );
+
+    // A predicate the compiler cannot encode, in the spec that holds it: `In` names the spec,
+    // its source() is the compiler's error, which has the construct, its byte offset and the
+    // caret; root() looks through the wrapper.
+    let e = Scenario::from_toml(&edit(PHI3, "phi3 = \"F[0,10] (1e12 * x > 1)\"")).unwrap_err();
+    let Error::In { ref place, .. } = e else {
+        panic!("not located: {e:?}");
+    };
+    assert_eq!(place, "specs.phi3");
+    let inner = e
+        .source()
+        .and_then(|s| s.downcast_ref::<Error>())
+        .expect("the source is the compiler's error");
+    assert!(std::ptr::eq(inner, e.root()));
+    assert!(
+        matches!(inner, Error::Unsupported { construct, at: Some(185), reason, caret: Some(caret) }
+            if construct == "the predicate"
+                && reason.contains("wider than 1e9")
+                && caret.starts_with("(line 5, column 10)")
+                && caret.ends_with('^')),
+        "{inner:?}"
+    );
+    // A program past a size limit: which limit, and over how many samples.
+    let e = Scenario::from_toml(
+        &edit("horizon = 30", "horizon = 1000")
+            .replace(PHI3, "phi3 = \"G[0,500] (x > 5 U[0,500] y > 5)\""),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(e, Error::In { ref place, .. } if place == "specs.phi3"),
+        "{e:?}"
+    );
+    assert!(
+        matches!(
+            e.root(),
+            Error::TooLarge {
+                limit: micp::Limit::Nonzeros,
+                max: micp::MAX_NONZEROS,
+                samples: 1001
+            }
+        ),
+        "{e:?}"
+    );
+
+    // A prefix off the dynamics: which state, typed as a caller's input.
+    let phi = good.formula("phi1").unwrap();
+    let x0 = [0.5, 0.5, 0.0, 0.0];
+    let e = expert::continue_from(
+        &good,
+        &phi,
+        &[x0, [0.6, 0.5, 0.5, 0.0]],
+        &[[0.5, 0.0]],
+        0.25,
+        &Microlp::from_scenario(&good).unwrap(),
+        &mut Cost::default(),
+    )
+    .map(drop)
+    .unwrap_err();
+    assert!(
+        matches!(e, Error::Input { ref what, .. } if what == "prefix state at t = 1"),
+        "{e:?}"
+    );
 }

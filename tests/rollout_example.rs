@@ -258,6 +258,37 @@ fn reach_and_stay_moves_under_the_shield() {
 }
 
 #[test]
+fn repair_plans_for_a_spec_the_model_never_saw() {
+    // Visit R2 then R3, through a gap between two boxes nobody trained on, under a speed
+    // limit: the model's completion is only a warm start.
+    let spec = "let A = x >= 3 & x <= 5 & y >= 0 & y <= 6;
+                let B = x >= 3 & x <= 5 & y >= 7 & y <= 10;
+                F[0,15] R2 & F[15,30] R3 & G[0,30] (!A & !B & vx <= 0.8 & vx >= -0.8)";
+    let records = records_for(spec, 6, "repair");
+    assert_eq!(records.len(), 12, "PACT and PASTEL, 6 starts each");
+    let in_a_box = |x: &[f64; 4]| {
+        (3.0..=5.0).contains(&x[0]) && ((0.0..=6.0).contains(&x[1]) || (7.0..=10.0).contains(&x[1]))
+    };
+    let (mut feasible, mut satisfied) = (0, 0);
+    for r in &records {
+        assert_eq!(r.shield_mode.as_deref(), Some("repair"));
+        assert!(r.actions.iter().flatten().all(|v| v.abs() <= 0.5));
+        assert_eq!(r.outside_bounds, 0);
+        if in_a_box(&r.states[0]) {
+            // Drawn inside a forbidden box (the scenario's starts avoid only its own
+            // regions): lost at the first sample, and left.
+            assert!(r.violations.iter().all(|v| v.first == 0));
+        } else {
+            assert!(!r.invariant_violated);
+            feasible += 1;
+            satisfied += usize::from(r.satisfied);
+        }
+    }
+    assert!(feasible >= 8, "{feasible} starts outside the boxes");
+    assert_eq!(satisfied, feasible, "every feasible start satisfied");
+}
+
+#[test]
 fn an_inline_box_is_an_invariant_judged_by_where_the_robot_was() {
     // A box in the way to R1, written inline, and the same box through De Morgan.
     let spec = "F[0,30] R1 & G[0,30] !(x >= 1 & x <= 3 & y >= 4 & y <= 6) & \
@@ -359,6 +390,13 @@ fn bad_options_end_in_clear_errors() {
         &["--shield", "guided", "--backend", "tract"],
         "needs --backend native",
     );
+    fails_with(
+        &["--shield", "repair", "--backend", "ort"],
+        "needs --backend native",
+    );
+    fails_with(&["--repair-tick", "1000000"], "--repair-tick 1000000");
+    fails_with(&["--repair-first", "-1"], "-1");
+    fails_with(&["--warm", "pact"], "pact");
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.stl");
     std::fs::write(&bad, "F[0,10] (x >= ").unwrap();

@@ -27,6 +27,7 @@ use pastel_export::scenario::{FORMULA_CAPACITY, Region, Scenario, ScenarioSpec, 
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::{Native, Planner, SpecTokens};
+use pastel_rt::repair::{Budget, Receding, Warm};
 use pastel_rt::weights::{AlignedBytes, Weights};
 use pastel_stl::monitor::DEFAULT_BUFFER;
 use pastel_stl::{Monitor, MonitorError};
@@ -38,6 +39,8 @@ use run::{Guidance, Mode, Model, Record, RunError, Task};
 const MAX_N: usize = 100_000;
 /// Largest spec file read.
 const MAX_SPEC_BYTES: u64 = 1 << 20;
+/// Most gradient steps repair may take per tick (a bound on a tick's work).
+const MAX_REPAIR_ITERATIONS: usize = 100_000;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -81,6 +84,17 @@ struct Args {
     /// Guidance's perturbation (standard deviation, the actions' units), 0..=10
     #[arg(long, default_value_t = 0.2)]
     sigma: f64,
+    /// Repair's gradient steps at the first tick, for each warm start (the model's
+    /// completion, zero actions)
+    #[arg(long, default_value_t = 200)]
+    repair_first: usize,
+    /// Repair's gradient steps at every later tick
+    #[arg(long, default_value_t = 20)]
+    repair_tick: usize,
+    /// Repair's warm start: the model's imagined completion, or zero actions only (the model
+    /// unused: what the optimiser reaches without it)
+    #[arg(long, value_enum, default_value_t = WarmStart::Model)]
+    warm: WarmStart,
     /// Write one JSON record per trajectory to FILE
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -100,6 +114,15 @@ enum BackendKind {
     Tract,
     /// ONNX Runtime over the ONNX files (its library from .ort/ or ORT_DYLIB_PATH)
     Ort,
+}
+
+/// Repair's warm starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum WarmStart {
+    /// The model's imagined completion and zero actions
+    Model,
+    /// Zero actions only
+    Zero,
 }
 
 /// A row of the table.
@@ -229,11 +252,15 @@ fn rows(shield: Option<Mode>, backend: BackendKind) -> Result<Vec<Row>, String> 
         ]
     };
     Ok(match shield {
-        Some(Mode::Guided) if backend != BackendKind::Native => {
-            return Err(
-                "--shield guided imagines on copies of the KV cache: it needs --backend native"
-                    .into(),
-            );
+        Some(mode @ (Mode::Guided | Mode::Repair)) if backend != BackendKind::Native => {
+            return Err(format!(
+                "--shield {} imagines on copies of the KV cache: it needs --backend native",
+                if mode == Mode::Guided {
+                    "guided"
+                } else {
+                    "repair"
+                }
+            ));
         }
         Some(mode) => both(mode),
         None => {
@@ -303,6 +330,31 @@ fn evaluate(args: Args) -> Result<(), String> {
         seed: args.seed,
         enough: args.enough,
     };
+    for (flag, value) in [
+        ("--repair-first", args.repair_first),
+        ("--repair-tick", args.repair_tick),
+    ] {
+        if value > MAX_REPAIR_ITERATIONS {
+            return Err(format!(
+                "{flag} {value}: must be in 0..={MAX_REPAIR_ITERATIONS}"
+            ));
+        }
+    }
+    let defaults = Receding::default();
+    let receding = Receding {
+        first: Budget {
+            iterations: args.repair_first,
+            ..defaults.first
+        },
+        tick: Budget {
+            iterations: args.repair_tick,
+            ..defaults.tick
+        },
+        warm: match args.warm {
+            WarmStart::Model => Warm::Model,
+            WarmStart::Zero => Warm::Zero,
+        },
+    };
     if let Some(threads) = args.threads {
         // Only the first call configures the pool; main calls it once.
         let _ = rayon::ThreadPoolBuilder::new()
@@ -329,10 +381,26 @@ fn evaluate(args: Args) -> Result<(), String> {
             if row.mode == Mode::Guided {
                 check_bounded(&spec)?;
             }
+            if row.mode == Mode::Repair && spec.spec.samples() > pastel_rt::repair::MAX_SAMPLES {
+                return Err(format!(
+                    "spec {}: repair plans at most {} samples, the episode has {}",
+                    spec.name,
+                    pastel_rt::repair::MAX_SAMPLES,
+                    spec.spec.samples()
+                ));
+            }
             let batch = match args.backend {
                 BackendKind::Native => {
                     let weights = weight_file(&args, row.model);
-                    native(&weights, *row, guidance, &robot, &spec, &starts, &bar)?
+                    native(
+                        &weights,
+                        *row,
+                        (guidance, receding),
+                        &robot,
+                        &spec,
+                        &starts,
+                        &bar,
+                    )?
                 }
                 BackendKind::Tract | BackendKind::Ort => {
                     onnx(&args, *row, &robot, &spec, &starts, &bar)?
@@ -410,7 +478,7 @@ fn weight_file(args: &Args, model: Model) -> PathBuf {
 fn native(
     path: &Path,
     row: Row,
-    guidance: Guidance,
+    (guidance, receding): (Guidance, Receding),
     robot: &DoubleIntegrator,
     spec: &Task<'_>,
     starts: &[[f64; 4]],
@@ -443,6 +511,13 @@ fn native(
                             planner(weights, b, robot, horizon)?,
                         );
                         run::guided_rollout(pair, row.model, guidance, robot, spec, (i, x0))
+                    }
+                    Mode::Repair => {
+                        let pair = (
+                            planner(weights, a, robot, horizon)?,
+                            planner(weights, b, robot, horizon)?,
+                        );
+                        run::repaired_rollout(pair, row.model, receding, robot, spec, (i, x0))
                     }
                     mode => {
                         let main = planner(weights, a, robot, horizon)?;

@@ -88,6 +88,7 @@ fn title(r: &Record) -> String {
         None | Some(Mode::Off) => model.to_owned(),
         Some(Mode::Safety) => format!("{model} + shield"),
         Some(Mode::Guided) => format!("{model} + guided shield"),
+        Some(Mode::Repair) => format!("{model} + repaired shield"),
     }
 }
 

@@ -12,6 +12,7 @@ fn label(row: &Row, guidance: Guidance) -> String {
         Mode::Off => model.to_owned(),
         Mode::Safety => format!("{model} + shield (safety)"),
         Mode::Guided => format!("{model} + shield (guided, K = {})", guidance.candidates),
+        Mode::Repair => format!("{model} + shield (repair)"),
     }
 }
 

@@ -9,6 +9,7 @@ use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::judge::{self, Verdict};
 use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy};
+use pastel_rt::repair::{DEFAULT_SCRATCH, Receding, Repaired};
 use pastel_rt::rollout::rollout_with;
 use pastel_rt::shield::{Shield, Tick};
 use pastel_stl::monitor::DEFAULT_BUFFER;
@@ -50,6 +51,9 @@ pub enum Mode {
     Safety,
     /// Mission guidance by imagined completions, inside the safety shield.
     Guided,
+    /// Receding-horizon repair (gradient ascent on the spec's robustness over the remaining
+    /// actions, warm-started by the model), inside the safety shield.
+    Repair,
 }
 
 /// Guidance's settings: candidates per tick, their spread, the seed.
@@ -294,9 +298,11 @@ where
             let (run, shield) = drive(shield, robot, task, x0, Shield::last_tick)?;
             (run, shield.into_policy())
         }
-        Mode::Guided => {
+        Mode::Guided | Mode::Repair => {
             return Err(RunError(
-                "guidance imagines on a copy of the KV cache: it needs --backend native".into(),
+                "guidance and repair imagine on a copy of the KV cache: they need --backend \
+                 native"
+                    .into(),
             ));
         }
     };
@@ -329,4 +335,24 @@ where
     let shield: ExampleShield<_> = Shield::with_capacity(guided, *robot);
     let (run, _) = drive(shield, robot, task, x0, Shield::last_tick)?;
     record(model, Mode::Guided, task, robot, start, run)
+}
+
+/// One repaired and shielded rollout: `main` follows the episode, `imagine` (the same model
+/// over its own cache) imagines the model's completions that warm-start the repair.
+pub fn repaired_rollout<B: CopyFrom>(
+    (main, imagine): (Planner<B>, Planner<B>),
+    model: Model,
+    settings: Receding,
+    robot: &DoubleIntegrator,
+    task: &Task<'_>,
+    (start, x0): (usize, [f64; 4]),
+) -> Result<Record, RunError>
+where
+    B::Error: std::fmt::Display,
+{
+    let mut repaired: Box<Repaired<B, FORMULA_CAPACITY, DEFAULT_SCRATCH>> =
+        Box::new(Repaired::new(main, imagine, *robot, settings));
+    let shield: ExampleShield<_> = Shield::with_capacity(&mut *repaired, *robot);
+    let (run, _) = drive(shield, robot, task, x0, Shield::last_tick)?;
+    record(model, Mode::Repair, task, robot, start, run)
 }

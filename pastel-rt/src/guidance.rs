@@ -281,10 +281,11 @@ impl<B: CopyFrom, const N: usize, const M: usize, R: Real> Guided<B, N, M, R> {
 }
 
 /// The look-ahead planner continuing its copied episode: its first action is the candidate
-/// (the state of this tick is decoded already), then it plans.
-struct Continued<'p, B> {
-    planner: &'p mut Planner<B>,
-    first: Option<[f32; ACTION_DIM]>,
+/// (the state of this tick is decoded already), then it plans. Repair imagines the model's
+/// completion with it too.
+pub(crate) struct Continued<'p, B> {
+    pub(crate) planner: &'p mut Planner<B>,
+    pub(crate) first: Option<[f32; ACTION_DIM]>,
 }
 
 impl<B: Backend> Policy for Continued<'_, B> {

@@ -25,6 +25,8 @@
 //!   rule for the actuators (clamping, a non-finite action).
 //! - [`shield`]: the spec's invariants that braking can keep, kept around any policy.
 //! - [`guidance`]: mission guidance by imagined completions.
+//! - [`repair`]: the remaining actions improved by gradient ascent on the spec's robustness
+//!   through the dynamics.
 //! - [`judge`]: satisfaction, ρ and every invariant's violations of an executed trajectory.
 //!
 //! # Example
@@ -60,6 +62,7 @@ pub mod judge;
 mod kernels;
 pub mod kv_cache;
 pub mod policy;
+pub mod repair;
 pub mod rollout;
 pub mod shield;
 pub mod signal;

@@ -2,7 +2,7 @@
 //! nothing: parsing the weight file, making the cache, encoding a spec on board, every decode
 //! step, the planner's `reset` / `act` / `executed`, refused inputs, a look-ahead copy of the
 //! cache, and a full closed-loop rollout, bare, through the safety shield, and with mission
-//! guidance inside the shield.
+//! guidance inside the shield, and with receding-horizon repair inside it.
 
 #[path = "../../pastel-stl/tests/support/counting.rs"]
 mod counting;
@@ -112,6 +112,29 @@ fn the_control_loop_allocates_nothing() {
         &mut actions,
     )
     .unwrap();
+    // Receding-horizon repair inside the shield, warm-started by the model's completion.
+    drop(shield);
+    let main = Planner::new(Native::new(weights, &mut storage[..n]).unwrap(), &robot, 30).unwrap();
+    let imagine = Planner::new(
+        Native::new(weights, &mut imagined[..n]).unwrap(),
+        &robot,
+        30,
+    )
+    .unwrap();
+    let mut repaired: pastel_rt::repair::Repaired<_> =
+        pastel_rt::repair::Repaired::new(main, imagine, robot, Default::default());
+    let mut shield = pastel_rt::shield::Shield::new(&mut repaired, robot);
+    rollout(
+        &mut shield,
+        &robot,
+        &spec,
+        [5.0, 1.0, 0.0, 0.0],
+        &mut states,
+        &mut actions,
+    )
+    .unwrap();
+    let repaired_verdict =
+        pastel_rt::judge::judge(&spec, &robot, &states, &actions, &mut scratch).unwrap();
     let after = allocations();
 
     assert_eq!(after - before, 0, "allocations in the control loop");
@@ -120,6 +143,7 @@ fn the_control_loop_allocates_nothing() {
     assert_eq!(outcome.non_finite_at, None);
     assert_eq!(shielded.clamped, 0);
     assert!(states.iter().flatten().all(|v| v.is_finite()));
+    assert!(repaired_verdict.satisfied, "{repaired_verdict:?}");
 }
 
 #[test]

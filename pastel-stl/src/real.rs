@@ -47,6 +47,8 @@ pub trait Real:
     fn ln(self) -> Self;
     /// ln(1 + x), accurate for small x.
     fn ln_1p(self) -> Self;
+    /// √x.
+    fn sqrt(self) -> Self;
 
     /// The smaller of two non-NaN values.
     ///
@@ -65,7 +67,7 @@ pub trait Real:
 }
 
 macro_rules! impl_real {
-    ($t:ty, $exp:path, $ln:path, $ln_1p:path) => {
+    ($t:ty, $exp:path, $ln:path, $ln_1p:path, $sqrt:path) => {
         impl Real for $t {
             const INFINITY: Self = <$t>::INFINITY;
             const NEG_INFINITY: Self = <$t>::NEG_INFINITY;
@@ -103,9 +105,13 @@ macro_rules! impl_real {
             fn ln_1p(self) -> Self {
                 $ln_1p(self)
             }
+            #[inline]
+            fn sqrt(self) -> Self {
+                $sqrt(self)
+            }
         }
     };
 }
 
-impl_real!(f32, libm::expf, libm::logf, libm::log1pf);
-impl_real!(f64, libm::exp, libm::log, libm::log1p);
+impl_real!(f32, libm::expf, libm::logf, libm::log1pf, libm::sqrtf);
+impl_real!(f64, libm::exp, libm::log, libm::log1p, libm::sqrt);

@@ -55,6 +55,11 @@
 #[cfg(feature = "alloc")]
 extern crate alloc;
 
+/// The snippets of `docs/repair.md`, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/repair.md")]
+pub struct RepairDocs;
+
 pub mod decoder;
 pub mod dynamics;
 pub mod guidance;

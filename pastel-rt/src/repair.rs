@@ -31,7 +31,7 @@
 //! let spec: Spec = Spec::parse("F[0,10] x >= 7", 10).unwrap();
 //! let mut repair: Box<Repair> = Box::new(Repair::new(&robot));
 //! repair.load(&spec).unwrap();
-//! let past = ([[1.0, 5.0, 0.0, 0.0]], []);
+//! let past: (&[[f64; 4]], &[[f64; 2]]) = (&[[1.0, 5.0, 0.0, 0.0]], &[]);
 //! let mut plan = [[0.0, 0.0]; 10]; // zero actions: ρ = 1 − 7 = −6
 //! let outcome = repair.improve(past, &mut plan, &Budget::default()).unwrap();
 //! assert!(outcome.rho > 0.0, "{outcome:?}");
@@ -303,16 +303,21 @@ impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
             decay2 *= BETA2;
             let r = R::from_f64;
             let (scale1, scale2) = (r(1.0 / (1.0 - decay1)), r(1.0 / (1.0 - decay2)));
-            for t in 0..horizon {
+            let moments = self.first.iter_mut().zip(self.second.iter_mut());
+            for ((gradient, action), (first, second)) in gradient
+                .iter()
+                .zip(self.plan.iter_mut())
+                .zip(moments)
+                .take(horizon)
+            {
                 for c in 0..ACTION_DIM {
-                    let g = gradient[t][c];
-                    let m = r(BETA1) * self.first[t][c] + r(1.0 - BETA1) * g;
-                    let v = r(BETA2) * self.second[t][c] + r(1.0 - BETA2) * g * g;
-                    self.first[t][c] = m;
-                    self.second[t][c] = v;
-                    let update = r(step) * (m * scale1) / ((v * scale2).sqrt() + r(EPSILON));
+                    let g = gradient[c];
+                    first[c] = r(BETA1) * first[c] + r(1.0 - BETA1) * g;
+                    second[c] = r(BETA2) * second[c] + r(1.0 - BETA2) * g * g;
+                    let update =
+                        r(step) * (first[c] * scale1) / ((second[c] * scale2).sqrt() + r(EPSILON));
                     let (lo, hi) = self.action[c];
-                    self.plan[t][c] = (self.plan[t][c] + update).max2(lo).min2(hi);
+                    action[c] = (action[c] + update).max2(lo).min2(hi);
                 }
             }
             self.roll(k);

@@ -33,7 +33,7 @@ use pastel_stl::monitor::DEFAULT_BUFFER;
 use pastel_stl::{Monitor, MonitorError};
 use rayon::prelude::*;
 
-use run::{Guidance, Mode, Model, Record, RunError, Task};
+use run::{Guidance, LookAhead, Mode, Model, Record, RunError, Task};
 
 /// Largest `--n`.
 const MAX_N: usize = 100_000;
@@ -505,19 +505,17 @@ fn native(
             || (vec![0.0_f32; len], vec![0.0_f32; len]),
             |(a, b), (i, &x0)| {
                 let record = match row.mode {
-                    Mode::Guided => {
+                    Mode::Guided | Mode::Repair => {
                         let pair = (
                             planner(weights, a, robot, horizon)?,
                             planner(weights, b, robot, horizon)?,
                         );
-                        run::guided_rollout(pair, row.model, guidance, robot, spec, (i, x0))
-                    }
-                    Mode::Repair => {
-                        let pair = (
-                            planner(weights, a, robot, horizon)?,
-                            planner(weights, b, robot, horizon)?,
-                        );
-                        run::repaired_rollout(pair, row.model, receding, robot, spec, (i, x0))
+                        let wrapper = if row.mode == Mode::Guided {
+                            LookAhead::Guided(guidance)
+                        } else {
+                            LookAhead::Repair(receding)
+                        };
+                        run::imagining_rollout(pair, row.model, wrapper, robot, spec, (i, x0))
                     }
                     mode => {
                         let main = planner(weights, a, robot, horizon)?;

@@ -309,40 +309,21 @@ where
     Ok((record(model, mode, task, robot, start, run)?, planner))
 }
 
-/// One guided and shielded rollout: `main` acts, `imagine` (the same model over its own
-/// cache) imagines the candidates' completions.
-pub fn guided_rollout<B: CopyFrom>(
-    (main, imagine): (Planner<B>, Planner<B>),
-    model: Model,
-    guidance: Guidance,
-    robot: &DoubleIntegrator,
-    task: &Task<'_>,
-    (start, x0): (usize, [f64; 4]),
-) -> Result<Record, RunError>
-where
-    B::Error: std::fmt::Display,
-{
-    // Each start its own perturbations, the same for every spec and run.
-    let seed = guidance.seed ^ (start as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let mut guided: Guided<B, FORMULA_CAPACITY> = Guided::with_capacity(
-        main,
-        imagine,
-        *robot,
-        (guidance.candidates, guidance.sigma, seed),
-    )
-    .map_err(|e| RunError(e.to_string()))?;
-    guided.set_enough(guidance.enough);
-    let shield: ExampleShield<_> = Shield::with_capacity(guided, *robot);
-    let (run, _) = drive(shield, robot, task, x0, Shield::last_tick)?;
-    record(model, Mode::Guided, task, robot, start, run)
+/// What wraps a model's two planners (one follows the episode, one imagines on its own
+/// cache) inside the shield.
+#[derive(Clone, Copy, Debug)]
+pub enum LookAhead {
+    /// Mission guidance by imagined candidates.
+    Guided(Guidance),
+    /// Receding-horizon repair, warm-started by the model's imagined completion.
+    Repair(Receding),
 }
 
-/// One repaired and shielded rollout: `main` follows the episode, `imagine` (the same model
-/// over its own cache) imagines the model's completions that warm-start the repair.
-pub fn repaired_rollout<B: CopyFrom>(
+/// One shielded rollout of a model's two planners under `wrapper`.
+pub fn imagining_rollout<B: CopyFrom>(
     (main, imagine): (Planner<B>, Planner<B>),
     model: Model,
-    settings: Receding,
+    wrapper: LookAhead,
     robot: &DoubleIntegrator,
     task: &Task<'_>,
     (start, x0): (usize, [f64; 4]),
@@ -350,9 +331,48 @@ pub fn repaired_rollout<B: CopyFrom>(
 where
     B::Error: std::fmt::Display,
 {
-    let mut repaired: Box<Repaired<B, FORMULA_CAPACITY, DEFAULT_SCRATCH>> =
-        Box::new(Repaired::new(main, imagine, *robot, settings));
-    let shield: ExampleShield<_> = Shield::with_capacity(&mut *repaired, *robot);
+    match wrapper {
+        LookAhead::Guided(guidance) => {
+            // Each start its own perturbations, the same for every spec and run.
+            let seed = guidance.seed ^ (start as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let mut guided: Guided<B, FORMULA_CAPACITY> = Guided::with_capacity(
+                main,
+                imagine,
+                *robot,
+                (guidance.candidates, guidance.sigma, seed),
+            )
+            .map_err(|e| RunError(e.to_string()))?;
+            guided.set_enough(guidance.enough);
+            shielded(guided, model, Mode::Guided, robot, task, (start, x0))
+        }
+        LookAhead::Repair(settings) => {
+            let mut repaired: Box<Repaired<B, FORMULA_CAPACITY, DEFAULT_SCRATCH>> =
+                Box::new(Repaired::new(main, imagine, *robot, settings));
+            shielded(
+                &mut *repaired,
+                model,
+                Mode::Repair,
+                robot,
+                task,
+                (start, x0),
+            )
+        }
+    }
+}
+
+/// One rollout of `policy` inside the shield, recorded under `mode`.
+fn shielded<P: Policy>(
+    policy: P,
+    model: Model,
+    mode: Mode,
+    robot: &DoubleIntegrator,
+    task: &Task<'_>,
+    (start, x0): (usize, [f64; 4]),
+) -> Result<Record, RunError>
+where
+    P::Error: std::fmt::Display,
+{
+    let shield: ExampleShield<_> = Shield::with_capacity(policy, *robot);
     let (run, _) = drive(shield, robot, task, x0, Shield::last_tick)?;
-    record(model, Mode::Repair, task, robot, start, run)
+    record(model, mode, task, robot, start, run)
 }

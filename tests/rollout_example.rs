@@ -289,6 +289,38 @@ fn repair_plans_for_a_spec_the_model_never_saw() {
 }
 
 #[test]
+fn noise_disturbs_the_executed_actions_the_same_way_every_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = Scenario::load(&root().join("scenarios/paper.toml")).unwrap();
+    let robot = s.dynamics.system().unwrap();
+    let records = |noise: &str, name: &str| -> Vec<Record> {
+        let json = dir.path().join(name);
+        let args = ["--n", "3", "--shield", "safety", "--noise", noise, "--json"];
+        let out = run(&[&args[..], &[json.to_str().unwrap()]].concat());
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap()
+    };
+    let (calm, noisy, again) = (
+        records("0", "calm.json"),
+        records("0.05", "noisy.json"),
+        records("0.05", "again.json"),
+    );
+    for ((c, n), a) in calm.iter().zip(&noisy).zip(&again) {
+        assert_eq!(n.actions, a.actions, "seeded: the same draws every run");
+        assert_ne!(c.actions, n.actions, "the noise changes what is executed");
+        // What is recorded is what was executed: the dynamics' own states, in the box.
+        for (k, u) in n.actions.iter().enumerate() {
+            assert!(robot.action_within(u));
+            assert_eq!(robot.step(&n.states[k], u), n.states[k + 1]);
+        }
+    }
+}
+
+#[test]
 fn an_inline_box_is_an_invariant_judged_by_where_the_robot_was() {
     // A box in the way to R1, written inline, and the same box through De Morgan.
     let spec = "F[0,30] R1 & G[0,30] !(x >= 1 & x <= 3 & y >= 4 & y <= 6) & \
@@ -397,6 +429,9 @@ fn bad_options_end_in_clear_errors() {
     fails_with(&["--repair-tick", "1000000"], "--repair-tick 1000000");
     fails_with(&["--repair-first", "-1"], "-1");
     fails_with(&["--warm", "pact"], "pact");
+    fails_with(&["--noise", "2"], "--noise 2");
+    fails_with(&["--noise", "NaN"], "--noise NaN");
+    fails_with(&["--noise=-0.1"], "--noise -0.1");
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.stl");
     std::fs::write(&bad, "F[0,10] (x >= ").unwrap();

@@ -33,7 +33,7 @@ use pastel_stl::monitor::DEFAULT_BUFFER;
 use pastel_stl::{Monitor, MonitorError};
 use rayon::prelude::*;
 
-use run::{Guidance, LookAhead, Mode, Model, Record, RunError, Task};
+use run::{Guidance, LookAhead, Mode, Model, Noise, Record, RunError, Task};
 
 /// Largest `--n`.
 const MAX_N: usize = 100_000;
@@ -95,6 +95,14 @@ struct Args {
     /// unused: what the optimiser reaches without it)
     #[arg(long, value_enum, default_value_t = WarmStart::Model)]
     warm: WarmStart,
+    /// Gaussian noise (standard deviation, the actions' units) added to every executed
+    /// action, seeded by --seed, the same draws for every row; 0..=1
+    #[arg(long, default_value_t = 0.0)]
+    noise: f64,
+    /// Repair imagines the model's completion again at a tick whose plan is lost (up to the
+    /// rest of the episode in decoder ticks)
+    #[arg(long)]
+    reimagine: bool,
     /// Write one JSON record per trajectory to FILE
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -300,6 +308,9 @@ fn evaluate(args: Args) -> Result<(), String> {
     if args.enough.is_nan() {
         return Err("--enough NaN: a number, or inf for every candidate".into());
     }
+    if !(0.0..=1.0).contains(&args.noise) {
+        return Err(format!("--noise {}: must be in 0..=1", args.noise));
+    }
     if !(0.0..=10.0).contains(&args.sigma) {
         return Err(format!("--sigma {}: must be in 0..=10", args.sigma));
     }
@@ -354,6 +365,7 @@ fn evaluate(args: Args) -> Result<(), String> {
             WarmStart::Model => Warm::Model,
             WarmStart::Zero => Warm::Zero,
         },
+        reimagine: args.reimagine,
     };
     if let Some(threads) = args.threads {
         // Only the first call configures the pool; main calls it once.
@@ -377,6 +389,10 @@ fn evaluate(args: Args) -> Result<(), String> {
                 spec: &specs.specs[s],
                 text: &specs.texts[s],
                 prefix: specs.prefix,
+                noise: Noise {
+                    sigma: args.noise,
+                    seed: args.seed,
+                },
             };
             if row.mode == Mode::Guided {
                 check_bounded(&spec)?;

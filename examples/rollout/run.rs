@@ -12,7 +12,10 @@ use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy};
 use pastel_rt::repair::{DEFAULT_SCRATCH, Receding, Repaired};
 use pastel_rt::rollout::rollout_with;
 use pastel_rt::shield::{Shield, Tick};
+use pastel_rt::spec::Spec;
 use pastel_stl::monitor::DEFAULT_BUFFER;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 /// The two models of the paper.
@@ -116,6 +119,9 @@ pub struct Record {
     pub shield_changed: usize,
     /// Mean wall time of one tick (the policy, the shield and guidance), µs.
     pub latency_us: f64,
+    /// Wall time of the first tick's `act`, µs (repair's first tick climbs from every warm
+    /// start with its larger budget).
+    pub first_tick_us: f64,
     /// The shield's reports (for the bounds plot; not written to JSON).
     #[serde(skip)]
     pub ticks: Vec<Tick>,
@@ -141,6 +147,64 @@ pub struct Task<'a> {
     pub text: &'a str,
     /// Bytes of the region definitions put before `text`.
     pub prefix: usize,
+    /// The disturbance on every executed action.
+    pub noise: Noise,
+}
+
+/// Seeded Gaussian noise of standard deviation `sigma` added to each component of every
+/// executed action (then clamped into the actuator box by the loop): the same draws for
+/// every row, one sequence per start.
+#[derive(Clone, Copy, Debug)]
+pub struct Noise {
+    pub sigma: f64,
+    pub seed: u64,
+}
+
+/// A policy whose actions are executed with [`Noise`] added: it learns what was executed
+/// through `executed`, and the rest from the states that follow, as a robot would.
+struct Disturbed<P> {
+    inner: P,
+    sigma: f64,
+    rng: ChaCha8Rng,
+}
+
+impl<P> Disturbed<P> {
+    fn new(inner: P, noise: Noise, start: usize) -> Self {
+        let seed = noise.seed ^ (start as u64).wrapping_mul(0xD1B5_4A32_D192_ED03);
+        Disturbed {
+            inner,
+            sigma: noise.sigma,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// One standard normal draw (Box–Muller).
+    fn normal(&mut self) -> f64 {
+        let u: f64 = 1.0 - self.rng.random::<f64>();
+        let v: f64 = self.rng.random::<f64>();
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+impl<P: Policy> Policy for Disturbed<P> {
+    type Error = P::Error;
+
+    fn reset<const N: usize>(&mut self, spec: &Spec<N>) -> Result<(), Self::Error> {
+        self.inner.reset(spec)
+    }
+
+    fn act(&mut self, state: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        let action = self.inner.act(state)?;
+        if self.sigma == 0.0 {
+            return Ok(action);
+        }
+        let noise = [self.normal(), self.normal()];
+        Ok([0, 1].map(|c| (f64::from(action[c]) + self.sigma * noise[c]) as f32))
+    }
+
+    fn executed(&mut self, action: [f32; 2]) -> Result<(), Self::Error> {
+        self.inner.executed(action)
+    }
 }
 
 impl Task<'_> {
@@ -163,22 +227,25 @@ struct Driven {
     ticks: Vec<Tick>,
     /// Mean tick time, ns.
     latency: f64,
+    /// The first tick's `act`, ns.
+    first: f64,
 }
 
-/// Runs `policy` on the task from `x0` through the runtime's one loop; `report` reads the
-/// shield's tick after each `act`. The policy comes back.
+/// Runs `policy` on the task from start `x0` (the `start`-th) through the runtime's one loop,
+/// its actions disturbed by the task's noise; `report` reads the shield's tick after each
+/// `act`. The policy comes back.
 fn drive<P: Policy>(
     policy: P,
     robot: &DoubleIntegrator,
     task: &Task<'_>,
-    x0: [f64; 4],
+    (start, x0): (usize, [f64; 4]),
     report: impl Fn(&P) -> Option<Tick>,
 ) -> Result<(Driven, P), RunError>
 where
     P::Error: std::fmt::Display,
 {
     let steps = task.spec.steps();
-    let mut timed = Timed::new(policy);
+    let mut timed = Timed::new(Disturbed::new(policy, task.noise, start));
     let (mut states, mut actions) = (vec![[0.0; 4]; steps + 1], vec![[0.0; 2]; steps]);
     let (mut outside, mut ticks) = (0, vec![]);
     rollout_with(
@@ -189,7 +256,7 @@ where
         (&mut states, &mut actions),
         |step, timed| {
             if let Some(proposed) = step.proposed {
-                let tick = report(&timed.inner);
+                let tick = report(&timed.inner.inner);
                 // The model's own proposal: what the shield was given, if there is one.
                 let proposal = tick.map_or(proposed, |t| t.proposed);
                 outside += usize::from(!robot.action_within(&proposal.map(f64::from)));
@@ -201,14 +268,16 @@ where
     .map_err(|e| RunError(e.to_string()))?;
     // A tick: the policy's `act` and `executed`.
     let latency = (timed.acting() + timed.executed).as_nanos() as f64 / steps.max(1) as f64;
+    let first = timed.acts.first().map_or(0.0, |d| d.as_nanos() as f64);
     let driven = Driven {
         states,
         actions,
         outside,
         ticks,
         latency,
+        first,
     };
-    Ok((driven, timed.inner))
+    Ok((driven, timed.inner.inner))
 }
 
 /// The judge's verdict on an executed rollout of `task`.
@@ -238,6 +307,7 @@ fn record(
         outside,
         ticks,
         latency,
+        first,
     } = run;
     let verdict = judged(task, robot, &states, &actions)?;
     let violations = verdict
@@ -271,6 +341,7 @@ fn record(
         smoothness: verdict.smoothness,
         shield_changed,
         latency_us: latency / 1e3,
+        first_tick_us: first / 1e3,
         ticks,
     })
 }
@@ -292,10 +363,10 @@ where
     B::Error: std::fmt::Display,
 {
     let (run, planner) = match mode {
-        Mode::Off => drive(planner, robot, task, x0, |_| None)?,
+        Mode::Off => drive(planner, robot, task, (start, x0), |_| None)?,
         Mode::Safety => {
             let shield: ExampleShield<_> = Shield::with_capacity(planner, *robot);
-            let (run, shield) = drive(shield, robot, task, x0, Shield::last_tick)?;
+            let (run, shield) = drive(shield, robot, task, (start, x0), Shield::last_tick)?;
             (run, shield.into_policy())
         }
         Mode::Guided | Mode::Repair => {
@@ -373,6 +444,6 @@ where
     P::Error: std::fmt::Display,
 {
     let shield: ExampleShield<_> = Shield::with_capacity(policy, *robot);
-    let (run, _) = drive(shield, robot, task, x0, Shield::last_tick)?;
+    let (run, _) = drive(shield, robot, task, (start, x0), Shield::last_tick)?;
     record(model, mode, task, robot, start, run)
 }

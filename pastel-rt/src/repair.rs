@@ -531,8 +531,8 @@ pub enum Seed {
 /// Which warm starts a [`Repaired`] planner uses besides its own last plan.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Warm {
-    /// The model's imagined completion (at the first tick, and whenever the shifted plan no
-    /// longer satisfies the spec) and zero actions.
+    /// The model's imagined completion (at the first tick; with [`Receding::reimagine`],
+    /// also whenever the shifted plan no longer satisfies the spec) and zero actions.
     Model,
     /// Zero actions only: the model is never asked (a spec-blind baseline of what the
     /// optimiser reaches on its own).
@@ -549,11 +549,17 @@ pub struct Receding {
     pub tick: Budget,
     /// The warm starts.
     pub warm: Warm,
+    /// With [`Warm::Model`], imagine the model's completion again at a tick whose shifted
+    /// plan no longer satisfies the spec: up to the rest of the episode in decoder ticks, so
+    /// off by default (a tick then costs one decoder tick and `tick.iterations` gradient
+    /// steps at most).
+    pub reimagine: bool,
 }
 
 impl Default for Receding {
     /// 200 iterations per warm start at the first tick, 20 per later tick, the model's
-    /// completion as a warm start; each tick stops once the plan satisfies the spec by 0.1.
+    /// completion as a warm start at the first tick; each tick stops once the plan satisfies
+    /// the spec by 0.1.
     fn default() -> Self {
         let enough = 0.1;
         Receding {
@@ -568,6 +574,7 @@ impl Default for Receding {
                 ..Budget::default()
             },
             warm: Warm::Model,
+            reimagine: false,
         }
     }
 }
@@ -788,9 +795,9 @@ impl<B: CopyFrom, const N: usize, const S: usize, R: Real> Policy for Repaired<B
             self.candidate[..remaining].copy_from_slice(&self.plan[1..=remaining]);
             self.consider(Seed::Shifted, &mut best).map_err(repair)?;
         }
-        // The model's completion where there is no plan yet, or the plan is lost.
+        // The model's completion where there is no plan yet (or, asked to, the plan is lost).
         let lost = best.is_none_or(|(_, rho)| rho <= 0.0);
-        if let Some(own) = proposal.filter(|_| lost) {
+        if let Some(own) = proposal.filter(|_| t == 0 || (settings.reimagine && lost)) {
             let own = self
                 .dynamics
                 .clamp_action(&own.map(f64::from))

@@ -193,6 +193,9 @@ pub const MARGIN: f64 = 1e-5;
 /// Longest braking manoeuvre the shield rolls out (steps).
 const MAX_BRAKE: usize = 64;
 
+/// Decelerations the backup tries, each `1/√2` of the one before: full, down to 1/64 of it.
+const BRAKE_SCALES: usize = 13;
+
 /// The robot as the shield computes it, in `R`: the dynamics' matrices, boxes and the grid,
 /// converted once.
 #[derive(Clone, Copy, Debug)]
@@ -603,10 +606,9 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
                 return self.state_ok(mask, &x, tau, true, values)
                     && self.action_ok(mask, &x, &rest, tau, true, values);
             }
-            let u = self.plant.brake(&x);
-            if !self.action_ok(mask, &x, &u, tau, false, values) {
+            let Some(u) = self.brake(mask, &x, tau, values) else {
                 return false;
-            }
+            };
             x = self.plant.step(&x, &u);
         }
         false
@@ -616,7 +618,36 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
     /// sample included.
     fn keeps(&self, mask: Mask, state: &[R; STATE_DIM], t: usize, values: &mut [R; N]) -> bool {
         self.state_ok(mask, state, t, false, values)
-            && self.passes(mask, state, &self.plant.brake(state), t, values)
+            && self
+                .brake(mask, state, t, values)
+                .is_some_and(|u| self.passes(mask, state, &u, t, values))
+    }
+
+    /// The backup's action at `x` at time `t`: full deceleration toward rest
+    /// ([`Plant::brake`]), or, where the invariants of `mask` that read the actions refuse it
+    /// (a spec may limit the actuators below their box), deceleration within the box scaled
+    /// down by steps of `1/√2` until they accept it; `None` if none of [`BRAKE_SCALES`] does.
+    fn brake(
+        &self,
+        mask: Mask,
+        x: &[R; STATE_DIM],
+        t: usize,
+        values: &mut [R; N],
+    ) -> Option<[R; ACTION_DIM]> {
+        let step = R::from_f64(core::f64::consts::FRAC_1_SQRT_2);
+        let mut scale = R::from_f64(1.0);
+        for _ in 0..BRAKE_SCALES {
+            // Toward rest within the scaled box: at rest exactly once the speed is within it.
+            let u = self.plant.executable(core::array::from_fn(|c| {
+                let (lo, hi) = self.plant.action[c];
+                (-x[2 + c]).max2(lo * scale).min2(hi * scale)
+            }));
+            if self.action_ok(mask, x, &u, t, false, values) {
+                return Some(u);
+            }
+            scale = scale * step;
+        }
+        None
     }
 
     /// Brings each invariant's standing up to `state` at this tick: classified at the first
@@ -717,7 +748,9 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         {
             return Choice::unchanged(u);
         }
-        let backup = self.plant.executable(self.plant.brake(state));
+        let backup = self
+            .brake(enforced, state, t, &mut values)
+            .unwrap_or_else(|| self.plant.executable(self.plant.brake(state)));
         let target = clamped.unwrap_or(backup);
         let grid = &self.plant.grid;
         let candidates = (0..GRID * GRID)

@@ -306,6 +306,54 @@ fn an_action_limit_in_the_spec_is_kept_too() {
     }
 }
 
+/// A policy that accelerates at `a` along x for `ticks` ticks, then coasts.
+struct Push {
+    a: f32,
+    ticks: usize,
+    t: usize,
+}
+
+impl Policy for Push {
+    type Error = core::convert::Infallible;
+    fn reset<const N: usize>(&mut self, _: &Spec<N>) -> Result<(), Self::Error> {
+        self.t = 0;
+        Ok(())
+    }
+    fn act(&mut self, _: [f32; 4]) -> Result<[f32; 2], Self::Error> {
+        self.t += 1;
+        Ok([if self.t <= self.ticks { self.a } else { 0.0 }, 0.0])
+    }
+}
+
+#[test]
+fn an_actuator_limit_below_the_box_brakes_within_it_and_lets_the_robot_move() {
+    // The spec allows |u| <= 0.2 while the actuators could do 0.5: the backup must brake
+    // within the spec's limit (full braking would break it), not hold the robot still.
+    let robot = robot();
+    let spec = "F[0,30] R2 & G[0,29] (ux <= 0.2 & ux >= -0.2 & uy <= 0.2 & uy >= -0.2) \
+                & G[0,30] !O1";
+    let task: Spec<256> = Spec::from_formula(parse(spec), 30).unwrap();
+    let inv = parse("G[0,29] (ux <= 0.2 & ux >= -0.2 & uy <= 0.2 & uy >= -0.2) & G[0,30] !O1");
+    let policy = Push {
+        a: 0.19,
+        ticks: 4,
+        t: 0,
+    };
+    let mut shield = Shield::new(policy, robot);
+    let (states, actions, ticks) = episode(&mut shield, &task, [0.5, 8.0, 0.0, 0.0]);
+    // Four pushes of 0.19 along y = 8, far from O1: all accepted, to a speed of 0.76 that
+    // braking at the spec's 0.2 can still take back before the workspace's edge.
+    let changed = ticks[..4]
+        .iter()
+        .filter(|t| t.intervention.is_some())
+        .count();
+    assert_eq!(changed, 0, "{actions:?}");
+    assert!(states[4][2] > 0.75, "the robot sped up: {:?}", states[4]);
+    assert!(states[30][0] > 5.0, "the robot moved: {:?}", states[30]);
+    let (rho, bounded) = judge(&inv, &states, &actions);
+    assert!(rho > 0.0 && bounded, "ρ = {rho}");
+}
+
 #[test]
 fn every_tick_reports_sound_bounds_on_the_invariants_and_the_mission() {
     let mut draw = Draw(5);

@@ -57,6 +57,10 @@ fn row(stdout: &str, label: &str) -> Vec<Vec<f64>> {
 #[derive(serde::Deserialize)]
 struct Record {
     model: String,
+    #[serde(default)]
+    case: Option<String>,
+    #[serde(default)]
+    expert: Option<String>,
     shield: bool,
     shield_mode: Option<String>,
     spec: usize,
@@ -321,6 +325,86 @@ fn noise_disturbs_the_executed_actions_the_same_way_every_run() {
 }
 
 #[test]
+fn a_suite_runs_every_case_under_every_row_with_the_expert_as_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    let suite = dir.path().join("suite");
+    std::fs::create_dir(&suite).unwrap();
+    for case in ["two-obstacles", "until"] {
+        let from = root().join(format!("scenarios/suite/{case}.toml"));
+        std::fs::copy(from, suite.join(format!("{case}.toml"))).unwrap();
+    }
+    std::fs::write(suite.join("notes.txt"), "not a scenario").unwrap();
+    let json = dir.path().join("suite.json");
+    let out = run(&[
+        "--suite",
+        suite.to_str().unwrap(),
+        "--n",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in [
+        "| two-obstacles |",
+        "| until |",
+        "| **overall** |",
+        "| **the satisfiable starts** |",
+    ] {
+        assert!(stdout.contains(line), "{line}\n{stdout}");
+    }
+    let records: Vec<Record> = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    // Seven rows (PASTEL bare, shielded, guided, repaired; PACT repaired; repair from zero
+    // actions; the expert) × two cases × two starts.
+    assert_eq!(records.len(), 7 * 2 * 2);
+    for r in &records {
+        let case = r.case.as_deref().unwrap();
+        assert!(case == "two-obstacles" || case == "until", "{case}");
+        match r.expert.as_deref() {
+            Some("found") => assert!(r.satisfied, "the expert's plan satisfies the spec"),
+            Some(answer) => assert!(!r.satisfied && r.states.len() == 1, "{answer}"),
+            None => assert_ne!(r.shield_mode.as_deref(), Some("expert")),
+        }
+    }
+    let modes: std::collections::BTreeSet<_> = records
+        .iter()
+        .map(|r| (r.model.as_str(), r.shield_mode.as_deref()))
+        .collect();
+    assert!(modes.contains(&("none", Some("repair-zero"))));
+    assert!(modes.contains(&("none", Some("expert"))));
+    assert!(modes.contains(&("pact", Some("repair"))));
+}
+
+#[test]
+fn a_suite_that_cannot_run_says_why() {
+    let dir = tempfile::tempdir().unwrap();
+    fails_with(&["--suite", "/nonexistent/suite"], "/nonexistent/suite");
+    fails_with(
+        &["--suite", dir.path().to_str().unwrap()],
+        "no scenario file",
+    );
+    std::fs::write(
+        dir.path().join("broken.toml"),
+        "[dynamics]\nhorizon = 'soon'\n",
+    )
+    .unwrap();
+    fails_with(&["--suite", dir.path().to_str().unwrap()], "broken.toml");
+    fails_with(
+        &[
+            "--suite",
+            dir.path().to_str().unwrap(),
+            "--spec-file",
+            "x.stl",
+        ],
+        "cannot be used with",
+    );
+}
+
+#[test]
 fn an_inline_box_is_an_invariant_judged_by_where_the_robot_was() {
     // A box in the way to R1, written inline, and the same box through De Morgan.
     let spec = "F[0,30] R1 & G[0,30] !(x >= 1 & x <= 3 & y >= 4 & y <= 6) & \
@@ -428,7 +512,10 @@ fn bad_options_end_in_clear_errors() {
     );
     fails_with(&["--repair-tick", "1000000"], "--repair-tick 1000000");
     fails_with(&["--repair-first", "-1"], "-1");
-    fails_with(&["--warm", "pact"], "pact");
+    fails_with(
+        &["--shield", "repair-zero", "--backend", "tract"],
+        "needs --backend native",
+    );
     fails_with(&["--noise", "2"], "--noise 2");
     fails_with(&["--noise", "NaN"], "--noise NaN");
     fails_with(&["--noise=-0.1"], "--noise -0.1");

@@ -13,9 +13,11 @@
 //! uniform in the workspace outside every region, at rest. Every number is measured in this
 //! run; satisfaction is ρ(φ, 0) > 0 on the executed trajectory, by `pastel-stl`.
 
+mod expert;
 mod plot;
 mod report;
 mod run;
+mod suite;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -57,6 +59,10 @@ struct Args {
     /// The scenario: dynamics, regions, specs, initial states
     #[arg(long, default_value = "scenarios/paper.toml")]
     scenario: PathBuf,
+    /// Run every scenario (`*.toml`) of DIR, all its specs, and print one table: each case
+    /// and overall, with the MILP expert's plan as the reference of what is satisfiable
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["scenario", "spec_file", "plot"])]
+    suite: Option<PathBuf>,
     /// One spec in the STL dialect instead of the scenario's (its regions may be named: the
     /// scenario's boxes are defined before it)
     #[arg(long, value_name = "FILE")]
@@ -71,7 +77,8 @@ struct Args {
     /// The runtime that decodes
     #[arg(long, value_enum, default_value_t = BackendKind::Native)]
     backend: BackendKind,
-    /// Which rows: all four (the default), or both models with one wrapping
+    /// Which rows: all four (the default; with --suite, every wrapping, the zero-action repair
+    /// and the expert), or both models with one wrapping
     #[arg(long, value_enum)]
     shield: Option<Mode>,
     /// Guidance's candidates per tick (the model's action and K − 1 perturbations), 1..=64
@@ -91,10 +98,6 @@ struct Args {
     /// Repair's gradient steps at every later tick
     #[arg(long, default_value_t = 20)]
     repair_tick: usize,
-    /// Repair's warm start: the model's imagined completion, or zero actions only (the model
-    /// unused: what the optimiser reaches without it)
-    #[arg(long, value_enum, default_value_t = WarmStart::Model)]
-    warm: WarmStart,
     /// Gaussian noise (standard deviation, the actions' units) added to every executed
     /// action, seeded by --seed, the same draws for every row; 0..=1
     #[arg(long, default_value_t = 0.0)]
@@ -122,15 +125,6 @@ enum BackendKind {
     Tract,
     /// ONNX Runtime over the ONNX files (its library from .ort/ or ORT_DYLIB_PATH)
     Ort,
-}
-
-/// Repair's warm starts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-enum WarmStart {
-    /// The model's imagined completion and zero actions
-    Model,
-    /// Zero actions only
-    Zero,
 }
 
 /// A row of the table.
@@ -246,44 +240,47 @@ fn check_bounded(task: &Task<'_>) -> Result<(), String> {
     }
 }
 
-fn rows(shield: Option<Mode>, backend: BackendKind) -> Result<Vec<Row>, String> {
-    let both = |mode| {
-        vec![
-            Row {
-                model: Model::Pact,
-                mode,
-            },
-            Row {
-                model: Model::Pastel,
-                mode,
-            },
-        ]
-    };
+/// The rows to run: `--shield`'s, or the default's (the paper's four; with `--suite`, every
+/// wrapping of PASTEL, repair from PACT and from zero actions, and the expert).
+fn rows(shield: Option<Mode>, backend: BackendKind, suite: bool) -> Result<Vec<Row>, String> {
+    let row = |model, mode| Row { model, mode };
+    let native = backend == BackendKind::Native;
+    let looks_ahead = |mode| matches!(mode, Mode::Guided | Mode::Repair | Mode::RepairZero);
     Ok(match shield {
-        Some(mode @ (Mode::Guided | Mode::Repair)) if backend != BackendKind::Native => {
+        Some(mode) if looks_ahead(mode) && !native => {
+            let name = match mode {
+                Mode::Guided => "guided",
+                Mode::Repair => "repair",
+                _ => "repair-zero",
+            };
             return Err(format!(
-                "--shield {} imagines on copies of the KV cache: it needs --backend native",
-                if mode == Mode::Guided {
-                    "guided"
-                } else {
-                    "repair"
-                }
+                "--shield {name} imagines on copies of the KV cache: it needs --backend native"
             ));
         }
-        Some(mode) => both(mode),
+        Some(mode @ (Mode::RepairZero | Mode::Expert)) => vec![row(Model::Blind, mode)],
+        Some(mode) => vec![row(Model::Pact, mode), row(Model::Pastel, mode)],
         None => {
-            let mut rows = both(Mode::Off);
-            rows.push(Row {
-                model: Model::Pastel,
-                mode: Mode::Safety,
-            });
-            if backend == BackendKind::Native {
-                rows.push(Row {
-                    model: Model::Pastel,
-                    mode: Mode::Guided,
-                });
+            let mut rows = if suite {
+                vec![row(Model::Pastel, Mode::Off)]
             } else {
-                eprintln!("rollout: the guided row needs --backend native; left out");
+                vec![row(Model::Pact, Mode::Off), row(Model::Pastel, Mode::Off)]
+            };
+            rows.push(row(Model::Pastel, Mode::Safety));
+            let mut ahead = vec![row(Model::Pastel, Mode::Guided)];
+            if suite {
+                ahead.extend([
+                    row(Model::Pastel, Mode::Repair),
+                    row(Model::Pact, Mode::Repair),
+                    row(Model::Blind, Mode::RepairZero),
+                ]);
+            }
+            if native {
+                rows.extend(ahead);
+            } else {
+                eprintln!("rollout: the guided and repaired rows need --backend native; left out");
+            }
+            if suite {
+                rows.push(row(Model::Blind, Mode::Expert));
             }
             rows
         }
@@ -294,7 +291,17 @@ fn read(path: &Path) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-fn evaluate(args: Args) -> Result<(), String> {
+/// What every rollout of a run shares besides its scenario: the wrappings' settings and the
+/// disturbance.
+#[derive(Clone, Copy, Debug)]
+pub struct Settings {
+    pub guidance: Guidance,
+    pub receding: Receding,
+    pub noise: Noise,
+}
+
+/// The flags checked, and the run's settings.
+fn settings(args: &Args) -> Result<Settings, String> {
     if !(1..=MAX_N).contains(&args.n) {
         return Err(format!("--n {}: must be in 1..={MAX_N}", args.n));
     }
@@ -319,28 +326,6 @@ fn evaluate(args: Args) -> Result<(), String> {
     {
         return Err(format!("--threads {t}: must be in 1..=1024"));
     }
-    let scenario = Scenario::load(&args.scenario)
-        .map_err(|e| format!("--scenario {}: {e}", args.scenario.display()))?;
-    if scenario.random_layout() {
-        return Err(format!(
-            "--scenario {}: draws a layout per rollout; this evaluation runs one fixed layout \
-             (use `pastel-export evaluate` for random layouts)",
-            args.scenario.display()
-        ));
-    }
-    let robot: DoubleIntegrator = scenario.dynamics.system().map_err(|e| e.to_string())?;
-    let specs = load_specs(&scenario, args.spec_file.as_deref())?;
-    let rows = rows(args.shield, args.backend)?;
-    let starts: Vec<[f64; 4]> = (0..args.n)
-        .map(|i| draw_start(&scenario, args.seed, i).map(|(_, x0)| x0))
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
-    let guidance = Guidance {
-        candidates: args.candidates,
-        sigma: args.sigma,
-        seed: args.seed,
-        enough: args.enough,
-    };
     for (flag, value) in [
         ("--repair-first", args.repair_first),
         ("--repair-tick", args.repair_tick),
@@ -352,80 +337,67 @@ fn evaluate(args: Args) -> Result<(), String> {
         }
     }
     let defaults = Receding::default();
-    let receding = Receding {
-        first: Budget {
-            iterations: args.repair_first,
-            ..defaults.first
+    Ok(Settings {
+        guidance: Guidance {
+            candidates: args.candidates,
+            sigma: args.sigma,
+            seed: args.seed,
+            enough: args.enough,
         },
-        tick: Budget {
-            iterations: args.repair_tick,
-            ..defaults.tick
+        receding: Receding {
+            first: Budget {
+                iterations: args.repair_first,
+                ..defaults.first
+            },
+            tick: Budget {
+                iterations: args.repair_tick,
+                ..defaults.tick
+            },
+            warm: Warm::Model,
+            reimagine: args.reimagine,
         },
-        warm: match args.warm {
-            WarmStart::Model => Warm::Model,
-            WarmStart::Zero => Warm::Zero,
+        noise: Noise {
+            sigma: args.noise,
+            seed: args.seed,
         },
-        reimagine: args.reimagine,
-    };
+    })
+}
+
+/// A scenario file of one fixed layout, and its robot.
+fn load_scenario(path: &Path) -> Result<(Scenario, DoubleIntegrator), String> {
+    let scenario = Scenario::load(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    if scenario.random_layout() {
+        return Err(format!(
+            "{}: draws a layout per rollout; this evaluation runs one fixed layout \
+             (use `pastel-export evaluate` for random layouts)",
+            path.display()
+        ));
+    }
+    let robot = scenario
+        .dynamics
+        .system()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok((scenario, robot))
+}
+
+fn evaluate(args: Args) -> Result<(), String> {
+    let settings = settings(&args)?;
     if let Some(threads) = args.threads {
         // Only the first call configures the pool; main calls it once.
         let _ = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build_global();
     }
-
-    let total = (rows.len() * specs.names.len() * starts.len()) as u64;
-    let bar = ProgressBar::new(total).with_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} rollouts, {elapsed} (eta {eta}) {msg}")
-            .map_err(|e| e.to_string())?,
-    );
-    let mut records: Vec<Record> = Vec::with_capacity(total as usize);
-    for row in &rows {
-        bar.set_message(format!("{} {:?}", row.model.title(), row.mode));
-        for s in 0..specs.names.len() {
-            let spec = Task {
-                index: s,
-                name: &specs.names[s],
-                spec: &specs.specs[s],
-                text: &specs.texts[s],
-                prefix: specs.prefix,
-                noise: Noise {
-                    sigma: args.noise,
-                    seed: args.seed,
-                },
-            };
-            if row.mode == Mode::Guided {
-                check_bounded(&spec)?;
-            }
-            if row.mode == Mode::Repair && spec.spec.samples() > pastel_rt::repair::MAX_SAMPLES {
-                return Err(format!(
-                    "spec {}: repair plans at most {} samples, the episode has {}",
-                    spec.name,
-                    pastel_rt::repair::MAX_SAMPLES,
-                    spec.spec.samples()
-                ));
-            }
-            let batch = match args.backend {
-                BackendKind::Native => {
-                    let weights = weight_file(&args, row.model);
-                    native(
-                        &weights,
-                        *row,
-                        (guidance, receding),
-                        &robot,
-                        &spec,
-                        &starts,
-                        &bar,
-                    )?
-                }
-                BackendKind::Tract | BackendKind::Ort => {
-                    onnx(&args, *row, &robot, &spec, &starts, &bar)?
-                }
-            };
-            records.extend(batch);
-        }
+    if let Some(dir) = &args.suite {
+        return suite::run(&args, dir, settings);
     }
+    let (scenario, robot) = load_scenario(&args.scenario).map_err(|e| format!("--scenario {e}"))?;
+    let specs = load_specs(&scenario, args.spec_file.as_deref())?;
+    let rows = rows(args.shield, args.backend, false)?;
+    let bar = progress((rows.len() * specs.names.len() * args.n) as u64)?;
+    let records = run_rows(&args, settings, (&scenario, &robot), &specs, &rows, &bar)?;
     bar.finish_and_clear();
+    let guidance = settings.guidance;
 
     let backend = format!("{:?}", args.backend).to_lowercase();
     report::table(
@@ -441,15 +413,7 @@ fn evaluate(args: Args) -> Result<(), String> {
         println!("\n(PASTEL's rows: the weights of {})", path.display());
     }
     if let Some(path) = &args.json {
-        let file =
-            std::fs::File::create(path).map_err(|e| format!("--json {}: {e}", path.display()))?;
-        serde_json::to_writer(std::io::BufWriter::new(file), &records)
-            .map_err(|e| format!("--json {}: {e}", path.display()))?;
-        println!(
-            "\n{} trajectories written to {}",
-            records.len(),
-            path.display()
-        );
+        write_json(path, &records)?;
     }
     if let Some(dir) = &args.plot {
         std::fs::create_dir_all(dir).map_err(|e| format!("--plot {}: {e}", dir.display()))?;
@@ -482,10 +446,102 @@ fn evaluate(args: Args) -> Result<(), String> {
     Ok(())
 }
 
+/// One JSON record per trajectory into `path`.
+fn write_json(path: &Path, records: &[Record]) -> Result<(), String> {
+    let file =
+        std::fs::File::create(path).map_err(|e| format!("--json {}: {e}", path.display()))?;
+    serde_json::to_writer(std::io::BufWriter::new(file), records)
+        .map_err(|e| format!("--json {}: {e}", path.display()))?;
+    println!(
+        "\n{} trajectories written to {}",
+        records.len(),
+        path.display()
+    );
+    Ok(())
+}
+
+/// A progress bar over `total` rollouts.
+fn progress(total: u64) -> Result<ProgressBar, String> {
+    let style =
+        ProgressStyle::with_template("{bar:40} {pos}/{len} rollouts, {elapsed} (eta {eta}) {msg}")
+            .map_err(|e| e.to_string())?;
+    Ok(ProgressBar::new(total).with_style(style))
+}
+
+/// Every row's rollouts of every spec of one scenario, from its `--n` seeded starts.
+fn run_rows(
+    args: &Args,
+    settings: Settings,
+    (scenario, robot): (&Scenario, &DoubleIntegrator),
+    specs: &Specs,
+    rows: &[Row],
+    bar: &ProgressBar,
+) -> Result<Vec<Record>, String> {
+    let starts: Vec<[f64; 4]> = (0..args.n)
+        .map(|i| draw_start(scenario, args.seed, i).map(|(_, x0)| x0))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
+    let mut records = Vec::with_capacity(rows.len() * specs.names.len() * starts.len());
+    for row in rows {
+        bar.set_message(format!("{} {:?}", row.model.title(), row.mode));
+        for s in 0..specs.names.len() {
+            let task = Task {
+                index: s,
+                name: &specs.names[s],
+                spec: &specs.specs[s],
+                text: &specs.texts[s],
+                prefix: specs.prefix,
+                noise: settings.noise,
+            };
+            if row.mode == Mode::Guided {
+                check_bounded(&task)?;
+            }
+            let samples = task.spec.samples();
+            if matches!(row.mode, Mode::Repair | Mode::RepairZero)
+                && samples > pastel_rt::repair::MAX_SAMPLES
+            {
+                return Err(format!(
+                    "spec {}: repair plans at most {} samples, the episode has {samples}",
+                    task.name,
+                    pastel_rt::repair::MAX_SAMPLES,
+                ));
+            }
+            let batch = if row.mode == Mode::Expert {
+                starts
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, &x0)| {
+                        let record = expert::rollout(scenario, robot, &task, (i, x0));
+                        bar.inc(1);
+                        record
+                    })
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| format!("the expert on {}: {e}", task.name))?
+            } else {
+                match args.backend {
+                    BackendKind::Native => {
+                        let weights = weight_file(args, row.model);
+                        let wrappings = (settings.guidance, settings.receding);
+                        native(&weights, *row, wrappings, robot, &task, &starts, bar)?
+                    }
+                    BackendKind::Tract | BackendKind::Ort => {
+                        onnx(args, *row, robot, &task, &starts, bar)?
+                    }
+                }
+            };
+            records.extend(batch);
+        }
+    }
+    Ok(records)
+}
+
 /// The native weight file of `model`.
+///
+/// Repair from zero actions never asks a model, but its planners are built over one: PASTEL's.
 fn weight_file(args: &Args, model: Model) -> PathBuf {
     match (model, &args.pastel_weights) {
-        (Model::Pastel, Some(path)) => path.clone(),
+        (Model::Pastel | Model::Blind, Some(path)) => path.clone(),
+        (Model::Blind, None) => args.models.join("pastel.pstw"),
         _ => args.models.join(format!("{}.pstw", model.name())),
     }
 }
@@ -521,15 +577,18 @@ fn native(
             || (vec![0.0_f32; len], vec![0.0_f32; len]),
             |(a, b), (i, &x0)| {
                 let record = match row.mode {
-                    Mode::Guided | Mode::Repair => {
+                    Mode::Guided | Mode::Repair | Mode::RepairZero => {
                         let pair = (
                             planner(weights, a, robot, horizon)?,
                             planner(weights, b, robot, horizon)?,
                         );
-                        let wrapper = if row.mode == Mode::Guided {
-                            LookAhead::Guided(guidance)
-                        } else {
-                            LookAhead::Repair(receding)
+                        let wrapper = match row.mode {
+                            Mode::Guided => LookAhead::Guided(guidance),
+                            Mode::Repair => LookAhead::Repair(receding),
+                            _ => LookAhead::Repair(Receding {
+                                warm: Warm::Zero,
+                                ..receding
+                            }),
                         };
                         run::imagining_rollout(pair, row.model, wrapper, robot, spec, (i, x0))
                     }
@@ -560,6 +619,7 @@ fn onnx(
     let encoder = match row.model {
         Model::Pastel => Some(read(&args.models.join("pastel-spec.onnx"))?),
         Model::Pact => None,
+        Model::Blind => return Err("the ONNX backends run a model; this row has none".into()),
     };
     let fail = |e: &dyn std::fmt::Display| format!("{} on {}: {e}", row.model.title(), spec.name);
     match args.backend {

@@ -80,15 +80,14 @@ impl Svg {
 }
 
 fn title(r: &Record) -> String {
-    let model = match r.model {
-        crate::run::Model::Pact => "PACT",
-        crate::run::Model::Pastel => "PASTEL",
-    };
+    let model = r.model.title();
     match r.shield_mode {
         None | Some(Mode::Off) => model.to_owned(),
         Some(Mode::Safety) => format!("{model} + shield"),
         Some(Mode::Guided) => format!("{model} + guided shield"),
         Some(Mode::Repair) => format!("{model} + repaired shield"),
+        Some(Mode::RepairZero) => "zero actions + repaired shield".to_owned(),
+        Some(Mode::Expert) => "MILP expert".to_owned(),
     }
 }
 

@@ -1,7 +1,10 @@
 //! The printed table: one row per model and wrapping, each cell the specs' values side by side.
 
-use crate::Row;
+use std::collections::HashSet;
+
+use crate::expert::Answer;
 use crate::run::{Guidance, Mode, Record};
+use crate::{Row, Settings};
 
 /// The paper's Table 2 (satisfaction over 100 rollouts, %): PACT, then PASTEL.
 const PAPER: [(&str, [u32; 3]); 2] = [("PACT", [14, 41, 46]), ("PASTEL", [26, 75, 71])];
@@ -13,6 +16,8 @@ fn label(row: &Row, guidance: Guidance) -> String {
         Mode::Safety => format!("{model} + shield (safety)"),
         Mode::Guided => format!("{model} + shield (guided, K = {})", guidance.candidates),
         Mode::Repair => format!("{model} + shield (repair)"),
+        Mode::RepairZero => "zero actions + shield (repair)".to_owned(),
+        Mode::Expert => "MILP expert (open loop)".to_owned(),
     }
 }
 
@@ -22,16 +27,22 @@ fn cells(records: &[Record], row: &Row, specs: usize, f: impl Fn(&[&Record]) -> 
         .map(|s| {
             let mine: Vec<&Record> = records
                 .iter()
-                .filter(|r| {
-                    r.model == row.model
-                        && r.shield_mode.unwrap_or(Mode::Off) == row.mode
-                        && r.spec == s
-                })
+                .filter(|r| of_row(r, row) && r.spec == s)
                 .collect();
             f(&mine)
         })
         .collect::<Vec<_>>()
         .join(" / ")
+}
+
+/// Which start of which case a record is.
+fn key(r: &Record) -> (&str, usize, usize) {
+    (r.case.as_deref().unwrap_or(""), r.spec, r.start)
+}
+
+/// Whether `r` is a rollout of `row`.
+fn of_row(r: &Record, row: &Row) -> bool {
+    r.model == row.model && r.shield_mode.unwrap_or(Mode::Off) == row.mode
 }
 
 fn percent(part: usize, whole: usize) -> String {
@@ -126,5 +137,141 @@ pub fn table(
         for (name, [a, b, c]) in PAPER {
             println!("| {name} (paper) | {a} | {b} | {c} |");
         }
+    }
+}
+
+/// Prints the suite's table: each case's satisfaction under every row, then every row over
+/// the whole suite (and over the starts the expert found a plan from: the satisfiable ones).
+pub fn suite(
+    rows: &[Row],
+    cases: &[(String, Vec<String>)],
+    records: &[Record],
+    (n, seed): (usize, u64),
+    settings: Settings,
+) {
+    let guidance = settings.guidance;
+    // (case, spec, start) of every start the expert found a plan from.
+    let satisfiable: HashSet<(&str, usize, usize)> = records
+        .iter()
+        .filter(|r| r.expert == Some(Answer::Found))
+        .map(key)
+        .collect();
+    let expert = records.iter().any(|r| r.expert.is_some());
+    println!(
+        "The suite: {} cases nobody trained on, {n} rollouts each from seeded initial states \
+         (seed {seed}), noise σ = {} on every executed action (satisfied, %)",
+        cases.iter().map(|c| c.1.len()).sum::<usize>(),
+        settings.noise.sigma
+    );
+    println!();
+    let labels: Vec<String> = rows.iter().map(|r| label(r, guidance)).collect();
+    println!("| case | {} |", labels.join(" | "));
+    println!("|---|{}", "---|".repeat(rows.len()));
+    for (case, specs) in cases {
+        for (s, spec) in specs.iter().enumerate() {
+            let cells: Vec<String> = rows
+                .iter()
+                .map(|row| {
+                    let mine: Vec<&Record> = records
+                        .iter()
+                        .filter(|r| {
+                            of_row(r, row) && r.case.as_deref() == Some(case) && r.spec == s
+                        })
+                        .collect();
+                    percent(mine.iter().filter(|r| r.satisfied).count(), mine.len())
+                })
+                .collect();
+            let name = if specs.len() == 1 {
+                case.clone()
+            } else {
+                format!("{case} / {spec}")
+            };
+            println!("| {name} | {} |", cells.join(" | "));
+        }
+    }
+    let overall = |filter: &dyn Fn(&Record) -> bool| -> Vec<String> {
+        rows.iter()
+            .map(|row| {
+                let mine: Vec<&Record> = records
+                    .iter()
+                    .filter(|r| of_row(r, row) && filter(r))
+                    .collect();
+                percent(mine.iter().filter(|r| r.satisfied).count(), mine.len())
+            })
+            .collect()
+    };
+    println!("| **overall** | {} |", overall(&|_| true).join(" | "));
+    if expert {
+        let cells = overall(&|r| satisfiable.contains(&key(r)));
+        println!("| **the satisfiable starts** | {} |", cells.join(" | "));
+    }
+    println!();
+    println!(
+        "| | satisfied, % | of the satisfiable, % | mean ρ (finite) | invariant broken, % | \
+         outside the state bounds, % | per tick after the first, µs | first tick, µs |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (row, label) in rows.iter().zip(&labels) {
+        let mine: Vec<&Record> = records.iter().filter(|r| of_row(r, row)).collect();
+        let count = |f: &dyn Fn(&Record) -> bool| mine.iter().filter(|r| f(r)).count();
+        let of_satisfiable = if expert {
+            let feasible: Vec<&&Record> = mine
+                .iter()
+                .filter(|r| satisfiable.contains(&key(r)))
+                .collect();
+            percent(
+                feasible.iter().filter(|r| r.satisfied).count(),
+                feasible.len(),
+            )
+        } else {
+            "–".to_owned()
+        };
+        let finite: Vec<f64> = mine
+            .iter()
+            .map(|r| r.robustness)
+            .filter(|v| v.is_finite())
+            .collect();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let later: Vec<f64> = mine
+            .iter()
+            .filter(|r| r.actions.len() > 1)
+            .map(|r| {
+                let ticks = r.actions.len() as f64;
+                (r.latency_us * ticks - r.first_tick_us) / (ticks - 1.0)
+            })
+            .collect();
+        let first: Vec<f64> = mine.iter().map(|r| r.first_tick_us).collect();
+        let (later, first) = if row.mode == Mode::Expert {
+            (
+                "–".to_owned(),
+                format!("{:.0} (the whole plan)", mean(&first)),
+            )
+        } else {
+            (
+                format!("{:.0}", mean(&later)),
+                format!("{:.0}", mean(&first)),
+            )
+        };
+        println!(
+            "| {label} | {} | {of_satisfiable} | {:.3} | {} | {} | {later} | {first} |",
+            percent(count(&|r| r.satisfied), mine.len()),
+            mean(&finite),
+            percent(count(&|r| r.invariant_violated), mine.len()),
+            percent(count(&|r| r.outside_bounds > 0), mine.len()),
+        );
+    }
+    if expert {
+        let answers = |a: Answer| records.iter().filter(|r| r.expert == Some(a)).count();
+        println!();
+        println!(
+            "The expert (the MILP that made the training data, planning the whole episode from \
+             the start with margin {}, open loop, no noise) found a plan from {} starts, proved \
+             {} infeasible and stopped at its node cap on {} ({} rejected).",
+            crate::expert::MARGIN,
+            answers(Answer::Found),
+            answers(Answer::Infeasible),
+            answers(Answer::Capped),
+            answers(Answer::Rejected)
+        );
     }
 }

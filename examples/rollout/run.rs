@@ -9,7 +9,7 @@ use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::judge::{self, Verdict};
 use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy};
-use pastel_rt::repair::{DEFAULT_SCRATCH, Receding, Repaired};
+use pastel_rt::repair::{DEFAULT_SCRATCH, Receding, Repaired, Warm};
 use pastel_rt::rollout::rollout_with;
 use pastel_rt::shield::{Shield, Tick};
 use pastel_rt::spec::Spec;
@@ -26,6 +26,10 @@ pub enum Model {
     Pact,
     /// PASTEL: the spec token and the spec cross-attention.
     Pastel,
+    /// No model: the MILP expert's open-loop plan (the exact reference), or repair from
+    /// zero actions.
+    #[serde(rename = "none")]
+    Blind,
 }
 
 impl Model {
@@ -33,6 +37,7 @@ impl Model {
         match self {
             Model::Pact => "pact",
             Model::Pastel => "pastel",
+            Model::Blind => "none",
         }
     }
 
@@ -40,6 +45,7 @@ impl Model {
         match self {
             Model::Pact => "PACT",
             Model::Pastel => "PASTEL",
+            Model::Blind => "no model",
         }
     }
 }
@@ -57,6 +63,13 @@ pub enum Mode {
     /// Receding-horizon repair (gradient ascent on the spec's robustness over the remaining
     /// actions, warm-started by the model), inside the safety shield.
     Repair,
+    /// Repair from zero actions, no model asked: what the optimiser reaches on its own.
+    #[serde(rename = "repair-zero")]
+    #[value(name = "repair-zero")]
+    RepairZero,
+    /// The MILP expert's plan from the start, executed open loop: the exact reference of what
+    /// is satisfiable (no model, no shield, no noise).
+    Expert,
 }
 
 /// Guidance's settings: candidates per tick, their spread, the seed.
@@ -120,8 +133,14 @@ pub struct Record {
     /// Mean wall time of one tick (the policy, the shield and guidance), µs.
     pub latency_us: f64,
     /// Wall time of the first tick's `act`, µs (repair's first tick climbs from every warm
-    /// start with its larger budget).
+    /// start with its larger budget; the expert's whole solve).
     pub first_tick_us: f64,
+    /// The MILP expert's answer (its rows only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub expert: Option<crate::expert::Answer>,
+    /// The suite's case (its scenario file's name), in `--suite` runs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub case: Option<String>,
     /// The shield's reports (for the bounds plot; not written to JSON).
     #[serde(skip)]
     pub ticks: Vec<Tick>,
@@ -325,7 +344,7 @@ fn record(
     let shield_changed = ticks.iter().filter(|t| t.intervention.is_some()).count();
     Ok(Record {
         model,
-        shield: mode != Mode::Off,
+        shield: !matches!(mode, Mode::Off | Mode::Expert),
         shield_mode: (mode != Mode::Off).then_some(mode),
         spec: task.index,
         spec_name: task.name.to_owned(),
@@ -342,8 +361,57 @@ fn record(
         shield_changed,
         latency_us: latency / 1e3,
         first_tick_us: first / 1e3,
+        expert: None,
+        case: None,
         ticks,
     })
+}
+
+/// The record of the expert's plan executed as it is: judged, nothing shielded, no tick timed
+/// (the caller fills in the cost).
+pub fn planned(
+    model: Model,
+    task: &Task<'_>,
+    robot: &DoubleIntegrator,
+    start: usize,
+    (states, actions): (Vec<[f64; 4]>, Vec<[f64; 2]>),
+) -> Result<Record, RunError> {
+    let run = Driven {
+        states,
+        actions,
+        outside: 0,
+        ticks: vec![],
+        latency: 0.0,
+        first: 0.0,
+    };
+    record(model, Mode::Expert, task, robot, start, run)
+}
+
+/// The expert's record of a start without a plan: its first state alone, not satisfied.
+pub fn unplanned(model: Model, task: &Task<'_>, start: usize, x0: [f64; 4]) -> Record {
+    Record {
+        model,
+        shield: false,
+        shield_mode: Some(Mode::Expert),
+        spec: task.index,
+        spec_name: task.name.to_owned(),
+        start,
+        states: vec![x0],
+        actions: vec![],
+        robustness: f64::NEG_INFINITY,
+        satisfied: false,
+        invariant_violated: false,
+        violations: vec![],
+        outside_bounds: 0,
+        proposals_outside_box: 0,
+        smoothness: 0.0,
+        shield_changed: 0,
+        latency_us: 0.0,
+        first_tick_us: 0.0,
+        expert: None,
+        case: None,
+        ticks: vec![],
+    }
 }
 
 /// The shield the example runs, with room for every spec a scenario holds.
@@ -369,7 +437,7 @@ where
             let (run, shield) = drive(shield, robot, task, (start, x0), Shield::last_tick)?;
             (run, shield.into_policy())
         }
-        Mode::Guided | Mode::Repair => {
+        Mode::Guided | Mode::Repair | Mode::RepairZero | Mode::Expert => {
             return Err(RunError(
                 "guidance and repair imagine on a copy of the KV cache: they need --backend \
                  native"
@@ -417,16 +485,13 @@ where
             shielded(guided, model, Mode::Guided, robot, task, (start, x0))
         }
         LookAhead::Repair(settings) => {
+            let mode = match settings.warm {
+                Warm::Model => Mode::Repair,
+                Warm::Zero => Mode::RepairZero,
+            };
             let mut repaired: Box<Repaired<B, FORMULA_CAPACITY, DEFAULT_SCRATCH>> =
                 Box::new(Repaired::new(main, imagine, *robot, settings));
-            shielded(
-                &mut *repaired,
-                model,
-                Mode::Repair,
-                robot,
-                task,
-                (start, x0),
-            )
+            shielded(&mut *repaired, model, mode, robot, task, (start, x0))
         }
     }
 }

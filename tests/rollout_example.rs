@@ -517,6 +517,8 @@ fn bad_options_end_in_clear_errors() {
         "needs --backend native",
     );
     fails_with(&["--noise", "2"], "--noise 2");
+    fails_with(&["--repair-margin", "NaN"], "--repair-margin NaN");
+    fails_with(&["--repair-margin", "11"], "--repair-margin 11");
     fails_with(&["--noise", "NaN"], "--noise NaN");
     fails_with(&["--noise=-0.1"], "--noise -0.1");
     let dir = tempfile::tempdir().unwrap();

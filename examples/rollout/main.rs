@@ -102,6 +102,10 @@ struct Args {
     /// action, seeded by --seed, the same draws for every row; 0..=1
     #[arg(long, default_value_t = 0.0)]
     noise: f64,
+    /// Repair's margin: a tick stops climbing once its plan satisfies the spec by this much
+    /// (more keeps plans further from every edge, for more iterations)
+    #[arg(long, default_value_t = 0.25)]
+    repair_margin: f64,
     /// Repair imagines the model's completion again at a tick whose plan is lost (up to the
     /// rest of the episode in decoder ticks)
     #[arg(long)]
@@ -336,6 +340,12 @@ fn settings(args: &Args) -> Result<Settings, String> {
             ));
         }
     }
+    if !(0.0..=10.0).contains(&args.repair_margin) {
+        return Err(format!(
+            "--repair-margin {}: must be in 0..=10",
+            args.repair_margin
+        ));
+    }
     let defaults = Receding::default();
     Ok(Settings {
         guidance: Guidance {
@@ -347,10 +357,12 @@ fn settings(args: &Args) -> Result<Settings, String> {
         receding: Receding {
             first: Budget {
                 iterations: args.repair_first,
+                enough: args.repair_margin,
                 ..defaults.first
             },
             tick: Budget {
                 iterations: args.repair_tick,
+                enough: args.repair_margin,
                 ..defaults.tick
             },
             warm: Warm::Model,

@@ -45,6 +45,11 @@ fn of_row(r: &Record, row: &Row) -> bool {
     r.model == row.model && r.shield_mode.unwrap_or(Mode::Off) == row.mode
 }
 
+/// `part / whole` in %, to one decimal: what the suite's overall lines print.
+fn percent1(part: usize, whole: usize) -> String {
+    format!("{:.1}", 100.0 * part as f64 / whole.max(1) as f64)
+}
+
 fn percent(part: usize, whole: usize) -> String {
     format!("{:.0}", 100.0 * part as f64 / whole.max(1) as f64)
 }
@@ -196,7 +201,7 @@ pub fn suite(
                     .iter()
                     .filter(|r| of_row(r, row) && filter(r))
                     .collect();
-                percent(mine.iter().filter(|r| r.satisfied).count(), mine.len())
+                percent1(mine.iter().filter(|r| r.satisfied).count(), mine.len())
             })
             .collect()
     };
@@ -219,7 +224,7 @@ pub fn suite(
                 .iter()
                 .filter(|r| satisfiable.contains(&key(r)))
                 .collect();
-            percent(
+            percent1(
                 feasible.iter().filter(|r| r.satisfied).count(),
                 feasible.len(),
             )
@@ -254,7 +259,7 @@ pub fn suite(
         };
         println!(
             "| {label} | {} | {of_satisfiable} | {:.3} | {} | {} | {later} | {first} |",
-            percent(count(&|r| r.satisfied), mine.len()),
+            percent1(count(&|r| r.satisfied), mine.len()),
             mean(&finite),
             percent(count(&|r| r.invariant_violated), mine.len()),
             percent(count(&|r| r.outside_bounds > 0), mine.len()),

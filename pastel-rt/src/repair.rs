@@ -39,7 +39,10 @@
 
 use core::ops::ControlFlow;
 
-use pastel_stl::{DEFAULT_CAPACITY, EvalError, Formula, ParseError, Real, Trace, gradient};
+use heapless::Vec;
+use pastel_stl::{
+    DEFAULT_CAPACITY, EvalError, Formula, Node, NodeId, ParseError, Real, Trace, gradient,
+};
 
 use crate::dynamics::DoubleIntegrator;
 use crate::guidance::Continued;
@@ -53,6 +56,9 @@ pub const MAX_SAMPLES: usize = 64;
 /// The default scratch, in values: [`gradient::scratch_len`] of a 60-node spec over 64
 /// samples.
 pub const DEFAULT_SCRATCH: usize = 8_448;
+
+/// Most regions (boxes in `x`, `y`) repair reads off a spec to seed plans toward.
+pub const MAX_TARGETS: usize = 8;
 
 /// How much work one call to [`Repair::improve`] may do, and how.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -191,6 +197,10 @@ pub struct Repair<const N: usize = DEFAULT_CAPACITY, const S: usize = DEFAULT_SC
     first: [[R; ACTION_DIM]; MAX_SAMPLES],
     second: [[R; ACTION_DIM]; MAX_SAMPLES],
     best: [[R; ACTION_DIM]; MAX_SAMPLES],
+    /// The centres of the boxes the spec names ([`Repair::targets`]).
+    targets: Vec<[f64; 2], MAX_TARGETS>,
+    /// The state box and the actuator box in `f64`, for the seeds.
+    bounds: ([(f64, f64); STATE_DIM], [(f64, f64); ACTION_DIM]),
 }
 
 impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
@@ -212,6 +222,43 @@ impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
             first: [[R::ZERO; ACTION_DIM]; MAX_SAMPLES],
             second: [[R::ZERO; ACTION_DIM]; MAX_SAMPLES],
             best: [[R::ZERO; ACTION_DIM]; MAX_SAMPLES],
+            targets: Vec::new(),
+            bounds: (*dynamics.state_bounds(), *dynamics.action_bounds()),
+        }
+    }
+
+    /// The centres of the boxes the spec names, at most [`MAX_TARGETS`], in the order they
+    /// are written: every conjunction of bounds on `x` and on `y` (a region, written inline
+    /// or by name) that bounds both from both sides. Seeds toward them give a plan a branch
+    /// of a disjunction, or an order of visits, that gradient steps from one start miss.
+    pub fn targets(&self) -> &[[f64; 2]] {
+        &self.targets
+    }
+
+    /// A plan toward `target` from `state` for `plan.len()` steps: a critically damped
+    /// approach (`u = 0.16·(p − x) − 0.8·v`, both poles at 0.6), within the actuator box and
+    /// the speed limit, then held there.
+    pub fn seed_toward(
+        &self,
+        state: [f64; STATE_DIM],
+        target: [f64; 2],
+        plan: &mut [[f64; ACTION_DIM]],
+    ) {
+        let (states, actions) = self.bounds;
+        let mut x = state;
+        for u in plan.iter_mut() {
+            *u = core::array::from_fn(|c| {
+                let want = 0.16 * (target[c] - x[c]) - 0.8 * x[2 + c];
+                let (lo, hi) = actions[c];
+                let (vlo, vhi) = states[2 + c];
+                // Within the actuators, and not past the speed limit at the next step.
+                let v = x[2 + c];
+                want.clamp(lo.max(vlo - v).min(hi), hi.min(vhi - v).max(lo))
+            });
+            x = core::array::from_fn(|i| {
+                let ax = (0..STATE_DIM).fold(0.0, |s, j| s + self.a[i][j].to_f64() * x[j]);
+                (0..ACTION_DIM).fold(ax, |s, c| s + self.b[i][c].to_f64() * u[c])
+            });
         }
     }
 
@@ -238,6 +285,7 @@ impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
             });
         }
         self.samples = spec.samples();
+        self.targets = boxes(&self.formula);
         Ok(())
     }
 
@@ -512,6 +560,63 @@ impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
     }
 }
 
+/// The centres of the formula's boxes: conjunctions (through `&` only) of one-channel bounds
+/// that bound `x` (channel 0) and `y` (channel 1) from both sides.
+fn boxes<const N: usize>(formula: &Formula<N>) -> Vec<[f64; 2], MAX_TARGETS> {
+    let mut out = Vec::new();
+    for (id, node) in formula.nodes() {
+        if !matches!(node, Node::And(..)) {
+            continue;
+        }
+        // [lo, hi] of x and y, narrowed by every bound under this conjunction.
+        let mut range = [(f64::NEG_INFINITY, f64::INFINITY); 2];
+        if !bounds_under(formula, id, &mut range, 0) {
+            continue;
+        }
+        let [(x0, x1), (y0, y1)] = range;
+        if [x0, x1, y0, y1].iter().all(|v| v.is_finite()) && x0 <= x1 && y0 <= y1 {
+            let centre = [(x0 + x1) / 2.0, (y0 + y1) / 2.0];
+            if !out.contains(&centre) && out.push(centre).is_err() {
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// Narrows `range` by the bounds at and under `id` through `&`; false if something else is
+/// there (another operator, a predicate on another channel or on several).
+fn bounds_under<const N: usize>(
+    formula: &Formula<N>,
+    id: NodeId,
+    range: &mut [(f64, f64); 2],
+    depth: usize,
+) -> bool {
+    if depth > 32 {
+        return false;
+    }
+    match *formula.node(id) {
+        Node::And(l, r) => {
+            bounds_under(formula, l, range, depth + 1) && bounds_under(formula, r, range, depth + 1)
+        }
+        Node::Predicate(ref p) => match formula.terms(p) {
+            [term] if term.channel < 2 && term.coefficient != 0.0 => {
+                // a·s − c ≥ 0: s ≥ c/a for a > 0, s ≤ c/a for a < 0.
+                let bound = p.constant / term.coefficient;
+                let (lo, hi) = &mut range[term.channel as usize];
+                if term.coefficient > 0.0 {
+                    *lo = lo.max(bound);
+                } else {
+                    *hi = hi.min(bound);
+                }
+                true
+            }
+            _ => false,
+        },
+        _ => false,
+    }
+}
+
 /// `v` if it is a positive, finite number, else `default`.
 fn positive(v: f64, default: f64) -> f64 {
     if v > 0.0 && v.is_finite() { v } else { default }
@@ -526,6 +631,8 @@ pub enum Seed {
     Shifted,
     /// Zero actions.
     Zero,
+    /// A path toward one of the regions the spec names ([`Repair::targets`]).
+    Region,
 }
 
 /// Which warm starts a [`Repaired`] planner uses besides its own last plan.
@@ -559,9 +666,10 @@ pub struct Receding {
 impl Default for Receding {
     /// 200 iterations per warm start at the first tick, 20 per later tick, the model's
     /// completion as a warm start at the first tick; each tick stops once the plan satisfies
-    /// the spec by 0.1.
+    /// the spec by 0.25 (a margin that disturbances eat into: 0.1 kept 4–12 points fewer
+    /// rollouts on the suite's hardest cases under action noise of σ = 0.03).
     fn default() -> Self {
-        let enough = 0.1;
+        let enough = 0.25;
         Receding {
             first: Budget {
                 enough,
@@ -823,6 +931,22 @@ impl<B: CopyFrom, const N: usize, const S: usize, R: Real> Policy for Repaired<B
                 self.consider(Seed::Zero, &mut best).map_err(repair)?;
             }
         }
+        // Paths toward the spec's regions, climbed at the first tick while no warm start
+        // satisfies the spec by the budget's margin. (Scoring them again at a later tick whose
+        // plan a disturbance had lost made things worse: a path toward one region scores
+        // better than the lost plan and leads away from the others.)
+        let enough = settings.first.enough;
+        for k in 0..self.repair.targets().len() {
+            if t > 0 || best.is_some_and(|(_, rho)| rho >= enough) {
+                break;
+            }
+            let target = self.repair.targets()[k];
+            self.repair
+                .seed_toward(x, target, &mut self.candidate[..remaining]);
+            iterations += self
+                .climb(Seed::Region, &settings.first, &mut best)
+                .map_err(repair)?;
+        }
         let Some((seed, mut rho)) = best else {
             return Err(RepairedError::NoEpisode);
         };
@@ -888,7 +1012,7 @@ mod tests {
         past: (&[[f64; 4]], &[[f64; 2]]),
         plan: &[[f64; 2]],
         tau: f64,
-    ) -> (f64, Vec<[f64; 2]>) {
+    ) -> (f64, std::vec::Vec<[f64; 2]>) {
         let k = repair.start(past, plan).unwrap();
         let value = repair.smooth(k, tau).unwrap().unwrap();
         let mut gradient = vec![[0.0; 2]; plan.len()];
@@ -909,7 +1033,7 @@ mod tests {
             [5.3, 2.1, 0.1, 0.1],
         ];
         let actions = [[0.1, 0.0], [0.0, 0.1]];
-        let plan: Vec<[f64; 2]> = (0..13)
+        let plan: std::vec::Vec<[f64; 2]> = (0..13)
             .map(|t| {
                 [
                     0.3 * ((t as f64) * 0.7).sin(),
@@ -937,6 +1061,33 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_regions_a_spec_names_are_its_targets() {
+        // Named boxes, an inline one written the other way round, a half-plane and a
+        // conjunction over a speed (neither a region), and R1 used twice.
+        let text = format!(
+            "{LETS}F[0,10] R1 & G[0,20] !O1 & F[5,20] (y <= 3 & 7 <= x & x <= 9 & y >= 1) \
+             & G[0,20] (x <= 9.5) & F[0,20] (x >= 1 & vx <= 0.5) & F[10,20] R1"
+        );
+        let spec: Spec = Spec::parse(&text, 20).unwrap();
+        let mut repair: Box<Repair> = Box::new(Repair::new(&robot()));
+        repair.load(&spec).unwrap();
+        assert_eq!(repair.targets(), &[[2.0, 8.0], [5.0, 5.0], [8.0, 2.0]]);
+        // A seed toward a target gets there and stays, inside both boxes.
+        let mut plan = [[0.0; 2]; 20];
+        repair.seed_toward([1.0, 1.0, 0.0, 0.0], [8.0, 2.0], &mut plan);
+        let mut x = [1.0, 1.0, 0.0, 0.0];
+        for u in &plan {
+            assert!(u.iter().all(|v| v.abs() <= 0.5));
+            x = robot().step(&x, u);
+            assert!(x[2].abs() <= 1.0 && x[3].abs() <= 1.0, "{x:?}");
+        }
+        assert!(
+            (x[0] - 8.0).abs() < 0.2 && (x[1] - 2.0).abs() < 0.2,
+            "{x:?}"
+        );
     }
 
     #[test]

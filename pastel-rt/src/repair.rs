@@ -44,7 +44,7 @@ use pastel_stl::{
     DEFAULT_CAPACITY, EvalError, Formula, Node, NodeId, ParseError, Real, Trace, gradient,
 };
 
-use crate::dynamics::DoubleIntegrator;
+use crate::dynamics::{Bound, DoubleIntegrator};
 use crate::guidance::Continued;
 use crate::policy::{CopyFrom, Planner, Policy, PolicyError};
 use crate::rollout::drive;
@@ -199,8 +199,10 @@ pub struct Repair<const N: usize = DEFAULT_CAPACITY, const S: usize = DEFAULT_SC
     best: [[R; ACTION_DIM]; MAX_SAMPLES],
     /// The centres of the boxes the spec names ([`Repair::targets`]).
     targets: Vec<[f64; 2], MAX_TARGETS>,
-    /// The state box and the actuator box in `f64`, for the seeds.
-    bounds: ([(f64, f64); STATE_DIM], [(f64, f64); ACTION_DIM]),
+    /// The state box, for the seeds.
+    state_bounds: [Bound; STATE_DIM],
+    /// The actuator box, for the seeds.
+    action_bounds: [Bound; ACTION_DIM],
 }
 
 impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
@@ -223,7 +225,8 @@ impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
             second: [[R::ZERO; ACTION_DIM]; MAX_SAMPLES],
             best: [[R::ZERO; ACTION_DIM]; MAX_SAMPLES],
             targets: Vec::new(),
-            bounds: (*dynamics.state_bounds(), *dynamics.action_bounds()),
+            state_bounds: *dynamics.state_bounds(),
+            action_bounds: *dynamics.action_bounds(),
         }
     }
 
@@ -244,7 +247,7 @@ impl<const N: usize, const S: usize, R: Real> Repair<N, S, R> {
         target: [f64; 2],
         plan: &mut [[f64; ACTION_DIM]],
     ) {
-        let (states, actions) = self.bounds;
+        let (states, actions) = (self.state_bounds, self.action_bounds);
         let mut x = state;
         for u in plan.iter_mut() {
             *u = core::array::from_fn(|c| {

@@ -25,6 +25,11 @@
 
 #![deny(missing_docs)]
 
+/// The snippets of `docs/dataset.md`, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/dataset.md")]
+pub struct DatasetDocs;
+
 pub mod batch;
 pub mod dagger;
 pub mod dataset;

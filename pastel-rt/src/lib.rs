@@ -60,6 +60,16 @@ extern crate alloc;
 #[doc = include_str!("../../docs/repair.md")]
 pub struct RepairDocs;
 
+/// The snippets of `docs/runtime.md`, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/runtime.md")]
+pub struct RuntimeDocs;
+
+/// The snippets of `docs/export.md`, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/export.md")]
+pub struct ExportDocs;
+
 pub mod decoder;
 pub mod dynamics;
 pub mod guidance;

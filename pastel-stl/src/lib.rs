@@ -42,6 +42,11 @@
 #[cfg(feature = "alloc")]
 extern crate alloc;
 
+/// The snippets of `docs/stl.md`, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/stl.md")]
+pub struct StlDocs;
+
 mod ast;
 mod error;
 pub mod gradient;

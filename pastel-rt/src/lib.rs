@@ -60,6 +60,11 @@ extern crate alloc;
 #[doc = include_str!("../../docs/repair.md")]
 pub struct RepairDocs;
 
+/// The snippets of `docs/shield.md`, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../../docs/shield.md")]
+pub struct ShieldDocs;
+
 /// The snippets of `docs/runtime.md`, compiled and run with the doctests.
 #[cfg(doctest)]
 #[doc = include_str!("../../docs/runtime.md")]

@@ -65,7 +65,8 @@ use crate::dynamics::DoubleIntegrator;
 use crate::policy::Policy;
 use crate::signal::{ACTION_DIM, CHANNELS, STATE_DIM};
 use crate::spec::{
-    Conjunct, MAX_CONJUNCTS, Spec, Split, above, condition, is_obligation, timeless_values,
+    Conjunct, MAX_CONJUNCTS, Spec, Split, above, condition, is_obligation, timeless_bounds,
+    timeless_values,
 };
 
 #[cfg(feature = "qp")]
@@ -140,6 +141,11 @@ pub struct Tick {
     pub enforced: Mask,
     /// The broken invariants steered toward at this tick.
     pub recovering: Mask,
+    /// Whether the executed action passed the check for every action the robot may execute
+    /// within the disturbance bound ([`Shield::set_disturbance`]; always without one).
+    /// `false`: none did, and the shield executed the closest one that keeps the enforced
+    /// invariants undisturbed (or braked, [`Intervention::Unrecoverable`]).
+    pub disturbance_kept: bool,
     /// Sound bounds on the robustness at time 0 of the safety invariants' conjunction, given
     /// the executed samples up to this one (its state and the executed action); `None`
     /// without invariants or without a monitor (a spec with an unbounded operator).
@@ -158,6 +164,8 @@ pub enum ShieldError<E> {
     Capacity(ParseError),
     /// `act` before `reset`, or after the episode's last tick.
     NoEpisode,
+    /// A disturbance bound that is negative, NaN or infinite.
+    Disturbance(f64),
     /// The wrapped policy refused.
     Policy(E),
 }
@@ -169,6 +177,10 @@ impl<E: core::fmt::Display> core::fmt::Display for ShieldError<E> {
             ShieldError::NoEpisode => {
                 f.write_str("shield: no episode (reset first, and act once per tick)")
             }
+            ShieldError::Disturbance(d) => write!(
+                f,
+                "shield: a disturbance bound of {d}: it must be finite and at least 0"
+            ),
             ShieldError::Policy(e) => e.fmt(f),
         }
     }
@@ -179,7 +191,7 @@ impl<E: core::error::Error + 'static> core::error::Error for ShieldError<E> {
         match self {
             ShieldError::Capacity(e) => Some(e),
             ShieldError::Policy(e) => Some(e),
-            ShieldError::NoEpisode => None,
+            ShieldError::NoEpisode | ShieldError::Disturbance(_) => None,
         }
     }
 }
@@ -279,6 +291,14 @@ impl<R: Real> Plant<R> {
     }
 }
 
+/// The box two samples span, channel by channel: `(smaller, larger)`.
+fn span<R: Real>(a: &[R; CHANNELS], b: &[R; CHANNELS]) -> ([R; CHANNELS], [R; CHANNELS]) {
+    (
+        core::array::from_fn(|c| a[c].min2(b[c])),
+        core::array::from_fn(|c| a[c].max2(b[c])),
+    )
+}
+
 /// Sample `(s, a)` as the spec's channels, in `R`.
 fn join<R: Real>(state: &[R; STATE_DIM], action: &[R; ACTION_DIM]) -> [R; CHANNELS] {
     [state[0], state[1], state[2], state[3], action[0], action[1]]
@@ -355,6 +375,8 @@ pub struct Shield<
     /// Whether this episode's run is monitored (a spec the monitor runs, finite samples).
     monitoring: bool,
     closest: Closest,
+    /// The bound on each executed action component's deviation from the shield's choice.
+    disturbance: R,
     /// Ticks since reset: the time of the state `act` receives.
     t: usize,
     episode: bool,
@@ -371,22 +393,29 @@ impl<P: Policy> Shield<P> {
 }
 
 impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
+    /// An empty monitor as a constant: copied into place rather than built on the stack
+    /// first (a microcontroller's stack may not hold both).
+    const NO_MONITOR: Monitor<R, N, M> = Monitor::empty();
+    /// The same for the formula.
+    const NO_FORMULA: Formula<N> = Formula::empty();
+
     /// [`Shield::new`] with room for specs of `N` nodes and monitors of `M` buffered scalars,
     /// computing in `R`.
     pub fn with_capacity(policy: P, dynamics: DoubleIntegrator) -> Self {
         Shield {
             policy,
-            formula: Formula::empty(),
+            formula: Self::NO_FORMULA,
             split: Split::empty(),
             standing: [Standing::default(); MAX_CONJUNCTS],
             steps: 0,
             plant: Plant::new(&dynamics),
             dynamics,
-            live: Monitor::empty(),
-            ahead: Monitor::empty(),
+            live: Self::NO_MONITOR,
+            ahead: Self::NO_MONITOR,
             pending: None,
             monitoring: false,
             closest: Closest::Grid,
+            disturbance: R::ZERO,
             t: 0,
             episode: false,
             last: None,
@@ -417,6 +446,28 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
     /// How the closest passing action is found (the grid by default).
     pub fn set_closest(&mut self, closest: Closest) {
         self.closest = closest;
+    }
+
+    /// Tells the shield that the robot executes each action component within `bound` of the
+    /// one chosen (a disturbance, an actuator's error). Every check then covers the whole box
+    /// of actions the robot may execute: it rolls braking from both extremes of the next
+    /// states they lead to (per axis, braking's states are monotone in the speed it brakes
+    /// from, so every state in between lies in the box the two span) and asks each invariant
+    /// to hold over that box, by interval arithmetic through its predicates. 0 by default.
+    ///
+    /// One step deep: braking after the next state is verified undisturbed, so an error at
+    /// every tick can still outrun the check where the disturbed states need more room to
+    /// brake in than one step's error leaves (`docs/shield.md`).
+    ///
+    /// # Errors
+    /// [`ShieldError::Disturbance`] for a negative, NaN or infinite `bound`; the bound is
+    /// unchanged then.
+    pub fn set_disturbance(&mut self, bound: f64) -> Result<(), ShieldError<P::Error>> {
+        if !(bound.is_finite() && bound >= 0.0) {
+            return Err(ShieldError::Disturbance(bound));
+        }
+        self.disturbance = R::from_f64(bound);
+        Ok(())
     }
 
     /// The split of this episode's spec (empty before the first reset).
@@ -528,23 +579,74 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         onward: bool,
         values: &mut [R; N],
     ) -> bool {
-        let rest = [R::ZERO; ACTION_DIM];
-        self.plant.inside(state)
-            && self.invariants_hold(mask, false, &join(state, &rest), t, onward, values)
+        self.states_ok(mask, (state, state), t, onward, values)
     }
 
-    /// Whether `action` taken at `state` at time `t` keeps every action invariant of `mask`
-    /// whose window contains `t` (all windows from `t` on, with `onward`: the action held).
-    fn action_ok(
+    /// [`Shield::state_ok`] for every state of the box `lo` and `hi` span.
+    fn states_ok(
         &self,
         mask: Mask,
-        state: &[R; STATE_DIM],
-        action: &[R; ACTION_DIM],
+        (lo, hi): (&[R; STATE_DIM], &[R; STATE_DIM]),
         t: usize,
         onward: bool,
         values: &mut [R; N],
     ) -> bool {
-        self.invariants_hold(mask, true, &join(state, action), t, onward, values)
+        let rest = [R::ZERO; ACTION_DIM];
+        let samples = (&join(lo, &rest), &join(hi, &rest));
+        self.plant.inside(lo)
+            && self.plant.inside(hi)
+            && self.invariants_hold_over(mask, false, samples, t, onward, values)
+    }
+
+    /// Whether every action of the box `lo` and `hi` span, taken at `state` at time `t`,
+    /// keeps every action invariant of `mask` whose window contains `t` (all windows from `t`
+    /// on, with `onward`: the action held).
+    fn actions_ok(
+        &self,
+        mask: Mask,
+        state: &[R; STATE_DIM],
+        (lo, hi): (&[R; ACTION_DIM], &[R; ACTION_DIM]),
+        t: usize,
+        onward: bool,
+        values: &mut [R; N],
+    ) -> bool {
+        let samples = (&join(state, lo), &join(state, hi));
+        self.invariants_hold_over(mask, true, samples, t, onward, values)
+    }
+
+    /// [`Shield::invariants_hold`] for every sample of the box two samples span: exact at a
+    /// single sample, by interval arithmetic over a box.
+    fn invariants_hold_over(
+        &self,
+        mask: Mask,
+        actions: bool,
+        (a, b): (&[R; CHANNELS], &[R; CHANNELS]),
+        t: usize,
+        onward: bool,
+        values: &mut [R; N],
+    ) -> bool {
+        if a == b {
+            return self.invariants_hold(mask, actions, a, t, onward, values);
+        }
+        let (lo, hi) = span(a, b);
+        let mut upper = [R::ZERO; N];
+        let mut computed = false;
+        for (body, negated) in self.open_invariants(mask, actions, t, onward) {
+            if !computed {
+                timeless_bounds(&self.formula, (&lo, &hi), values, &mut upper);
+                computed = true;
+            }
+            // The least the condition can be over the box.
+            let rho = if negated {
+                -upper[body.index()]
+            } else {
+                values[body.index()]
+            };
+            if !above(rho, self.plant.margin) {
+                return false;
+            }
+        }
+        true
     }
 
     /// Whether the invariants of `mask` that read the actions (`actions`) or only the state
@@ -576,51 +678,88 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         true
     }
 
+    /// The two extremes of the actions the robot may execute for `action`: `action ∓ d`,
+    /// within the actuator box (the same action twice for `d = 0`).
+    fn disturbed(&self, action: &[R; ACTION_DIM], d: R) -> [[R; ACTION_DIM]; 2] {
+        if d == R::ZERO {
+            return [*action, *action];
+        }
+        let clamp = |v: R, k: usize| v.max2(self.plant.action[k].0).min2(self.plant.action[k].1);
+        [
+            core::array::from_fn(|k| clamp(action[k] - d, k)),
+            core::array::from_fn(|k| clamp(action[k] + d, k)),
+        ]
+    }
+
     /// (a) and (b) for `action` at `state` at time `t`, for the invariants of `mask`: the
     /// action itself, the next state, and the braking manoeuvre from it to rest (then held)
-    /// or to the episode's last sample, whichever comes first.
+    /// or to the episode's last sample, whichever comes first. With a disturbance bound
+    /// `d > 0`, for every action the robot may execute instead (see
+    /// [`Shield::set_disturbance`]): braking is rolled from both extreme next states, and each
+    /// check covers the box they span.
+    #[allow(clippy::too_many_arguments)]
     fn passes(
         &self,
         mask: Mask,
         state: &[R; STATE_DIM],
         action: &[R; ACTION_DIM],
         t: usize,
+        d: R,
         values: &mut [R; N],
     ) -> bool {
         let rest = [R::ZERO; ACTION_DIM];
-        if !self.action_ok(mask, state, action, t, false, values) {
+        let disturbed = d > R::ZERO;
+        let [low, high] = self.disturbed(action, d);
+        if !self.actions_ok(mask, state, (&low, &high), t, false, values) {
             return false;
         }
-        let mut x = self.plant.step(state, action);
+        let mut lo = self.plant.step(state, &low);
+        let mut hi = if disturbed {
+            self.plant.step(state, &high)
+        } else {
+            lo
+        };
+        let at_rest = |x: &[R; STATE_DIM]| x[2] == R::ZERO && x[3] == R::ZERO;
         for tau in t + 1..t + 1 + MAX_BRAKE {
-            if tau >= self.steps {
-                // The last sample: no action is taken there (its channels read zero).
-                return self.state_ok(mask, &x, tau, false, values)
-                    && self.action_ok(mask, &x, &rest, tau, false, values);
+            // The last sample (no action is taken there), or at rest and held to the end
+            // (every window still open must accept it): the action channels read zero.
+            let last = tau >= self.steps;
+            let resting = at_rest(&lo) && at_rest(&hi);
+            if last || resting {
+                let onward = !last;
+                let samples = (&join(&lo, &rest), &join(&hi, &rest));
+                return self.states_ok(mask, (&lo, &hi), tau, onward, values)
+                    && self.invariants_hold_over(mask, true, samples, tau, onward, values);
             }
-            if !self.state_ok(mask, &x, tau, false, values) {
+            if !self.states_ok(mask, (&lo, &hi), tau, false, values) {
                 return false;
             }
-            if x[2] == R::ZERO && x[3] == R::ZERO {
-                // At rest, held to the end: every window still open must accept it.
-                return self.state_ok(mask, &x, tau, true, values)
-                    && self.action_ok(mask, &x, &rest, tau, true, values);
-            }
-            let Some(u) = self.brake(mask, &x, tau, values) else {
+            let Some(u) = self.brake(mask, &lo, tau, d, values) else {
                 return false;
             };
-            x = self.plant.step(&x, &u);
+            lo = self.plant.step(&lo, &u);
+            hi = if disturbed {
+                let Some(u) = self.brake(mask, &hi, tau, d, values) else {
+                    return false;
+                };
+                self.plant.step(&hi, &u)
+            } else {
+                lo
+            };
         }
         false
     }
 
     /// Whether the backup keeps the invariants of `mask` from `state` at time `t`, this
-    /// sample included.
+    /// sample included, undisturbed: what decides an invariant's enforcement (a disturbance
+    /// makes the shield prefer the actions that keep it whatever the robot executes, not
+    /// give up an invariant it cannot keep that strictly).
     fn keeps(&self, mask: Mask, state: &[R; STATE_DIM], t: usize, values: &mut [R; N]) -> bool {
+        let nominal = R::ZERO;
         self.state_ok(mask, state, t, false, values)
             && self
-                .brake(mask, state, t, values)
-                .is_some_and(|u| self.passes(mask, state, &u, t, values))
+                .brake(mask, state, t, nominal, values)
+                .is_some_and(|u| self.passes(mask, state, &u, t, nominal, values))
     }
 
     /// The backup's action at `x` at time `t`: full deceleration toward rest
@@ -632,6 +771,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         mask: Mask,
         x: &[R; STATE_DIM],
         t: usize,
+        d: R,
         values: &mut [R; N],
     ) -> Option<[R; ACTION_DIM]> {
         let step = R::from_f64(core::f64::consts::FRAC_1_SQRT_2);
@@ -642,7 +782,9 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
                 let (lo, hi) = self.plant.action[c];
                 (-x[2 + c]).max2(lo * scale).min2(hi * scale)
             }));
-            if self.action_ok(mask, x, &u, t, false, values) {
+            // Whatever the robot executes of it (see `Shield::set_disturbance`).
+            let [low, high] = self.disturbed(&u, d);
+            if self.actions_ok(mask, x, (&low, &high), t, false, values) {
                 return Some(u);
             }
             scale = scale * step;
@@ -742,37 +884,49 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         let enforced = self.enforced();
         let wanted = proposal.map(|v| R::from_f64(f64::from(v)));
         let clamped = self.plant.clamp(&wanted).map(|u| self.plant.executable(u));
+        let disturbance = self.disturbance;
         if recovering == 0
             && let Some(u) = clamped
-            && self.passes(enforced, state, &u, t, &mut values)
+            && self.passes(enforced, state, &u, t, disturbance, &mut values)
         {
             return Choice::unchanged(u);
         }
         let backup = self
-            .brake(enforced, state, t, &mut values)
+            .brake(enforced, state, t, disturbance, &mut values)
+            .or_else(|| self.brake(enforced, state, t, R::ZERO, &mut values))
             .unwrap_or_else(|| self.plant.executable(self.plant.brake(state)));
         let target = clamped.unwrap_or(backup);
         let grid = &self.plant.grid;
-        let candidates = (0..GRID * GRID)
-            .map(|k| {
-                self.plant
-                    .executable([grid[0][k / GRID], grid[1][k % GRID]])
-            })
-            .chain(core::iter::once(backup))
-            .chain(clamped.filter(|_| recovering != 0));
         // The closest passing candidate; while recovering, the one that moves furthest
-        // toward the broken invariants (ties to the closest).
+        // toward the broken invariants (ties to the closest). Told a disturbance, first among
+        // the actions that keep the invariants whatever the robot executes; where none does,
+        // among those that keep them undisturbed (the proposal among them).
         let mut best: Option<([R; 2], R, R)> = None;
-        for c in candidates {
-            let d = distance2(&c, &target);
-            let score = if recovering != 0 {
-                self.recovery(recovering, state, &c, &mut values)
-            } else {
-                R::ZERO
-            };
-            let better = best.is_none_or(|(_, bd, bs)| score > bs || (score == bs && d < bd));
-            if better && self.passes(enforced, state, &c, t, &mut values) {
-                best = Some((c, d, score));
+        let mut kept = true;
+        let levels = [(disturbance, false), (R::ZERO, true)];
+        for (level, fallback) in levels {
+            if best.is_some() || (fallback && disturbance == R::ZERO) {
+                break;
+            }
+            kept = !fallback;
+            let candidates = (0..GRID * GRID)
+                .map(|k| {
+                    self.plant
+                        .executable([grid[0][k / GRID], grid[1][k % GRID]])
+                })
+                .chain(core::iter::once(backup))
+                .chain(clamped.filter(|_| recovering != 0 || fallback));
+            for c in candidates {
+                let d = distance2(&c, &target);
+                let score = if recovering != 0 {
+                    self.recovery(recovering, state, &c, &mut values)
+                } else {
+                    R::ZERO
+                };
+                let better = best.is_none_or(|(_, bd, bs)| score > bs || (score == bs && d < bd));
+                if better && self.passes(enforced, state, &c, t, level, &mut values) {
+                    best = Some((c, d, score));
+                }
             }
         }
         let Some((pick, pick_d2, _)) = best else {
@@ -782,11 +936,16 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
                 intervention: Some(Intervention::Unrecoverable),
                 correction: d,
                 grid_correction: d,
+                disturbance_kept: false,
             };
         };
         if Some(pick) == clamped {
-            // Recovering, and the proposal was the best way: nothing changed.
-            return Choice::unchanged(pick);
+            // Recovering, or no action kept the disturbance, and the proposal was the best
+            // way: nothing changed.
+            return Choice {
+                disturbance_kept: kept,
+                ..Choice::unchanged(pick)
+            };
         }
         let reason = if recovering != 0 {
             Intervention::Recovering
@@ -801,6 +960,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             intervention: Some(reason),
             correction: norm(pick_d2),
             grid_correction: norm(pick_d2),
+            disturbance_kept: kept,
         };
         #[cfg(feature = "qp")]
         if self.closest == Closest::Qp
@@ -812,6 +972,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             if d < choice.grid_correction {
                 choice.action = u;
                 choice.correction = d;
+                choice.disturbance_kept = true;
             }
         }
         choice
@@ -917,7 +1078,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
         let u = qp::closest(&self.dynamics, &target64, &rows)?;
         let u = self.dynamics.clamp_action(&u)?.map(R::from_f64);
         let mut fail = self.plant.executable(u);
-        if self.passes(enforced, state, &fail, t, values) {
+        if self.passes(enforced, state, &fail, t, self.disturbance, values) {
             return Some(fail);
         }
         let mut pass = *grid;
@@ -926,7 +1087,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Shield<P, N, M, R> {
             let mid = self
                 .plant
                 .executable([(fail[0] + pass[0]) * half, (fail[1] + pass[1]) * half]);
-            if self.passes(enforced, state, &mid, t, values) {
+            if self.passes(enforced, state, &mid, t, self.disturbance, values) {
                 pass = mid;
             } else {
                 fail = mid;
@@ -965,6 +1126,8 @@ struct Choice<R> {
     intervention: Option<Intervention>,
     correction: f64,
     grid_correction: f64,
+    /// Whether it passed the check with the disturbance bound.
+    disturbance_kept: bool,
 }
 
 impl<R> Choice<R> {
@@ -975,6 +1138,7 @@ impl<R> Choice<R> {
             intervention: None,
             correction: 0.0,
             grid_correction: 0.0,
+            disturbance_kept: true,
         }
     }
 }
@@ -1046,6 +1210,7 @@ impl<P: Policy, const N: usize, const M: usize, R: Real> Policy for Shield<P, N,
             grid_correction: choice.grid_correction,
             enforced: self.enforced(),
             recovering,
+            disturbance_kept: choice.disturbance_kept,
             safety,
             mission,
         });

@@ -495,6 +495,58 @@ pub(crate) fn timeless_values<R: Real, const N: usize>(
     }
 }
 
+/// Sound bounds on the value of every node without temporal operators over a box of samples,
+/// each channel `c` anywhere in `[lo[c], hi[c]]`: interval arithmetic through the linear
+/// predicates and the min / max above them. `lower` and `upper` receive them (NaN for
+/// temporal nodes, and wherever a bound is NaN).
+pub(crate) fn timeless_bounds<R: Real, const N: usize>(
+    formula: &Formula<N>,
+    (lo, hi): (&[R; CHANNELS], &[R; CHANNELS]),
+    lower: &mut [R; N],
+    upper: &mut [R; N],
+) {
+    let nan = R::from_f64(f64::NAN);
+    for (id, node) in formula.nodes() {
+        let b = |c: NodeId| (lower[c.index()], upper[c.index()]);
+        let (a, z) = match *node {
+            Node::True => (R::INFINITY, R::INFINITY),
+            Node::False => (R::NEG_INFINITY, R::NEG_INFINITY),
+            Node::Predicate(ref p) => {
+                let c = R::from_f64(p.constant);
+                formula.terms(p).iter().fold((-c, -c), |(a, z), t| {
+                    let k = usize::from(t.channel);
+                    let (x0, x1) = (
+                        lo.get(k).copied().unwrap_or(nan),
+                        hi.get(k).copied().unwrap_or(nan),
+                    );
+                    let w = R::from_f64(t.coefficient);
+                    let (p, q) = (w * x0, w * x1);
+                    (a + min(p, q), z + max(p, q))
+                })
+            }
+            Node::Not(c) => {
+                let (a, z) = b(c);
+                (-z, -a)
+            }
+            Node::And(l, r) => {
+                let ((a, z), (c, d)) = (b(l), b(r));
+                (min(a, c), min(z, d))
+            }
+            Node::Or(l, r) => {
+                let ((a, z), (c, d)) = (b(l), b(r));
+                (max(a, c), max(z, d))
+            }
+            Node::Implies(l, r) => {
+                let ((a, z), (c, d)) = (b(l), b(r));
+                (max(-z, c), max(-a, d))
+            }
+            Node::Always(..) | Node::Eventually(..) | Node::Until(..) => (nan, nan),
+        };
+        lower[id.index()] = a;
+        upper[id.index()] = z;
+    }
+}
+
 /// Whether `v > by` (false for NaN): a condition holds by `by`.
 pub(crate) fn above<R: Real>(v: R, by: R) -> bool {
     v.partial_cmp(&by) == Some(core::cmp::Ordering::Greater)

@@ -511,3 +511,130 @@ fn the_qp_corrects_less_than_the_grid_and_keeps_the_invariants() {
     );
     assert!(n > 100 && closer > n / 2, "{closer} of {n}");
 }
+
+/// How the disturbed rollouts of [`disturbed`] went.
+#[derive(Debug, Default)]
+struct Disturbed {
+    /// Rollouts whose executed trajectory broke an invariant or the state bounds.
+    broken: usize,
+    /// Of those, the ones whose first broken sample followed a tick whose action had passed
+    /// the shield's check with the disturbance (`Tick::disturbance_kept`).
+    after_a_pass: usize,
+}
+
+/// Whether sample `k` of an executed rollout keeps `body` and the state bounds.
+fn sample_ok(body: &Formula<256>, state: &[f64; 4], action: [f64; 2]) -> bool {
+    let flat = [state[0], state[1], state[2], state[3], action[0], action[1]];
+    let trace = Trace::new(&flat, 6).unwrap();
+    robustness::evaluate_vec(body, &trace).unwrap()[0] > 0.0 && robot().state_within(state)
+}
+
+/// `runs` episodes of each adversary from random starts, every executed action off the
+/// shield's by exactly `deviation` per component (random signs, clamped to the actuators),
+/// the shield told `told`.
+fn disturbed(spec: &str, body: &str, deviation: f64, told: f64, runs: usize) -> Disturbed {
+    let robot = robot();
+    let task: Spec<256> = Spec::from_formula(parse(spec), 30).unwrap();
+    let body = parse(body);
+    let mut draw = Draw(29);
+    let mut seen = Disturbed::default();
+    for kind in [Adversary::Random, Adversary::Obstacle, Adversary::Edge] {
+        for _ in 0..runs {
+            let x0 = start(&mut draw, &body);
+            let mut shield = Shield::new(Scripted::new(kind, &mut draw), robot);
+            shield.set_disturbance(told).unwrap();
+            shield.reset(&task).unwrap();
+            let (mut states, mut actions, mut last_resort) = (vec![x0], vec![], vec![]);
+            let mut x = x0;
+            for _ in 0..30 {
+                let u = shield.act(x.map(|v| v as f32)).unwrap();
+                let tick = shield.last_tick().unwrap();
+                last_resort.push(!tick.disturbance_kept);
+                let mut push = || {
+                    if draw.unit() < 0.5 {
+                        -deviation
+                    } else {
+                        deviation
+                    }
+                };
+                let w = [push(), push()];
+                let u = robot
+                    .clamp_action(&[f64::from(u[0]) + w[0], f64::from(u[1]) + w[1]])
+                    .unwrap()
+                    .map(|v| f64::from(v as f32));
+                shield.executed(u.map(|v| v as f32)).unwrap();
+                x = robot.step(&x, &u).map(|v| f64::from(v as f32));
+                actions.push(u);
+                states.push(x);
+            }
+            let action = |k: usize| actions.get(k).copied().unwrap_or([0.0; 2]);
+            let Some(k) = (0..states.len()).find(|&k| !sample_ok(&body, &states[k], action(k)))
+            else {
+                continue;
+            };
+            seen.broken += 1;
+            // Sample k's state came from tick k − 1's action; its action is tick k's.
+            let state_ok = sample_ok(&body, &states[k], [0.0; 2]);
+            let tick = if state_ok { k } else { k.saturating_sub(1) };
+            seen.after_a_pass += usize::from(!last_resort.get(tick).copied().unwrap_or(true));
+        }
+    }
+    seen
+}
+
+#[test]
+fn told_the_disturbance_the_shield_keeps_every_sample_its_check_passed() {
+    // Two obstacles; a speed limit below the dynamics' own; an actuator limit below the box.
+    // Every executed action is off the shield's by ±0.05 per component. Not told, the shield
+    // brakes to the edge of what it keeps and the push takes the robot over; told, the sample
+    // after every tick whose action passed the disturbed check keeps the invariants: a rollout
+    // breaks only after a tick at which no action did (the error at every tick adding up
+    // faster than braking takes it back: the check is one step deep), and less often.
+    let cases = [
+        ("F[0,20] R2 & G[0,30] !O1 & G[0,30] !O2", "!O1 & !O2"),
+        (
+            "F[0,30] R2 & G[0,30] (vx <= 0.6 & vx >= -0.6 & vy <= 0.6 & vy >= -0.6)",
+            "vx <= 0.6 & vx >= -0.6 & vy <= 0.6 & vy >= -0.6",
+        ),
+        (
+            "F[0,30] R2 & G[0,30] (ux <= 0.3 & ux >= -0.3 & uy <= 0.3 & uy >= -0.3)",
+            "ux <= 0.3 & ux >= -0.3 & uy <= 0.3 & uy >= -0.3",
+        ),
+    ];
+    for (spec, body) in cases {
+        let blind = disturbed(spec, body, 0.05, 0.0, 100);
+        let told = disturbed(spec, body, 0.05, 0.05, 100);
+        println!("{spec}: of 300 rollouts, not told {blind:?}; told {told:?}");
+        assert!(
+            blind.broken > 0,
+            "{spec}: the push never mattered: nothing is tested"
+        );
+        assert_eq!(
+            told.after_a_pass, 0,
+            "{spec}: a sample the disturbed check passed broke"
+        );
+        assert!(
+            2 * told.broken < blind.broken,
+            "{spec}: told {} broke, not told {}",
+            told.broken,
+            blind.broken
+        );
+    }
+}
+
+#[test]
+fn a_disturbance_bound_that_is_not_a_bound_is_refused() {
+    let mut shield = Shield::new(
+        Push {
+            a: 0.0,
+            ticks: 0,
+            t: 0,
+        },
+        robot(),
+    );
+    for bad in [f64::NAN, f64::INFINITY, -0.1] {
+        let err = shield.set_disturbance(bad).unwrap_err();
+        assert!(err.to_string().contains("disturbance"), "{err}");
+    }
+    assert!(shield.set_disturbance(0.1).is_ok());
+}

@@ -3,8 +3,9 @@
 //! timeout, and compares everything it prints with the same computation here: every monitor
 //! verdict (bounds and robustness), every offline value, f32 bit for bit, and the outcome of
 //! the deep-nesting parses. It also checks the stack the firmware measured for each call.
-//! A second firmware (`mcu-check/src/bin/shielded.rs`) runs the shielded, guided planner in
-//! `f32` and must execute exactly the host's `f32` actions.
+//! A second firmware (`mcu-check/src/bin/shielded.rs`) flies two planners inside the shield in
+//! `f32`, the guided one and the repaired one, and must execute exactly the host's `f32`
+//! actions.
 //!
 //! Needs `rustc-web rust-web-src cargo-web lld qemu-system-arm` (Debian); `.ci/run` installs
 //! them. Without them this test fails and says what to install.
@@ -19,13 +20,14 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use cases::{
-    CHANNELS, GUIDANCE, MAX_LEN, NESTING_TEXT, NESTINGS, ROLLOUT_START, ROLLOUT_STEPS,
-    SHIELD_BUFFER, SHIELD_NODES, SPECS, ShieldedLine, TRAJECTORIES, WIDTH,
+    CHANNELS, GUIDANCE, Guard, MAX_LEN, NESTING_TEXT, NESTINGS, REPAIR_SCRATCH, ROLLOUT_START,
+    ROLLOUT_STEPS, SHIELD_BUFFER, SHIELD_NODES, SPECS, ShieldedLine, TRAJECTORIES, WIDTH, fly,
+    receding,
 };
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
-use pastel_rt::policy::{Native, Planner};
-use pastel_rt::shield::Shield;
+use pastel_rt::policy::{Native, Planner, Policy};
+use pastel_rt::repair::Repaired;
 use pastel_rt::spec::Spec;
 use pastel_rt::weights::{
     AlignedBytes, Header, ModelKind, Normalization, SpecEncoder, Weights, write,
@@ -66,7 +68,10 @@ fn budget(call: &str) -> usize {
         // The shielded firmware, tiny PASTEL inside guidance (K = 2) inside the shield, all
         // in f32: one tick 1,552, a whole rollout 2,152 (the shield itself, 24 KB, lives in
         // the caller's frame: see its `size` line).
-        ("shielded", _) => 4 * 1024,
+        ("guided", _) => 4 * 1024,
+        // The same with repair in place of guidance: one tick 2,360, a whole rollout 2,704
+        // (the planner, 21 KB, and the shield around it, 12.5 KB, live in the caller's frame).
+        ("repaired", _) => 4 * 1024,
         _ => panic!("unknown call in the firmware's stack report: {call}"),
     }
 }
@@ -184,25 +189,35 @@ fn stacks_within_budget(output: &str) -> BTreeMap<String, usize> {
 }
 
 #[test]
-fn the_shielded_guided_planner_in_f32_flies_exactly_as_on_the_host() {
+fn the_shielded_planners_in_f32_fly_exactly_as_on_the_host() {
     preflight();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-check");
     let firmware = build(&dir).with_file_name("shielded");
     let output = run_in_qemu(&firmware);
     let stacks = stacks_within_budget(&output);
-    assert_eq!(
-        stacks
-            .keys()
-            .filter(|k| k.starts_with("shielded-tick-"))
-            .count(),
-        SPECS.len()
-    );
+    for planner in ["guided", "repaired"] {
+        let ticks = format!("{planner}-tick-");
+        assert_eq!(
+            stacks.keys().filter(|k| k.starts_with(&ticks)).count(),
+            SPECS.len(),
+            "a stack line per spec for the {planner} planner"
+        );
+    }
     let board: Vec<&str> = output
         .lines()
         .filter(|l| l.starts_with("shielded "))
         .collect();
     let host = host_shielded();
-    assert_eq!(board.len(), SPECS.len() * ROLLOUT_STEPS);
+    let scratch = SPECS
+        .iter()
+        .map(|(_, text)| {
+            let spec: Spec<SHIELD_NODES> = Spec::parse(text, ROLLOUT_STEPS).unwrap();
+            pastel_stl::gradient::scratch_len(spec.formula(), spec.samples())
+        })
+        .max();
+    println!("mcu-check: repair's scratch, {scratch:?} values of {REPAIR_SCRATCH} at most");
+    assert!(scratch.is_some_and(|s| s <= REPAIR_SCRATCH));
+    assert_eq!(board.len(), 2 * SPECS.len() * ROLLOUT_STEPS);
     for (i, (b, h)) in board.iter().zip(&host).enumerate() {
         assert_eq!(
             b, h,
@@ -210,59 +225,92 @@ fn the_shielded_guided_planner_in_f32_flies_exactly_as_on_the_host() {
         );
     }
     assert_eq!(board.len(), host.len());
-    // The shield had work to do: the tiny model's deterministic weights steer badly.
-    let changed = host.iter().filter(|l| l.ends_with(" 1")).count();
-    println!(
-        "mcu-check: shielded and guided in f32, {} ticks equal to the host's bit for bit, the \
-         shield changed {changed}",
-        board.len()
-    );
-    assert!(changed > 0);
+    for planner in ["guided", "repaired"] {
+        let lines: Vec<_> = host
+            .iter()
+            .filter(|l| l.split(' ').nth(1) == Some(planner))
+            .collect();
+        // The shield had work to do for guidance: the tiny model's deterministic weights
+        // steer badly.
+        let changed = lines.iter().filter(|l| l.ends_with(" 1")).count();
+        println!(
+            "mcu-check: {planner} in the shield, in f32: {} ticks equal to the host's bit for \
+             bit, the shield changed {changed}",
+            lines.len()
+        );
+        assert_eq!(lines.len(), SPECS.len() * ROLLOUT_STEPS);
+        if planner == "guided" {
+            assert!(changed > 0);
+        }
+    }
 }
 
-/// The shielded firmware's lines, computed here: the same model, specs, start, capacities and
-/// guidance, in `f32`.
+/// The tiny model's two planners (one follows the episode, one imagines) over fresh caches.
+fn tiny_planners<'w, 'c>(
+    weights: Weights<'w>,
+    robot: &DoubleIntegrator,
+    (a, b): (&'c mut [f32], &'c mut [f32]),
+) -> (Planner<Native<'w, 'c>>, Planner<Native<'w, 'c>>) {
+    let main = Planner::new(Native::new(weights, a).unwrap(), robot, 30).unwrap();
+    let imagine = Planner::new(Native::new(weights, b).unwrap(), robot, 30).unwrap();
+    (main, imagine)
+}
+
+/// The shielded firmware's lines, computed here: the same model, specs, start, capacities,
+/// guidance and repair settings, in `f32`.
 fn host_shielded() -> Vec<String> {
     let file = AlignedBytes::new(&tiny_model());
     let weights = Weights::parse(file.as_bytes()).expect("the tiny model parses");
     let n = pastel_rt::KvCache::required_len(weights.header());
     let (mut a, mut b) = (vec![0.0_f32; n], vec![0.0_f32; n]);
     let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
-    let main = Planner::new(Native::new(weights, &mut a).unwrap(), &robot, 30).unwrap();
-    let imagine = Planner::new(Native::new(weights, &mut b).unwrap(), &robot, 30).unwrap();
+    let (main, imagine) = tiny_planners(weights, &robot, (&mut a, &mut b));
     let guided: Guided<_, SHIELD_NODES, SHIELD_BUFFER, f32> =
         Guided::with_capacity(main, imagine, robot, GUIDANCE).unwrap();
-    let mut guard: Shield<_, SHIELD_NODES, SHIELD_BUFFER, f32> =
-        Shield::with_capacity(guided, robot);
+    let mut lines = every_spec("guided", &mut Guard::with_capacity(guided, robot), &robot);
+    let (main, imagine) = tiny_planners(weights, &robot, (&mut a, &mut b));
+    let repaired: Repaired<_, SHIELD_NODES, REPAIR_SCRATCH, f32> =
+        Repaired::new(main, imagine, robot, receding());
+    let mut guard = Guard::with_capacity(repaired, robot);
+    lines.extend(every_spec("repaired", &mut guard, &robot));
+    lines
+}
+
+/// Every spec flown by `guard` from the firmware's start, as the firmware's lines.
+fn every_spec<P: Policy>(
+    planner: &'static str,
+    guard: &mut Guard<P>,
+    robot: &DoubleIntegrator,
+) -> Vec<String> {
     let mut lines = Vec::new();
     for (s, (_, text)) in SPECS.iter().enumerate() {
         let spec: Spec<SHIELD_NODES> = Spec::parse(text, ROLLOUT_STEPS).unwrap();
         let (mut states, mut actions) = ([[0.0; 4]; ROLLOUT_STEPS + 1], [[0.0; 2]; ROLLOUT_STEPS]);
-        let mut changed = [false; ROLLOUT_STEPS];
-        pastel_rt::rollout::rollout_with(
-            &mut guard,
-            &robot,
-            &spec,
-            ROLLOUT_START,
-            (&mut states, &mut actions),
-            |step, guard| {
-                if let (Some(c), Some(tick)) = (changed.get_mut(step.t), guard.last_tick()) {
-                    *c = step.proposed.is_some() && tick.intervention.is_some();
-                }
-                std::ops::ControlFlow::Continue(())
-            },
-        )
-        .unwrap();
+        let changed = fly(guard, robot, &spec, &mut states, &mut actions)
+            .unwrap_or_else(|e| panic!("{planner} on {}: {e}", SPECS[s].0));
+        let mut scratch = vec![0.0; pastel_rt::judge::scratch_len(&spec)];
+        let verdict =
+            pastel_rt::judge::judge(&spec, robot, &states, &actions, &mut scratch).unwrap();
+        println!(
+            "mcu-check: {planner} on {}, host: ρ = {:.3}, invariant broken: {}",
+            SPECS[s].0,
+            verdict.robustness,
+            verdict.invariant_violated()
+        );
+        assert!(!verdict.invariant_violated(), "{planner} on {}", SPECS[s].0);
+        // Repair needs no good model: it satisfies every spec from the tiny one's start.
+        if planner == "repaired" {
+            assert!(verdict.satisfied, "repaired on {}", SPECS[s].0);
+        }
         for (t, (&action, &changed)) in actions.iter().zip(&changed).enumerate() {
-            lines.push(
-                ShieldedLine {
-                    spec: s,
-                    t,
-                    action,
-                    changed,
-                }
-                .to_string(),
-            );
+            let line = ShieldedLine {
+                planner,
+                spec: s,
+                t,
+                action,
+                changed,
+            };
+            lines.push(line.to_string());
         }
     }
     lines

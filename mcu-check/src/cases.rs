@@ -1,9 +1,17 @@
 //! What the emulated check runs, shared word for word by the firmware and the host test
 //! (`tests/mcu.rs` includes this file): the specs, the trajectories, the deep-nesting inputs,
-//! and the line format of the results. Only `core` and `pastel-stl`.
+//! the line format of the results, and the shielded flight both planners take. Only `core`,
+//! `pastel-stl` and `pastel-rt`.
 
 use core::fmt;
+use core::ops::ControlFlow;
 
+use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::policy::Policy;
+use pastel_rt::repair::{Budget, Receding};
+use pastel_rt::rollout::rollout_with;
+use pastel_rt::shield::Shield;
+use pastel_rt::spec::Spec;
 use pastel_stl::{ParseError, Verdict};
 
 /// The planar robot's channels, in the order of `examples/data/phi2-trajectory.csv`.
@@ -292,9 +300,66 @@ pub const SHIELD_NODES: usize = 32;
 /// See [`SHIELD_NODES`].
 pub const SHIELD_BUFFER: usize = 256;
 
-/// `shielded SPEC T UX UY CHANGED`: a tick of the guided, shielded rollout (the executed
-/// action as f64 bit patterns, whether the shield changed the proposal).
+/// Repair's scratch on board, in values: `gradient::scratch_len` of the largest paper spec
+/// (φ1 with its regions, 30 nodes) over the episode's 31 samples is 1,892 (`tests/mcu.rs`
+/// checks that every spec fits).
+pub const REPAIR_SCRATCH: usize = 1_920;
+
+/// Repair's settings on board: the runtime's defaults with a quarter of the gradient steps
+/// (50 per warm start at the first tick, 5 at each later one), so that QEMU, which emulates
+/// in software every floating-point operation of a part without an FPU, flies the three
+/// specs in seconds. The arithmetic is the same; only the budget is smaller.
+pub fn receding() -> Receding {
+    let defaults = Receding::default();
+    Receding {
+        first: Budget {
+            iterations: defaults.first.iterations / 4,
+            ..defaults.first
+        },
+        tick: Budget {
+            iterations: defaults.tick.iterations / 4,
+            ..defaults.tick
+        },
+        ..defaults
+    }
+}
+
+/// A planner inside the shield, everything in `f32`, as both firmwares' planners fly.
+pub type Guard<P> = Shield<P, SHIELD_NODES, SHIELD_BUFFER, f32>;
+
+/// One closed-loop rollout of `spec` from [`ROLLOUT_START`] by the shielded planner, into
+/// `states` and `actions`; returns which ticks the shield changed the planner's proposal at.
+pub fn fly<P: Policy>(
+    guard: &mut Guard<P>,
+    robot: &DoubleIntegrator,
+    spec: &Spec<SHIELD_NODES>,
+    states: &mut [[f64; 4]; ROLLOUT_STEPS + 1],
+    actions: &mut [[f64; 2]; ROLLOUT_STEPS],
+) -> Result<[bool; ROLLOUT_STEPS], &'static str> {
+    let mut changed = [false; ROLLOUT_STEPS];
+    rollout_with(
+        guard,
+        robot,
+        spec,
+        ROLLOUT_START,
+        (&mut states[..], &mut actions[..]),
+        |step, guard| {
+            if let (Some(c), Some(tick)) = (changed.get_mut(step.t), guard.last_tick()) {
+                *c = step.proposed.is_some() && tick.intervention.is_some();
+            }
+            ControlFlow::Continue(())
+        },
+    )
+    .map_err(|_| "rollout")?;
+    Ok(changed)
+}
+
+/// `shielded PLANNER SPEC T UX UY CHANGED`: a tick of a shielded rollout (the planner inside
+/// the shield, `guided` or `repaired`; the executed action as f64 bit patterns; whether the
+/// shield changed the proposal).
 pub struct ShieldedLine {
+    /// The planner inside the shield.
+    pub planner: &'static str,
     /// Index into [`SPECS`].
     pub spec: usize,
     /// Step.
@@ -309,7 +374,8 @@ impl fmt::Display for ShieldedLine {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "shielded {} {} {:016x} {:016x} {}",
+            "shielded {} {} {} {:016x} {:016x} {}",
+            self.planner,
             SPECS[self.spec].0,
             self.t,
             self.action[0].to_bits(),

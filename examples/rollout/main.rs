@@ -102,6 +102,11 @@ struct Args {
     /// action, seeded by --seed, the same draws for every row; 0..=1
     #[arg(long, default_value_t = 0.0)]
     noise: f64,
+    /// The shield's bound on each executed action component's deviation from its choice: it
+    /// keeps the invariants one step ahead whatever the deviation within it (default: 3 × the
+    /// noise's σ)
+    #[arg(long)]
+    disturbance: Option<f64>,
     /// Repair's margin: a tick stops climbing once its plan satisfies the spec by this much
     /// (more keeps plans further from every edge, for more iterations)
     #[arg(long, default_value_t = 0.25)]
@@ -322,6 +327,11 @@ fn settings(args: &Args) -> Result<Settings, String> {
     if !(0.0..=1.0).contains(&args.noise) {
         return Err(format!("--noise {}: must be in 0..=1", args.noise));
     }
+    if let Some(d) = args.disturbance
+        && !(0.0..=1.0).contains(&d)
+    {
+        return Err(format!("--disturbance {d}: must be in 0..=1"));
+    }
     if !(0.0..=10.0).contains(&args.sigma) {
         return Err(format!("--sigma {}: must be in 0..=10", args.sigma));
     }
@@ -371,6 +381,7 @@ fn settings(args: &Args) -> Result<Settings, String> {
         noise: Noise {
             sigma: args.noise,
             seed: args.seed,
+            bound: args.disturbance.unwrap_or(3.0 * args.noise),
         },
     })
 }

@@ -133,6 +133,7 @@ pub fn table(
             guidance.sigma
         );
     }
+    lost(rows, records, guidance);
     if specs == ["phi1", "phi2", "phi3"] {
         println!();
         println!("The paper's Table 2 (PyTorch, satisfied over 100 rollouts, %):");
@@ -164,9 +165,11 @@ pub fn suite(
     let expert = records.iter().any(|r| r.expert.is_some());
     println!(
         "The suite: {} cases nobody trained on, {n} rollouts each from seeded initial states \
-         (seed {seed}), noise σ = {} on every executed action (satisfied, %)",
+         (seed {seed}), noise σ = {} on every executed action, the shield told it deviates by \
+         at most {} (satisfied, %)",
         cases.iter().map(|c| c.1.len()).sum::<usize>(),
-        settings.noise.sigma
+        settings.noise.sigma,
+        settings.noise.bound
     );
     println!();
     let labels: Vec<String> = rows.iter().map(|r| label(r, guidance)).collect();
@@ -265,6 +268,7 @@ pub fn suite(
             percent(count(&|r| r.outside_bounds > 0), mine.len()),
         );
     }
+    lost(rows, records, guidance);
     if expert {
         let answers = |a: Answer| records.iter().filter(|r| r.expert == Some(a)).count();
         println!();
@@ -277,6 +281,30 @@ pub fn suite(
             answers(Answer::Infeasible),
             answers(Answer::Capped),
             answers(Answer::Rejected)
+        );
+    }
+}
+
+/// Says, for each repair row, which rollouts it knew it had lost: no plan it found at any tick
+/// satisfied the spec. It reports the best ρ it planned, and whether the shield still kept
+/// the enforced invariants there.
+fn lost(rows: &[Row], records: &[Record], guidance: Guidance) {
+    for row in rows {
+        let lost: Vec<&Record> = records
+            .iter()
+            .filter(|r| of_row(r, row) && r.planned_rho.is_some_and(|rho| rho <= 0.0))
+            .collect();
+        let Some(best) = lost.iter().filter_map(|r| r.planned_rho).reduce(f64::max) else {
+            continue;
+        };
+        let of = records.iter().filter(|r| of_row(r, row)).count();
+        let broken = lost.iter().filter(|r| r.invariant_violated).count();
+        println!();
+        println!(
+            "{}: lost {} of {of} rollouts, no plan found at any tick satisfied the spec (the best \
+             planned ρ {best:.3}); an enforced invariant broke in {broken} of them.",
+            label(row, guidance),
+            lost.len(),
         );
     }
 }

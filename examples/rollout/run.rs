@@ -135,6 +135,10 @@ pub struct Record {
     /// Wall time of the first tick's `act`, µs (repair's first tick climbs from every warm
     /// start with its larger budget; the expert's whole solve).
     pub first_tick_us: f64,
+    /// Repair's rows: the best exact ρ any tick's plan reached (the executed past and the
+    /// planned rest); at most 0 means no plan it found satisfied the spec: it was lost.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub planned_rho: Option<f64>,
     /// The MILP expert's answer (its rows only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub expert: Option<crate::expert::Answer>,
@@ -177,6 +181,8 @@ pub struct Task<'a> {
 pub struct Noise {
     pub sigma: f64,
     pub seed: u64,
+    /// The bound the shield is told each executed action component may deviate by.
+    pub bound: f64,
 }
 
 /// A policy whose actions are executed with [`Noise`] added: it learns what was executed
@@ -244,21 +250,27 @@ struct Driven {
     /// Ticks whose proposal was outside the actuator box.
     outside: usize,
     ticks: Vec<Tick>,
+    /// The best ρ a planner's plan reached at any tick (repair's).
+    planned: Option<f64>,
     /// Mean tick time, ns.
     latency: f64,
     /// The first tick's `act`, ns.
     first: f64,
 }
 
+/// What a rollout's observer reads of the policy after each `act`: the shield's report, and
+/// the ρ of the plan a planner follows (repair's).
+type Report<P> = fn(&P) -> (Option<Tick>, Option<f64>);
+
 /// Runs `policy` on the task from start `x0` (the `start`-th) through the runtime's one loop,
-/// its actions disturbed by the task's noise; `report` reads the shield's tick after each
-/// `act`. The policy comes back.
+/// its actions disturbed by the task's noise; `report` reads the policy after each `act`.
+/// The policy comes back.
 fn drive<P: Policy>(
     policy: P,
     robot: &DoubleIntegrator,
     task: &Task<'_>,
     (start, x0): (usize, [f64; 4]),
-    report: impl Fn(&P) -> Option<Tick>,
+    report: Report<P>,
 ) -> Result<(Driven, P), RunError>
 where
     P::Error: std::fmt::Display,
@@ -266,7 +278,7 @@ where
     let steps = task.spec.steps();
     let mut timed = Timed::new(Disturbed::new(policy, task.noise, start));
     let (mut states, mut actions) = (vec![[0.0; 4]; steps + 1], vec![[0.0; 2]; steps]);
-    let (mut outside, mut ticks) = (0, vec![]);
+    let (mut outside, mut ticks, mut planned) = (0, vec![], None::<f64>);
     rollout_with(
         &mut timed,
         robot,
@@ -275,7 +287,8 @@ where
         (&mut states, &mut actions),
         |step, timed| {
             if let Some(proposed) = step.proposed {
-                let tick = report(&timed.inner.inner);
+                let (tick, rho) = report(&timed.inner.inner);
+                planned = rho.map(|r| planned.map_or(r, |p| p.max(r)));
                 // The model's own proposal: what the shield was given, if there is one.
                 let proposal = tick.map_or(proposed, |t| t.proposed);
                 outside += usize::from(!robot.action_within(&proposal.map(f64::from)));
@@ -293,6 +306,7 @@ where
         actions,
         outside,
         ticks,
+        planned,
         latency,
         first,
     };
@@ -325,6 +339,7 @@ fn record(
         actions,
         outside,
         ticks,
+        planned,
         latency,
         first,
     } = run;
@@ -361,6 +376,7 @@ fn record(
         shield_changed,
         latency_us: latency / 1e3,
         first_tick_us: first / 1e3,
+        planned_rho: planned,
         expert: None,
         case: None,
         ticks,
@@ -381,6 +397,7 @@ pub fn planned(
         actions,
         outside: 0,
         ticks: vec![],
+        planned: None,
         latency: 0.0,
         first: 0.0,
     };
@@ -408,6 +425,7 @@ pub fn unplanned(model: Model, task: &Task<'_>, start: usize, x0: [f64; 4]) -> R
         shield_changed: 0,
         latency_us: 0.0,
         first_tick_us: 0.0,
+        planned_rho: None,
         expert: None,
         case: None,
         ticks: vec![],
@@ -416,6 +434,22 @@ pub fn unplanned(model: Model, task: &Task<'_>, start: usize, x0: [f64; 4]) -> R
 
 /// The shield the example runs, with room for every spec a scenario holds.
 type ExampleShield<P> = Shield<P, FORMULA_CAPACITY, DEFAULT_BUFFER>;
+
+/// The example's shield around `policy`, told the task's disturbance bound.
+fn example_shield<P: Policy>(
+    policy: P,
+    robot: &DoubleIntegrator,
+    task: &Task<'_>,
+) -> Result<ExampleShield<P>, RunError>
+where
+    P::Error: std::fmt::Display,
+{
+    let mut shield: ExampleShield<P> = Shield::with_capacity(policy, *robot);
+    shield
+        .set_disturbance(task.noise.bound)
+        .map_err(|e| RunError(e.to_string()))?;
+    Ok(shield)
+}
 
 /// One rollout of `model` under `mode` (`Off` or `Safety`) for `task` from `x0`; the planner
 /// comes back for the next rollout.
@@ -431,10 +465,10 @@ where
     B::Error: std::fmt::Display,
 {
     let (run, planner) = match mode {
-        Mode::Off => drive(planner, robot, task, (start, x0), |_| None)?,
+        Mode::Off => drive(planner, robot, task, (start, x0), |_| (None, None))?,
         Mode::Safety => {
-            let shield: ExampleShield<_> = Shield::with_capacity(planner, *robot);
-            let (run, shield) = drive(shield, robot, task, (start, x0), Shield::last_tick)?;
+            let shield = example_shield(planner, robot, task)?;
+            let (run, shield) = drive(shield, robot, task, (start, x0), |s| (s.last_tick(), None))?;
             (run, shield.into_policy())
         }
         Mode::Guided | Mode::Repair | Mode::RepairZero | Mode::Expert => {
@@ -482,7 +516,15 @@ where
             )
             .map_err(|e| RunError(e.to_string()))?;
             guided.set_enough(guidance.enough);
-            shielded(guided, model, Mode::Guided, robot, task, (start, x0))
+            let report: Report<ExampleShield<_>> = |s| (s.last_tick(), None);
+            shielded(
+                guided,
+                model,
+                Mode::Guided,
+                (robot, task),
+                (start, x0),
+                report,
+            )
         }
         LookAhead::Repair(settings) => {
             let mode = match settings.warm {
@@ -491,7 +533,16 @@ where
             };
             let mut repaired: Box<Repaired<B, FORMULA_CAPACITY, DEFAULT_SCRATCH>> =
                 Box::new(Repaired::new(main, imagine, *robot, settings));
-            shielded(&mut *repaired, model, mode, robot, task, (start, x0))
+            let report: Report<ExampleShield<&mut Repaired<B, FORMULA_CAPACITY>>> =
+                |s| (s.last_tick(), s.policy().last_replan().map(|r| r.rho));
+            shielded(
+                &mut *repaired,
+                model,
+                mode,
+                (robot, task),
+                (start, x0),
+                report,
+            )
         }
     }
 }
@@ -501,14 +552,14 @@ fn shielded<P: Policy>(
     policy: P,
     model: Model,
     mode: Mode,
-    robot: &DoubleIntegrator,
-    task: &Task<'_>,
+    (robot, task): (&DoubleIntegrator, &Task<'_>),
     (start, x0): (usize, [f64; 4]),
+    report: Report<ExampleShield<P>>,
 ) -> Result<Record, RunError>
 where
     P::Error: std::fmt::Display,
 {
-    let shield: ExampleShield<_> = Shield::with_capacity(policy, *robot);
-    let (run, _) = drive(shield, robot, task, (start, x0), Shield::last_tick)?;
+    let shield = example_shield(policy, robot, task)?;
+    let (run, _) = drive(shield, robot, task, (start, x0), report)?;
     record(model, mode, task, robot, start, run)
 }

@@ -32,7 +32,7 @@ fn scenario() -> Scenario {
     Scenario::load(&root().join("scenarios/paper.toml")).unwrap()
 }
 
-fn ort_env() -> &'static ort::environment::Environment {
+fn ort_env() -> &'static pastel_rt::policy::ort::Environment {
     let lib = std::env::var_os("ORT_DYLIB_PATH").map_or_else(
         || root().join(".ort/onnxruntime/capi/libonnxruntime.so.1.31.1"),
         PathBuf::from,

@@ -24,7 +24,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use pastel_export::evaluate::draw_start;
+use pastel_export::scenario::draw_start;
 use pastel_export::scenario::{FORMULA_CAPACITY, Region, Scenario, ScenarioSpec, region_lets};
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;

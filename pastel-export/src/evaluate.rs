@@ -29,8 +29,6 @@ use burn::module::Module;
 use burn::tensor::{Tensor, TensorData};
 use pastel_rt::judge;
 use pastel_rt::rollout::Actuators;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 use crate::Error;
 use crate::batch::{SpecTokens, spec_tensors, spec_tokens};
@@ -174,32 +172,8 @@ impl fmt::Display for Report {
     }
 }
 
-/// SplitMix64's finaliser: a bijection of `u64` that scatters every bit.
-pub(crate) fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// Rollout `i`'s own stream: the seed is scattered before `i` enters, so that no two
-/// `(seed, i)` pairs of nearby seeds share a stream (`seed ^ i` would pair seed 1's rollouts
-/// with seed 0's).
-fn rollout_seed(seed: u64, i: usize) -> u64 {
-    splitmix(splitmix(seed ^ 0xE7A1_0000_0000_0000) ^ i as u64)
-}
-
-/// Rollout `i`'s layout and initial state for `seed`: the same draws for every spec, every
-/// model and every tool that evaluates (`evaluate`, the runtime's `rollout` example).
-///
-/// # Errors
-/// As [`Scenario::draw_layout`] and [`Scenario::sample_initial_in`].
-pub fn draw_start(scenario: &Scenario, seed: u64, i: usize) -> Result<(Layout, [f64; 4]), Error> {
-    let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed(seed, i));
-    let layout = scenario.draw_layout(&mut rng)?;
-    let initial = scenario.sample_initial_in(&layout, &mut rng)?;
-    Ok((layout, initial))
-}
+pub use crate::scenario::draw_start;
+pub(crate) use crate::scenario::splitmix;
 
 /// One rollout to run: its number, spec, layout and initial state.
 struct Job {

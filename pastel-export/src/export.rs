@@ -666,10 +666,24 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     let centred = g.binary("Sub", "action.centred", &a_raw, &mean);
     let a_norm = g.binary("Div", "action.normalized", &centred, &scale); // (1, 2)
     let action_tok = g.linear("action_embed", &a_norm); // (1, d)
+    // `kind` through two lookups that fail for a kind outside the model's: Gather refuses an
+    // index outside [-n, n-1], so `kind - lo` bounds it above and `kind - lo - n` below,
+    // and a caller passing a kind it should not gets the runtime's error, not a silent
+    // state token.
+    let kinds: Vec<i64> = if s.pastel { vec![0, 1, 2] } else { vec![1, 2] };
+    let (lo, n) = (kinds[0], kinds.len() as i64);
+    let table = g.i64s("token.kind_check.kinds", &[kinds.len()], kinds);
+    let first = g.i64s("token.kind_check.lo", &[1], vec![lo]);
+    let past = g.i64s("token.kind_check.lo_n", &[1], vec![lo + n]);
+    let from_lo = g.binary("Sub", "token.kind_check.from_lo", "kind", &first);
+    let from_hi = g.binary("Sub", "token.kind_check.from_lo_n", "kind", &past);
+    let above = g.gather("token.kind_check.at_most_the_last", &table, &from_lo, 0);
+    let below = g.gather("token.kind_check.at_least_the_first", &table, &from_hi, 0);
+    let kind = g.op("Max", "token.kind", &[&above, &below], vec![]);
     let kind_state = g.i64s("const.kind_state", &[1], vec![1]);
     let kind_action = g.i64s("const.kind_action", &[1], vec![2]);
-    let is_state = g.binary("Equal", "token.is_state", "kind", &kind_state);
-    let is_action = g.binary("Equal", "token.is_action", "kind", &kind_action);
+    let is_state = g.binary("Equal", "token.is_state", &kind, &kind_state);
+    let is_action = g.binary("Equal", "token.is_action", &kind, &kind_action);
     let other = if s.pastel {
         g.op(
             "Where",

@@ -10,9 +10,14 @@
 //! - [`dataset`]: expert and recovery records, sharded and resumable, the same bytes on any
 //!   machine.
 //! - [`model`], [`train`], [`dagger`], [`evaluate`]: PASTEL and PACT in burn, trained, and judged
-//!   in closed loop.
+//!   in closed loop (feature `train`, on by default).
 //! - [`export`]: the decode step with its fixed-size KV cache and the spec encoder as ONNX, and
-//!   the native weight file of `pastel-rt`.
+//!   the native weight file of `pastel-rt` (feature `train`).
+//! - [`tokens`]: a spec as the spec encoder reads it, written as JSON and NumPy files for
+//!   callers that drive the ONNX graphs outside Rust.
+//!
+//! Without `train` (`default-features = false`) the crate is the scenario file, the expert and
+//! the dataset, and builds without burn and tract: what a tool that reads scenarios needs.
 //!
 //! ```
 //! use pastel_export::{expert, scenario::Scenario};
@@ -30,16 +35,28 @@
 #[doc = include_str!("../../docs/dataset.md")]
 pub struct DatasetDocs;
 
+/// The snippet of this crate's README, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDocs;
+
+#[cfg(feature = "train")]
 pub mod batch;
+#[cfg(feature = "train")]
 pub mod dagger;
 pub mod dataset;
+#[cfg(feature = "train")]
 pub mod evaluate;
 pub mod expert;
+#[cfg(feature = "train")]
 pub mod export;
 pub mod micp;
+#[cfg(feature = "train")]
 pub mod model;
 pub mod qp;
 pub mod scenario;
+pub mod tokens;
+#[cfg(feature = "train")]
 pub mod train;
 
 use std::fmt;
@@ -117,6 +134,7 @@ pub enum Error {
     /// A burn record (a checkpoint's `model.bpk` or `optim.bpk`) could not be saved, read or
     /// applied to the model (a file that is not a record, weights whose shapes do not match
     /// the checkpoint's configuration).
+    #[cfg(feature = "train")]
     Record {
         /// The record file.
         path: PathBuf,
@@ -124,6 +142,7 @@ pub enum Error {
         source: burn::store::RecordError,
     },
     /// A tensor could not be read back from the backend (a loss, the model's actions).
+    #[cfg(feature = "train")]
     TensorRead {
         /// What was being read.
         what: String,
@@ -363,6 +382,7 @@ impl Error {
     }
 
     /// [`Error::Shape`].
+    #[cfg(feature = "train")]
     pub(crate) fn shape(what: impl Into<String>, rule: impl Into<String>) -> Error {
         Error::Shape {
             what: what.into(),
@@ -399,9 +419,11 @@ impl fmt::Display for Error {
             Error::Setting { field, value, rule } => field_rule(f, field, value.as_ref(), rule),
             Error::Input { what, rule } => write!(f, "{what}: {rule}"),
             Error::File { path, problem } => write!(f, "{}: {problem}", path.display()),
+            #[cfg(feature = "train")]
             Error::Record { path, source } => {
                 write!(f, "checkpoint: {}: {source}", path.display())
             }
+            #[cfg(feature = "train")]
             Error::TensorRead { what, source } => {
                 // The backend's message may span lines (a backtrace): one line here.
                 let source = source.to_string().replace('\n', " ");
@@ -503,7 +525,9 @@ impl std::error::Error for Error {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             Error::Io { source, .. } | Error::Write { source, .. } => Some(source),
+            #[cfg(feature = "train")]
             Error::Record { source, .. } => Some(source),
+            #[cfg(feature = "train")]
             Error::TensorRead { source, .. } => Some(source),
             Error::Solver { source } => Some(&**source),
             Error::ThreadPool { source, .. } => Some(source),

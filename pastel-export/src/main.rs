@@ -51,6 +51,24 @@ enum Command {
     Evaluate(EvaluateArgs),
     /// Export a checkpoint: the decode step and spec encoder as ONNX, and the native weight file
     Export(ExportArgs),
+    /// Write a spec's model tokens and the spec encoder's inputs (JSON and .npy) for the ONNX graphs
+    Tokens(TokensArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct TokensArgs {
+    /// The spec's text (may name the scenario's regions; at most 1 MiB)
+    #[arg(long, value_name = "FILE", value_parser = path)]
+    spec: PathBuf,
+    /// The scenario whose regions, dynamics and horizon the spec is read and scaled with
+    #[arg(long, value_name = "FILE", value_parser = path)]
+    scenario: PathBuf,
+    /// Rows the inputs are padded to: the model's max_spec_tokens (64 for the committed ones)
+    #[arg(long, value_name = "N", default_value_t = 64, value_parser = count(pastel_export::tokens::MAX_ROWS))]
+    rows: usize,
+    /// Folder of spec.json, spec_tokens.npy, spec_padding.npy and spec_adjacency.npy
+    #[arg(long, value_name = "DIR", value_parser = path)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args, Debug)]
@@ -427,6 +445,18 @@ fn export(args: &ExportArgs) -> Result<(), pastel_export::Error> {
     Ok(())
 }
 
+fn tokens(args: &TokensArgs) -> Result<(), pastel_export::Error> {
+    use pastel_export::tokens::{self, SpecInput};
+    let scenario = Scenario::load(&args.scenario)?;
+    let text = tokens::read_spec(&args.spec)?;
+    let name = args.spec.display().to_string();
+    let input = SpecInput::new(&scenario, &name, &text, args.rows)?;
+    let files = input.write(&args.out)?;
+    // Best effort: the files are written; a closed stderr loses only the summary.
+    let _ = tokens::report(&input, &files, &mut std::io::stderr());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     // Usage errors print clap's message and exit with status 2; --help and --version with 0.
     let result = match Cli::parse().command {
@@ -434,6 +464,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train(&args),
         Command::Evaluate(args) => evaluate(&args),
         Command::Export(args) => export(&args),
+        Command::Tokens(args) => tokens(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,7 +13,8 @@ use std::path::Path;
 
 use pastel_rt::dynamics::{DoubleIntegrator, linear_step};
 use pastel_stl::Formula;
-use rand::Rng;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
 
 use crate::Error;
@@ -63,6 +64,29 @@ pub fn parse_in(name: &str, text: &str, layout: &Layout) -> Result<SpecFormula, 
             rendered,
         }
     })
+}
+
+/// A UTF-8 text file of at most `limit` bytes (`what` names it in the error).
+///
+/// # Errors
+/// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if larger than `limit`.
+pub(crate) fn read_limited(path: &Path, limit: usize, what: &str) -> Result<String, Error> {
+    let io = |source| Error::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
+    let mut text = String::new();
+    file.take(limit as u64 + 1)
+        .read_to_string(&mut text)
+        .map_err(io)?;
+    if text.len() > limit {
+        return Err(Error::file(
+            path,
+            format!("larger than {limit} bytes, the limit of {what}"),
+        ));
+    }
+    Ok(text)
 }
 
 /// Largest `dynamics.horizon`: trajectories of at most 1,001 samples (far past what the MILP
@@ -466,22 +490,7 @@ impl Scenario {
     /// # Errors
     /// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if too large.
     pub fn read_text(path: &Path) -> Result<String, Error> {
-        let io = |source| Error::Io {
-            path: path.to_owned(),
-            source,
-        };
-        let file = std::fs::File::open(path).map_err(io)?;
-        let mut text = String::new();
-        file.take(MAX_SCENARIO_BYTES as u64 + 1)
-            .read_to_string(&mut text)
-            .map_err(io)?;
-        if text.len() > MAX_SCENARIO_BYTES {
-            return Err(Error::file(
-                path,
-                format!("larger than {MAX_SCENARIO_BYTES} bytes, the limit of a scenario file"),
-            ));
-        }
-        Ok(text)
+        read_limited(path, MAX_SCENARIO_BYTES, "a scenario file")
     }
 
     /// Reads and validates a scenario file.
@@ -876,6 +885,33 @@ impl Scenario {
             ),
         ))
     }
+}
+
+/// SplitMix64's finaliser: a bijection of `u64` that scatters every bit.
+pub(crate) fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Rollout `i`'s own stream: the seed is scattered before `i` enters, so that no two
+/// `(seed, i)` pairs of nearby seeds share a stream (`seed ^ i` would pair seed 1's rollouts
+/// with seed 0's).
+fn rollout_seed(seed: u64, i: usize) -> u64 {
+    splitmix(splitmix(seed ^ 0xE7A1_0000_0000_0000) ^ i as u64)
+}
+
+/// Rollout `i`'s layout and initial state for `seed`: the same draws for every spec, every
+/// model and every tool that evaluates (`evaluate`, the runtime's `rollout` example).
+///
+/// # Errors
+/// As [`Scenario::draw_layout`] and [`Scenario::sample_initial_in`].
+pub fn draw_start(scenario: &Scenario, seed: u64, i: usize) -> Result<(Layout, [f64; 4]), Error> {
+    let mut rng = ChaCha8Rng::seed_from_u64(rollout_seed(seed, i));
+    let layout = scenario.draw_layout(&mut rng)?;
+    let initial = scenario.sample_initial_in(&layout, &mut rng)?;
+    Ok((layout, initial))
 }
 
 #[cfg(test)]

@@ -897,15 +897,18 @@ fn errors_name_what_failed_as_data() {
             if field == "per_spec" && v == "0"),
         "{e:?}"
     );
-    let model = pastel_export::model::Config {
-        n_heads: 3,
-        ..Default::default()
-    };
-    let e = model.validate().unwrap_err();
-    assert!(
-        matches!(e, Error::Setting { ref field, .. } if field == "model.n_heads"),
-        "{e:?}"
-    );
+    #[cfg(feature = "train")]
+    {
+        let model = pastel_export::model::Config {
+            n_heads: 3,
+            ..Default::default()
+        };
+        let e = model.validate().unwrap_err();
+        assert!(
+            matches!(e, Error::Setting { ref field, .. } if field == "model.n_heads"),
+            "{e:?}"
+        );
+    }
 
     // A predicate the compiler cannot encode, in the spec that holds it: `In` names the spec,
     // its source() is the compiler's error, which has the construct, its byte offset and the

@@ -175,6 +175,66 @@ pub fn adjacency<const C: usize>(tokens: &[Token<C>], out: &mut [f32]) -> Result
     Ok(())
 }
 
+/// The spec encoder graph's inputs for `tokens`, padded to `padding.len()` rows (the graph's
+/// `S`, the model's `max_spec_tokens`): `features` (`S × features_per_token(C)`) the
+/// [`features`] of each token and zero rows after the last, `padding` true after the last
+/// token, and, for the graph encoder, `adjacency` (`S × S`) the [`adjacency`] of the tokens
+/// with a 1 on the diagonal of every padding row. What the ONNX backends feed
+/// `NAME-spec.onnx`, and what `pastel-export tokens` writes for callers outside Rust.
+///
+/// # Errors
+/// [`SpecError::TokenCount`] for no token or more than `S`, [`SpecError::Length`] for a
+/// buffer of another length, and the errors of [`features`] and [`adjacency`].
+pub fn encoder_input<const C: usize>(
+    tokens: &[Token<C>],
+    scale: &Scale<C>,
+    features_out: &mut [f32],
+    padding: &mut [bool],
+    adjacency_out: Option<&mut [f32]>,
+) -> Result<(), SpecError> {
+    let (s, n, per) = (padding.len(), tokens.len(), features_per_token(C));
+    if n == 0 || n > s {
+        return Err(SpecError::TokenCount { got: n, max: s });
+    }
+    if features_out.len() != s * per {
+        return Err(SpecError::Length {
+            buffer: "features",
+            got: features_out.len(),
+            expected: s * per,
+        });
+    }
+    features(tokens, scale, &mut features_out[..n * per])?;
+    features_out[n * per..].fill(0.0);
+    for (i, p) in padding.iter_mut().enumerate() {
+        *p = i >= n;
+    }
+    let Some(out) = adjacency_out else {
+        return Ok(());
+    };
+    if out.len() != s * s {
+        return Err(SpecError::Length {
+            buffer: "adjacency",
+            got: out.len(),
+            expected: s * s,
+        });
+    }
+    // The n × n graph first, then its rows moved to their stride of s, the last row first
+    // (row i's destination starts at i·s ≥ i·n, past every earlier row's source).
+    adjacency(tokens, &mut out[..n * n])?;
+    for i in (1..n).rev() {
+        out.copy_within(i * n..(i + 1) * n, i * s);
+    }
+    for i in 0..s {
+        let row = &mut out[i * s..(i + 1) * s];
+        let real = if i < n { n } else { 0 };
+        row[real..].fill(0.0);
+        if i >= n {
+            row[i] = 1.0;
+        }
+    }
+    Ok(())
+}
+
 /// Scratch values [`encode`] needs for a model with `header`: `S · 6d + S + 4d`, `S` its
 /// `max_spec_tokens`.
 pub fn scratch_len(header: &Header) -> usize {

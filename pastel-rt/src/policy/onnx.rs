@@ -156,29 +156,18 @@ impl SpecInput {
         scale: &Scale<CHANNELS>,
         shapes: &Shapes,
     ) -> Result<Self, OnnxError> {
-        let (s, f, n) = (shapes.spec_tokens, shapes.spec_features, spec.len());
-        if n == 0 || n > s {
-            return Err(OnnxError::Spec(SpecError::TokenCount { got: n, max: s }));
-        }
+        let (s, f) = (shapes.spec_tokens, shapes.spec_features);
         let mut tokens = vec![0.0_f32; s * f];
-        spec_encoder::features(spec.as_slice(), scale, &mut tokens[..n * f])
-            .map_err(OnnxError::Spec)?;
-        let padding = (0..s).map(|i| i >= n).collect();
-        let adjacency = if shapes.graph {
-            let mut graph = vec![0.0_f32; n * n];
-            spec_encoder::adjacency(spec.as_slice(), &mut graph).map_err(OnnxError::Spec)?;
-            let mut padded = vec![0.0_f32; s * s];
-            for i in 0..s {
-                if i < n {
-                    padded[i * s..i * s + n].copy_from_slice(&graph[i * n..(i + 1) * n]);
-                } else {
-                    padded[i * s + i] = 1.0;
-                }
-            }
-            Some(padded)
-        } else {
-            None
-        };
+        let mut padding = vec![false; s];
+        let mut adjacency = shapes.graph.then(|| vec![0.0_f32; s * s]);
+        spec_encoder::encoder_input(
+            spec.as_slice(),
+            scale,
+            &mut tokens,
+            &mut padding,
+            adjacency.as_deref_mut(),
+        )
+        .map_err(OnnxError::Spec)?;
         Ok(SpecInput {
             tokens,
             padding,

@@ -17,7 +17,8 @@ use std::string::{String, ToString};
 use std::sync::{Mutex, OnceLock};
 use std::vec::Vec;
 
-use ::ort::environment::Environment;
+/// ONNX Runtime's environment, which [`environment`] loads once per process.
+pub use ::ort::environment::Environment;
 use ::ort::session::Session;
 use ::ort::value::{DynValue, PrimitiveTensorElementType, Tensor};
 

@@ -57,7 +57,7 @@ struct Args {
     #[arg(long, default_value_t = 100)]
     n: usize,
     /// The scenario: dynamics, regions, specs, initial states
-    #[arg(long, default_value = "scenarios/paper.toml")]
+    #[arg(long, default_value = DEFAULT_SCENARIO)]
     scenario: PathBuf,
     /// Run every scenario (`*.toml`) of DIR, all its specs, and print one table: each case
     /// and overall, with the MILP expert's plan as the reference of what is satisfiable
@@ -68,7 +68,7 @@ struct Args {
     #[arg(long, value_name = "FILE")]
     spec_file: Option<PathBuf>,
     /// Where the models are: NAME.pstw (native), NAME.onnx and pastel-spec.onnx (tract, ort)
-    #[arg(long, default_value = "models")]
+    #[arg(long, default_value = DEFAULT_MODELS)]
     models: PathBuf,
     /// PASTEL's weight file for the native backend, instead of MODELS/pastel.pstw (another
     /// checkpoint exported with `pastel-export export`)
@@ -136,6 +136,16 @@ enum BackendKind {
     Ort,
 }
 
+impl BackendKind {
+    fn name(self) -> &'static str {
+        match self {
+            BackendKind::Native => "native",
+            BackendKind::Tract => "tract",
+            BackendKind::Ort => "ort",
+        }
+    }
+}
+
 /// A row of the table.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Row {
@@ -144,12 +154,31 @@ pub struct Row {
 }
 
 fn main() -> ExitCode {
-    match evaluate(Args::parse()) {
+    let mut args = Args::parse();
+    // The defaults are the repository's files, wherever the tool is run from.
+    args.scenario = from_the_repository(args.scenario, DEFAULT_SCENARIO);
+    args.models = from_the_repository(args.models, DEFAULT_MODELS);
+    match evaluate(args) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("rollout: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `--scenario`'s default, relative to the repository's root.
+const DEFAULT_SCENARIO: &str = "scenarios/paper.toml";
+/// `--models`' default, relative to the repository's root.
+const DEFAULT_MODELS: &str = "models";
+
+/// `path`, or, when it is the flag's `default` and not found from here, the repository's own
+/// (this example is built from it, so its root is known).
+fn from_the_repository(path: PathBuf, default: &str) -> PathBuf {
+    if path == Path::new(default) && !path.exists() {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(default)
+    } else {
+        path
     }
 }
 
@@ -311,6 +340,13 @@ pub struct Settings {
 
 /// The flags checked, and the run's settings.
 fn settings(args: &Args) -> Result<Settings, String> {
+    if !cfg!(feature = "onnx") && args.backend != BackendKind::Native {
+        return Err(format!(
+            "--backend {}: this build has no ONNX backends; build it with them: cargo run \
+             --release --features onnx --example rollout -- ...",
+            args.backend.name()
+        ));
+    }
     if !(1..=MAX_N).contains(&args.n) {
         return Err(format!("--n {}: must be in 1..={MAX_N}", args.n));
     }
@@ -453,7 +489,7 @@ fn evaluate(args: Args) -> Result<(), String> {
             let path = weight_file(&args, Model::Pastel);
             let (kinds, rows) = attention(&path, &scenario, specs.specs[s].tokens(), r)?;
             let file = format!("attention-{name}.svg");
-            let title = format!("{name}, PASTEL, start {}", r.start);
+            let title = format!("{name}, PASTEL, start {}", r.start_index);
             let (on_spec, share) = plot::attention(&dir.join(&file), &title, &kinds, &rows)
                 .map_err(|e| format!("--plot {}: {e}", dir.display()))?;
             println!(
@@ -547,8 +583,14 @@ fn run_rows(
                         let wrappings = (settings.guidance, settings.receding);
                         native(&weights, *row, wrappings, robot, &task, &starts, bar)?
                     }
+                    #[cfg(feature = "onnx")]
                     BackendKind::Tract | BackendKind::Ort => {
                         onnx(args, *row, robot, &task, &starts, bar)?
+                    }
+                    // Refused by `settings`.
+                    #[cfg(not(feature = "onnx"))]
+                    BackendKind::Tract | BackendKind::Ort => {
+                        return Err("this build has no ONNX backends (--features onnx)".into());
                     }
                 }
             };
@@ -630,6 +672,7 @@ fn native(
 }
 
 /// The ONNX backends' rollouts of one row and spec, one after another on one planner.
+#[cfg(feature = "onnx")]
 fn onnx(
     args: &Args,
     row: Row,
@@ -671,6 +714,7 @@ fn onnx(
 }
 
 /// Every start's rollout on one planner over `backend`, one after another.
+#[cfg(feature = "onnx")]
 fn one_by_one<B: pastel_rt::policy::Backend>(
     backend: B,
     row: Row,

@@ -108,7 +108,7 @@ pub fn all(
         let shown = records
             .iter()
             .filter(|r| r.spec == s && !r.ticks.is_empty())
-            .max_by_key(|r| (r.shield_changed, std::cmp::Reverse(r.start)));
+            .max_by_key(|r| (r.shield_changed, std::cmp::Reverse(r.start_index)));
         if let Some(r) = shown {
             let file = format!("bounds-{name}.svg");
             bounds(&dir.join(&file), name, r)?;
@@ -138,14 +138,16 @@ fn trajectories(
     }
     let Region { x0, x1, y0, y1 } = scenario.dynamics.workspace;
     let width = groups.len().max(1) as f64 * (PANEL + PAD) + PAD;
-    let mut svg = Svg::new(width, PANEL + 2.0 * PAD + 16.0);
+    // Room for the y axis's ticks on the left, the x axis's below and the legend under it.
+    let width = width + AXIS;
+    let mut svg = Svg::new(width, PANEL + 2.0 * PAD + AXIS + 40.0);
     svg.text(
         (PAD, 18.0),
         &format!("{name}: executed trajectories, the first {SHOWN} starts"),
         "start",
     );
     for (g, (group, list)) in groups.iter().enumerate() {
-        let left = PAD + g as f64 * (PANEL + PAD);
+        let left = PAD + AXIS + g as f64 * (PANEL + PAD);
         let top = 2.0 * PAD;
         let at = |x: f64, y: f64| {
             (
@@ -154,6 +156,7 @@ fn trajectories(
             )
         };
         svg.rect((left, top, PANEL, PANEL), "white", "#444");
+        axes(&mut svg, (x0, x1), (y0, y1), &at, g == 0);
         for (region, r) in &scenario.regions {
             let forbidden = obstacles.contains(r);
             let (a, b) = (at(r.x0, r.y1), at(r.x1, r.y0));
@@ -180,14 +183,85 @@ fn trajectories(
             "middle",
         );
     }
+    legend(&mut svg, PAD + AXIS, 2.0 * PAD + PANEL + AXIS + 14.0);
     svg.save(path)
+}
+
+/// Room for an axis's tick labels and name, px.
+const AXIS: f64 = 28.0;
+
+/// Tick marks with their values under and left of a panel (whole units of the workspace,
+/// every `step`), and the axes' names; the y axis's values on the first panel only.
+fn axes(
+    svg: &mut Svg,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+    at: &dyn Fn(f64, f64) -> (f64, f64),
+    first: bool,
+) {
+    for x in ticks(x0, x1) {
+        let p = at(x, y0);
+        svg.line(&[p, (p.0, p.1 + 4.0)], "#444", false);
+        svg.text((p.0, p.1 + 16.0), &format!("{x}"), "middle");
+    }
+    let (a, b) = (at(x0, y0), at(x1, y0));
+    svg.text(((a.0 + b.0) / 2.0, a.1 + 30.0), "x", "middle");
+    for y in ticks(y0, y1) {
+        let p = at(x0, y);
+        svg.line(&[p, (p.0 - 4.0, p.1)], "#444", false);
+        if first {
+            svg.text((p.0 - 7.0, p.1 + 4.0), &format!("{y}"), "end");
+        }
+    }
+    if first {
+        let (a, b) = (at(x0, y0), at(x0, y1));
+        svg.text((a.0 - 26.0, (a.1 + b.1) / 2.0 + 4.0), "y", "middle");
+    }
+}
+
+/// The tick values in `[lo, hi]`, rounded so that they print short (0.6, not 0.6000000000000001).
+fn ticks(lo: f64, hi: f64) -> impl Iterator<Item = f64> {
+    let step = tick_step(hi - lo);
+    let (first, last) = ((lo / step).ceil() as i64, (hi / step + 1e-9).floor() as i64);
+    (first..=last.min(first + 20)).map(move |k| (k as f64 * step * 1e6).round() / 1e6)
+}
+
+/// A tick spacing of 1, 2 or 5 times a power of ten that puts 4 to 10 ticks over `span`.
+fn tick_step(span: f64) -> f64 {
+    if !(span.is_finite() && span > 0.0) {
+        return 1.0;
+    }
+    let base = 10f64.powf((span / 10.0).log10().ceil());
+    [0.1, 0.2, 0.5, 1.0]
+        .into_iter()
+        .map(|m| m * base)
+        .find(|&s| span / s <= 10.0)
+        .unwrap_or(base)
+}
+
+/// What the colours of the trajectory panels mean.
+fn legend(svg: &mut Svg, left: f64, y: f64) {
+    let mut x = left;
+    for (color, label) in [("#2a9d3a", "satisfied"), ("#e07b00", "not satisfied")] {
+        svg.line(&[(x, y - 4.0), (x + 24.0, y - 4.0)], color, false);
+        svg.text((x + 30.0, y), label, "start");
+        x += 130.0;
+    }
+    svg.circle((x + 4.0, y - 4.0), 3.0, "#222");
+    svg.text((x + 12.0, y), "start", "start");
+    x += 70.0;
+    for (fill, label) in [("#f4b6b6", "forbidden"), ("#cfe3f7", "region")] {
+        svg.rect((x, y - 10.0, 14.0, 10.0), fill, "#888");
+        svg.text((x + 20.0, y), label, "start");
+        x += 100.0;
+    }
 }
 
 /// The monitor's bounds on ρ at time 0 of the invariants and of the mission after each tick,
 /// and the ticks at which the shield intervened.
 fn bounds(path: &Path, name: &str, r: &Record) -> std::io::Result<()> {
-    let (w, h) = (640.0, 320.0);
-    let (left, top, pw, ph) = (60.0, 40.0, w - 90.0, h - 90.0);
+    let (w, h) = (640.0, 350.0);
+    let (left, top, pw, ph) = (60.0, 40.0, w - 90.0, h - 110.0);
     let finite = r
         .ticks
         .iter()
@@ -217,7 +291,7 @@ fn bounds(path: &Path, name: &str, r: &Record) -> std::io::Result<()> {
         &format!(
             "{name}, {}, start {}: the online monitor's bounds on ρ(·, 0) after each tick",
             title(r),
-            r.start
+            r.start_index
         ),
         "start",
     );
@@ -268,7 +342,13 @@ fn bounds(path: &Path, name: &str, r: &Record) -> std::io::Result<()> {
     svg.circle((left + 366.0, h - 32.0), 3.5, "#e07b00");
     svg.text((left + 376.0, h - 28.0), "the shield intervened", "start");
     svg.text((left + 360.0, h - 14.0), "±∞: not yet determined", "start");
-    svg.text((left + pw, top + ph + 16.0), "tick", "end");
+    for t in ticks(0.0, steps) {
+        let p = at(t, -span);
+        svg.line(&[p, (p.0, p.1 + 4.0)], "#444", false);
+        svg.text((p.0, p.1 + 16.0), &format!("{t}"), "middle");
+    }
+    svg.text((left + pw + 6.0, top + ph + 16.0), "tick", "start");
+    svg.text((left - 48.0, top + ph / 2.0 + 4.0), "ρ", "middle");
     svg.save(path)
 }
 

@@ -37,7 +37,7 @@ fn cells(records: &[Record], row: &Row, specs: usize, f: impl Fn(&[&Record]) -> 
 
 /// Which start of which case a record is.
 fn key(r: &Record) -> (&str, usize, usize) {
-    (r.case.as_deref().unwrap_or(""), r.spec, r.start)
+    (r.case.as_deref().unwrap_or(""), r.spec, r.start_index)
 }
 
 /// Whether `r` is a rollout of `row`.
@@ -298,11 +298,19 @@ fn lost(rows: &[Row], records: &[Record], guidance: Guidance) {
             continue;
         };
         let of = records.iter().filter(|r| of_row(r, row)).count();
-        let broken = lost.iter().filter(|r| r.invariant_violated).count();
+        // A start inside a forbidden box breaks that invariant at its first sample, whatever
+        // the planner does; a break at a later sample is the planner's and the shield's.
+        let safety = |r: &&&Record| r.violations.iter().any(|v| !v.obligation && v.first == 0);
+        let at_start = lost.iter().filter(safety).count();
+        let later = lost
+            .iter()
+            .filter(|r| r.violations.iter().any(|v| !v.obligation && v.first > 0))
+            .count();
         println!();
         println!(
             "{}: lost {} of {of} rollouts, no plan found at any tick satisfied the spec (the best \
-             planned ρ {best:.3}); an enforced invariant broke in {broken} of them.",
+             planned ρ {best:.3}); of them, {at_start} started where an invariant already \
+             failed and {later} broke one later.",
             label(row, guidance),
             lost.len(),
         );

@@ -106,9 +106,10 @@ pub struct Record {
     /// Index of the spec in the evaluated list (φ1, φ2, φ3 for the paper).
     pub spec: usize,
     pub spec_name: String,
-    /// Which of the seeded initial states (the i of `evaluate`'s draws); the state itself is
-    /// `states[0]`.
-    pub start: usize,
+    /// The initial state `[x, y, vx, vy]` (also `states[0]`).
+    pub start: [f64; 4],
+    /// Which of the seeded initial states it is (the i of `evaluate`'s draws for `--seed`).
+    pub start_index: usize,
     /// `states[k]`, k = 0..=H.
     pub states: Vec<[f64; 4]>,
     /// `actions[k]`: executed between `states[k]` and `states[k + 1]` (at `states[H]` no action
@@ -363,7 +364,8 @@ fn record(
         shield_mode: (mode != Mode::Off).then_some(mode),
         spec: task.index,
         spec_name: task.name.to_owned(),
-        start,
+        start: states.first().copied().unwrap_or([f64::NAN; 4]),
+        start_index: start,
         states,
         actions,
         robustness: verdict.robustness,
@@ -412,7 +414,8 @@ pub fn unplanned(model: Model, task: &Task<'_>, start: usize, x0: [f64; 4]) -> R
         shield_mode: Some(Mode::Expert),
         spec: task.index,
         spec_name: task.name.to_owned(),
-        start,
+        start: x0,
+        start_index: start,
         states: vec![x0],
         actions: vec![],
         robustness: f64::NEG_INFINITY,

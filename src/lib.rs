@@ -17,6 +17,12 @@
 
 #![deny(missing_docs)]
 
+/// The snippets of the README, compiled and run with the doctests (the firmware loop is
+/// `examples/firmware.rs`, which `tests/snippets.rs` holds it to).
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDocs;
+
 pub mod error;
 pub mod signal;
 pub mod timed;

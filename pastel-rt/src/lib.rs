@@ -75,6 +75,11 @@ pub struct RuntimeDocs;
 #[doc = include_str!("../../docs/export.md")]
 pub struct ExportDocs;
 
+/// The snippet of this crate's README, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDocs;
+
 pub mod decoder;
 pub mod dynamics;
 pub mod guidance;

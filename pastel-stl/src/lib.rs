@@ -47,6 +47,11 @@ extern crate alloc;
 #[doc = include_str!("../../docs/stl.md")]
 pub struct StlDocs;
 
+/// The snippet of this crate's README, compiled and run with the doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDocs;
+
 mod ast;
 mod error;
 pub mod gradient;

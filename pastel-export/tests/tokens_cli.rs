@@ -48,7 +48,15 @@ fn native_states() -> Vec<[f64; 4]> {
     let mut planner = Planner::new(backend, &robot, scenario.dynamics.horizon).unwrap();
     let mut states = vec![[0.0; 4]; spec.steps() + 1];
     let mut actions = vec![[0.0; 2]; spec.steps()];
-    rollout(&mut planner, &robot, &spec, START, &mut states, &mut actions).unwrap();
+    rollout(
+        &mut planner,
+        &robot,
+        &spec,
+        START,
+        &mut states,
+        &mut actions,
+    )
+    .unwrap();
     states
 }
 
@@ -106,7 +114,10 @@ fn python_drives_the_committed_graphs_from_the_tokens_files_alone() {
         .zip(native.iter().flatten())
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
-    assert!(worst < 1e-4, "Python and the native runtime differ by {worst}");
+    assert!(
+        worst < 1e-4,
+        "Python and the native runtime differ by {worst}"
+    );
 }
 
 #[test]
@@ -134,18 +145,46 @@ fn bad_arguments_are_clear_errors() {
             "50",
         ),
         (
-            vec!["--spec", "/no/such.stl", "--scenario", scenario, "--out", out],
+            vec![
+                "--spec",
+                "/no/such.stl",
+                "--scenario",
+                scenario,
+                "--out",
+                out,
+            ],
             "/no/such.stl",
         ),
         (
-            vec!["--spec", &fine, "--scenario", scenario, "--out", out, "--rows", "0"],
+            vec![
+                "--spec",
+                &fine,
+                "--scenario",
+                scenario,
+                "--out",
+                out,
+                "--rows",
+                "0",
+            ],
             "--rows",
         ),
         (
-            vec!["--spec", &fine, "--scenario", scenario, "--out", out, "--rows", "3"],
+            vec![
+                "--spec",
+                &fine,
+                "--scenario",
+                scenario,
+                "--out",
+                out,
+                "--rows",
+                "3",
+            ],
             "rows: 3",
         ),
-        (vec!["--spec", &fine, "--scenario", scenario, "--out", ""], "empty"),
+        (
+            vec!["--spec", &fine, "--scenario", scenario, "--out", ""],
+            "empty",
+        ),
     ];
     for (args, expected) in cases {
         let run = tokens(&args);

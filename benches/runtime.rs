@@ -18,8 +18,8 @@ use std::process::Command;
 use std::time::Instant;
 
 use pastel::timed::Timed;
-use pastel_export::scenario::Scenario;
-use pastel_export::scenario::ScenarioSpec;
+use pastel_export::data::scenario::Scenario;
+use pastel_export::data::scenario::ScenarioSpec;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;

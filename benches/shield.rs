@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use pastel::timed::Timed;
-use pastel_export::scenario::{Scenario, ScenarioSpec};
+use pastel_export::data::scenario::{Scenario, ScenarioSpec};
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;

@@ -6,8 +6,8 @@
 //! with an error, initial states exist and lie inside the workspace and outside every box,
 //! and every spec, written with a drawn layout, parses and compiles from a drawn state.
 
-use pastel_export::micp;
-use pastel_export::scenario::Scenario;
+use pastel_export::data::micp;
+use pastel_export::data::scenario::Scenario;
 use rand::SeedableRng;
 
 pub fn load(data: &[u8]) {

@@ -8,7 +8,7 @@
 
 use std::path::PathBuf;
 
-use pastel_export::scenario::{Scenario, ScenarioSpec};
+use pastel_export::data::scenario::{Scenario, ScenarioSpec};
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use pastel_export::scenario::Scenario;
+use pastel_export::data::scenario::Scenario;
 use pastel_stl::{Trace, robustness};
 
 fn root() -> PathBuf {

@@ -4,8 +4,8 @@
 
 use std::time::Instant;
 
-use pastel_export::expert::{self, Cost, Failure, Microlp};
-use pastel_export::scenario::Scenario;
+use pastel_export::data::expert::{self, Cost, Failure, Microlp};
+use pastel_export::data::scenario::Scenario;
 use pastel_rt::dynamics::DoubleIntegrator;
 use serde::Serialize;
 

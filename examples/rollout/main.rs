@@ -24,8 +24,10 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
-use pastel_export::scenario::draw_start;
-use pastel_export::scenario::{FORMULA_CAPACITY, Region, Scenario, ScenarioSpec, region_lets};
+use pastel_export::data::scenario::draw_start;
+use pastel_export::data::scenario::{
+    FORMULA_CAPACITY, Region, Scenario, ScenarioSpec, region_lets,
+};
 use pastel_rt::KvCache;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::{Native, Planner, SpecTokens};

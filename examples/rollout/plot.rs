@@ -7,7 +7,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use pastel_export::scenario::{Region, Scenario};
+use pastel_export::data::scenario::{Region, Scenario};
 
 use crate::run::{Mode, Record};
 

@@ -4,7 +4,7 @@
 use std::ops::ControlFlow;
 
 use pastel::timed::Timed;
-use pastel_export::scenario::{FORMULA_CAPACITY, ScenarioSpec};
+use pastel_export::data::scenario::{FORMULA_CAPACITY, ScenarioSpec};
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::judge::{self, Verdict};

@@ -9,9 +9,9 @@
 
 use std::time::Instant;
 
-use pastel_export::dataset;
-use pastel_export::expert::{self, Cost, Microlp, Trajectory};
-use pastel_export::scenario::Scenario;
+use pastel_export::data::dataset;
+use pastel_export::data::expert::{self, Cost, Microlp, Trajectory};
+use pastel_export::data::scenario::Scenario;
 use rand::SeedableRng;
 
 #[derive(Default)]
@@ -65,7 +65,7 @@ fn main() {
     for (spec, name) in scenario.specs.keys().enumerate() {
         let phi = scenario.formula(name).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(42);
-        let binaries = pastel_export::micp::encode(
+        let binaries = pastel_export::data::micp::encode(
             &phi,
             &scenario.dynamics,
             [0.5, 0.5, 0.0, 0.0],

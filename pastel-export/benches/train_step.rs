@@ -9,11 +9,11 @@ use std::time::Instant;
 
 use burn::module::Module;
 use burn::tensor::Device;
-use pastel_export::batch;
-use pastel_export::evaluate::{self, Options};
-use pastel_export::model::{Config, Model, Normalization};
-use pastel_export::scenario::Scenario;
-use pastel_export::train::{self, Settings};
+use pastel_export::data::scenario::Scenario;
+use pastel_export::learn::batch;
+use pastel_export::learn::evaluate::{self, Options};
+use pastel_export::learn::model::{Config, Model, Normalization};
+use pastel_export::learn::train::{self, Settings};
 
 fn main() {
     let steps: u64 = std::env::args()

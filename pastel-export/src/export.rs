@@ -45,10 +45,12 @@ use tract_onnx::pb::{
 };
 
 use crate::Error;
-use crate::batch::{self, SpecTokens};
-use crate::model::{ACTION_DIM, Block, Encoder, LAYER_NORM_EPS, Model, SPEC_FEATURES, STATE_DIM};
-use crate::scenario::CHANNELS;
-use crate::train::{self, Meta};
+use crate::data::scenario::CHANNELS;
+use crate::learn::batch::{self, SpecTokens};
+use crate::learn::model::{
+    ACTION_DIM, Block, Encoder, LAYER_NORM_EPS, Model, SPEC_FEATURES, STATE_DIM,
+};
+use crate::learn::train::{self, Meta};
 
 /// The ONNX operator set the graphs use (LayerNormalization is in it).
 pub const OPSET: i64 = 17;

@@ -1,18 +1,15 @@
-//! PASTEL's companion crate (std): scenarios and the expert-trajectory generator.
+//! PASTEL's companion crate (std): the data the models learn from, the learning, and the files
+//! the runtime flies. Two folders, one concern each, and data flows from the first to the second:
 //!
-//! - [`scenario`]: the scenario file (`scenarios/paper.toml`), its specs and initial states.
-//! - [`micp`]: any spec of the STL dialect with a bounded horizon compiled to a mixed-integer
-//!   program over the trajectory, with binaries only at the leaves.
-//! - [`expert`]: solve (behind the [`expert::Solver`] trait; `microlp` by default), smooth with
-//!   the binaries fixed ([`qp`], `clarabel`), re-simulate, verify with `pastel-stl`; from the
-//!   start ([`expert::trajectory`]) or from the middle, with a fixed past
-//!   ([`expert::continue_from`], what a DAgger loop calls).
-//! - [`dataset`]: expert and recovery records, sharded and resumable, the same bytes on any
-//!   machine.
-//! - [`model`], [`train`], [`dagger`], [`evaluate`]: PASTEL and PACT in burn, trained, and judged
-//!   in closed loop (feature `train`, on by default).
-//! - [`export`]: the decode step with its fixed-size KV cache and the spec encoder as ONNX, and
-//!   the native weight file of `pastel-rt` (feature `train`).
+//! - [`data`]: the scenario file ([`data::scenario`]), any spec of the STL dialect compiled to a
+//!   mixed-integer program ([`data::micp`]), the verified expert that solves it and smooths its
+//!   plan ([`data::expert`], [`data::qp`]), and the dataset of expert and recovery records,
+//!   sharded, resumable and the same bytes on any machine ([`data::dataset`]).
+//! - `learn` (feature `train`, on by default): PASTEL and PACT in burn (`learn::model`), their
+//!   batches (`learn::batch`), the training loop (`learn::train`), DAgger (`learn::dagger`) and
+//!   the closed-loop evaluation (`learn::evaluate`).
+//! - `export` (feature `train`): the decode step with its fixed-size KV cache and the spec
+//!   encoder as ONNX, and the native weight file of `pastel-rt`.
 //! - [`tokens`]: a spec as the spec encoder reads it, written as JSON and NumPy files for
 //!   callers that drive the ONNX graphs outside Rust.
 //!
@@ -20,7 +17,7 @@
 //! the dataset, and builds without burn and tract: what a tool that reads scenarios needs.
 //!
 //! ```
-//! use pastel_export::{expert, scenario::Scenario};
+//! use pastel_export::data::{expert, scenario::Scenario};
 //! let scenario = Scenario::from_toml(include_str!("../../scenarios/paper.toml")).unwrap();
 //! let phi = scenario.formula("phi3").unwrap();
 //! let solver = expert::Microlp::from_scenario(&scenario).unwrap();
@@ -40,28 +37,18 @@ pub struct DatasetDocs;
 #[doc = include_str!("../README.md")]
 pub struct ReadmeDocs;
 
-#[cfg(feature = "train")]
-pub mod batch;
-#[cfg(feature = "train")]
-pub mod dagger;
-pub mod dataset;
-#[cfg(feature = "train")]
-pub mod evaluate;
-pub mod expert;
+pub mod data;
 #[cfg(feature = "train")]
 pub mod export;
-pub mod micp;
 #[cfg(feature = "train")]
-pub mod model;
-pub mod qp;
-pub mod scenario;
+pub mod learn;
 pub mod tokens;
-#[cfg(feature = "train")]
-pub mod train;
 
 use std::fmt;
 use std::path::PathBuf;
 use std::time::Duration;
+
+use data::{dataset, micp};
 
 /// An error of the dataset pipeline, the trainer and the exporter.
 ///
@@ -86,8 +73,8 @@ pub enum Error {
         /// Why.
         source: std::io::Error,
     },
-    /// A scenario field breaks its rule (see [`scenario`]'s module docs): the scenario text
-    /// loaded but says something impossible, or a field changed after loading (they are
+    /// A scenario field breaks its rule (see [`data::scenario`]'s module docs): the scenario
+    /// text loaded but says something impossible, or a field changed after loading (they are
     /// public) fails a later check. Fix the field in the scenario file.
     Scenario {
         /// The field as written in the TOML (`dynamics.horizon`, `regions.O1`, `specs.phi1`,
@@ -99,9 +86,9 @@ pub enum Error {
         /// The rule it breaks, in words.
         rule: String,
     },
-    /// A run setting (a [`dataset::Config`], [`train::Settings`], [`model::Config`],
-    /// [`dagger::Dagger`] or [`evaluate::Options`] field, or the command-line flag it comes
-    /// from) is out of range, or an output path would destroy something. Change the setting.
+    /// A run setting (a [`dataset::Config`] field, a field of `learn`'s `train::Settings`,
+    /// `model::Config`, `dagger::Dagger` or `evaluate::Options`, or the command-line flag it
+    /// comes from) is out of range, or an output path would destroy something. Change the setting.
     Setting {
         /// The setting (`per_spec`, `threads`, `out`, `dagger.rounds`, `evaluate.n`,
         /// `model.d_model`).
@@ -239,7 +226,7 @@ pub enum Error {
         /// Why each was discarded.
         discards: dataset::Discards,
     },
-    /// The solver failed (not infeasibility or a node cap, which are [`expert::Failure`]s).
+    /// The solver failed (not infeasibility or a node cap, which are [`data::expert::Failure`]s).
     Solver {
         /// The solver's error.
         source: Box<dyn std::error::Error + Send + Sync>,

@@ -25,10 +25,10 @@ use std::time::Instant;
 
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use pastel_export::dataset::{
+use pastel_export::data::dataset::{
     self, Config, MAX_PER_SPEC, MAX_RECOVERIES, MAX_SHARD_SIZE, MAX_THREADS, Precision,
 };
-use pastel_export::scenario::Scenario;
+use pastel_export::data::scenario::Scenario;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -268,9 +268,9 @@ fn minutes(text: &str) -> Result<f64, String> {
 }
 
 fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
-    use pastel_export::dagger::Dagger;
-    use pastel_export::model::{Config, Encoder};
-    use pastel_export::train::{self, Session, Settings};
+    use pastel_export::learn::dagger::Dagger;
+    use pastel_export::learn::model::{Config, Encoder};
+    use pastel_export::learn::train::{self, Session, Settings};
     let base = if args.model == ModelKind::Pastel {
         Config::default()
     } else {
@@ -336,9 +336,10 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
 }
 
 fn evaluate(args: &EvaluateArgs) -> Result<(), pastel_export::Error> {
-    use pastel_export::evaluate::{self, Layouts, Options};
+    use pastel_export::learn::evaluate::{self, Layouts, Options};
     let device = burn::tensor::Device::flex();
-    let (model, meta, scenario) = pastel_export::train::load_checkpoint(&args.checkpoint, &device)?;
+    let (model, meta, scenario) =
+        pastel_export::learn::train::load_checkpoint(&args.checkpoint, &device)?;
     let layout = match args.layout {
         None => Layouts::Scenario,
         Some(LayoutKind::Fixed) => Layouts::Fixed,

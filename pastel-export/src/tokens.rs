@@ -8,7 +8,7 @@
 //! training: a caller who loads these files needs no tokenizer of its own.
 //!
 //! ```
-//! use pastel_export::scenario::Scenario;
+//! use pastel_export::data::scenario::Scenario;
 //! use pastel_export::tokens::SpecInput;
 //!
 //! # fn main() -> Result<(), pastel_export::Error> {
@@ -32,7 +32,7 @@ use pastel_stl::tokens::{Kind, Scale, Token, VERSION};
 use serde::Serialize;
 
 use crate::Error;
-use crate::scenario::{CHANNELS, Scenario};
+use crate::data::scenario::{CHANNELS, Scenario};
 
 /// Largest spec file [`read_spec`] reads.
 pub const MAX_SPEC_BYTES: usize = 1 << 20;
@@ -42,7 +42,7 @@ pub const MAX_SPEC_BYTES: usize = 1 << 20;
 /// # Errors
 /// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if too large.
 pub fn read_spec(path: &Path) -> Result<String, Error> {
-    crate::scenario::read_limited(path, MAX_SPEC_BYTES, "a spec file")
+    crate::data::scenario::read_limited(path, MAX_SPEC_BYTES, "a spec file")
 }
 
 /// Most rows a caller may ask for (the spec encoder's `S`): far past any committed model (64).

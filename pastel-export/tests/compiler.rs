@@ -10,10 +10,10 @@
 use std::cell::Cell;
 use std::time::Duration;
 
-use pastel_export::expert::{self, Cost, Microlp, Solver};
-use pastel_export::micp;
-use pastel_export::qp;
-use pastel_export::scenario::{CHANNELS, Dynamics, Region, Scenario, SpecFormula};
+use pastel_export::data::expert::{self, Cost, Microlp, Solver};
+use pastel_export::data::micp;
+use pastel_export::data::qp;
+use pastel_export::data::scenario::{CHANNELS, Dynamics, Region, Scenario, SpecFormula};
 use pastel_stl::{Formula, Trace, robustness};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, TestRunner};

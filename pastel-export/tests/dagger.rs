@@ -2,12 +2,12 @@
 //! run with rounds resumes exactly.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use pastel_export::batch;
-use pastel_export::dagger::{self, Dagger};
-use pastel_export::dataset;
-use pastel_export::model::{Config, Model, Normalization};
-use pastel_export::scenario::{CHANNELS, Scenario};
-use pastel_export::train::{self, Session, Settings};
+use pastel_export::data::dataset;
+use pastel_export::data::scenario::{CHANNELS, Scenario};
+use pastel_export::learn::batch;
+use pastel_export::learn::dagger::{self, Dagger};
+use pastel_export::learn::model::{Config, Model, Normalization};
+use pastel_export::learn::train::{self, Session, Settings};
 use pastel_stl::{Trace, robustness};
 
 const PAPER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors");

@@ -8,8 +8,8 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use pastel_export::dataset::{self, Config, Dataset, Precision, Record};
-use pastel_export::scenario::{CHANNELS, Scenario};
+use pastel_export::data::dataset::{self, Config, Dataset, Precision, Record};
+use pastel_export::data::scenario::{CHANNELS, Scenario};
 use pastel_stl::{Formula, Trace, robustness};
 
 fn scenario_text() -> String {

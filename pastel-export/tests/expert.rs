@@ -3,9 +3,9 @@
 
 use std::time::Duration;
 
-use pastel_export::expert::{self, Cost, Failure, Microlp};
-use pastel_export::micp;
-use pastel_export::scenario::{CHANNELS, Scenario};
+use pastel_export::data::expert::{self, Cost, Failure, Microlp};
+use pastel_export::data::micp;
+use pastel_export::data::scenario::{CHANNELS, Scenario};
 use pastel_stl::{Formula, Trace, robustness};
 use rand::SeedableRng;
 

@@ -7,11 +7,11 @@ use std::path::{Path, PathBuf};
 
 use burn::module::{Module, Param};
 use burn::tensor::{Device, Tensor, TensorData};
-use pastel_export::batch::{self, SpecTokens};
+use pastel_export::data::scenario::Scenario;
 use pastel_export::export;
-use pastel_export::model::{Config, Encoder, Input, Model, Normalization};
-use pastel_export::scenario::Scenario;
-use pastel_export::train::{self, FORMAT, Meta};
+use pastel_export::learn::batch::{self, SpecTokens};
+use pastel_export::learn::model::{Config, Encoder, Input, Model, Normalization};
+use pastel_export::learn::train::{self, FORMAT, Meta};
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native};
@@ -221,7 +221,7 @@ fn ort_env() -> &'static ort::environment::Environment {
 /// The on-board spec features (and graph) are the training's: `pastel_stl`'s tokenizer and
 /// `pastel_rt::spec_encoder` against `batch::spec_tokens`.
 fn check_on_board_features(
-    formula: &pastel_export::scenario::SpecFormula,
+    formula: &pastel_export::data::scenario::SpecFormula,
     tokens: &SpecTokens,
 ) -> pastel_rt::policy::SpecTokens {
     use pastel_rt::spec_encoder;

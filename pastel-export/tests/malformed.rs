@@ -6,10 +6,10 @@ use std::process::Command;
 use std::time::Duration;
 
 use pastel_export::Error;
-use pastel_export::dataset::{self, Config, Discards};
-use pastel_export::expert::{self, Cost, Microlp, Solver};
-use pastel_export::micp;
-use pastel_export::scenario::{Region, Scenario};
+use pastel_export::data::dataset::{self, Config, Discards};
+use pastel_export::data::expert::{self, Cost, Microlp, Solver};
+use pastel_export::data::micp;
+use pastel_export::data::scenario::{Region, Scenario};
 use rand::SeedableRng;
 
 const PAPER: &str = include_str!("../../scenarios/paper.toml");
@@ -899,7 +899,7 @@ fn errors_name_what_failed_as_data() {
     );
     #[cfg(feature = "train")]
     {
-        let model = pastel_export::model::Config {
+        let model = pastel_export::learn::model::Config {
             n_heads: 3,
             ..Default::default()
         };

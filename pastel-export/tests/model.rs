@@ -3,9 +3,9 @@
 use burn::module::Module;
 use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
-use pastel_export::batch;
-use pastel_export::model::{Config, Encoder, Model, Normalization};
-use pastel_export::train::{self, Session, Settings};
+use pastel_export::learn::batch;
+use pastel_export::learn::model::{Config, Encoder, Model, Normalization};
+use pastel_export::learn::train::{self, Session, Settings};
 
 fn tiny(spec: bool) -> Config {
     Config {
@@ -132,7 +132,7 @@ fn masked_steps_contribute_no_loss() {
     let mut m = vec![1.0_f32; 62];
     m[10..31].fill(0.0);
     let mask = Tensor::<2>::from_data(TensorData::new(m, [2, 31]), &device);
-    let loss = |input: &pastel_export::model::Input| {
+    let loss = |input: &pastel_export::learn::model::Input| {
         let l = model.loss(input, &mask, 0.1).unwrap();
         l.prediction.try_into_scalar::<f32>().unwrap()
     };
@@ -227,8 +227,8 @@ fn a_resumed_run_is_identical_to_an_uninterrupted_one() {
 #[test]
 fn closed_loop_evaluation_is_seeded_and_survives_nan_actions() {
     use burn::module::Param;
-    use pastel_export::evaluate::{self, Options};
-    use pastel_export::scenario::Scenario;
+    use pastel_export::data::scenario::Scenario;
+    use pastel_export::learn::evaluate::{self, Options};
     let data = paper();
     let scenario = Scenario::from_toml(&data.scenario_text).unwrap();
     let device = Device::flex();
@@ -292,7 +292,7 @@ fn a_mask_tensor_in_the_dataset_weights_the_steps() {
     // The committed file's own masks: experts learn every step, a recovery only the steps
     // after its perturbed one.
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors");
-    let file = pastel_export::dataset::read_file(std::path::Path::new(path)).unwrap();
+    let file = pastel_export::data::dataset::read_file(std::path::Path::new(path)).unwrap();
     let data = batch::load(&[path.into()]).unwrap();
     assert_eq!(data.examples.len(), 600);
     for (example, record) in data.examples.iter().zip(&file.records) {

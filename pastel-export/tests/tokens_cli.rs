@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use pastel_export::scenario::Scenario;
+use pastel_export::data::scenario::Scenario;
 use pastel_rt::KvCache;
 use pastel_rt::policy::{Native, Planner};
 use pastel_rt::rollout::rollout;

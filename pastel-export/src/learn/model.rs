@@ -19,7 +19,7 @@
 //!
 //! Randomness: weights are drawn from a ChaCha8 generator seeded by the caller (never from burn's
 //! global generator), so a model is a function of its seed. Dropout uses burn's generator, which
-//! is global to the process; [`train`](crate::train) reseeds it before every step under
+//! is global to the process; [`train`](crate::learn::train) reseeds it before every step under
 //! [`rng_lock`], so step `k` of a run draws the same masks whether the run was resumed or not.
 
 use std::sync::{Mutex, MutexGuard};
@@ -34,8 +34,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::batch::SpecBatch;
-use crate::scenario::CHANNELS;
+use crate::data::scenario::CHANNELS;
 
 /// Numbers per state: (x, y, vx, vy).
 pub const STATE_DIM: usize = 4;
@@ -44,6 +43,19 @@ pub const ACTION_DIM: usize = 2;
 /// Numbers per spec token fed to the encoder: [`feature_len`] over the scenario's channels, then a
 /// one-hot of the token's kind (a one-hot through a linear layer is an embedding of the kind).
 pub const SPEC_FEATURES: usize = feature_len(CHANNELS.len()) + KINDS;
+
+/// A batch of specs as the spec encoder reads them
+/// ([`spec_tensors`](super::batch::spec_tensors) builds one).
+#[derive(Clone, Debug)]
+pub struct SpecBatch {
+    /// `(b, s, SPEC_FEATURES)`, padded with zeros to the longest spec.
+    pub tokens: Tensor<3>,
+    /// `(b, s)`, true on padding.
+    pub pad: Tensor<2, Bool>,
+    /// `(b, s, s)`: the syntax graph with self-loops, undirected, normalised as a GCN's
+    /// `D^-1/2 (A + I) D^-1/2`; a padding token has only its self-loop.
+    pub adjacency: Tensor<3>,
+}
 
 /// Epsilon of every LayerNorm (burn's default, written into exported files).
 pub const LAYER_NORM_EPS: f32 = 1e-5;

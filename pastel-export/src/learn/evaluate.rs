@@ -14,7 +14,7 @@
 //!   loop of the project uses): an action outside `±max_accel` is clipped to the bound and
 //!   counted as an excursion; a non-finite action holds the actuators at zero for the rest of
 //!   the rollout (it is counted, and the rollout never counts as satisfied);
-//! - the state advances by [`Dynamics::step`](crate::scenario::Dynamics::step); a state past
+//! - the state advances by [`Dynamics::step`](crate::data::scenario::Dynamics::step); a state past
 //!   the workspace or `max_speed` is counted (the double integrator does not clip it);
 //! - the last sample takes no action (its action channels read zero, [`pastel_rt::signal`]).
 //!
@@ -31,9 +31,9 @@ use pastel_rt::judge;
 use pastel_rt::rollout::Actuators;
 
 use crate::Error;
-use crate::batch::{SpecTokens, spec_tensors, spec_tokens};
-use crate::model::{ACTION_DIM, Model, STATE_DIM};
-use crate::scenario::{Layout, LayoutConfig, Scenario, ScenarioSpec, SpecFormula};
+use crate::data::scenario::{Layout, LayoutConfig, Scenario, ScenarioSpec, SpecFormula};
+use crate::learn::batch::{SpecTokens, spec_tensors, spec_tokens};
+use crate::learn::model::{ACTION_DIM, Model, STATE_DIM};
 
 /// Largest `n` per spec.
 pub const MAX_ROLLOUTS: usize = 1_000_000;
@@ -172,8 +172,8 @@ impl fmt::Display for Report {
     }
 }
 
-pub use crate::scenario::draw_start;
-pub(crate) use crate::scenario::splitmix;
+pub use crate::data::scenario::draw_start;
+pub(crate) use crate::data::scenario::splitmix;
 
 /// One rollout to run: its number, spec, layout and initial state.
 struct Job {
@@ -186,7 +186,7 @@ struct Job {
 }
 
 /// One closed-loop rollout: what the model did from one initial state, through the true
-/// dynamics (what [`evaluate`] judges and the DAgger rounds of [`train`](crate::train) label).
+/// dynamics (what [`evaluate`] judges and the DAgger rounds of [`train`](crate::learn::train) label).
 #[derive(Clone, Debug)]
 pub struct Rollout {
     /// Its number `i` in `0..options.n` (paired across specs and models).

@@ -33,12 +33,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::batch::{self, Data};
-use crate::dagger::{self, Dagger};
-use crate::dataset;
-use crate::evaluate::{self, Options, Report, splitmix};
-use crate::model::{Config, Input, Model, Normalization, rng_lock};
-use crate::scenario::Scenario;
+use crate::data::dataset;
+use crate::data::scenario::Scenario;
+use crate::learn::batch::{self, Data};
+use crate::learn::dagger::{self, Dagger};
+use crate::learn::evaluate::{self, Options, Report, splitmix};
+use crate::learn::model::{Config, Input, Model, Normalization, rng_lock};
 
 /// The checkpoint format this code writes and reads.
 pub const FORMAT: &str = "pastel-checkpoint/1";
@@ -89,7 +89,7 @@ pub struct Settings {
     /// recoveries) only: a learning curve on one file. `None` (default): all of them.
     #[serde(default)]
     pub per_spec: Option<usize>,
-    /// DAgger rounds between epochs ([`dagger`](crate::dagger)); none by default.
+    /// DAgger rounds between epochs ([`dagger`](crate::learn::dagger)); none by default.
     #[serde(default)]
     pub dagger: Dagger,
 }

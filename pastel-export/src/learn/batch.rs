@@ -13,7 +13,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use burn::tensor::{Bool, Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use pastel_stl::tokens::{Scale, Tokens, feature_len};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
@@ -21,9 +21,9 @@ use rand_chacha::ChaCha8Rng;
 use safetensors::{Dtype, SafeTensors};
 
 use crate::Error;
-use crate::dataset::{self, Dataset};
-use crate::model::{ACTION_DIM, Input, SPEC_FEATURES, STATE_DIM};
-use crate::scenario::{CHANNELS, Scenario, SpecFormula};
+use crate::data::dataset::{self, Dataset};
+use crate::data::scenario::{CHANNELS, Scenario, SpecFormula};
+use crate::learn::model::{ACTION_DIM, Input, SPEC_FEATURES, STATE_DIM, SpecBatch};
 
 /// One spec's tokens, [`SPEC_FEATURES`] numbers each, and the edges of its syntax graph (what
 /// a graph encoder passes messages along).
@@ -322,18 +322,6 @@ pub fn split(n: usize, fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
     order.sort_unstable();
     heldout.sort_unstable();
     (order, heldout)
-}
-
-/// A batch of specs as the spec encoder reads them.
-#[derive(Clone, Debug)]
-pub struct SpecBatch {
-    /// `(b, s, SPEC_FEATURES)`, padded with zeros to the longest spec.
-    pub tokens: Tensor<3>,
-    /// `(b, s)`, true on padding.
-    pub pad: Tensor<2, Bool>,
-    /// `(b, s, s)`: the syntax graph with self-loops, undirected, normalised as a GCN's
-    /// `D^-1/2 (A + I) D^-1/2`; a padding token has only its self-loop.
-    pub adjacency: Tensor<3>,
 }
 
 /// The syntax graph of `tokens` padded to `s` tokens, with self-loops, undirected, normalised

@@ -6,9 +6,9 @@ use microlp::{SolveOptions, SolveOutcome, TerminationReason};
 use pastel_stl::{Trace, robustness};
 
 use crate::Error;
-use crate::micp::{self, Encoding};
-use crate::qp;
-use crate::scenario::{CHANNELS, MAX_TIME_LIMIT_S, MIN_TIME_LIMIT_S, Scenario, SpecFormula};
+use crate::data::micp::{self, Encoding};
+use crate::data::qp;
+use crate::data::scenario::{CHANNELS, MAX_TIME_LIMIT_S, MIN_TIME_LIMIT_S, Scenario, SpecFormula};
 
 /// A trajectory of `horizon + 1` samples.
 #[derive(Clone, Debug, PartialEq)]

@@ -60,8 +60,8 @@ use rayon::prelude::*;
 use safetensors::{Dtype, SafeTensors};
 
 use crate::Error;
-use crate::expert::{self, Cost, Failure, Microlp, Trajectory};
-use crate::scenario::{Layout, Region, Scenario, SpecFormula};
+use crate::data::expert::{self, Cost, Failure, Microlp, Trajectory};
+use crate::data::scenario::{Layout, Region, Scenario, SpecFormula};
 
 /// The format this module writes.
 pub const FORMAT: &str = "pastel-dataset/2";
@@ -1100,7 +1100,7 @@ fn write_file(
 
 /// Writes `data` as a `pastel-dataset/2` file at `path` (through a temporary file and a
 /// rename): what [`generate`] writes, for records made elsewhere (the DAgger labels of
-/// [`train`](crate::train)). [`read_file`] gives back the same records, rounded to
+/// [`train`](crate::learn::train)). [`read_file`] gives back the same records, rounded to
 /// `data.precision`.
 ///
 /// # Errors

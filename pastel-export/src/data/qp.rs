@@ -11,8 +11,8 @@ use clarabel::solver::{
     DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
 };
 
-use crate::micp::Leaf;
-use crate::scenario::Dynamics;
+use crate::data::dynamics::Dynamics;
+use crate::data::micp::Leaf;
 
 /// Weight of ‖v‖² in the cost (‖u‖² has weight 1), as in stlpy.
 pub const VELOCITY_WEIGHT: f64 = 0.1;

@@ -41,7 +41,7 @@ use microlp::{ComparisonOp, OptimizationDirection, Problem, Variable};
 use pastel_stl::{Caret, Interval, Node, NodeId, Predicate};
 
 use crate::Error;
-use crate::scenario::{CHANNELS, Dynamics, SpecFormula};
+use crate::data::dynamics::{CHANNELS, Dynamics, SpecFormula};
 
 /// Most variables one program may have (the two programs of an [`Encoding`] count apart).
 pub const MAX_VARIABLES: usize = 1_000_000;
@@ -159,7 +159,7 @@ struct Compiler<'a> {
     /// The spec's text, for carets in errors (absent: byte offsets only).
     source: Option<&'a str>,
     problem: Problem,
-    /// Channel variables at each time, in [`crate::scenario::CHANNELS`] order.
+    /// Channel variables at each time, in [`crate::data::scenario::CHANNELS`] order.
     signal: Vec<[Variable; 6]>,
     /// `[lo, hi]` of each channel at each time: the channel bounds, or the value where the
     /// prefix fixes it (predicates there fold into constants).

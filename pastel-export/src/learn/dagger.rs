@@ -25,11 +25,11 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::dataset::{Dataset, Discards, Precision, Record, Summary};
-use crate::evaluate::{self, Options, Rollout, splitmix};
-use crate::expert::{self, Cost, Microlp};
-use crate::model::Model;
-use crate::scenario::{Region, Scenario};
+use crate::data::dataset::{Dataset, Discards, Precision, Record, Summary};
+use crate::data::expert::{self, Cost, Microlp};
+use crate::data::scenario::{Region, Scenario};
+use crate::learn::evaluate::{self, Options, Rollout, splitmix};
+use crate::learn::model::Model;
 
 /// Largest [`Dagger::rollouts`].
 pub const MAX_ROLLOUTS: usize = 100_000;

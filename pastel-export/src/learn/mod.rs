@@ -1,0 +1,12 @@
+//! PASTEL and the PACT baseline in burn, and how they learn from [`data`](crate::data): the
+//! model, its batches, the training loop, DAgger rounds and the closed-loop evaluation
+//! through the runtime (feature `train`).
+//!
+//! One direction here too: [`model`] ← [`batch`] (dataset files → the model's inputs) ←
+//! [`evaluate`] ← [`dagger`] ← [`train`].
+
+pub mod batch;
+pub mod dagger;
+pub mod evaluate;
+pub mod model;
+pub mod train;

@@ -10,11 +10,11 @@
 //!   the closed-loop evaluation (`learn::evaluate`).
 //! - `export` (feature `train`): the decode step with its fixed-size KV cache and the spec
 //!   encoder as ONNX, and the native weight file of `pastel-rt`.
-//! - [`tokens`]: a spec as the spec encoder reads it, written as JSON and NumPy files for
-//!   callers that drive the ONNX graphs outside Rust.
+//! - `tokens` (feature `tokens`, on by default): a spec as the spec encoder reads it, written
+//!   as JSON and NumPy files for callers that drive the ONNX graphs outside Rust.
 //!
-//! Without `train` (`default-features = false`) the crate is the scenario file, the expert and
-//! the dataset, and builds without burn and tract: what a tool that reads scenarios needs.
+//! With `default-features = false` the crate is [`data`] alone (the scenario file, the expert,
+//! the dataset) and builds without burn, tract or npyz: what a tool that reads scenarios needs.
 //!
 //! ```
 //! use pastel_export::data::{expert, scenario::Scenario};
@@ -42,6 +42,7 @@ pub mod data;
 pub mod export;
 #[cfg(feature = "train")]
 pub mod learn;
+#[cfg(feature = "tokens")]
 pub mod tokens;
 
 use std::fmt;

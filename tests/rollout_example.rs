@@ -212,6 +212,24 @@ fn a_spec_file_runs_in_place_of_the_scenarios_specs() {
     assert!(!stdout.contains("(paper)"));
 }
 
+#[test]
+fn the_papers_table_is_shown_only_for_the_papers_layout_and_specs() {
+    for (scenario, paper) in [
+        ("scenarios/paper.toml", true),
+        ("scenarios/moved.toml", false),
+    ] {
+        let out = run(&["--n", "1", "--shield", "off", "--scenario", scenario]);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        // moved.toml keeps the spec names phi1..phi3 over moved boxes: not the paper's run.
+        assert_eq!(stdout.contains("(paper)"), paper, "{scenario}: {stdout}");
+    }
+}
+
 /// The example's records for a spec file holding `spec`, on `n` starts, under `--shield`.
 fn records_for(spec: &str, n: usize, shield: &str) -> Vec<Record> {
     let dir = tempfile::tempdir().unwrap();

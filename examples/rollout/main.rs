@@ -1,6 +1,7 @@
 //! The paper's evaluation through the runtime that would fly: the committed PACT and PASTEL
 //! in closed loop on each spec from 100 seeded initial states, bare, through the safety
-//! shield, and guided inside it; one table next to the paper's Table 2.
+//! shield, and guided inside it; one table, and the paper's Table 2 under it when the run is
+//! the paper's evaluation (its layout and specs).
 //!
 //! ```sh
 //! cargo run --release --example rollout                       # the default: all four rows
@@ -49,7 +50,8 @@ const MAX_REPAIR_ITERATIONS: usize = 100_000;
 #[derive(Parser, Debug)]
 #[command(
     about = "The paper's closed-loop evaluation through pastel-rt: PACT, PASTEL, PASTEL \
-                   through the safety shield and guided inside it, next to the paper's Table 2"
+                   through the safety shield and guided inside it (the paper's Table 2 beside it on the \
+                   paper's layout and specs)"
 )]
 struct Args {
     /// Seed of the initial states (the same draws as `pastel-export evaluate --seed`)
@@ -441,6 +443,19 @@ fn load_scenario(path: &Path) -> Result<(Scenario, DoubleIntegrator), String> {
     Ok((scenario, robot))
 }
 
+/// The paper's evaluation: its robot, its four boxes and its three specs, word for word. Only
+/// then is the paper's Table 2 a comparison.
+fn is_the_papers(scenario: &Scenario, specs: &Specs) -> bool {
+    let Ok(paper) = Scenario::from_toml(include_str!("../../scenarios/paper.toml")) else {
+        return false;
+    };
+    let texts: Vec<&String> = paper.specs.values().collect();
+    scenario.dynamics == paper.dynamics
+        && scenario.regions == paper.regions
+        && specs.names.iter().eq(paper.specs.keys())
+        && specs.texts.iter().eq(texts)
+}
+
 fn evaluate(args: Args) -> Result<(), String> {
     let settings = settings(&args)?;
     if let Some(threads) = args.threads {
@@ -466,9 +481,9 @@ fn evaluate(args: Args) -> Result<(), String> {
         &specs.names,
         &records,
         &backend,
-        args.n,
-        args.seed,
+        (args.n, args.seed),
         guidance,
+        is_the_papers(&scenario, &specs),
     );
     if let Some(path) = &args.pastel_weights {
         println!("\n(PASTEL's rows: the weights of {})", path.display());

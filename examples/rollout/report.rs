@@ -54,15 +54,16 @@ fn percent(part: usize, whole: usize) -> String {
     format!("{:.0}", 100.0 * part as f64 / whole.max(1) as f64)
 }
 
-/// Prints the table of `records` and the paper's Table 2 under it.
+/// Prints the table of `records`, and the paper's Table 2 under it when the run is the paper's
+/// evaluation (`paper`: its robot, layout and specs).
 pub fn table(
     rows: &[Row],
     specs: &[String],
     records: &[Record],
     backend: &str,
-    n: usize,
-    seed: u64,
+    (n, seed): (usize, u64),
     guidance: Guidance,
+    paper: bool,
 ) {
     let names = specs.join(" / ");
     println!(
@@ -134,7 +135,7 @@ pub fn table(
         );
     }
     lost(rows, records, guidance);
-    if specs == ["phi1", "phi2", "phi3"] {
+    if paper {
         println!();
         println!("The paper's Table 2 (PyTorch, satisfied over 100 rollouts, %):");
         println!();

@@ -2,24 +2,13 @@
 //! (two obstacles nobody trained on) the executed trajectory satisfies the spec and keeps its
 //! invariants, and a spec it cannot fly is a clear error, not a panic.
 
+mod common;
+
 use std::process::{Command, Output};
 
-/// The example binary that `cargo test` builds beside this test (target/<profile>/examples).
 fn run(args: &[&str]) -> Output {
-    let deps = std::env::current_exe().unwrap();
-    let bin = deps
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("examples/firmware");
-    assert!(
-        bin.exists(),
-        "{} is missing: run the whole suite (`cargo test --release`), which builds examples",
-        bin.display()
-    );
     // Anywhere: the model is in the binary.
-    Command::new(bin)
+    Command::new(common::example("firmware"))
         .args(args)
         .current_dir(std::env::temp_dir())
         .output()

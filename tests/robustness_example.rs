@@ -1,32 +1,15 @@
 //! The `robustness` example, run as a process: agrees with the brute-force oracle on random
 //! formulas and signals, and rejects malformed input with a positioned error and status 2.
 
+mod common;
 #[path = "../pastel-stl/tests/support/mod.rs"]
 mod support;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use proptest::prelude::*;
 use support::{CHANNELS, bounded_case, case, oracle, signal};
-
-/// The example binary that `cargo test` builds beside this test (target/<profile>/examples).
-fn example() -> PathBuf {
-    let deps = std::env::current_exe().unwrap();
-    let bin = deps
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("examples")
-        .join("robustness");
-    assert!(
-        bin.exists(),
-        "{} is missing: run the whole suite (`cargo test --release`), which builds examples",
-        bin.display()
-    );
-    bin
-}
 
 fn run(spec: &str, csv: &str) -> Output {
     run_mode(spec, csv, &[])
@@ -41,7 +24,7 @@ fn run_mode(spec: &str, csv: &str, extra: &[&str]) -> Output {
 }
 
 fn run_files(spec: &Path, csv: &Path, extra: &[&str]) -> Output {
-    Command::new(example())
+    Command::new(common::example("robustness"))
         .arg("--spec")
         .arg(spec)
         .arg("--signal")
@@ -144,7 +127,9 @@ fn malformed_signals_and_arguments_exit_2() {
         &[],
     );
     assert_eq!(missing.status.code(), Some(2));
-    let no_args = Command::new(example()).output().unwrap();
+    let no_args = Command::new(common::example("robustness"))
+        .output()
+        .unwrap();
     assert_eq!(no_args.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&no_args.stderr).contains("usage"));
 }

@@ -2,6 +2,8 @@
 //! it prints agree with an independent re-check of its JSON trajectories by `pastel-stl` and
 //! the scenario's dynamics; its options fail with clear errors.
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
@@ -12,25 +14,8 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// The example binary that `cargo test` builds beside this test (target/<profile>/examples).
-fn example() -> PathBuf {
-    let deps = std::env::current_exe().unwrap();
-    let bin = deps
-        .parent()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join("examples/rollout");
-    assert!(
-        bin.exists(),
-        "{} is missing: run the whole suite (`cargo test --release`), which builds examples",
-        bin.display()
-    );
-    bin
-}
-
 fn run(args: &[&str]) -> Output {
-    Command::new(example())
+    Command::new(common::example("rollout"))
         .args(args)
         .current_dir(root())
         .output()

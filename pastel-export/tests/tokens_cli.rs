@@ -120,6 +120,55 @@ fn python_drives_the_committed_graphs_from_the_tokens_files_alone() {
     );
 }
 
+/// The ```` ```python ```` block of docs/export.md, as printed.
+fn export_md_python() -> String {
+    let page = std::fs::read_to_string(root().join("docs/export.md")).unwrap();
+    let start = page
+        .find("```python\n")
+        .expect("docs/export.md has a Python block")
+        + 10;
+    let end = start + page[start..].find("```").unwrap();
+    page[start..end].to_owned()
+}
+
+#[test]
+fn the_python_loop_of_docs_export_md_runs_as_printed() {
+    let ort_dir = root().join(".ort");
+    assert!(ort_dir.join("onnxruntime").is_dir(), "see the test above");
+    // The snippet's world: `models/` and `tokens/` in the working directory.
+    let dir = tempfile::tempdir().unwrap();
+    std::os::unix::fs::symlink(root().join("models"), dir.path().join("models")).unwrap();
+    let spec = dir.path().join("spec.stl");
+    std::fs::write(&spec, SPEC).unwrap();
+    let scenario = root().join("scenarios/paper.toml");
+    let out = dir.path().join("tokens");
+    let run = tokens(&[
+        "--spec",
+        spec.to_str().unwrap(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(run.status.success(), "{}", text(&run));
+    let script = dir.path().join("snippet.py");
+    let check = "\nassert position == 89, position\nprint(*state)\n";
+    std::fs::write(&script, export_md_python() + check).unwrap();
+    let python = Command::new("python3")
+        .arg(&script)
+        .current_dir(dir.path())
+        .env("PYTHONPATH", &ort_dir)
+        .output()
+        .expect("python3 runs");
+    assert!(python.status.success(), "{}", text(&python));
+    let end: Vec<f64> = String::from_utf8_lossy(&python.stdout)
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert_eq!(end.len(), 4, "{}", text(&python));
+    assert!(end.iter().all(|v| v.is_finite()), "{end:?}");
+}
+
 #[test]
 fn bad_arguments_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();

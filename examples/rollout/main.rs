@@ -5,7 +5,7 @@
 //!
 //! ```sh
 //! cargo run --release --example rollout                       # the default: all four rows
-//! cargo run --release --example rollout -- --n 20 --shield safety --backend tract
+//! cargo run --release --features onnx --example rollout -- --n 20 --shield safety --backend tract
 //! cargo run --release --example rollout -- --json runs/rollouts.json --plot runs/plots
 //! cargo run --release --example rollout -- --spec-file examples/data/phi2.stl
 //! ```

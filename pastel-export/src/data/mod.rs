@@ -4,11 +4,13 @@
 //!
 //! The modules build on each other in one direction: [`dynamics`] (the robot and its signal)
 //! ← [`micp`] (STL → MILP) ← [`scenario`] (the file, which checks each spec is satisfiable)
-//! ← [`qp`] and [`expert`] (solve, smooth, verify) ← [`dataset`].
+//! ← [`qp`] and [`expert`] (solve, smooth, verify) ← [`dataset`]; [`families`] draws tasks
+//! (boxes and a spec over them) for scenarios with random layouts.
 
 pub mod dataset;
 pub mod dynamics;
 pub mod expert;
+pub mod families;
 pub mod micp;
 pub mod qp;
 pub mod scenario;

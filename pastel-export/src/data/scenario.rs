@@ -192,7 +192,7 @@ pub struct LayoutConfig {
 }
 
 /// Draws of a whole layout before [`Scenario::draw_layout`] gives up.
-const LAYOUT_TRIES: usize = 1000;
+pub const LAYOUT_TRIES: usize = 1000;
 
 /// A scenario: read it with [`Scenario::load`] or [`Scenario::from_toml`].
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -262,6 +262,55 @@ fn no_spec(name: &str) -> Error {
         format!("specs.{name}"),
         "the scenario has no spec of this name",
     )
+}
+
+/// A box per name, with sides in `config.side`, inside `workspace`, at least `config.gap`
+/// apart: a random layout (what [`Scenario::draw_layout`] draws, and the task families).
+///
+/// # Errors
+/// [`Error::Scenario`] if no layout fits in [`LAYOUT_TRIES`] tries (boxes too big for the
+/// space), or a side range that is not a range.
+pub fn draw_boxes(
+    names: &[&str],
+    config: &LayoutConfig,
+    workspace: Region,
+    rng: &mut impl Rng,
+) -> Result<Layout, Error> {
+    let w = workspace;
+    let [lo, hi] = config.side;
+    'layout: for _ in 0..LAYOUT_TRIES {
+        let mut placed: Vec<Region> = Vec::with_capacity(names.len());
+        for _ in names {
+            let sx = uniform(rng, lo, hi, "layout.side")?;
+            let sy = uniform(rng, lo, hi, "layout.side")?;
+            let x0 = uniform(rng, w.x0, w.x1 - sx, "layout")?;
+            let y0 = uniform(rng, w.y0, w.y1 - sy, "layout")?;
+            let r = Region {
+                x0,
+                x1: x0 + sx,
+                y0,
+                y1: y0 + sy,
+            };
+            let g = config.gap;
+            if placed
+                .iter()
+                .any(|p| r.x0 < p.x1 + g && p.x0 < r.x1 + g && r.y0 < p.y1 + g && p.y0 < r.y1 + g)
+            {
+                continue 'layout;
+            }
+            placed.push(r);
+        }
+        return Ok(names.iter().map(|n| (*n).to_owned()).zip(placed).collect());
+    }
+    Err(Error::scenario(
+        "layout",
+        format!(
+            "no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in the \
+             workspace in {LAYOUT_TRIES} tries (make layout.side or layout.gap smaller)",
+            names.len(),
+            config.gap
+        ),
+    ))
 }
 
 /// A uniform draw from `[lo, hi]` for scenario field `field`, checked so that `rand` cannot
@@ -632,40 +681,8 @@ impl Scenario {
         let Some(config) = self.layout.as_ref().filter(|l| l.random) else {
             return Ok(self.regions.clone());
         };
-        let w = self.dynamics.workspace;
-        let [lo, hi] = config.side;
-        'layout: for _ in 0..LAYOUT_TRIES {
-            let mut placed: Vec<Region> = Vec::with_capacity(self.regions.len());
-            for _ in self.regions.keys() {
-                let sx = uniform(rng, lo, hi, "layout.side")?;
-                let sy = uniform(rng, lo, hi, "layout.side")?;
-                let x0 = uniform(rng, w.x0, w.x1 - sx, "layout")?;
-                let y0 = uniform(rng, w.y0, w.y1 - sy, "layout")?;
-                let r = Region {
-                    x0,
-                    x1: x0 + sx,
-                    y0,
-                    y1: y0 + sy,
-                };
-                let g = config.gap;
-                if placed.iter().any(|p| {
-                    r.x0 < p.x1 + g && p.x0 < r.x1 + g && r.y0 < p.y1 + g && p.y0 < r.y1 + g
-                }) {
-                    continue 'layout;
-                }
-                placed.push(r);
-            }
-            return Ok(self.regions.keys().cloned().zip(placed).collect());
-        }
-        Err(Error::scenario(
-            "layout",
-            format!(
-                "no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in the \
-                 workspace in {LAYOUT_TRIES} tries (make layout.side or layout.gap smaller)",
-                self.regions.len(),
-                config.gap
-            ),
-        ))
+        let names: Vec<&str> = self.regions.keys().map(String::as_str).collect();
+        draw_boxes(&names, config, self.dynamics.workspace, rng)
     }
 
     /// Draws an initial state: position uniform in the workspace outside every region,

@@ -81,14 +81,35 @@ struct ExportArgs {
     out: PathBuf,
 }
 
+/// `dataset`: generate (every shard and the file, or `--shards I..J` of them); `dataset merge`:
+/// assemble the file from shards made anywhere.
 #[derive(clap::Args, Debug)]
 // So that `--per-spec -3` is reported as a bad value, not as an unknown flag.
 #[command(allow_negative_numbers = true)]
 struct DatasetArgs {
+    /// `merge`: assemble FILE from every shard in FILE.shards/ (made with --shards, here or on
+    /// other machines, then copied in), the bytes a one-machine run writes; give the settings
+    /// the shards were made with
+    #[arg(value_name = "STEP", value_parser = ["merge"])]
+    step: Option<String>,
+    #[command(flatten)]
+    settings: DatasetSettings,
+    /// Worker threads, 1..=1024 [default: the number of cores]
+    #[arg(long, value_name = "T", value_parser = count(MAX_THREADS))]
+    threads: Option<usize>,
+    /// Make only shards I..J (of the count the run prints) into FILE.shards/, for a batch
+    /// scheduler's array; then `dataset merge` with the same settings
+    #[arg(long, value_name = "I..J", value_parser = shard_range)]
+    shards: Option<std::ops::Range<usize>>,
+}
+
+/// What fixes a dataset's bytes (with the scenario file's text).
+#[derive(clap::Args, Debug)]
+struct DatasetSettings {
     /// The scenario file (TOML, at most 1 MiB)
     #[arg(long, value_name = "FILE", value_parser = path)]
     scenario: PathBuf,
-    /// Trajectories per spec, 1..=1000000 (and a file of at most 1 GiB)
+    /// Trajectories per spec (or per task family), 1..=1000000 (and a file of at most 1 GiB)
     #[arg(long, value_name = "N", value_parser = count(MAX_PER_SPEC))]
     per_spec: usize,
     /// Seed of every draw (0..=2^64-1)
@@ -97,9 +118,6 @@ struct DatasetArgs {
     /// The dataset file to write (an existing file is replaced only if it is a dataset)
     #[arg(long, value_name = "FILE", value_parser = path)]
     out: PathBuf,
-    /// Worker threads, 1..=1024 [default: the number of cores]
-    #[arg(long, value_name = "T", value_parser = count(MAX_THREADS))]
-    threads: Option<usize>,
     /// Trajectories per shard file (the unit of resumption), 1..=1000000
     #[arg(long, value_name = "K", default_value_t = 50, value_parser = count(MAX_SHARD_SIZE))]
     shard_size: usize,
@@ -109,6 +127,15 @@ struct DatasetArgs {
     /// Floating-point type of states, actions and robustness in the file
     #[arg(long, value_name = "TYPE", default_value = "f64", value_parser = ["f64", "f32"])]
     dtype: String,
+}
+
+/// `I..J` with `I < J`: a half-open range of shard numbers.
+fn shard_range(text: &str) -> Result<std::ops::Range<usize>, String> {
+    let bad = || format!("`{text}` is not a range I..J of shard numbers with I < J (J excluded)");
+    let (i, j) = text.trim().split_once("..").ok_or_else(bad)?;
+    let number = |t: &str| t.parse::<usize>().map_err(|_| bad());
+    let (i, j) = (number(i)?, number(j)?);
+    if i < j { Ok(i..j) } else { Err(bad()) }
 }
 
 /// A parser of integers in `0..=max`.
@@ -371,38 +398,108 @@ fn evaluate(args: &EvaluateArgs) -> Result<(), pastel_export::Error> {
     Ok(())
 }
 
-fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
-    let text = Scenario::read_text(&args.scenario)?;
+/// The scenario (file text and value) and the settings of a dataset run.
+fn dataset_config(
+    settings: &DatasetSettings,
+    threads: usize,
+) -> Result<(String, Scenario, Config), pastel_export::Error> {
+    let text = Scenario::read_text(&settings.scenario)?;
     let scenario = Scenario::from_toml(&text)?;
-    // The default only is capped; a --threads past the range was refused by the parser.
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .min(MAX_THREADS);
     let config = Config {
-        per_spec: args.per_spec,
-        seed: args.seed,
-        shard_size: args.shard_size,
+        per_spec: settings.per_spec,
+        seed: settings.seed,
+        shard_size: settings.shard_size,
         threads,
-        recoveries: args.recoveries,
-        precision: if args.dtype == "f32" {
+        recoveries: settings.recoveries,
+        precision: if settings.dtype == "f32" {
             Precision::F32
         } else {
             Precision::F64
         },
     };
     config.validate(&scenario)?;
+    Ok((text, scenario, config))
+}
+
+fn merge(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
+    if args.shards.is_some() || args.threads.is_some() {
+        return Err(pastel_export::Error::Setting {
+            field: "merge".into(),
+            value: None,
+            rule: "assembles the shards already made: it takes no --shards or --threads".into(),
+        });
+    }
+    let settings = &args.settings;
+    let (text, scenario, config) = dataset_config(settings, 1)?;
+    let started = Instant::now();
+    dataset::merge(&scenario, &text, &config, &settings.out)?;
+    let records = summary_records(&scenario, &config);
+    eprintln!(
+        "{records} records from {} shards in {:.1} s -> {}",
+        dataset::shard_count(&scenario, &config)?,
+        started.elapsed().as_secs_f64(),
+        settings.out.display()
+    );
+    Ok(())
+}
+
+/// Records of the whole dataset (bounded by MAX_SPECS × MAX_PER_SPEC × (1 + MAX_RECOVERIES)).
+fn summary_records(scenario: &Scenario, config: &Config) -> u64 {
+    (scenario.task_names().len() * config.per_spec) as u64 * (1 + config.recoveries as u64)
+}
+
+fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
+    // The default only is capped; a --threads past the range was refused by the parser.
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .min(MAX_THREADS);
+    let (text, scenario, config) = dataset_config(&args.settings, threads)?;
+    let out = &args.settings.out;
     // Bounded by MAX_SPECS × MAX_PER_SPEC.
-    let total = (scenario.specs.len() * config.per_spec) as u64;
-    let records = total * (1 + config.recoveries as u64);
-    let bar = ProgressBar::new(total).with_style(
-        ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:40}] {pos}/{len} expert trajectories (with their recoveries), eta {eta}",
+    let total = (scenario.task_names().len() * config.per_spec) as u64;
+    let records = summary_records(&scenario, &config);
+    let bar = |len: usize| {
+        ProgressBar::new(len as u64).with_style(
+            ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} expert trajectories (with their recoveries), eta {eta}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
         )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    };
+    let count = dataset::shard_count(&scenario, &config)?;
+    eprintln!(
+        "{records} records in {count} shards of {} expert trajectories -> {}.shards/",
+        config.shard_size,
+        out.display()
     );
     let started = Instant::now();
-    let summary = dataset::generate(&scenario, &text, &config, &args.out, |done, _| {
+    if let Some(shards) = &args.shards {
+        let progress = bar(0);
+        dataset::generate_shards(
+            &scenario,
+            &text,
+            &config,
+            out,
+            shards.clone(),
+            |done, len| {
+                progress.set_length(len as u64);
+                progress.set_position(done as u64);
+            },
+        )?;
+        progress.finish();
+        eprintln!(
+            "shards {}..{} of {count} in {:.1} s -> {}.shards/; when all {count} are there: \
+             pastel-export dataset merge with the same settings",
+            shards.start,
+            shards.end,
+            started.elapsed().as_secs_f64(),
+            out.display()
+        );
+        return Ok(());
+    }
+    let bar = bar(total as usize);
+    let summary = dataset::generate(&scenario, &text, &config, out, |done, _| {
         bar.set_position(done as u64)
     })?;
     bar.finish();
@@ -418,7 +515,7 @@ fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
          verification; {:.0} nodes and {:.0} LP iterations per record",
         records as f64 / secs * 60.0,
         config.threads,
-        args.out.display(),
+        out.display(),
         e.infeasible,
         e.capped,
         e.rejected,
@@ -461,6 +558,7 @@ fn tokens(args: &TokensArgs) -> Result<(), pastel_export::Error> {
 fn main() -> ExitCode {
     // Usage errors print clap's message and exit with status 2; --help and --version with 0.
     let result = match Cli::parse().command {
+        Command::Dataset(args) if args.step.is_some() => merge(&args),
         Command::Dataset(args) => run(&args),
         Command::Train(args) => train(&args),
         Command::Evaluate(args) => evaluate(&args),

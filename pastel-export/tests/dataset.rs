@@ -111,6 +111,7 @@ fn verify_named(path: &Path, text: &str, seed: u64, per_spec: usize, expected: &
                 assert_eq!(t.states[..=p], e.states[..=p], "record {k}");
                 assert_eq!(t.actions[..p], e.actions[..p], "record {k}");
                 assert_eq!(r.regions, data.records[k - r.recovery].regions);
+                assert_eq!(r.text, data.records[k - r.recovery].text);
                 let expected: Vec<bool> = (0..t.actions.len()).map(|s| s > p).collect();
                 assert_eq!(mask, expected, "record {k}: labels are the steps after {p}");
             }
@@ -345,6 +346,100 @@ fn random_layouts_give_each_trajectory_its_own_verified_spec() {
         "layouts repeat"
     );
     assert_ne!(*first, s.regions.values().copied().collect::<Vec<_>>());
+}
+
+fn families_text() -> String {
+    include_str!("../../scenarios/families.toml").to_owned()
+}
+
+const TRAINED_FAMILIES: [&str; 8] = [
+    "reach",
+    "reach-avoid",
+    "sequence",
+    "either-or",
+    "reach-and-stay",
+    "geofence-reach",
+    "speed-limited-reach",
+    "until",
+];
+
+/// With `[families]` every record carries its own spec text (boxes and formula), which it
+/// satisfies; its recoveries keep it; no two experts share one; the held-out family is absent.
+#[test]
+fn task_families_give_each_record_its_own_verified_spec_text() {
+    let text = families_text();
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("families.safetensors");
+    dataset::generate(&s, &text, &config(2), &out, |_, _| {}).unwrap();
+    let data = verify_named(&out, &text, 11, 2, &TRAINED_FAMILIES);
+    let texts: Vec<&str> = data
+        .records
+        .iter()
+        .filter(|r| r.recovery == 0)
+        .map(|r| r.text.as_deref().expect("a family record has its text"))
+        .collect();
+    for (i, t) in texts.iter().enumerate() {
+        assert!(!texts[..i].contains(t), "two experts share {t}");
+        assert!(t.starts_with("let G1 = "), "{t}");
+    }
+    assert!(!texts.iter().any(|t| t.contains("F[0,30] G1 & F[0,30] G2")));
+    // The file says which format it is, and only the family format has a text per record.
+    let paper = dir.path().join("paper.safetensors");
+    let p = scenario_text();
+    let one = Config {
+        recoveries: 0,
+        ..Config::new(1, 1)
+    };
+    dataset::generate(
+        &Scenario::from_toml(&p).unwrap(),
+        &p,
+        &one,
+        &paper,
+        |_, _| {},
+    )
+    .unwrap();
+    let read = dataset::read_file(&paper).unwrap();
+    assert!(read.records.iter().all(|r| r.text.is_none()));
+}
+
+/// `generate_shards` of pieces of the range, on different thread counts, then `merge`, give
+/// the file of one `generate`, byte for byte; a merge with a shard missing names it and writes
+/// nothing; a range past the last shard is refused.
+#[test]
+fn shards_made_apart_merge_into_the_one_machine_file() {
+    let text = families_text();
+    let s = Scenario::from_toml(&text).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (one, apart) = (
+        dir.path().join("one.safetensors"),
+        dir.path().join("apart.safetensors"),
+    );
+    let config = Config {
+        shard_size: 3,
+        ..config(2)
+    };
+    dataset::generate(&s, &text, &config, &one, |_, _| {}).unwrap();
+    let count = dataset::shard_count(&s, &config).unwrap();
+    assert_eq!(count, 6, "16 experts in shards of 3");
+    let single = Config {
+        threads: 1,
+        ..config.clone()
+    };
+    dataset::generate_shards(&s, &text, &single, &apart, 0..2, |_, _| {}).unwrap();
+    dataset::generate_shards(&s, &text, &config, &apart, 3..count, |_, _| {}).unwrap();
+    let e = dataset::merge(&s, &text, &config, &apart)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("1 of its 6 shards are missing (2)"), "{e}");
+    assert!(!apart.exists());
+    let e = dataset::generate_shards(&s, &text, &config, &apart, 5..7, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("within 0..6"), "{e}");
+    dataset::generate_shards(&s, &text, &config, &apart, 2..3, |_, _| {}).unwrap();
+    dataset::merge(&s, &text, &config, &apart).unwrap();
+    assert_eq!(std::fs::read(&one).unwrap(), std::fs::read(&apart).unwrap());
 }
 
 /// The specs of the issue that used to panic (a repeated operand) or be refused (a negated

@@ -263,7 +263,7 @@ fn closed_loop_evaluation_is_seeded_and_survives_nan_actions() {
     assert_ne!(run(&model, &random), report);
     // `Fixed` gives a randomised-layout scenario its `[regions]` boxes back.
     let mut randomised = scenario.clone();
-    randomised.layout = Some(evaluate::default_layout());
+    randomised.layout = Some(pastel_export::data::layout::LayoutConfig::default());
     let fixed = Options {
         layout: evaluate::Layouts::Fixed,
         ..options.clone()

@@ -51,6 +51,7 @@
 
 use std::collections::BTreeMap;
 use std::io::Read as _;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -61,10 +62,14 @@ use safetensors::{Dtype, SafeTensors};
 
 use crate::Error;
 use crate::data::expert::{self, Cost, Failure, Microlp, Trajectory};
-use crate::data::scenario::{Layout, Region, Scenario, SpecFormula};
+use crate::data::families::Family;
+use crate::data::scenario::{Layout, Region, Scenario, SpecFormula, parse_in, region_lets};
 
-/// The format this module writes.
+/// The format this module writes for a scenario's named specs.
 pub const FORMAT: &str = "pastel-dataset/2";
+
+/// The format of task-family data: [`FORMAT`] and each record's own spec text.
+pub const FORMAT_FAMILIES: &str = "pastel-dataset/3";
 
 /// Initial-state draws per trajectory before generation gives up with an error.
 pub const MAX_ATTEMPTS: u64 = 50;
@@ -187,7 +192,7 @@ impl Config {
                 format!(
                     "{} specs × {} trajectories ({} recoveries each) of {} samples make a file \
                      of about {bytes} bytes, more than {MAX_DATASET_BYTES}",
-                    scenario.specs.len(),
+                    scenario.task_names().len(),
                     self.per_spec,
                     self.recoveries,
                     u64::from(scenario.dynamics.horizon) + 1
@@ -210,7 +215,7 @@ impl Config {
 /// is larger), computed in `u64` with saturation (so it cannot overflow on 32 bits either).
 fn file_bytes(scenario: &Scenario, config: &Config) -> u64 {
     let per_expert = 1 + config.recoveries as u64;
-    let n = (scenario.specs.len() as u64)
+    let n = (scenario.task_names().len() as u64)
         .saturating_mul(config.per_spec as u64)
         .saturating_mul(per_expert);
     let steps = u64::from(scenario.dynamics.horizon) + 1;
@@ -221,7 +226,9 @@ fn file_bytes(scenario: &Scenario, config: &Config) -> u64 {
     } else {
         0
     };
-    let per_record = steps * 6 * real + real + steps + 7 * 4 + 2 * 8 + boxes;
+    // A family's text: six boxes' `let`s and the formula fit in 512 bytes.
+    let text = if scenario.families.is_some() { 512 } else { 0 };
+    let per_record = steps * 6 * real + real + steps + 7 * 4 + 2 * 8 + boxes + text;
     n.saturating_mul(per_record)
 }
 
@@ -239,8 +246,10 @@ pub struct Record {
     /// Draws of an initial state (expert) or of a perturbation (recovery) before this one.
     pub attempt: u64,
     /// Its region boxes, in the order of [`Dataset::region_names`] (the scenario's own unless
-    /// layouts are randomised).
+    /// layouts are randomised; none for a family's record, whose boxes are in its text).
     pub regions: Vec<Region>,
+    /// A task family's record: its own full spec text (a `let` per box, then the formula).
+    pub text: Option<String>,
     /// The trajectory.
     pub trajectory: Trajectory,
     /// The solver's work for this record, failed tries included.
@@ -337,6 +346,9 @@ impl Dataset {
     /// The full spec text of `record`, with its own boxes: a `let` per region, then the formula
     /// (exactly what the generator checked it against).
     pub fn spec_text(&self, record: &Record) -> String {
+        if let Some(text) = &record.text {
+            return text.clone();
+        }
         let mut text = String::new();
         for (name, r) in self.region_names.iter().zip(&record.regions) {
             text.push_str(&format!("let {name} = {};\n", r.formula()));
@@ -369,37 +381,93 @@ fn recovery_seed(seed: u64, spec: usize, index: usize, recovery: usize, attempt:
     )
 }
 
-/// The records of expert trajectory `index` of spec `spec` (`names[spec]`): the expert's,
-/// redrawn until verified, then its recoveries, each retried until verified.
-#[allow(clippy::too_many_arguments)]
+/// What the records of one dataset spec index are drawn from.
+enum Source {
+    /// A named spec of the scenario (its fixed formula; redrawn per layout if layouts are
+    /// random).
+    Spec {
+        name: String,
+        fixed: Box<SpecFormula>,
+    },
+    /// A task family: every attempt draws its own boxes and spec.
+    Family(Family),
+}
+
+impl Source {
+    /// The sources of `scenario`'s spec indices, in order.
+    fn all(scenario: &Scenario) -> Result<Vec<Source>, Error> {
+        match &scenario.families {
+            Some(f) => Ok(f.train.iter().map(|&f| Source::Family(f)).collect()),
+            None => scenario
+                .specs
+                .keys()
+                .map(|name| {
+                    Ok(Source::Spec {
+                        name: name.clone(),
+                        fixed: Box::new(scenario.formula(name)?),
+                    })
+                })
+                .collect(),
+        }
+    }
+
+    fn name(&self) -> &str {
+        match self {
+            Source::Spec { name, .. } => name,
+            Source::Family(f) => f.name(),
+        }
+    }
+
+    /// One attempt's boxes and formula and, for a family, the full text (the formula is
+    /// parsed from it).
+    fn draw(
+        &self,
+        scenario: &Scenario,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Layout, SpecFormula, Option<String>), Error> {
+        match self {
+            Source::Spec { name, fixed } => {
+                let layout = scenario.draw_layout(rng)?;
+                let formula = if scenario.random_layout() {
+                    scenario.formula_in(name, &layout)?
+                } else {
+                    (**fixed).clone()
+                };
+                Ok((layout, formula, None))
+            }
+            Source::Family(family) => {
+                let task = scenario.draw_task(*family, rng)?;
+                let formula = parse_in(family.name(), &task.spec, &task.layout)?;
+                let text = format!("{}{}", region_lets(&task.layout), task.spec);
+                Ok((task.layout, formula, Some(text)))
+            }
+        }
+    }
+}
+
+/// The records of expert trajectory `index` of spec index `spec` (drawn from `source`): the
+/// expert's, redrawn until verified, then its recoveries, each retried until verified.
 fn job(
     scenario: &Scenario,
-    name: &str,
-    fixed: &SpecFormula,
+    source: &Source,
     solver: &Microlp,
     config: &Config,
-    spec: usize,
-    index: usize,
+    (spec, index): (usize, usize),
     summary: &mut Summary,
 ) -> Result<Vec<Record>, Error> {
+    let name = source.name();
     let mut records = Vec::with_capacity(1 + config.recoveries);
     let mut discards = Discards::default();
     let mut cost = Cost::default();
     let mut kept = None;
     for attempt in 0..MAX_ATTEMPTS {
         let mut rng = ChaCha8Rng::seed_from_u64(mix(config.seed, spec, index, attempt));
-        let layout: Layout = scenario.draw_layout(&mut rng)?;
-        let own = if scenario.random_layout() {
-            Some(scenario.formula_in(name, &layout)?)
-        } else {
-            None
-        };
-        let formula = own.as_ref().unwrap_or(fixed);
+        let (layout, formula, text) = source.draw(scenario, &mut rng)?;
         let initial = scenario.sample_initial_in(&layout, &mut rng)?;
         let margin = scenario.expert.min_robustness;
         match expert::continue_from(
             scenario,
-            formula,
+            &formula,
             &[initial],
             &[],
             margin,
@@ -412,7 +480,7 @@ fn job(
             ))
         })? {
             Ok(trajectory) => {
-                kept = Some((attempt, layout, own, trajectory));
+                kept = Some((attempt, layout, formula, text, trajectory));
                 break;
             }
             Err(failure) => discards.count(&failure),
@@ -420,7 +488,7 @@ fn job(
     }
     summary.expert.add(discards);
     summary.expert_cost += cost;
-    let Some((attempt, layout, own, trajectory)) = kept else {
+    let Some((attempt, layout, formula, text, trajectory)) = kept else {
         return Err(Error::NoExpert {
             spec: name.into(),
             trajectory: index,
@@ -428,13 +496,16 @@ fn job(
             discards,
         });
     };
-    let formula = own.as_ref().unwrap_or(fixed);
-    let regions: Vec<Region> = layout.into_values().collect();
+    // A family's boxes are in its text; a scenario's are stored by region name.
+    let regions: Vec<Region> = match text {
+        Some(_) => Vec::new(),
+        None => layout.into_values().collect(),
+    };
     for r in 1..=config.recoveries {
         let place = format!("spec {name}, trajectory {index}, recovery {r}");
         let recovered = recover(
             scenario,
-            formula,
+            &formula,
             solver,
             config,
             &trajectory,
@@ -456,6 +527,7 @@ fn job(
             });
         };
         record.regions.clone_from(&regions);
+        record.text.clone_from(&text);
         records.push(record);
     }
     records.insert(
@@ -467,6 +539,7 @@ fn job(
             perturbed: None,
             attempt,
             regions,
+            text,
             trajectory,
             cost,
         },
@@ -515,6 +588,7 @@ fn recover(
                     perturbed: Some(k - 1),
                     attempt,
                     regions: Vec::new(),
+                    text: None,
                     trajectory,
                     cost,
                 };
@@ -594,13 +668,14 @@ pub fn regenerate(
 ) -> Result<Vec<Record>, Error> {
     scenario.validate()?;
     config.validate(scenario)?;
-    let Some(name) = scenario.specs.keys().nth(spec) else {
+    let mut sources = Source::all(scenario)?;
+    if spec >= sources.len() {
         return Err(Error::setting_value(
             "spec",
             spec,
-            format!("the scenario has {} specs", scenario.specs.len()),
+            format!("the scenario has {} specs", sources.len()),
         ));
-    };
+    }
     if index >= config.per_spec {
         return Err(Error::setting_value(
             "index",
@@ -608,24 +683,22 @@ pub fn regenerate(
             format!("per_spec is {}", config.per_spec),
         ));
     }
-    let formula = scenario.formula(name)?;
+    let source = sources.swap_remove(spec);
     let solver = Microlp::from_scenario(scenario)?;
     job(
         scenario,
-        name,
-        &formula,
+        &source,
         &solver,
         config,
-        spec,
-        index,
+        (spec, index),
         &mut Summary::default(),
     )
 }
 
 /// Generates the dataset into `out`, keeping shards in `out.shards/` so that an interrupted
-/// run resumes where it stopped. `progress(done, total)` is called after each expert
-/// trajectory (with its recoveries). An existing `out` is replaced only if it is a dataset
-/// file itself.
+/// run resumes where it stopped: [`generate_shards`] of every shard, then [`merge`].
+/// `progress(done, total)` is called after each expert trajectory (with its recoveries). An
+/// existing `out` is replaced only if it is a dataset file itself.
 ///
 /// # Errors
 /// [`Error::Setting`] for settings out of range or an `out` that is not a dataset,
@@ -641,19 +714,51 @@ pub fn generate(
     out: &Path,
     progress: impl Fn(usize, usize) + Sync,
 ) -> Result<Summary, Error> {
-    scenario.validate()?;
+    let all = 0..shard_count(scenario, config)?;
+    generate_shards(scenario, scenario_text, config, out, all, progress)?;
+    merge(scenario, scenario_text, config, out)
+}
+
+/// How many shard files the dataset of `config` is cut into: the experts of every spec in
+/// order, [`Config::shard_size`] per file (the last holds what is left).
+///
+/// # Errors
+/// As [`Config::validate`].
+pub fn shard_count(scenario: &Scenario, config: &Config) -> Result<usize, Error> {
     config.validate(scenario)?;
-    check_output(out)?;
-    let names: Vec<&String> = scenario.specs.keys().collect();
-    let formulas = names
-        .iter()
-        .map(|n| scenario.formula(n))
-        .collect::<Result<Vec<_>, _>>()?;
-    let solver = Microlp::from_scenario(scenario)?;
     // Both factors are bounded (MAX_SPECS, MAX_PER_SPEC): no overflow on 32 bits either.
-    let total = names.len() * config.per_spec;
+    Ok((scenario.task_names().len() * config.per_spec).div_ceil(config.shard_size))
+}
+
+/// Makes shards `shards` (of [`shard_count`]) of the dataset into `out.shards/`, reusing those
+/// already there, and nothing else: the pieces of a run split over machines (a batch
+/// scheduler's array runs one range per task, anywhere), assembled by [`merge`] into the file a
+/// one-machine run writes, byte for byte. `progress(done, total)` counts the range's experts.
+///
+/// # Errors
+/// As [`generate`], and [`Error::Setting`] for a range that is empty or past the last shard.
+pub fn generate_shards(
+    scenario: &Scenario,
+    scenario_text: &str,
+    config: &Config,
+    out: &Path,
+    shards: Range<usize>,
+    progress: impl Fn(usize, usize) + Sync,
+) -> Result<(), Error> {
+    scenario.validate()?;
+    let count = shard_count(scenario, config)?;
+    check_output(out)?;
+    if shards.is_empty() || shards.end > count {
+        return Err(Error::setting_value(
+            "shards",
+            format!("{}..{}", shards.start, shards.end),
+            format!("must be a non-empty range within 0..{count} (the dataset's shards)"),
+        ));
+    }
+    let sources = Source::all(scenario)?;
+    let solver = Microlp::from_scenario(scenario)?;
+    let total = sources.len() * config.per_spec;
     let shard_size = config.shard_size;
-    let shards = total.div_ceil(shard_size);
     let dir = shard_dir(out);
     std::fs::create_dir_all(&dir).map_err(|source| Error::Io {
         path: dir.clone(),
@@ -665,18 +770,18 @@ pub fn generate(
         seed: config.seed,
         layout: &layout,
         recoveries: config.recoveries,
-        precision: config.precision,
+        precision: Precision::F64,
     };
-
+    let experts = |shard: usize| shard * shard_size..((shard + 1) * shard_size).min(total);
+    let in_range = experts(shards.end - 1).end - experts(shards.start).start;
     let done = AtomicUsize::new(0);
     // One shard: reused if a previous run finished it, else generated and written.
     let shard_job = |shard: usize| -> Result<(), Error> {
-        let path = dir.join(format!("shard-{shard:05}.safetensors"));
-        let start = shard * shard_size;
-        let range = start..(start + shard_size).min(total);
+        let path = shard_path(&dir, shard);
+        let range = experts(shard);
         if reusable(&path, scenario_text, config, range.len() * per_expert)? {
             let now = done.fetch_add(range.len(), Ordering::Relaxed) + range.len();
-            progress(now, total);
+            progress(now, in_range);
             return Ok(());
         }
         let mut records = Vec::with_capacity(range.len() * per_expert);
@@ -685,20 +790,14 @@ pub fn generate(
             let (spec, index) = (j / config.per_spec, j % config.per_spec);
             records.extend(job(
                 scenario,
-                names[spec],
-                &formulas[spec],
+                &sources[spec],
                 &solver,
                 config,
-                spec,
-                index,
+                (spec, index),
                 &mut summary,
             )?);
-            progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+            progress(done.fetch_add(1, Ordering::Relaxed) + 1, in_range);
         }
-        let provenance = Provenance {
-            precision: Precision::F64,
-            ..provenance
-        };
         write_file(
             &path,
             &records,
@@ -716,18 +815,58 @@ pub fn generate(
             threads: config.threads,
             source,
         })?
-        .install(|| (0..shards).into_par_iter().try_for_each(shard_job))?;
-    // Merge the shards, in order, into the output file.
+        .install(|| shards.into_par_iter().try_for_each(shard_job))
+}
+
+/// Assembles the shards in `out.shards/` (every one of [`shard_count`], made by
+/// [`generate_shards`] here or on other machines and copied in) into `out`, in order, then
+/// removes them: the same bytes as [`generate`] on one machine.
+///
+/// # Errors
+/// [`Error::File`] naming the missing shards, or a shard made with other settings; the errors
+/// of [`read_file`] and [`Error::Io`] or [`Error::Write`] for file trouble.
+pub fn merge(
+    scenario: &Scenario,
+    scenario_text: &str,
+    config: &Config,
+    out: &Path,
+) -> Result<Summary, Error> {
+    scenario.validate()?;
+    let count = shard_count(scenario, config)?;
+    check_output(out)?;
+    let dir = shard_dir(out);
+    let total = scenario.task_names().len() * config.per_spec;
+    let per_expert = 1 + config.recoveries;
+    let paths: Vec<PathBuf> = (0..count).map(|shard| shard_path(&dir, shard)).collect();
+    let missing: Vec<usize> = (0..count).filter(|&i| !paths[i].is_file()).collect();
+    if !missing.is_empty() {
+        return Err(Error::file(
+            &dir,
+            format!(
+                "{} of its {count} shards are missing ({}); make them with `--shards`",
+                missing.len(),
+                ranges(&missing)
+            ),
+        ));
+    }
     let mut records = Vec::with_capacity(total * per_expert);
     let mut summary = Summary::default();
-    let paths: Vec<PathBuf> = (0..shards)
-        .map(|shard| dir.join(format!("shard-{shard:05}.safetensors")))
-        .collect();
-    for path in &paths {
+    for (shard, path) in paths.iter().enumerate() {
+        let len = (total - shard * config.shard_size).min(config.shard_size) * per_expert;
+        if !reusable(path, scenario_text, config, len)? {
+            return Err(Error::file(path, "is not a readable dataset shard"));
+        }
         let part = read_file(path)?;
         records.extend(part.records);
         summary.add(part.summary);
     }
+    let layout = config.layout();
+    let provenance = Provenance {
+        seed: config.seed,
+        layout: &layout,
+        recoveries: config.recoveries,
+        precision: config.precision,
+    };
     write_file(
         out,
         &records,
@@ -745,6 +884,29 @@ pub fn generate(
     }
     let _ = std::fs::remove_dir(&dir);
     Ok(summary)
+}
+
+/// `[0, 1, 2, 5, 7, 8]` as `0..3, 5, 7..9`.
+fn ranges(sorted: &[usize]) -> String {
+    let mut parts = Vec::new();
+    let mut i = 0;
+    while i < sorted.len() {
+        let mut j = i;
+        while j + 1 < sorted.len() && sorted[j + 1] == sorted[j] + 1 {
+            j += 1;
+        }
+        parts.push(if i == j {
+            sorted[i].to_string()
+        } else {
+            format!("{}..{}", sorted[i], sorted[j] + 1)
+        });
+        i = j + 1;
+    }
+    parts.join(", ")
+}
+
+fn shard_path(dir: &Path, shard: usize) -> PathBuf {
+    dir.join(format!("shard-{shard:05}.safetensors"))
 }
 
 /// An existing `out` is overwritten only if it is a dataset file (its safetensors header says
@@ -787,7 +949,7 @@ fn is_dataset(path: &Path) -> bool {
             h.get("__metadata__")
                 .and_then(|m| m.get("format"))
                 .and_then(|f| f.as_str()),
-            Some("pastel-dataset/1" | FORMAT)
+            Some("pastel-dataset/1" | FORMAT | FORMAT_FAMILIES)
         )
     })
 }
@@ -1007,7 +1169,27 @@ fn write_file(
         )?,
     ];
     let region_count = scenario.regions.len();
-    if scenario.random_layout() {
+    if scenario.families.is_some() {
+        // Each record's text, UTF-8, NUL-padded to the longest.
+        let width = records
+            .iter()
+            .map(|r| r.text.as_ref().map_or(0, String::len))
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let mut data = Vec::with_capacity(n * width);
+        for r in records {
+            let text = r.text.as_deref().unwrap_or("").as_bytes();
+            data.extend(text);
+            data.resize(data.len() + width - text.len(), 0);
+        }
+        tensors.push(Tensor {
+            name: "text",
+            dtype: Dtype::U8,
+            shape: vec![n, width],
+            data,
+        });
+    } else if scenario.random_layout() {
         tensors.push(Tensor {
             name: "regions",
             dtype: Dtype::F64,
@@ -1019,11 +1201,22 @@ fn write_file(
                 .collect(),
         });
     }
-    let names: Vec<&String> = scenario.specs.keys().collect();
-    let texts = names
-        .iter()
-        .map(|n| scenario.spec_text(n))
-        .collect::<Result<Vec<_>, _>>()?;
+    let names = scenario.task_names();
+    // A family's records carry their own texts; its entry is the shape they are drawn from.
+    let (format, texts, formulas) = match &scenario.families {
+        Some(f) => {
+            let shapes: Vec<String> = f.train.iter().map(|f| f.shape().to_owned()).collect();
+            (FORMAT_FAMILIES, shapes.clone(), shapes)
+        }
+        None => (
+            FORMAT,
+            names
+                .iter()
+                .map(|n| scenario.spec_text(n))
+                .collect::<Result<Vec<_>, _>>()?,
+            scenario.specs.values().cloned().collect(),
+        ),
+    };
     let boxes: Vec<[f64; 4]> = scenario
         .regions
         .values()
@@ -1037,16 +1230,11 @@ fn write_file(
         c
     };
     let metadata = BTreeMap::from([
-        ("format", FORMAT.to_owned()),
+        ("format", format.to_owned()),
         ("scenario", scenario_text.to_owned()),
         ("spec_names", json(serde_json::json!(names))),
         ("spec_texts", json(serde_json::json!(texts))),
-        (
-            "spec_formulas",
-            json(serde_json::json!(
-                scenario.specs.values().collect::<Vec<_>>()
-            )),
-        ),
+        ("spec_formulas", json(serde_json::json!(formulas))),
         (
             "region_names",
             json(serde_json::json!(
@@ -1111,18 +1299,22 @@ pub fn write(path: &Path, data: &Dataset) -> Result<(), Error> {
     let scenario = Scenario::from_toml(&data.scenario)?;
     let steps = scenario.dynamics.horizon as usize + 1;
     let regions = scenario.regions.len();
+    let specs = scenario.task_names().len();
+    let families = scenario.families.is_some();
     if let Some(r) = data.records.iter().position(|r| {
         r.trajectory.states.len() != steps
             || r.trajectory.actions.len() != steps
-            || r.spec >= scenario.specs.len()
-            || (scenario.random_layout() && r.regions.len() != regions)
+            || r.spec >= specs
+            || (scenario.random_layout() && !families && r.regions.len() != regions)
+            || r.text.is_some() != families
+            || r.text.as_deref().is_some_and(|t| t.contains('\0'))
     }) {
         return Err(Error::input(
             format!("record {r}"),
             format!(
-                "needs {steps} states and actions, a spec index below {} and, with random \
-                 layouts, {regions} regions",
-                scenario.specs.len()
+                "needs {steps} states and actions, a spec index below {specs}, with random \
+                 layouts {regions} regions, and its own text (no NUL) if and only if the \
+                 scenario has [families]"
             ),
         ));
     }
@@ -1156,15 +1348,21 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let bad = |m: &str| Error::file(path, m);
     let (_, meta) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(&e.to_string()))?;
     let meta = meta.metadata().clone().unwrap_or_default();
-    match meta.get("format").map(String::as_str) {
-        Some(FORMAT) => {}
+    let families = match meta.get("format").map(String::as_str) {
+        Some(FORMAT) => false,
+        Some(FORMAT_FAMILIES) => true,
         Some("pastel-dataset/1") => {
             return Err(bad(
                 "a pastel-dataset/1 file (no masks, I64 fields): regenerate it with this version",
             ));
         }
-        _ => return Err(bad("not a pastel-dataset/2 file")),
-    }
+        Some(other) => {
+            return Err(bad(&format!(
+                "format {other:?}: this version reads {FORMAT} and {FORMAT_FAMILIES}"
+            )));
+        }
+        None => return Err(bad("not a pastel-dataset file (no format in its metadata)")),
+    };
     let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(&e.to_string()))?;
     let tensor = |name: &str| {
         let t = st.tensor(name).map_err(|e| bad(&format!("{name}: {e}")))?;
@@ -1244,6 +1442,30 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
             one.iter().copied().cycle().take(n * one.len()).collect()
         }
     };
+    let texts = if families {
+        let (dtype, shape, data) = tensor("text")?;
+        let width = match (dtype, shape.as_slice()) {
+            (Dtype::U8, [rows, width])
+                if *rows == n && Some(data.len()) == n.checked_mul(*width) =>
+            {
+                *width
+            }
+            _ => return Err(bad("text is not U8 [N, L]")),
+        };
+        let mut texts = Vec::with_capacity(n);
+        for (r, row) in data.chunks_exact(width.max(1)).take(n).enumerate() {
+            let end = row.iter().position(|&b| b == 0).unwrap_or(row.len());
+            let text = std::str::from_utf8(&row[..end])
+                .map_err(|_| bad(&format!("record {r}: its text is not UTF-8")))?;
+            texts.push(Some(text.to_owned()));
+        }
+        if texts.len() != n {
+            return Err(bad("text is not U8 [N, L]"));
+        }
+        texts
+    } else {
+        vec![None; n]
+    };
     // The shapes come from the file: products are checked, never wrapped.
     let product = |dims: &[usize]| dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
     let expected = [
@@ -1287,6 +1509,7 @@ pub fn read_file(path: &Path) -> Result<Dataset, Error> {
                 .chunks_exact(4)
                 .map(|b| Region::from([b[0], b[1], b[2], b[3]]))
                 .collect(),
+            text: texts[r].clone(),
             trajectory: Trajectory {
                 states: states[r * steps * 4..(r + 1) * steps * 4]
                     .chunks_exact(4)

@@ -13,7 +13,7 @@
 //! start is outside of): the dataset's expert decides, from each start, as for any spec.
 //!
 //! ```
-//! use pastel_export::data::families::{self, Family};
+//! use pastel_export::data::families::Family;
 //! use pastel_export::data::scenario::Scenario;
 //! use rand::SeedableRng;
 //!
@@ -21,7 +21,7 @@
 //! let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/random-margin-0.5.toml");
 //! let scenario = Scenario::load(path.as_ref())?;
 //! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-//! let task = families::draw(Family::ReachAvoid, &scenario, &mut rng)?;
+//! let task = scenario.draw_task(Family::ReachAvoid, &mut rng)?;
 //! assert!(task.spec.starts_with("F[0,") && task.layout.contains_key("O1"));
 //! // The spec parses over its own boxes, within the scenario's horizon.
 //! let spec = scenario.spec_of("task", &task.spec, &task.layout)?;
@@ -36,11 +36,14 @@ use std::str::FromStr;
 use rand::Rng;
 
 use crate::Error;
+use crate::data::dynamics::Dynamics;
 use crate::data::dynamics::Region;
-use crate::data::scenario::{Layout, LayoutConfig, Scenario, draw_boxes};
+use crate::data::layout::{Layout, LayoutConfig, draw_boxes};
 
-/// A mission shape. Deadlines are fractions of the horizon `H`, drawn per task.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+/// A mission shape. Deadlines are fractions of the horizon `H`, drawn per task. In a scenario
+/// file a family is written by its [`name`](Family::name).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Deserialize)]
+#[serde(try_from = "String")]
 pub enum Family {
     /// `F[0,d] G1`: reach a box by a deadline.
     Reach,
@@ -57,7 +60,8 @@ pub enum Family {
     /// `F[0,d] G1 & G[0,H] (a·x + b·y <= c)`: reach a box inside a half-plane fence that cuts
     /// off up to 40 % of the workspace.
     GeofenceReach,
-    /// `F[0,H] G1 & G[0,H] (|vx| <= v & |vy| <= v)`: reach a box under a speed limit.
+    /// `F[0,H] G1 & G[0,H] (|vx| <= v & |vy| <= v)`: reach a box under a speed limit `v` in
+    /// [0.70, 0.95] (the expert keeps its margin under it too).
     SpeedLimitedReach,
     /// `(!G2 U[0,d] G1) & F[0,H] G2`: keep out of one box until the other is reached, then
     /// visit it.
@@ -94,6 +98,24 @@ impl Family {
     }
 }
 
+impl Family {
+    /// The spec's shape, with its drawn numbers as letters (`d` a deadline, `s` a stay, `v` a
+    /// limit, `H` the horizon): what a family dataset's metadata says of its records.
+    pub fn shape(self) -> &'static str {
+        match self {
+            Family::Reach => "F[0,d] G1",
+            Family::ReachAvoid => "F[0,d] G1 & G[0,H] (!O1 & ...)",
+            Family::Sequence => "F[0,a] (G1 & F[0,a] (G2 & ...))",
+            Family::EitherOr => "(F[0,d] G1 | F[0,d] G2) & G[0,H] !O1",
+            Family::ReachAndStay => "F[0,d] G[0,s] G1",
+            Family::AnyOrder => "F[0,H] G1 & F[0,H] G2",
+            Family::GeofenceReach => "F[0,d] G1 & G[0,H] (a*x + b*y <= c)",
+            Family::SpeedLimitedReach => "F[0,H] G1 & G[0,H] (|vx| <= v & |vy| <= v)",
+            Family::Until => "(!G2 U[0,d] G1) & F[0,H] G2",
+        }
+    }
+}
+
 impl fmt::Display for Family {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
@@ -122,6 +144,14 @@ impl FromStr for Family {
     }
 }
 
+impl TryFrom<String> for Family {
+    type Error = Error;
+
+    fn try_from(name: String) -> Result<Self, Error> {
+        name.parse()
+    }
+}
+
 /// One drawn task: its family, its boxes and its spec over them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Task {
@@ -133,15 +163,21 @@ pub struct Task {
     pub spec: String,
 }
 
-/// A task of `family` for `scenario`'s robot and horizon: boxes drawn with the scenario's
-/// `[layout]` side and gap (sides in [1.5, 2.5], 0.5 apart without one), the spec's numbers
-/// drawn from `rng`. The same `rng` state gives the same task on any machine.
+/// A task of `family` for a robot of `dynamics` (its workspace and horizon): boxes drawn with
+/// `layout`'s side and gap ([`Scenario::draw_task`](crate::data::scenario::Scenario::draw_task)
+/// passes the scenario's `[layout]`, or [`LayoutConfig::default`]), the spec's numbers drawn from
+/// `rng`. The same `rng` state gives the same task on any machine.
 ///
 /// # Errors
 /// [`Error::Scenario`] if the boxes do not fit in the workspace, or the horizon is too short
 /// for the family's deadlines (under 6 steps).
-pub fn draw(family: Family, scenario: &Scenario, rng: &mut impl Rng) -> Result<Task, Error> {
-    let h = scenario.dynamics.horizon;
+pub fn draw(
+    family: Family,
+    dynamics: &Dynamics,
+    layout: &LayoutConfig,
+    rng: &mut impl Rng,
+) -> Result<Task, Error> {
+    let h = dynamics.horizon;
     if h < 6 {
         return Err(Error::scenario_value(
             "dynamics.horizon",
@@ -149,11 +185,6 @@ pub fn draw(family: Family, scenario: &Scenario, rng: &mut impl Rng) -> Result<T
             "task families need a horizon of at least 6 steps",
         ));
     }
-    let config = scenario.layout.clone().unwrap_or(LayoutConfig {
-        random: true,
-        side: [1.5, 2.5],
-        gap: 0.5,
-    });
     // Before a draw of a count: the number of obstacles or goals is part of the task.
     let obstacles = match family {
         Family::ReachAvoid => rng.random_range(1..=3),
@@ -172,7 +203,7 @@ pub fn draw(family: Family, scenario: &Scenario, rng: &mut impl Rng) -> Result<T
         .chain(&obstacle_names[..obstacles])
         .copied()
         .collect();
-    let layout: Layout = draw_boxes(&names, &config, scenario.dynamics.workspace, rng)?
+    let layout: Layout = draw_boxes(&names, layout, dynamics.workspace, rng)?
         .into_iter()
         .map(|(name, r)| (name, rounded(r)))
         .collect();
@@ -208,11 +239,13 @@ pub fn draw(family: Family, scenario: &Scenario, rng: &mut impl Rng) -> Result<T
         Family::AnyOrder => format!("F[0,{h}] G1 & F[0,{h}] G2"),
         Family::GeofenceReach => {
             let d = deadline(rng, h, 0.6, 1.0);
-            let fence = geofence(&layout["G1"], &scenario.dynamics.workspace, rng);
+            let fence = geofence(&layout["G1"], &dynamics.workspace, rng);
             format!("F[0,{d}] G1 & G[0,{h}] ({fence})")
         }
         Family::SpeedLimitedReach => {
-            let v = f64::from(rng.random_range(8..=16_u32)) * 0.05;
+            // The expert keeps its margin on every predicate, the velocity ones too: a limit v
+            // leaves it |v| <= v - margin, so limits start well above the margin.
+            let v = f64::from(rng.random_range(14..=19_u32)) * 0.05;
             format!(
                 "F[0,{h}] G1 & G[0,{h}] (vx <= {v:.2} & vx >= -{v:.2} & vy <= {v:.2} & vy >= -{v:.2})"
             )
@@ -311,6 +344,7 @@ fn geofence(goal: &Region, workspace: &Region, rng: &mut impl Rng) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::scenario::Scenario;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -329,7 +363,7 @@ mod tests {
         for family in Family::ALL {
             for seed in 0..200 {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);
-                let task = draw(family, &scenario, &mut rng).unwrap();
+                let task = scenario.draw_task(family, &mut rng).unwrap();
                 let spec = scenario
                     .spec_of("task", &task.spec, &task.layout)
                     .unwrap_or_else(|e| panic!("{family} seed {seed}: {}: {e}", task.spec));
@@ -359,7 +393,7 @@ mod tests {
             let (mut planned, mut tried) = (0, 0);
             for seed in 0..2 {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);
-                let task = draw(family, &scenario, &mut rng).unwrap();
+                let task = scenario.draw_task(family, &mut rng).unwrap();
                 let phi = parse_in("task", &task.spec, &task.layout).unwrap();
                 for _ in 0..2 {
                     let x0 = scenario.sample_initial_in(&task.layout, &mut rng).unwrap();
@@ -380,7 +414,11 @@ mod tests {
     fn a_seed_is_a_task_and_seeds_differ() {
         let scenario = scenario();
         for family in Family::ALL {
-            let at = |seed| draw(family, &scenario, &mut ChaCha8Rng::seed_from_u64(seed)).unwrap();
+            let at = |seed| {
+                scenario
+                    .draw_task(family, &mut ChaCha8Rng::seed_from_u64(seed))
+                    .unwrap()
+            };
             assert_eq!(at(3), at(3));
             assert_ne!(at(3).layout, at(4).layout, "{family}");
         }
@@ -391,7 +429,7 @@ mod tests {
         let scenario = scenario();
         for seed in 0..200 {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let task = draw(Family::GeofenceReach, &scenario, &mut rng).unwrap();
+            let task = scenario.draw_task(Family::GeofenceReach, &mut rng).unwrap();
             let g = task.layout["G1"];
             let fence = task
                 .spec
@@ -427,7 +465,9 @@ mod tests {
     fn a_horizon_too_short_is_refused() {
         let mut scenario = scenario();
         scenario.dynamics.horizon = 5;
-        let e = draw(Family::Reach, &scenario, &mut ChaCha8Rng::seed_from_u64(0)).unwrap_err();
+        let e = scenario
+            .draw_task(Family::Reach, &mut ChaCha8Rng::seed_from_u64(0))
+            .unwrap_err();
         assert!(e.to_string().contains("at least 6"), "{e}");
     }
 }

@@ -3,14 +3,15 @@
 //! dataset. Nothing here needs burn or tract.
 //!
 //! The modules build on each other in one direction: [`dynamics`] (the robot and its signal)
+//! ← [`layout`] (boxes, fixed or drawn) ← [`families`] (tasks: boxes and a spec over them)
 //! ← [`micp`] (STL → MILP) ← [`scenario`] (the file, which checks each spec is satisfiable)
-//! ← [`qp`] and [`expert`] (solve, smooth, verify) ← [`dataset`]; [`families`] draws tasks
-//! (boxes and a spec over them) for scenarios with random layouts.
+//! ← [`qp`] and [`expert`] (solve, smooth, verify) ← [`dataset`].
 
 pub mod dataset;
 pub mod dynamics;
 pub mod expert;
 pub mod families;
+pub mod layout;
 pub mod micp;
 pub mod qp;
 pub mod scenario;

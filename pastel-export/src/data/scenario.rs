@@ -20,6 +20,9 @@ use crate::Error;
 pub use crate::data::dynamics::{
     CHANNELS, Dynamics, FORMULA_CAPACITY, MAX_HORIZON, MAX_MAGNITUDE, Region, SpecFormula,
 };
+use crate::data::families::{self, Family, Task};
+use crate::data::layout::uniform;
+pub use crate::data::layout::{LAYOUT_TRIES, Layout, LayoutConfig, draw_boxes};
 
 /// A spec as the runtime reads it (formula, split, tokens, episode length), at the scenario's
 /// capacity.
@@ -174,25 +177,17 @@ impl Default for Recovery {
     }
 }
 
-/// Region boxes by name, in name order: the scenario's own, or one drawn per trajectory.
-pub type Layout = BTreeMap<String, Region>;
-
-/// Randomised layouts: every trajectory draws its own boxes.
+/// A scenario's `[families]`: the mission shapes its data is drawn from, and those kept out of
+/// it so that evaluation can report a shape nobody trained on.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LayoutConfig {
-    /// Draw boxes per trajectory (else the `[regions]` boxes are used).
-    pub random: bool,
-    /// Range of each box side length, `[min, max]`: `0 < min <= max <` the workspace's
-    /// smaller side.
-    pub side: [f64; 2],
-    /// Least distance between two boxes (finite, in [0, [`MAX_MAGNITUDE`]]; the distance
-    /// from a box to the workspace edge is not constrained).
-    pub gap: f64,
+pub struct Families {
+    /// The families records are drawn from, in this order (a record's spec index).
+    pub train: Vec<Family>,
+    /// Families no record is drawn from.
+    #[serde(default)]
+    pub held_out: Vec<Family>,
 }
-
-/// Draws of a whole layout before [`Scenario::draw_layout`] gives up.
-pub const LAYOUT_TRIES: usize = 1000;
 
 /// A scenario: read it with [`Scenario::load`] or [`Scenario::from_toml`].
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -201,9 +196,14 @@ pub struct Scenario {
     /// Dynamics and bounds.
     pub dynamics: Dynamics,
     /// Named regions; each becomes a `let` of its box in every spec.
+    #[serde(default)]
     pub regions: BTreeMap<String, Region>,
-    /// Named spec formulas over the regions and [`CHANNELS`].
+    /// Named spec formulas over the regions and [`CHANNELS`] (none with `[families]`).
+    #[serde(default)]
     pub specs: BTreeMap<String, String>,
+    /// Task families instead of named specs: every trajectory draws its own boxes and spec.
+    #[serde(default)]
+    pub families: Option<Families>,
     /// Initial-state distribution.
     pub initial: Initial,
     /// Expert settings.
@@ -262,67 +262,6 @@ fn no_spec(name: &str) -> Error {
         format!("specs.{name}"),
         "the scenario has no spec of this name",
     )
-}
-
-/// A box per name, with sides in `config.side`, inside `workspace`, at least `config.gap`
-/// apart: a random layout (what [`Scenario::draw_layout`] draws, and the task families).
-///
-/// # Errors
-/// [`Error::Scenario`] if no layout fits in [`LAYOUT_TRIES`] tries (boxes too big for the
-/// space), or a side range that is not a range.
-pub fn draw_boxes(
-    names: &[&str],
-    config: &LayoutConfig,
-    workspace: Region,
-    rng: &mut impl Rng,
-) -> Result<Layout, Error> {
-    let w = workspace;
-    let [lo, hi] = config.side;
-    'layout: for _ in 0..LAYOUT_TRIES {
-        let mut placed: Vec<Region> = Vec::with_capacity(names.len());
-        for _ in names {
-            let sx = uniform(rng, lo, hi, "layout.side")?;
-            let sy = uniform(rng, lo, hi, "layout.side")?;
-            let x0 = uniform(rng, w.x0, w.x1 - sx, "layout")?;
-            let y0 = uniform(rng, w.y0, w.y1 - sy, "layout")?;
-            let r = Region {
-                x0,
-                x1: x0 + sx,
-                y0,
-                y1: y0 + sy,
-            };
-            let g = config.gap;
-            if placed
-                .iter()
-                .any(|p| r.x0 < p.x1 + g && p.x0 < r.x1 + g && r.y0 < p.y1 + g && p.y0 < r.y1 + g)
-            {
-                continue 'layout;
-            }
-            placed.push(r);
-        }
-        return Ok(names.iter().map(|n| (*n).to_owned()).zip(placed).collect());
-    }
-    Err(Error::scenario(
-        "layout",
-        format!(
-            "no layout of {} boxes with sides in [{lo}, {hi}] and gap {} fits in the \
-             workspace in {LAYOUT_TRIES} tries (make layout.side or layout.gap smaller)",
-            names.len(),
-            config.gap
-        ),
-    ))
-}
-
-/// A uniform draw from `[lo, hi]` for scenario field `field`, checked so that `rand` cannot
-/// panic.
-fn uniform(rng: &mut impl Rng, lo: f64, hi: f64, field: &str) -> Result<f64, Error> {
-    if !(lo.is_finite() && hi.is_finite() && lo <= hi && (hi - lo).is_finite()) {
-        return Err(Error::scenario(
-            field,
-            format!("cannot draw uniformly from [{lo:?}, {hi:?}]"),
-        ));
-    }
-    Ok(rng.random_range(lo..=hi))
 }
 
 /// The area of `w` covered by the union of `boxes` (exact, by coordinate compression).
@@ -545,11 +484,14 @@ impl Scenario {
                 format!("must be in 1..={MAX_RECOVERY_ATTEMPTS}"),
             );
         }
+        if let Some(f) = &self.families {
+            return self.validate_families(f);
+        }
         if self.specs.is_empty() {
             return bad(
                 "specs",
                 None,
-                "the table is empty; give at least one spec".into(),
+                "the table is empty; give at least one spec (or a [families] table)".into(),
             );
         }
         if self.specs.len() > MAX_SPECS {
@@ -599,6 +541,59 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// `[families]`: at least one to train on, each named once, none both trained on and held
+    /// out; no `[specs]` or `[regions]` beside it (every record draws its own); each family
+    /// can draw a task for this robot.
+    fn validate_families(&self, f: &Families) -> Result<(), Error> {
+        let bad = |field: &str, rule: String| Err(Error::scenario(field, rule));
+        if f.train.is_empty() {
+            return bad(
+                "families.train",
+                "is empty; name at least one family".into(),
+            );
+        }
+        if !self.specs.is_empty() || !self.regions.is_empty() {
+            return bad(
+                "families",
+                "every record draws its own boxes and spec: a scenario with [families] has no \
+                 [specs] or [regions]"
+                    .into(),
+            );
+        }
+        let all: Vec<Family> = f.train.iter().chain(&f.held_out).copied().collect();
+        for (i, family) in all.iter().enumerate() {
+            if all[..i].contains(family) {
+                return bad(
+                    "families",
+                    format!("{family} is named twice (train and held_out are disjoint)"),
+                );
+            }
+            let mut rng = ChaCha8Rng::seed_from_u64(0);
+            self.draw_task(*family, &mut rng)
+                .map_err(|e| e.within(format!("families.{family}")))?;
+        }
+        Ok(())
+    }
+
+    /// The names of the dataset's specs, in index order: the `[specs]` names, or the
+    /// `[families]` trained on.
+    pub fn task_names(&self) -> Vec<String> {
+        match &self.families {
+            Some(f) => f.train.iter().map(|f| f.name().to_owned()).collect(),
+            None => self.specs.keys().cloned().collect(),
+        }
+    }
+
+    /// A task of `family` for this robot, with boxes drawn as `[layout]` says (or
+    /// [`LayoutConfig::default`]).
+    ///
+    /// # Errors
+    /// As [`families::draw`].
+    pub fn draw_task(&self, family: Family, rng: &mut impl Rng) -> Result<Task, Error> {
+        let layout = self.layout.clone().unwrap_or_default();
+        families::draw(family, &self.dynamics, &layout, rng)
     }
 
     /// The full text of spec `name`: a `let` per region of the scenario, then the formula.

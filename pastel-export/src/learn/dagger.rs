@@ -246,6 +246,7 @@ pub fn round(
                     .keys()
                     .filter_map(|name| r.layout.get(name).cloned())
                     .collect::<Vec<Region>>(),
+                text: None,
                 trajectory,
                 cost,
             }),

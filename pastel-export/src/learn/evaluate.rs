@@ -31,7 +31,7 @@ use pastel_rt::judge;
 use pastel_rt::rollout::Actuators;
 
 use crate::Error;
-use crate::data::scenario::{Layout, LayoutConfig, Scenario, ScenarioSpec, SpecFormula};
+use crate::data::scenario::{Layout, Scenario, ScenarioSpec, SpecFormula};
 use crate::learn::batch::{SpecTokens, spec_tensors, spec_tokens};
 use crate::learn::model::{ACTION_DIM, Model, STATE_DIM};
 
@@ -47,7 +47,7 @@ pub enum Layouts {
     Scenario,
     /// The scenario's `[regions]` boxes, even for a randomised-layout scenario.
     Fixed,
-    /// A layout drawn per rollout: the scenario's `[layout]`, or [`default_layout`].
+    /// A layout drawn per rollout: the scenario's `[layout]`, or [`LayoutConfig::default`](crate::data::layout::LayoutConfig).
     Random,
 }
 
@@ -72,16 +72,6 @@ impl Default for Options {
             layout: Layouts::Scenario,
             batch: 256,
         }
-    }
-}
-
-/// The layout distribution `--layout random` uses when the scenario has no `[layout]` table: the
-/// README's (sides in [1.5, 2.5], at least 0.5 apart).
-pub fn default_layout() -> LayoutConfig {
-    LayoutConfig {
-        random: true,
-        side: [1.5, 2.5],
-        gap: 0.5,
     }
 }
 
@@ -243,7 +233,7 @@ pub fn roll_out(
             }
         }
         Layouts::Random => {
-            let mut layout = scenario.layout.clone().unwrap_or_else(default_layout);
+            let mut layout = scenario.layout.clone().unwrap_or_default();
             layout.random = true;
             scenario.layout = Some(layout);
             scenario.validate()?;

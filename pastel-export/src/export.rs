@@ -295,6 +295,7 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
 /// [`Error::Weights`] when the writer refuses it (a NaN weight, a shape the header does not
 /// imply).
 pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
+    exportable(meta)?;
     let all = tensors(model);
     let refs: Vec<(&str, &[f32])> = all.iter().map(|(n, (_, v))| (n.as_str(), &v[..])).collect();
     weights::write(&header(model, meta), &refs).map_err(Error::Weights)
@@ -302,6 +303,19 @@ pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
 
 // ---------------------------------------------------------------------------------------------
 // The graph builder.
+
+/// What the files can hold: not yet a decoder that reads the spec memory.
+fn exportable(meta: &Meta) -> Result<(), Error> {
+    if meta.model.memory {
+        return Err(Error::setting_value(
+            "model.memory",
+            "true",
+            "the runtime's files do not hold a decoder with a spec memory yet: export a \
+             model trained without --memory",
+        ));
+    }
+    Ok(())
+}
 
 fn attr_int(name: &str, i: i64) -> AttributeProto {
     AttributeProto {
@@ -629,6 +643,7 @@ fn metadata(model: &Model, meta: &Meta, s: &Shape) -> Vec<(String, String)> {
 /// # Errors
 /// [`Error::Weight`] when a weight is NaN or infinite.
 pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
+    exportable(meta)?;
     let weights = tensors(model);
     let s = shape(model, meta);
     let norm = normalization(model);
@@ -863,6 +878,7 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
 /// # Errors
 /// [`Error::Weight`] when a weight is NaN or infinite.
 pub fn spec_graph(model: &Model, meta: &Meta) -> Result<Option<ModelProto>, Error> {
+    exportable(meta)?;
     let Some(encoder) = &model.spec_encoder else {
         return Ok(None);
     };

@@ -228,6 +228,10 @@ struct TrainArgs {
     /// Spec-encoder layers (blocks or graph convolutions), 0..=64
     #[arg(long, value_name = "L", default_value_t = 2, group = "fresh")]
     encoder_layers: usize,
+    /// PASTEL: every decoder block also attends to the spec encoder's token outputs (the spec
+    /// memory), not only to the pooled spec token
+    #[arg(long, group = "fresh")]
+    memory: bool,
     /// Dropout in training, [0, 1)
     #[arg(long, value_name = "P", default_value_t = 0.1, group = "fresh")]
     dropout: f64,
@@ -315,6 +319,7 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
                 EncoderKind::Gcn => Encoder::Gcn,
             },
             dropout: args.dropout,
+            memory: args.memory,
             ..base
         },
         seed: args.seed,
@@ -383,7 +388,8 @@ fn evaluate(args: &EvaluateArgs) -> Result<(), pastel_export::Error> {
         ..Options::default()
     };
     let started = Instant::now();
-    let report = evaluate::evaluate(&model, &scenario, &meta.spec_names, &options)?;
+    let names = scenario.with_held_out(&meta.spec_names);
+    let report = evaluate::evaluate(&model, &scenario, &names, &options)?;
     println!(
         "{} at step {} (epoch {}), {} rollouts per spec, seed {}, {} layout, {:.1} s",
         if meta.model.spec { "PASTEL" } else { "PACT" },

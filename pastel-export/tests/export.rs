@@ -43,6 +43,7 @@ fn tiny(spec: bool, encoder: Encoder) -> Config {
         max_steps: 31,
         max_spec_tokens: 64,
         encoder,
+        memory: false,
     }
 }
 
@@ -267,7 +268,7 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
         let expected = burn_reference(model, &tokens, &states, &actions);
         let burn_spec = model
             .encode_spec(&batch::spec_tensors(&[&tokens], &model.device()))
-            .map(|e| e.try_into_vec_as::<f32>().unwrap());
+            .map(|e| e.embedding.try_into_vec_as::<f32>().unwrap());
         let on_board = check_on_board_features(&formula, &tokens);
         let native = AlignedBytes::new(&export::weight_file(model, meta).unwrap());
         let weights = Weights::parse(native.as_bytes()).unwrap();

@@ -18,6 +18,15 @@ fn tiny(spec: bool) -> Config {
         max_steps: 31,
         max_spec_tokens: 64,
         encoder: Encoder::Transformer,
+        memory: false,
+    }
+}
+
+/// PASTEL whose decoder blocks also read the spec memory.
+fn tiny_memory() -> Config {
+    Config {
+        memory: true,
+        ..tiny(true)
     }
 }
 
@@ -38,7 +47,12 @@ fn changing_a_future_token_changes_no_earlier_output() {
         encoder: Encoder::Gcn,
         ..tiny(true)
     };
-    for (spec, config) in [(true, tiny(true)), (false, tiny(false)), (true, gcn)] {
+    for (spec, config) in [
+        (true, tiny(true)),
+        (false, tiny(false)),
+        (true, gcn),
+        (true, tiny_memory()),
+    ] {
         let model = Model::new(&config, &Normalization::identity(), 1, &device).unwrap();
         let (input, _) = batch::batch(&data, &[0, 150, 299], &device).unwrap();
         let base = model.forward(&input).unwrap();
@@ -329,6 +343,7 @@ fn padding_changes_no_spec_embedding() {
             model
                 .encode_spec(&batch::spec_tensors(specs, &device))
                 .unwrap()
+                .embedding
                 .try_into_vec_as::<f32>()
                 .unwrap()
         };
@@ -344,6 +359,43 @@ fn padding_changes_no_spec_embedding() {
             "{encoder:?}: another spec, another embedding"
         );
     }
+}
+
+/// The spec memory's padding rows are masked: a sequence decoded beside a longer spec (so its
+/// memory is padded) gets the actions it gets alone; and the memory is read: another spec,
+/// other actions.
+#[test]
+fn padding_changes_no_output_of_a_model_with_a_spec_memory() {
+    let data = paper();
+    let device = Device::flex();
+    let model = Model::new(&tiny_memory(), &Normalization::identity(), 5, &device).unwrap();
+    let (long, short) = (&data.specs[0], &data.specs[2]);
+    let (input, _) = batch::batch(&data, &[299], &device).unwrap();
+    let actions = |specs: &[&batch::SpecTokens]| {
+        let b = specs.len();
+        let repeat = |t: Tensor<3>| Tensor::cat(vec![t; b], 0);
+        let out = model
+            .decode(
+                &repeat(input.states.clone()),
+                &repeat(input.actions.clone()),
+                model.encode_spec(&batch::spec_tensors(specs, &device)),
+            )
+            .unwrap();
+        values(out.action)
+    };
+    let alone = actions(&[short]);
+    let padded = actions(&[long, short]);
+    let n = alone.len();
+    for (a, b) in alone.iter().zip(&padded[n..]) {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
+    assert!(
+        alone
+            .iter()
+            .zip(&padded[..n])
+            .any(|(a, b)| (a - b).abs() > 1e-4),
+        "another spec, other actions"
+    );
 }
 
 #[test]

@@ -586,6 +586,17 @@ impl Scenario {
         }
     }
 
+    /// `trained` (the names a model was trained on), then the `[families]` held out of its
+    /// data: what evaluation reports, the held-out ones last.
+    pub fn with_held_out(&self, trained: &[String]) -> Vec<String> {
+        let held_out = self.families.iter().flat_map(|f| &f.held_out);
+        trained
+            .iter()
+            .cloned()
+            .chain(held_out.map(|h| h.name().to_owned()))
+            .collect()
+    }
+
     /// A task of `family` for this robot, with boxes drawn as `[layout]` says (or
     /// [`LayoutConfig::default`]).
     ///
@@ -745,6 +756,25 @@ pub fn draw_start(scenario: &Scenario, seed: u64, i: usize) -> Result<(Layout, [
     let layout = scenario.draw_layout(&mut rng)?;
     let initial = scenario.sample_initial_in(&layout, &mut rng)?;
     Ok((layout, initial))
+}
+
+/// Rollout `i`'s task of `family` and initial state for `seed`: the same draws for every model
+/// and tool that evaluates on task families, apart from every training record's (those come
+/// from the dataset's own streams) and from the other families' (each has its own stream).
+///
+/// # Errors
+/// As [`Scenario::draw_task`] and [`Scenario::sample_initial_in`].
+pub fn draw_family_start(
+    scenario: &Scenario,
+    seed: u64,
+    i: usize,
+    family: Family,
+) -> Result<(Task, [f64; 4]), Error> {
+    let stream = Family::ALL.iter().position(|f| *f == family).unwrap_or(0) as u64;
+    let mut rng = ChaCha8Rng::seed_from_u64(splitmix(rollout_seed(seed, i) ^ (stream << 56)));
+    let task = scenario.draw_task(family, &mut rng)?;
+    let initial = scenario.sample_initial_in(&task.layout, &mut rng)?;
+    Ok((task, initial))
 }
 
 #[cfg(test)]

@@ -31,7 +31,10 @@ use pastel_rt::judge;
 use pastel_rt::rollout::Actuators;
 
 use crate::Error;
-use crate::data::scenario::{Layout, Scenario, ScenarioSpec, SpecFormula};
+use crate::data::families::Family;
+use crate::data::scenario::{
+    Layout, Scenario, ScenarioSpec, SpecFormula, draw_family_start, parse_in,
+};
 use crate::learn::batch::{SpecTokens, spec_tensors, spec_tokens};
 use crate::learn::model::{ACTION_DIM, Model, STATE_DIM};
 
@@ -127,13 +130,27 @@ impl Report {
         let n = self.specs.len().max(1) as f64;
         self.specs.iter().map(|s| s.mean_robustness).sum::<f64>() / n
     }
+
+    /// The report of the first `n` specs only (those trained on, before the held-out ones).
+    pub fn first(&self, n: usize) -> Report {
+        Report {
+            specs: self.specs.iter().take(n).cloned().collect(),
+        }
+    }
 }
 
 impl fmt::Display for Report {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let w = self
+            .specs
+            .iter()
+            .map(|s| s.name.len())
+            .max()
+            .unwrap_or(0)
+            .max(8);
         writeln!(
             f,
-            "{:<8} {:>6} {:>10} {:>9} {:>10} {:>12} {:>12} {:>10}",
+            "{:<w$} {:>6} {:>10} {:>9} {:>10} {:>12} {:>12} {:>10}",
             "spec",
             "n",
             "satisfied",
@@ -147,7 +164,7 @@ impl fmt::Display for Report {
         for s in &self.specs {
             writeln!(
                 f,
-                "{:<8} {:>6} {:>9.1}% {:>9.3} {:>10} {:>11.2}% {:>11.2}% {:>10}",
+                "{:<w$} {:>6} {:>9.1}% {:>9.3} {:>10} {:>11.2}% {:>11.2}% {:>10}",
                 s.name,
                 s.n,
                 100.0 * s.satisfaction(),
@@ -250,8 +267,18 @@ pub fn roll_out(
             ),
         ));
     }
+    // Task families: each rollout draws its own task of the named family.
+    let families = match &scenario.families {
+        Some(_) => Some(
+            spec_names
+                .iter()
+                .map(|name| name.parse::<Family>())
+                .collect::<Result<Vec<_>, _>>()?,
+        ),
+        None => None,
+    };
     let mut fixed = Vec::with_capacity(spec_names.len());
-    for name in spec_names {
+    for name in spec_names.iter().filter(|_| families.is_none()) {
         if !scenario.specs.contains_key(name) {
             return Err(Error::scenario(
                 format!("specs.{name}"),
@@ -270,6 +297,20 @@ pub fn roll_out(
         let chunk = (next..total.min(next + options.batch))
             .map(|job| {
                 let (i, spec) = (job / spec_names.len(), job % spec_names.len());
+                if let Some(families) = &families {
+                    let (task, initial) =
+                        draw_family_start(&scenario, options.seed, i, families[spec])?;
+                    let formula = parse_in(&spec_names[spec], &task.spec, &task.layout)?;
+                    let tokens = spec_tokens(&scenario, &formula)?;
+                    return Ok(Job {
+                        index: i,
+                        spec,
+                        formula,
+                        tokens,
+                        layout: task.layout,
+                        initial,
+                    });
+                }
                 let (layout, initial) = draw_start(&scenario, options.seed, i)?;
                 let (formula, tokens) = if scenario.random_layout() {
                     let formula = scenario.formula_in(&spec_names[spec], &layout)?;

@@ -90,6 +90,10 @@ pub struct Config {
     pub max_steps: usize,
     /// Most spec tokens. [`DEFAULT_TOKENS`] (64), the tokenizer's capacity.
     pub max_spec_tokens: usize,
+    /// PASTEL: every decoder block also attends to the spec encoder's token outputs (the spec
+    /// memory), not only to the pooled spec token. Off in checkpoints written before it.
+    #[serde(default)]
+    pub memory: bool,
 }
 
 /// The spec encoder's kind.
@@ -118,6 +122,7 @@ impl Default for Config {
             dropout: 0.1,
             max_steps: 31,
             max_spec_tokens: DEFAULT_TOKENS,
+            memory: false,
         }
     }
 }
@@ -127,6 +132,7 @@ impl Config {
     pub fn pact() -> Self {
         Config {
             spec: false,
+            memory: false,
             ..Config::default()
         }
     }
@@ -172,6 +178,13 @@ impl Config {
                 "n_heads",
                 self.n_heads.to_string(),
                 format!("must divide model.d_model = {}", self.d_model),
+            );
+        }
+        if self.memory && !self.spec {
+            return bad(
+                "memory",
+                "true".into(),
+                "the spec memory is PASTEL's: PACT reads no spec".into(),
             );
         }
         if !(self.dropout.is_finite() && (0.0..1.0).contains(&self.dropout)) {
@@ -386,11 +399,12 @@ impl Attention {
     }
 }
 
-/// The tail both attentions share: `scores` `(b, h, n, n)` (unscaled q·k) masked where `mask`
-/// is true, scaled by 1/√dk, softmax over the keys, dropout on the weights, times the values
-/// `v` `(b, h, n, dk)`, heads merged back → `(b, n, h · dk)`.
+/// The tail every attention shares: `scores` `(b, h, n, m)` (unscaled q·k) masked where `mask`
+/// is true, scaled by 1/√dk, softmax over the `m` keys, dropout on the weights, times the
+/// values `v` `(b, h, m, dk)`, heads merged back → `(b, n, h · dk)`.
 fn attend(scores: Tensor<4>, mask: Tensor<4, Bool>, v: Tensor<4>, drop: &Dropout) -> Tensor<3> {
-    let [b, h, n, dk] = v.dims();
+    let [b, h, n, _] = scores.dims();
+    let dk = v.dims()[3];
     let scores = scores
         .div_scalar((dk as f32).sqrt())
         .mask_fill(mask, MASKED);
@@ -427,13 +441,71 @@ impl Mlp {
     }
 }
 
-/// A pre-LayerNorm transformer block: `x + attn(ln(x))`, then `x + mlp(ln(x))`.
+/// Attention from the decoder's tokens to the spec memory (the encoder's token outputs): each
+/// token's query reads every real spec token. Not causal: the whole spec is known before the
+/// first step, so its keys and values are computed once per spec and cached.
+#[derive(Module, Debug)]
+pub struct MemoryAttention {
+    /// `(d, d)`: the decoder token → its query.
+    pub query: Linear,
+    /// `(d, 2d)`: a spec token → its key, then its value.
+    pub kv: Linear,
+    /// `(d, d)`: back to the residual stream.
+    pub proj: Linear,
+    /// On the attention weights.
+    pub attn_drop: Dropout,
+    /// On the output.
+    pub resid_drop: Dropout,
+    /// Heads.
+    pub n_heads: usize,
+}
+
+impl MemoryAttention {
+    fn new(init: &mut Init, c: &Config) -> Self {
+        let d = c.d_model;
+        let residual_std = STD / (2.0 * c.n_layers.max(1) as f32).sqrt();
+        MemoryAttention {
+            query: init.linear(d, d, STD),
+            kv: init.linear(d, 2 * d, STD),
+            proj: init.linear(d, d, residual_std),
+            attn_drop: dropout(c.dropout),
+            resid_drop: dropout(c.dropout),
+            n_heads: c.n_heads,
+        }
+    }
+
+    /// `x` `(b, n, d)`, `memory` `(b, s, d)`, `mask` `(b, heads, n, s)` true on padding →
+    /// `(b, n, d)`.
+    pub fn forward(&self, x: Tensor<3>, memory: Tensor<3>, mask: Tensor<4, Bool>) -> Tensor<3> {
+        let [b, n, d] = x.dims();
+        let s = memory.dims()[1];
+        let (h, dk) = (self.n_heads, d / self.n_heads);
+        let q = self.query.forward(x).reshape([b, n, h, dk]).swap_dims(1, 2); // (b, h, n, dk)
+        let kv = self.kv.forward(memory).reshape([b, s, 2, h, dk]); // (b, s, 2, h, dk)
+        let part = |i: usize| {
+            kv.clone()
+                .narrow(2, i, 1)
+                .reshape([b, s, h, dk])
+                .swap_dims(1, 2) // (b, h, s, dk)
+        };
+        let scores = q.matmul(part(0).transpose()); // (b, h, n, s)
+        let y = attend(scores, mask, part(1), &self.attn_drop); // (b, n, d)
+        self.resid_drop.forward(self.proj.forward(y))
+    }
+}
+
+/// A pre-LayerNorm transformer block: `x + attn(ln(x))`, then (a decoder block of a model with
+/// a spec memory) `x + memory(ln(x))`, then `x + mlp(ln(x))`.
 #[derive(Module, Debug)]
 pub struct Block {
     /// Before attention.
     pub ln_1: LayerNorm,
     /// Self-attention.
     pub attn: Attention,
+    /// Before the memory attention (with a spec memory).
+    pub ln_m: Option<LayerNorm>,
+    /// Attention to the spec memory (with a spec memory).
+    pub memory: Option<MemoryAttention>,
     /// Before the MLP.
     pub ln_2: LayerNorm,
     /// Feed-forward.
@@ -441,18 +513,39 @@ pub struct Block {
 }
 
 impl Block {
-    fn new(init: &mut Init, c: &Config) -> Self {
+    /// A block; `memory` adds the attention to the spec memory (drawn after the
+    /// self-attention, so a model without it draws the same weights as before it existed).
+    fn new(init: &mut Init, c: &Config, memory: bool) -> Self {
+        let ln_1 = init.layer_norm(c.d_model);
+        let attn = Attention::new(init, c);
+        let (ln_m, memory) = if memory {
+            let ln = init.layer_norm(c.d_model);
+            (Some(ln), Some(MemoryAttention::new(init, c)))
+        } else {
+            (None, None)
+        };
         Block {
-            ln_1: init.layer_norm(c.d_model),
-            attn: Attention::new(init, c),
+            ln_1,
+            attn,
+            ln_m,
+            memory,
             ln_2: init.layer_norm(c.d_model),
             mlp: Mlp::new(init, c),
         }
     }
 
-    /// `(b, n, d)` with `mask` `(b, heads, n, n)` → `(b, n, d)`.
-    pub fn forward(&self, x: Tensor<3>, mask: Tensor<4, Bool>) -> Tensor<3> {
-        let x = x.clone() + self.attn.forward(self.ln_1.forward(x), mask);
+    /// `(b, n, d)` with `mask` `(b, heads, n, n)`, and for a block with a memory attention the
+    /// spec memory `(b, s, d)` with its padding mask `(b, heads, n, s)` → `(b, n, d)`.
+    pub fn forward(
+        &self,
+        x: Tensor<3>,
+        mask: Tensor<4, Bool>,
+        memory: Option<(&Tensor<3>, &Tensor<4, Bool>)>,
+    ) -> Tensor<3> {
+        let mut x = x.clone() + self.attn.forward(self.ln_1.forward(x), mask);
+        if let (Some(ln), Some(attn), Some((m, pad))) = (&self.ln_m, &self.memory, memory) {
+            x = x.clone() + attn.forward(ln.forward(x), m.clone(), pad.clone());
+        }
         x.clone() + self.mlp.forward(self.ln_2.forward(x))
     }
 }
@@ -489,9 +582,9 @@ impl SpecEncoder {
             pos: init.matrix(c.max_spec_tokens, d, STD),
             drop: dropout(c.dropout),
             blocks: match c.encoder {
-                Encoder::Transformer => {
-                    (0..c.encoder_layers).map(|_| Block::new(init, c)).collect()
-                }
+                Encoder::Transformer => (0..c.encoder_layers)
+                    .map(|_| Block::new(init, c, false))
+                    .collect(),
                 Encoder::Gcn => Vec::new(),
             },
             graph: match c.encoder {
@@ -507,8 +600,8 @@ impl SpecEncoder {
         }
     }
 
-    /// A batch of specs → `(b, d)`.
-    pub fn forward(&self, spec: &SpecBatch) -> Tensor<2> {
+    /// A batch of specs → its embedding `(b, d)` and memory `(b, s, d)`.
+    pub fn forward(&self, spec: &SpecBatch) -> Encoded {
         let (tokens, pad) = (spec.tokens.clone(), spec.pad.clone());
         let [b, s, _] = tokens.dims();
         let device = tokens.device();
@@ -521,18 +614,37 @@ impl SpecEncoder {
             .reshape([b, 1, 1, s])
             .expand([b, self.n_heads, s, s]);
         for block in &self.blocks {
-            x = block.forward(x, mask.clone());
+            x = block.forward(x, mask.clone(), None);
         }
         for layer in &self.graph {
             x = layer.forward(x, spec.adjacency.clone());
         }
-        let x = self.ln.forward(x);
+        let x = self.ln.forward(x); // (b, s, d): the memory
         // Mean over the real tokens.
-        let keep = Tensor::<2>::ones([b, s], &device).mask_fill(pad, 0.0); // (b, s)
+        let keep = Tensor::<2>::ones([b, s], &device).mask_fill(pad.clone(), 0.0); // (b, s)
         let count = keep.clone().sum_dim(1).clamp_min(1.0); // (b, 1)
-        let pooled = (x * keep.reshape([b, s, 1])).sum_dim(1).reshape([b, d]) / count; // (b, d)
-        self.out.forward(gelu(self.fc.forward(pooled)))
+        let pooled = (x.clone() * keep.reshape([b, s, 1]))
+            .sum_dim(1)
+            .reshape([b, d])
+            / count; // (b, d)
+        Encoded {
+            embedding: self.out.forward(gelu(self.fc.forward(pooled))),
+            memory: x,
+            pad,
+        }
     }
+}
+
+/// A batch of specs as the decoder reads them: the pooled embedding (the per-step spec token)
+/// and the memory (every token's output, for a model with [`Config::memory`]).
+#[derive(Clone, Debug)]
+pub struct Encoded {
+    /// `(b, d)`.
+    pub embedding: Tensor<2>,
+    /// `(b, s, d)`: the encoder's output at each token (padding rows included, masked).
+    pub memory: Tensor<3>,
+    /// `(b, s)`: true on padding.
+    pub pad: Tensor<2, Bool>,
 }
 
 /// One residual graph convolution: `x + proj(GELU(Â · fc(LN(x))))`, `Â` the normalised
@@ -723,7 +835,9 @@ impl Model {
             pos_token: init.matrix(n_tokens, d, STD),
             pos_step: init.matrix(c.max_steps, d, STD),
             drop: dropout(c.dropout),
-            blocks: (0..c.n_layers).map(|_| Block::new(&mut init, c)).collect(),
+            blocks: (0..c.n_layers)
+                .map(|_| Block::new(&mut init, c, c.memory))
+                .collect(),
             ln_f: init.layer_norm(d),
             spec_encoder: c.spec.then(|| SpecEncoder::new(&mut init, c)),
             cross: c.spec.then(|| CrossAttention::new(&mut init, c)),
@@ -770,8 +884,8 @@ impl Model {
         a * self.action_scale.val().unsqueeze::<3>() + self.action_mean.val().unsqueeze::<3>()
     }
 
-    /// The spec embedding `(b, d)` of `spec`, or `None` for PACT.
-    pub fn encode_spec(&self, spec: &SpecBatch) -> Option<Tensor<2>> {
+    /// The spec embedding and memory of `spec`, or `None` for PACT.
+    pub fn encode_spec(&self, spec: &SpecBatch) -> Option<Encoded> {
         self.spec_encoder.as_ref().map(|e| e.forward(spec))
     }
 
@@ -810,7 +924,7 @@ impl Model {
         self.decode(&input.states, &input.actions, self.encode_spec(spec))
     }
 
-    /// The decoder (and cross-attention) given the spec embedding `spec` `(b, d)` (PASTEL).
+    /// The decoder (and cross-attention) given the encoded specs (PASTEL).
     ///
     /// # Errors
     /// As [`Model::forward`]; also a PASTEL model without `spec`.
@@ -818,7 +932,7 @@ impl Model {
         &self,
         states: &Tensor<3>,
         actions: &Tensor<3>,
-        spec: Option<Tensor<2>>,
+        encoded: Option<Encoded>,
     ) -> Result<Output, Error> {
         let [b, t, sd] = states.dims();
         let [ab, at, ad] = actions.dims();
@@ -839,6 +953,7 @@ impl Model {
                 ),
             ));
         }
+        let spec = encoded.as_ref().map(|e| e.embedding.clone());
         if self.is_pastel() && spec.as_ref().is_none_or(|e| e.dims()[0] != b) {
             return Err(Error::shape(
                 "spec embedding",
@@ -869,8 +984,18 @@ impl Model {
         let pos_token = self.pos_token.val().narrow(0, 0, n).unsqueeze::<3>(); // (1, n, d)
         let mut x = self.drop.forward(x + pos_token + pos_step);
         let mask = expand_mask(causal_mask(n, &x.device()), b, self.n_heads);
+        // Every token sees every real spec token.
+        let memory = encoded.as_ref().map(|e| {
+            let s = e.memory.dims()[1];
+            let pad = e
+                .pad
+                .clone()
+                .reshape([b, 1, 1, s])
+                .expand([b, self.n_heads, n, s]);
+            (e.memory.clone(), pad)
+        });
         for block in &self.blocks {
-            x = block.forward(x, mask.clone());
+            x = block.forward(x, mask.clone(), memory.as_ref().map(|(m, p)| (m, p)));
         }
         let h = self.ln_f.forward(x); // (b, n, d)
         let (z, cross) = match (&self.cross, &self.ln_cross, &spec) {

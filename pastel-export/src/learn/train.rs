@@ -294,6 +294,9 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     // Data, split by trajectory; DAgger's records (all for training) after the files'.
     let mut data = with_dagger(&settings, out, 0)?;
     let scenario = Scenario::from_toml(&data.scenario_text)?;
+    // Evaluated: the specs trained on, then any task family held out of the data (logged
+    // beside them, never used to pick the best checkpoint).
+    let evaluated_names = scenario.with_held_out(&data.spec_names);
     let base = data.examples.len();
     let (mut train, heldout) = batch::split(base, settings.heldout, settings.seed);
     if train.is_empty() {
@@ -353,7 +356,7 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     }
     let log_path = out.join("log.csv");
     if !log_path.exists() {
-        write_atomic(&log_path, &log_header(&data.spec_names))?;
+        write_atomic(&log_path, &log_header(&evaluated_names))?;
     }
 
     // The loop.
@@ -425,7 +428,7 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
             Some(evaluate::evaluate(
                 &model,
                 &scenario,
-                &data.spec_names,
+                &evaluated_names,
                 &options,
             )?)
         } else {
@@ -435,8 +438,10 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
         let epoch = meta.epoch + 1;
         meta.epoch += 1;
         meta.batch_in_epoch = 0;
+        // The best checkpoint is chosen on the specs trained on, never on a held-out family.
         let better = report
             .as_ref()
+            .map(|r| r.first(data.spec_names.len()))
             .map(|r| [r.mean_satisfaction(), r.mean_robustness()])
             .filter(|s| {
                 meta.best
@@ -465,6 +470,7 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
                 heldout_spec: held_spec,
                 seconds: elapsed,
                 report: report.as_ref(),
+                trained: data.spec_names.len(),
             },
         )?;
         say(
@@ -907,6 +913,8 @@ struct LogRow<'a> {
     heldout_spec: Option<f64>,
     seconds: f64,
     report: Option<&'a Report>,
+    /// The report's first `trained` specs are trained on; `sat_mean` is theirs.
+    trained: usize,
 }
 
 fn log_header(spec_names: &[String]) -> String {
@@ -943,7 +951,7 @@ fn append_log(path: &Path, row: &LogRow) -> Result<(), Error> {
                     s.invariant_violations
                 ));
             }
-            line.push_str(&format!(",{:.4}", r.mean_satisfaction()));
+            line.push_str(&format!(",{:.4}", r.first(row.trained).mean_satisfaction()));
         }
         None => {
             let header = fs::read_to_string(path).map_err(io(path))?;

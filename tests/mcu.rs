@@ -441,6 +441,7 @@ fn tiny_model() -> Vec<u8> {
             action_mean: [0.0, 0.0],
             action_scale: [0.3, 0.3],
         },
+        memory: false,
     };
     let owned: Vec<(String, Vec<f32>)> = header
         .layout()

@@ -199,6 +199,12 @@ fn put_block(out: &mut Tensors, prefix: &str, b: &Block) {
     put_norm(out, &format!("{prefix}.ln_1"), &b.ln_1);
     put_linear(out, &format!("{prefix}.attn.qkv"), &b.attn.qkv);
     put_linear(out, &format!("{prefix}.attn.proj"), &b.attn.proj);
+    if let (Some(ln), Some(m)) = (&b.ln_m, &b.memory) {
+        put_norm(out, &format!("{prefix}.ln_m"), ln);
+        put_linear(out, &format!("{prefix}.memory.query"), &m.query);
+        put_linear(out, &format!("{prefix}.memory.kv"), &m.kv);
+        put_linear(out, &format!("{prefix}.memory.proj"), &m.proj);
+    }
     put_norm(out, &format!("{prefix}.ln_2"), &b.ln_2);
     put_linear(out, &format!("{prefix}.mlp.fc"), &b.mlp.fc);
     put_linear(out, &format!("{prefix}.mlp.proj"), &b.mlp.proj);
@@ -286,6 +292,7 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
         channels: on(CHANNELS.len()),
         layer_norm_eps: LAYER_NORM_EPS,
         norm: normalization(model),
+        memory: pastel && c.memory,
     }
 }
 
@@ -295,7 +302,6 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
 /// [`Error::Weights`] when the writer refuses it (a NaN weight, a shape the header does not
 /// imply).
 pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
-    exportable(meta)?;
     let all = tensors(model);
     let refs: Vec<(&str, &[f32])> = all.iter().map(|(n, (_, v))| (n.as_str(), &v[..])).collect();
     weights::write(&header(model, meta), &refs).map_err(Error::Weights)
@@ -303,19 +309,6 @@ pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
 
 // ---------------------------------------------------------------------------------------------
 // The graph builder.
-
-/// What the files can hold: not yet a decoder that reads the spec memory.
-fn exportable(meta: &Meta) -> Result<(), Error> {
-    if meta.model.memory {
-        return Err(Error::setting_value(
-            "model.memory",
-            "true",
-            "the runtime's files do not hold a decoder with a spec memory yet: export a \
-             model trained without --memory",
-        ));
-    }
-    Ok(())
-}
 
 fn attr_int(name: &str, i: i64) -> AttributeProto {
     AttributeProto {
@@ -603,6 +596,8 @@ struct Shape {
     rows: usize,
     per_step: usize,
     pastel: bool,
+    /// Rows of the spec memory (`max_spec_tokens` with one, else 0).
+    memory: usize,
 }
 
 fn shape(model: &Model, meta: &Meta) -> Shape {
@@ -615,6 +610,11 @@ fn shape(model: &Model, meta: &Meta) -> Shape {
         rows: c.max_steps * c.tokens_per_step(),
         per_step: c.tokens_per_step(),
         pastel: model.is_pastel(),
+        memory: if model.is_pastel() && c.memory {
+            c.max_spec_tokens
+        } else {
+            0
+        },
     }
 }
 
@@ -643,7 +643,6 @@ fn metadata(model: &Model, meta: &Meta, s: &Shape) -> Vec<(String, String)> {
 /// # Errors
 /// [`Error::Weight`] when a weight is NaN or infinite.
 pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
-    exportable(meta)?;
     let weights = tensors(model);
     let s = shape(model, meta);
     let norm = normalization(model);
@@ -726,6 +725,12 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     let x = g.binary("Add", "token.with_pos_token", &tok, &pos_tok);
     let mut x = g.binary("Add", "token.input", &x, &pos_st); // (1, d)
 
+    // With a spec memory: which of its rows are real.
+    let memory_visible = (s.memory > 0).then(|| {
+        let blocked = g.reshape("memory.padding", "spec_padding", &[1, 1, s.memory as i64]);
+        g.op("Not", "memory.visible", &[&blocked], vec![]) // (1, 1, S)
+    });
+
     // The decoder blocks, each reading and writing its rows of the cache.
     let index = |g: &mut Graph, i: usize| g.i64s(&format!("const.index{i}"), &[], vec![i as i64]);
     let mut presents = Vec::with_capacity(s.layers);
@@ -764,6 +769,22 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
         let y = g.reshape(&format!("{p}.attn.merged"), &y, &[1, d as i64]);
         let y = g.linear(&format!("{p}.attn.proj"), &y);
         x = g.binary("Add", &format!("{p}.attn.residual"), &x, &y);
+        if s.memory > 0 {
+            // Every real spec token's key and value, from the spec graph.
+            let visible = memory_visible.as_deref().unwrap_or_default();
+            let hn = g.layer_norm(&format!("{p}.ln_m"), &x);
+            let q = g.linear(&format!("{p}.memory.query"), &hn); // (1, d)
+            let q = g.reshape(&format!("{p}.memory.q"), &q, &[h as i64, 1, dk as i64]);
+            let mem = g.gather(&format!("{p}.memory.kv"), "memory_key_values", &li, 0); // (2, H, S, dk)
+            let k = g.gather(&format!("{p}.memory.k"), &mem, &i0, 0); // (H, S, dk)
+            let v = g.gather(&format!("{p}.memory.v"), &mem, &i1, 0);
+            let k_t = g.transpose(&format!("{p}.memory.k_t"), &k, &[0, 2, 1]); // (H, dk, S)
+            let y = g.attend(&format!("{p}.memory"), &q, &k_t, &v, visible, dk); // (H, 1, dk)
+            let y = g.transpose(&format!("{p}.memory.heads"), &y, &[1, 0, 2]);
+            let y = g.reshape(&format!("{p}.memory.merged"), &y, &[1, d as i64]);
+            let y = g.linear(&format!("{p}.memory.proj"), &y);
+            x = g.binary("Add", &format!("{p}.memory.residual"), &x, &y);
+        }
         let hn = g.layer_norm(&format!("{p}.ln_2"), &x);
         let m = g.mlp(&format!("{p}.mlp"), &hn);
         x = g.binary("Add", &format!("{p}.mlp.residual"), &x, &m);
@@ -859,6 +880,11 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     if s.pastel {
         inputs.push(value_info("spec_embedding", DataType::Float, &[1, d]));
     }
+    if s.memory > 0 {
+        let memory = [s.layers, 2, h, s.memory, dk];
+        inputs.push(value_info("memory_key_values", DataType::Float, &memory));
+        inputs.push(value_info("spec_padding", DataType::Bool, &[1, s.memory]));
+    }
     inputs.push(value_info("past_key_values", DataType::Float, &cache));
     if s.pastel {
         inputs.push(value_info("past_cross", DataType::Float, &cross));
@@ -878,7 +904,6 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
 /// # Errors
 /// [`Error::Weight`] when a weight is NaN or infinite.
 pub fn spec_graph(model: &Model, meta: &Meta) -> Result<Option<ModelProto>, Error> {
-    exportable(meta)?;
     let Some(encoder) = &model.spec_encoder else {
         return Ok(None);
     };
@@ -932,6 +957,33 @@ pub fn spec_graph(model: &Model, meta: &Meta) -> Result<Option<ModelProto>, Erro
         x = g.binary("Add", &format!("{p}.residual"), &x, &m);
     }
     let x = g.layer_norm("spec.ln", &x);
+    // With a spec memory: each decoder block's keys and values of every token, once per spec.
+    if sh.memory > 0 {
+        let mut layers = Vec::with_capacity(sh.layers);
+        for l in 0..sh.layers {
+            let p = format!("layer{l}.memory");
+            let kv = g.linear(&format!("{p}.kv"), &x); // (1, S, 2d)
+            let kv = g.reshape(
+                &format!("{p}.kv_heads"),
+                &kv,
+                &[1, s as i64, 2, h as i64, dk as i64],
+            );
+            let kv = g.transpose(&format!("{p}.kv_split"), &kv, &[2, 0, 3, 1, 4]); // (2, 1, H, S, dk)
+            let kv = g.reshape(
+                &format!("{p}.kv_rows"),
+                &kv,
+                &[1, 2, h as i64, s as i64, dk as i64],
+            );
+            layers.push(kv);
+        }
+        let refs: Vec<&str> = layers.iter().map(String::as_str).collect();
+        g.op(
+            "Concat",
+            "memory_key_values",
+            &refs,
+            vec![attr_int("axis", 0)],
+        );
+    }
     // The mean over the real tokens.
     let real = g.op("Not", "spec.real", &["spec_padding"], vec![]);
     let keep = g.op(
@@ -970,7 +1022,11 @@ pub fn spec_graph(model: &Model, meta: &Meta) -> Result<Option<ModelProto>, Erro
     if gcn {
         inputs.push(value_info("spec_adjacency", DataType::Float, &[1, s, s]));
     }
-    let outputs = vec![value_info("spec_embedding", DataType::Float, &[1, d])];
+    let mut outputs = vec![value_info("spec_embedding", DataType::Float, &[1, d])];
+    if sh.memory > 0 {
+        let memory = [sh.layers, 2, h, s, dk];
+        outputs.push(value_info("memory_key_values", DataType::Float, &memory));
+    }
     let meta_props = metadata(model, meta, &sh);
     g.finish("pastel.spec_encoder", inputs, outputs, meta_props)
         .map(Some)

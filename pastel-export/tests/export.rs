@@ -47,6 +47,14 @@ fn tiny(spec: bool, encoder: Encoder) -> Config {
     }
 }
 
+/// PASTEL whose decoder blocks also attend to the spec memory.
+fn tiny_memory(encoder: Encoder) -> Config {
+    Config {
+        memory: true,
+        ..tiny(true, encoder)
+    }
+}
+
 fn meta(config: &Config, norm: &Normalization) -> Meta {
     Meta {
         format: FORMAT.into(),
@@ -335,12 +343,19 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
 
 #[test]
 fn tiny_random_models_decode_step_by_step_as_burn_forwards() {
-    for (spec, encoder, label) in [
-        (true, Encoder::Transformer, "tiny PASTEL"),
-        (true, Encoder::Gcn, "tiny PASTEL (graph encoder)"),
-        (false, Encoder::Transformer, "tiny PACT"),
+    for (config, label) in [
+        (tiny(true, Encoder::Transformer), "tiny PASTEL"),
+        (tiny(true, Encoder::Gcn), "tiny PASTEL (graph encoder)"),
+        (tiny(false, Encoder::Transformer), "tiny PACT"),
+        (
+            tiny_memory(Encoder::Transformer),
+            "tiny PASTEL with a spec memory",
+        ),
+        (
+            tiny_memory(Encoder::Gcn),
+            "tiny PASTEL with a spec memory (graph encoder)",
+        ),
     ] {
-        let config = tiny(spec, encoder);
         let model = scrambled(&config, 11);
         parity(&model, &meta(&config, &norm()), label);
     }
@@ -380,12 +395,12 @@ fn committed_models_decode_step_by_step_as_burn_forwards_and_match_their_files()
 #[test]
 fn the_weight_file_holds_exactly_the_models_tensors() {
     let device = Device::flex();
-    for (spec, encoder) in [
-        (true, Encoder::Transformer),
-        (true, Encoder::Gcn),
-        (false, Encoder::Transformer),
+    for config in [
+        tiny(true, Encoder::Transformer),
+        tiny(true, Encoder::Gcn),
+        tiny(false, Encoder::Transformer),
+        tiny_memory(Encoder::Transformer),
     ] {
-        let config = tiny(spec, encoder);
         let model = Model::new(&config, &norm(), 3, &device).unwrap();
         let meta = meta(&config, &norm());
         let bytes = export::weight_file(&model, &meta).unwrap();
@@ -406,38 +421,47 @@ fn the_weight_file_holds_exactly_the_models_tensors() {
 #[test]
 fn every_onnx_node_and_initializer_is_named_and_used() {
     let device = Device::flex();
-    let config = tiny(true, Encoder::Transformer);
-    let model = Model::new(&config, &norm(), 5, &device).unwrap();
-    let meta = meta(&config, &norm());
-    for graph in [
-        export::decode_graph(&model, &meta).unwrap(),
-        export::spec_graph(&model, &meta).unwrap().unwrap(),
+    for config in [
+        tiny(true, Encoder::Transformer),
+        tiny_memory(Encoder::Transformer),
     ] {
-        let g = graph.graph.unwrap();
-        let read: std::collections::HashSet<&str> = g
-            .node
-            .iter()
-            .flat_map(|n| n.input.iter().map(String::as_str))
-            .collect();
-        for init in &g.initializer {
+        let model = Model::new(&config, &norm(), 5, &device).unwrap();
+        let meta = meta(&config, &norm());
+        for graph in [
+            export::decode_graph(&model, &meta).unwrap(),
+            export::spec_graph(&model, &meta).unwrap().unwrap(),
+        ] {
+            let g = graph.graph.unwrap();
+            let read: std::collections::HashSet<&str> = g
+                .node
+                .iter()
+                .flat_map(|n| n.input.iter().map(String::as_str))
+                .collect();
+            for init in &g.initializer {
+                assert!(
+                    read.contains(init.name.as_str()),
+                    "initializer {} is never read",
+                    init.name
+                );
+            }
+            let mut names = std::collections::HashSet::new();
+            for n in &g.node {
+                assert!(
+                    !n.name.is_empty(),
+                    "a node of type {} has no name",
+                    n.op_type
+                );
+                assert!(names.insert(n.name.clone()), "node name {} twice", n.name);
+            }
             assert!(
-                read.contains(init.name.as_str()),
-                "initializer {} is never read",
-                init.name
+                names.contains("layer1.attn.softmax") || names.contains("spec.layer1.attn.softmax")
             );
+            if config.memory {
+                assert!(
+                    names.contains("layer1.memory.softmax") || names.contains("memory_key_values")
+                );
+            }
         }
-        let mut names = std::collections::HashSet::new();
-        for n in &g.node {
-            assert!(
-                !n.name.is_empty(),
-                "a node of type {} has no name",
-                n.op_type
-            );
-            assert!(names.insert(n.name.clone()), "node name {} twice", n.name);
-        }
-        assert!(
-            names.contains("layer1.attn.softmax") || names.contains("spec.layer1.attn.softmax")
-        );
     }
 }
 

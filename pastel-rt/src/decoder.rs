@@ -55,6 +55,11 @@ pub enum DecodeError {
     NoSpec,
     /// A spec embedding of the wrong length or with a NaN or infinity.
     BadSpec,
+    /// A model with a spec memory was given an embedding alone
+    /// ([`Decoder::set_spec_memory`] takes both), or a model without one a memory, or a memory
+    /// of no rows, more rows than the model's `max_spec_tokens`, a length that is not a whole
+    /// number of `d_model` rows, or a NaN or infinity.
+    BadMemory,
     /// [`Decoder::step_observed`]'s attention buffer is shorter than the token's position + 1.
     AttentionBuffer {
         /// Weights the token has (its position + 1).
@@ -81,6 +86,12 @@ impl core::fmt::Display for DecodeError {
             DecodeError::BadSpec => write!(
                 f,
                 "the spec embedding has the wrong length or a NaN or infinity"
+            ),
+            DecodeError::BadMemory => write!(
+                f,
+                "the spec memory is missing (a model with one needs Decoder::set_spec_memory), \
+                 not wanted (a model without one), or not 1..=max_spec_tokens finite rows of \
+                 d_model values"
             ),
             DecodeError::AttentionBuffer { needed } => write!(
                 f,
@@ -145,10 +156,14 @@ struct Index {
     cross: usize,
     /// `action_head.weight`.
     heads: usize,
+    /// `layer0.ln_m.weight` (with a spec memory).
+    memory: usize,
 }
 
 /// Tensors per decoder block, in the layout's order.
 const BLOCK: usize = 12;
+/// Tensors of a block's attention to the spec memory (after the heads, layer by layer).
+const MEMORY: usize = 8;
 
 impl Index {
     fn of(h: &Header) -> Self {
@@ -172,6 +187,7 @@ impl Index {
             ln_f,
             cross,
             heads,
+            memory: heads + 4,
         }
     }
 }
@@ -212,6 +228,32 @@ impl<'w> Decoder<'w> {
     /// [`DecodeError::NoSpec`] for PACT, [`DecodeError::BadSpec`] for an embedding of the
     /// wrong length or not finite, [`DecodeError::CacheMismatch`].
     pub fn set_spec(&self, cache: &mut KvCache<'_>, embedding: &[f32]) -> Result<(), DecodeError> {
+        self.set_spec_and_memory(cache, embedding, None)
+    }
+
+    /// [`Decoder::set_spec`] for a model with a spec memory: the embedding and the memory, the
+    /// spec encoder's output at each of the spec's `n` tokens (`n × d_model` values, what
+    /// [`spec_encoder::encode_memory`] writes). Each block's keys and values of the memory are
+    /// computed here, once per spec.
+    ///
+    /// # Errors
+    /// As [`Decoder::set_spec`], and [`DecodeError::BadMemory`] for a memory out of shape or
+    /// not finite, or a model without a memory.
+    pub fn set_spec_memory(
+        &self,
+        cache: &mut KvCache<'_>,
+        embedding: &[f32],
+        memory: &[f32],
+    ) -> Result<(), DecodeError> {
+        self.set_spec_and_memory(cache, embedding, Some(memory))
+    }
+
+    fn set_spec_and_memory(
+        &self,
+        cache: &mut KvCache<'_>,
+        embedding: &[f32],
+        memory: Option<&[f32]>,
+    ) -> Result<(), DecodeError> {
         let p = self.parts;
         if cache.parts != p {
             return Err(DecodeError::CacheMismatch);
@@ -222,7 +264,26 @@ impl<'w> Decoder<'w> {
         if embedding.len() != p.d || !embedding.iter().all(|v| v.is_finite()) {
             return Err(DecodeError::BadSpec);
         }
+        let rows = match memory {
+            Some(m) if p.spec_rows > 0 => m.len() / p.d,
+            None if p.spec_rows == 0 => 0,
+            _ => return Err(DecodeError::BadMemory),
+        };
+        if let Some(m) = memory
+            && (rows == 0
+                || rows > p.spec_rows
+                || rows * p.d != m.len()
+                || !m.iter().all(|v| v.is_finite()))
+        {
+            return Err(DecodeError::BadMemory);
+        }
         cache.reset();
+        if let Some(m) = memory {
+            // The scratch's first 2d values hold one token's key and value on the way.
+            let (head, scratch) = cache.buf.split_at_mut(p.scratch_at);
+            self.fill_memory(head, m, &mut scratch[..2 * p.d]);
+            cache.memory_len = rows;
+        }
         let (spec, query) = cache.buf[p.spec_at..p.spec_at + 2 * p.d].split_at_mut(p.d);
         spec.copy_from_slice(embedding);
         // The cross-attention's query depends on the spec alone: once per sequence.
@@ -230,6 +291,26 @@ impl<'w> Decoder<'w> {
         dense(query, spec, self.t(c), self.t(c + 1));
         cache.has_spec = true;
         Ok(())
+    }
+
+    /// Each block's keys and values of the spec memory `rows` (`n × d`) into `caches`, through
+    /// `kv` (2d values).
+    fn fill_memory(&self, caches: &mut [f32], rows: &[f32], kv: &mut [f32]) {
+        let p = self.parts;
+        let hd = p.head_dim;
+        for layer in 0..p.layers {
+            let m = self.index.memory + MEMORY * layer;
+            for (j, row) in rows.chunks_exact(p.d).enumerate() {
+                dense(kv, row, self.t(m + 4), self.t(m + 5));
+                for head in 0..p.heads {
+                    for which in 0..2 {
+                        let at = p.memory(layer, which, head, j);
+                        let from = which * p.d + head * hd;
+                        caches[at..at + hd].copy_from_slice(&kv[from..from + hd]);
+                    }
+                }
+            }
+        }
     }
 
     /// Encodes `tokens` with the model's own spec encoder, on board, and sets the embedding
@@ -298,7 +379,11 @@ impl<'w> Decoder<'w> {
         let embedding = &mut head[p.spec_at..p.spec_at + p.d];
         let (features, work) = work.split_at_mut(n * f);
         let (graph, work) = work.split_at_mut(if gcn { n * n } else { 0 });
-        let scratch = &mut work[..spec_encoder::scratch_len(h)];
+        let (scratch, work) = work.split_at_mut(spec_encoder::scratch_len(h));
+        // With a memory: the encoder's token outputs, then one token's key and value.
+        let memory = p.spec_rows > 0;
+        let (rows, work) = work.split_at_mut(if memory { n * p.d } else { 0 });
+        let kv = &mut work[..if memory { 2 * p.d } else { 0 }];
         let encoded = spec_encoder::features(tokens.as_slice(), scale, features)
             .and_then(|()| {
                 if gcn {
@@ -309,9 +394,27 @@ impl<'w> Decoder<'w> {
             })
             .and_then(|()| {
                 let graph = if gcn { Some(&*graph) } else { None };
-                spec_encoder::encode(&self.weights, features, graph, scratch, embedding)
+                if memory {
+                    spec_encoder::encode_memory(
+                        &self.weights,
+                        features,
+                        graph,
+                        scratch,
+                        embedding,
+                        rows,
+                    )
+                } else {
+                    spec_encoder::encode(&self.weights, features, graph, scratch, embedding)
+                }
             });
         encoded.map_err(LoadSpecError::Encode)?;
+        if memory {
+            if !rows.iter().all(|v| v.is_finite()) {
+                return Err(LoadSpecError::Decode(DecodeError::BadMemory));
+            }
+            self.fill_memory(head, rows, kv);
+            cache.memory_len = n;
+        }
         let (spec, query) = cache.buf[p.spec_at..p.spec_at + 2 * p.d].split_at_mut(p.d);
         if !spec.iter().all(|v| v.is_finite()) {
             return Err(LoadSpecError::Decode(DecodeError::BadSpec));
@@ -377,6 +480,7 @@ impl<'w> Decoder<'w> {
             return Err(DecodeError::NonFinite);
         }
         let (d, eps) = (p.d, h.layer_norm_eps);
+        let cache_memory_len = cache.memory_len;
         let (caches, scratch) = cache.buf.split_at_mut(p.scratch_at);
         let (x, rest) = scratch.split_at_mut(d);
         let (xn, rest) = rest.split_at_mut(d);
@@ -384,7 +488,7 @@ impl<'w> Decoder<'w> {
         let (z, rest) = rest.split_at_mut(d);
         let (qkv, rest) = rest.split_at_mut(3 * d);
         let (hidden, rest) = rest.split_at_mut(4 * d);
-        let scores = &mut rest[..p.rows];
+        let scores = &mut rest[..p.rows.max(p.spec_rows)];
 
         // The token's embedding and its positions.
         let n = &h.norm;
@@ -448,6 +552,28 @@ impl<'w> Decoder<'w> {
             }
             dense(z, y, self.t(w + 4), self.t(w + 5));
             add(x, z);
+            if p.spec_rows > 0 {
+                // Every real spec token's key and value, written once per spec.
+                let m = self.index.memory + MEMORY * layer;
+                let rows = cache_memory_len;
+                layer_norm(xn, x, self.t(m), self.t(m + 1), eps);
+                let q = &mut qkv[..d];
+                dense(q, xn, self.t(m + 2), self.t(m + 3));
+                for head in 0..p.heads {
+                    let hd = p.head_dim;
+                    let (k, v) = (p.memory(layer, 0, head, 0), p.memory(layer, 1, head, 0));
+                    attend(
+                        &mut y[head * hd..(head + 1) * hd],
+                        &q[head * hd..(head + 1) * hd],
+                        &caches[k..k + rows * hd],
+                        &caches[v..v + rows * hd],
+                        &mut scores[..rows],
+                        scale,
+                    );
+                }
+                dense(z, y, self.t(m + 6), self.t(m + 7));
+                add(x, z);
+            }
             layer_norm(xn, x, self.t(w + 6), self.t(w + 7), eps);
             dense(hidden, xn, self.t(w + 8), self.t(w + 9));
             gelu(hidden);
@@ -656,6 +782,79 @@ mod tests {
             assert!((sum - 1.0).abs() < 1e-5, "{sum}");
             assert!(attention[..=pos].iter().all(|w| (0.0..=1.0).contains(w)));
         }
+    }
+
+    #[test]
+    fn a_spec_memory_is_read_checked_and_copied() {
+        let h = Header {
+            memory: true,
+            ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+        };
+        let bytes = file(&h);
+        let w = words(&bytes);
+        let decoder =
+            Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+        let d = h.d_model as usize;
+        let (mut a, mut b) = (
+            vec![0.0; KvCache::required_len(&h)],
+            vec![0.0; KvCache::required_len(&h)],
+        );
+        let mut cache = KvCache::new(&h, &mut a).unwrap();
+        let embedding = vec![0.2; d];
+        let memory: Vec<f32> = (0..3 * d).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
+        // The embedding alone, no rows, too many rows, a ragged row, a NaN: refused, and the
+        // cache keeps its sequence.
+        decoder
+            .set_spec_memory(&mut cache, &embedding, &memory)
+            .unwrap();
+        decoder.step(&mut cache, Token::Spec).unwrap();
+        let mut nan = memory.clone();
+        nan[4] = f32::NAN;
+        let too_many = vec![0.1; (h.max_spec_tokens as usize + 1) * d];
+        for bad in [&[][..], &too_many, &memory[..d + 1], &nan] {
+            assert_eq!(
+                decoder.set_spec_memory(&mut cache, &embedding, bad),
+                Err(DecodeError::BadMemory)
+            );
+        }
+        assert_eq!(
+            decoder.set_spec(&mut cache, &embedding),
+            Err(DecodeError::BadMemory)
+        );
+        assert_eq!(cache.position(), 1);
+        // The memory is read: other rows, another action; the same rows, the same.
+        let state = Token::State([1.0, 2.0, 0.1, 0.0]);
+        let first = decoder.step(&mut cache, state).unwrap();
+        let mut again = |rows: &[f32]| {
+            decoder
+                .set_spec_memory(&mut cache, &embedding, rows)
+                .unwrap();
+            decoder.step(&mut cache, Token::Spec).unwrap();
+            decoder.step(&mut cache, state).unwrap()
+        };
+        assert_eq!(again(&memory), first);
+        assert_ne!(again(&memory[..2 * d]), first);
+        // A copy carries the memory with the sequence.
+        again(&memory);
+        let mut copy = KvCache::new(&h, &mut b).unwrap();
+        cache.copy_into(&mut copy).unwrap();
+        let next = Token::Action([0.1, 0.1]);
+        assert_eq!(
+            decoder.step(&mut copy, next),
+            decoder.step(&mut cache, next)
+        );
+        // A model without a memory takes none.
+        let plain = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        let bytes = file(&plain);
+        let w = words(&bytes);
+        let decoder =
+            Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+        let mut c = vec![0.0; KvCache::required_len(&plain)];
+        let mut cache = KvCache::new(&plain, &mut c).unwrap();
+        assert_eq!(
+            decoder.set_spec_memory(&mut cache, &embedding, &memory),
+            Err(DecodeError::BadMemory)
+        );
     }
 
     #[test]

@@ -1,7 +1,9 @@
 //! The decoder's state for one sequence, in memory the caller owns.
 //!
 //! One `&mut [f32]` of [`KvCache::required_len`] values holds everything a sequence changes:
-//! PASTEL's spec embedding and its cross-attention query, the self-attention keys and values
+//! PASTEL's spec embedding and its cross-attention query, for a model with a spec memory the
+//! memory's keys and values in every layer (`(layers, 2, heads, S, head_dim)`, `S` =
+//! `max_spec_tokens`, written once per spec), the self-attention keys and values
 //! of every layer (`(layers, 2, heads, T, head_dim)`, the ONNX graph's `past_key_values`),
 //! PASTEL's cross-attention keys and values (`(2, heads, T, head_dim)`), and the decoder's
 //! scratch. `T` = `max_steps × tokens_per_step`. Nothing is allocated; a copy for a
@@ -65,11 +67,15 @@ pub(crate) struct Parts {
     pub pastel: bool,
     /// `spec (d), cross query (d)` at 0 (PASTEL; else 0 long).
     pub spec_at: usize,
-    /// `(layers, 2, heads, rows, head_dim)` after the spec.
+    /// Rows of the spec memory (`max_spec_tokens` with a memory, else 0).
+    pub spec_rows: usize,
+    /// `(layers, 2, heads, spec_rows, head_dim)` after the spec (0 long without a memory).
+    pub memory_at: usize,
+    /// `(layers, 2, heads, rows, head_dim)` after the memory.
     pub kv_at: usize,
     /// `(2, heads, rows, head_dim)` after the self-attention cache (PASTEL; else 0 long).
     pub cross_at: usize,
-    /// Scratch: `x, xn, y, z (d each), qkv (3d), hidden (4d), scores (rows)`.
+    /// Scratch: `x, xn, y, z (d each), qkv (3d), hidden (4d), scores (max(rows, spec_rows))`.
     pub scratch_at: usize,
     /// Where the on-board spec encoder's working memory starts (after the spec embedding).
     pub encoder_at: usize,
@@ -91,15 +97,29 @@ impl Parts {
             0
         };
         let spec_len = if pastel { 2 * d } else { 0 };
-        let scratch_len = 4 * d + 3 * d + 4 * d + rows;
+        let spec_rows = if pastel && h.memory {
+            h.max_spec_tokens as usize
+        } else {
+            0
+        };
+        let memory_len = layers * 2 * heads * spec_rows * head_dim;
+        let scratch_len = 4 * d + 3 * d + 4 * d + rows.max(spec_rows);
         let spec_at = 0;
-        let kv_at = spec_at + spec_len;
+        let memory_at = spec_at + spec_len;
+        let kv_at = memory_at + memory_len;
         let cross_at = kv_at + kv_len;
         let scratch_at = cross_at + cross_len;
         let decoding = scratch_at + scratch_len;
-        let encoder_at = spec_at + spec_len;
+        // The encoder works after the memory, which it fills from its token outputs.
+        let encoder_at = memory_at + memory_len;
         let encoding = if pastel {
-            encoder_at + crate::spec_encoder::working_len(h)
+            // With a memory: the token outputs (spec_rows × d) and one key and value (2d).
+            let memory = if spec_rows > 0 {
+                (spec_rows + 2) * d
+            } else {
+                0
+            };
+            encoder_at + crate::spec_encoder::working_len(h) + memory
         } else {
             0
         };
@@ -111,6 +131,8 @@ impl Parts {
             rows,
             pastel,
             spec_at,
+            spec_rows,
+            memory_at,
             kv_at,
             cross_at,
             scratch_at,
@@ -122,6 +144,12 @@ impl Parts {
     /// Offset of row `row` of head `head`'s keys (`which` = 0) or values (1) in layer `layer`.
     pub(crate) fn kv(&self, layer: usize, which: usize, head: usize, row: usize) -> usize {
         self.kv_at + (((layer * 2 + which) * self.heads + head) * self.rows + row) * self.head_dim
+    }
+
+    /// The same in the spec memory (`row` a spec token).
+    pub(crate) fn memory(&self, layer: usize, which: usize, head: usize, row: usize) -> usize {
+        self.memory_at
+            + (((layer * 2 + which) * self.heads + head) * self.spec_rows + row) * self.head_dim
     }
 
     /// The same in the cross-attention cache.
@@ -139,6 +167,8 @@ pub struct KvCache<'a> {
     pub(crate) len: usize,
     /// Whether a spec embedding is set (PASTEL).
     pub(crate) has_spec: bool,
+    /// Real rows of the spec memory (its spec's tokens), with a memory.
+    pub(crate) memory_len: usize,
 }
 
 impl<'a> KvCache<'a> {
@@ -172,6 +202,7 @@ impl<'a> KvCache<'a> {
             parts,
             len: 0,
             has_spec: false,
+            memory_len: 0,
         })
     }
 
@@ -209,7 +240,8 @@ impl<'a> KvCache<'a> {
     ///
     /// Only what is live moves: the spec embedding and the written rows of every cache, not
     /// the rows beyond the position nor the scratch. At position `p` of `T` that is
-    /// `2d + p × (2 × layers + 2) × d` values for PASTEL (`2 × layers × d` per row for PACT).
+    /// `2d + p × (2 × layers + 2) × d` values for PASTEL (`2 × layers × d` per row for PACT),
+    /// and with a spec memory its `2 × layers × S × d` values.
     ///
     /// # Errors
     /// [`CacheError::ShapeMismatch`] if `other` belongs to a model of another shape.
@@ -266,6 +298,7 @@ impl<'a> KvCache<'a> {
         }
         other.len = self.len;
         other.has_spec = self.has_spec;
+        other.memory_len = self.memory_len;
         Ok(copied)
     }
 }

@@ -291,6 +291,34 @@ pub fn encode(
     scratch: &mut [f32],
     out: &mut [f32],
 ) -> Result<(), SpecError> {
+    encode_into(weights, features, adjacency, scratch, out, None)
+}
+
+/// [`encode`], and the spec memory: `memory` (`n × d_model`) receives each token's output after
+/// the encoder's final LayerNorm, what the decoder of a model with a spec memory attends to
+/// ([`Decoder::set_spec_memory`](crate::Decoder::set_spec_memory)).
+///
+/// # Errors
+/// As [`encode`], and [`SpecError::Length`] for a `memory` that is not `n × d_model` long.
+pub fn encode_memory(
+    weights: &Weights<'_>,
+    features: &[f32],
+    adjacency: Option<&[f32]>,
+    scratch: &mut [f32],
+    out: &mut [f32],
+    memory: &mut [f32],
+) -> Result<(), SpecError> {
+    encode_into(weights, features, adjacency, scratch, out, Some(memory))
+}
+
+fn encode_into(
+    weights: &Weights<'_>,
+    features: &[f32],
+    adjacency: Option<&[f32]>,
+    scratch: &mut [f32],
+    out: &mut [f32],
+    memory: Option<&mut [f32]>,
+) -> Result<(), SpecError> {
     let h = weights.header();
     if h.kind != ModelKind::Pastel {
         return Err(SpecError::NotPastel);
@@ -318,6 +346,9 @@ pub fn encode(
     };
     check("scratch", scratch.len(), scratch_len(h))?;
     check("output", out.len(), d)?;
+    if let Some(m) = &memory {
+        check("memory", m.len(), n * d)?;
+    }
     let gcn = h.encoder == SpecEncoder::Gcn;
     match (gcn, adjacency) {
         (true, Some(a)) => check("adjacency", a.len(), n * n)?,
@@ -427,6 +458,9 @@ pub fn encode(
     dense(fc, pooled, t(w + 2), t(w + 3));
     gelu(fc);
     dense(out, fc, t(w + 4), t(w + 5));
+    if let Some(m) = memory {
+        m.copy_from_slice(&xn[..n * d]);
+    }
     Ok(())
 }
 

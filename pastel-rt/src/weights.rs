@@ -21,7 +21,8 @@
 //! | 84 | 4 | LayerNorm epsilon (f32) |
 //! | 88 | 4 × 12 | normalisation (f32): state mean (4), state scale (4), action mean (2), action scale (2) |
 //! | 136 | 4 | tensor count `n` |
-//! | 140 | 52 | reserved, zero |
+//! | 140 | 4 | spec memory: 0 none, 1 every decoder block also attends to the spec encoder's token outputs (PASTEL) |
+//! | 144 | 48 | reserved, zero |
 //! | 192 | 96 × `n` | the table: per tensor its name (64 bytes, ASCII, zero-padded), rank (4), dims (4 × 4, unused ones zero), data offset from the file's start (8, a multiple of 64), reserved (4, zero) |
 //! | `H` | … | data: each tensor's f32 values, row-major, at its offset; zero bytes between |
 //!
@@ -38,8 +39,10 @@ use heapless::String;
 
 /// The first eight bytes of every weight file.
 pub const MAGIC: [u8; 8] = *b"PASTELW\0";
-/// The format version this crate reads and writes.
-pub const VERSION: u32 = 1;
+/// The format version this crate reads and writes. Version 2 added the spec memory (offset
+/// 140, and its tensors after the heads); a version 1 file is refused with that reason
+/// (re-export its checkpoint).
+pub const VERSION: u32 = 2;
 /// Alignment of the header length and of every tensor's data, in bytes.
 pub const ALIGN: usize = 64;
 /// Bytes of a tensor name field (the name is at most one byte shorter).
@@ -126,6 +129,9 @@ pub struct Header {
     pub layer_norm_eps: f32,
     /// Means and scales of states and actions.
     pub norm: Normalization,
+    /// PASTEL: every decoder block also attends to the spec memory, the spec encoder's token
+    /// outputs (`max_spec_tokens` rows, projected once per spec into the cache).
+    pub memory: bool,
 }
 
 /// Why a weight file was refused.
@@ -222,7 +228,12 @@ impl fmt::Display for WeightsError {
             ),
             WeightsError::UnsupportedVersion { found, supported } => write!(
                 f,
-                "weight file format version {found}; this reader knows version {supported}"
+                "weight file format version {found}; this reader knows version {supported}{}",
+                if *found < *supported {
+                    " (an older file: export its checkpoint again with `pastel-export export`)"
+                } else {
+                    " (a newer file: use the pastel-rt that wrote it)"
+                }
             ),
             WeightsError::LengthMismatch {
                 field,
@@ -348,6 +359,18 @@ const BLOCK: [(&str, u32, u32); 12] = [
     ("mlp.proj.bias", 0, 1),
 ];
 
+/// What a decoder block's attention to the spec memory holds (`layer{i}`, with a memory).
+const MEMORY: [(&str, u32, u32); 8] = [
+    ("ln_m.weight", 0, 1),
+    ("ln_m.bias", 0, 1),
+    ("memory.query.weight", 1, 1),
+    ("memory.query.bias", 0, 1),
+    ("memory.kv.weight", 1, 2),
+    ("memory.kv.bias", 0, 2),
+    ("memory.proj.weight", 1, 1),
+    ("memory.proj.bias", 0, 1),
+];
+
 /// What one graph convolution holds (`spec.graph{i}`).
 const GRAPH: [(&str, u32, u32); 6] = [
     ("ln.weight", 0, 1),
@@ -444,8 +467,18 @@ impl Layout {
             ("state_head.weight", [d, h.state_dim], 2),
             ("state_head.bias", [h.state_dim, 0], 1),
         ];
-        tail.get(i)
-            .map(|(n, dims, rank)| spec(name(&[n]), &dims[..*rank as usize]))
+        if let Some((n, dims, rank)) = tail.get(i) {
+            return Some(spec(name(&[n]), &dims[..*rank as usize]));
+        }
+        i -= tail.len();
+        // The spec memory's attention of each decoder block (after everything else, so that
+        // the other tensors keep their places).
+        let memory = if h.memory {
+            h.n_layers as usize * MEMORY.len()
+        } else {
+            0
+        };
+        (i < memory).then(|| dxd(&Prefix("layer", i / MEMORY.len()), MEMORY[i % MEMORY.len()]))
     }
 }
 
@@ -537,6 +570,9 @@ impl Header {
                 }
                 if self.encoder != SpecEncoder::None {
                     return bad("encoder", 1, "PACT has no spec encoder");
+                }
+                if self.memory {
+                    return bad("spec memory", 1, "PACT reads no spec");
                 }
             }
             ModelKind::Pastel => {
@@ -741,7 +777,7 @@ impl<'a> Weights<'a> {
                 got: len as u64,
             });
         }
-        if bytes[140..FIXED].iter().any(|&b| b != 0) {
+        if bytes[144..FIXED].iter().any(|&b| b != 0) {
             return Err(WeightsError::BadField {
                 field: "reserved header bytes",
                 value: 0,
@@ -949,6 +985,17 @@ fn read_header(f: &Fields<'_>) -> Result<Header, WeightsError> {
             action_mean: f.f32s(120),
             action_scale: f.f32s(128),
         },
+        memory: match f.u32(140) {
+            0 => false,
+            1 => true,
+            other => {
+                return Err(WeightsError::BadField {
+                    field: "spec memory",
+                    value: other.into(),
+                    rule: "must be 0 (none) or 1 (every decoder block attends to it)",
+                });
+            }
+        },
     })
 }
 
@@ -1051,6 +1098,7 @@ pub fn write(
         put(&mut out, 88 + 4 * i, &v.to_le_bytes());
     }
     put(&mut out, 136, &(count as u32).to_le_bytes());
+    put(&mut out, 140, &u32::from(h.memory).to_le_bytes());
     let mut offset = header_len;
     for (index, t) in header.layout().enumerate() {
         let values = tensors
@@ -1154,6 +1202,7 @@ pub(crate) mod tests {
                 action_mean: [0.0, 0.0],
                 action_scale: [0.3, 0.3],
             },
+            memory: false,
         }
     }
 
@@ -1216,16 +1265,60 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_spec_memory_adds_its_tensors_after_the_rest_and_only_to_pastel() {
+        let plain = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        let with = Header {
+            memory: true,
+            ..plain
+        };
+        let (a, b): (Vec<Name>, Vec<Name>) = (
+            plain.layout().map(|t| t.name).collect(),
+            with.layout().map(|t| t.name).collect(),
+        );
+        assert_eq!(b[..a.len()], a[..], "the other tensors keep their places");
+        assert_eq!(b.len() - a.len(), 8 * plain.n_layers as usize);
+        assert_eq!(b[a.len()], "layer0.ln_m.weight");
+        assert_eq!(b[b.len() - 1], "layer1.memory.proj.bias");
+        let bytes = aligned(&file(&with));
+        assert!(Weights::parse(&bytes).unwrap().header().memory);
+        // A memory on PACT is refused by the writer; a flag other than 0 or 1 by the reader.
+        let pact = Header {
+            memory: true,
+            ..header(ModelKind::Pact, SpecEncoder::None)
+        };
+        assert!(matches!(
+            write(&pact, &[]),
+            Err(WeightsError::BadField {
+                field: "spec memory",
+                ..
+            })
+        ));
+        let mut bad = bytes.clone();
+        bad[140] = 2;
+        let crc = checksum(&bad);
+        bad[CHECKSUM_AT..CHECKSUM_AT + 4].copy_from_slice(&crc.to_le_bytes());
+        assert!(matches!(
+            Weights::parse(&bad),
+            Err(WeightsError::BadField {
+                field: "spec memory",
+                ..
+            })
+        ));
+    }
+
+    #[test]
     fn names_are_unique_and_fit() {
         let mut h = header(ModelKind::Pastel, SpecEncoder::Transformer);
         h.n_layers = 64;
         h.encoder_layers = 64;
+        h.memory = true;
         let names: Vec<Name> = h.layout().map(|t| t.name).collect();
         for (i, a) in names.iter().enumerate() {
             assert!(a.len() < NAME_BYTES && !a.is_empty());
             assert!(!names[..i].contains(a), "{a} twice");
         }
         assert!(names.iter().any(|n| n == "spec.layer63.mlp.proj.bias"));
+        assert!(names.iter().any(|n| n == "layer63.memory.proj.bias"));
     }
 
     #[test]
@@ -1252,15 +1345,20 @@ pub(crate) mod tests {
     #[test]
     fn wrong_version_and_magic_say_so() {
         let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
-        let mut v2 = aligned(&bytes);
-        v2[8] = 2;
-        assert_eq!(
-            Weights::parse(&v2).err(),
-            Some(WeightsError::UnsupportedVersion {
-                found: 2,
-                supported: 1
-            })
-        );
+        for (found, says) in [(1, "older file"), (3, "newer file")] {
+            let mut other = aligned(&bytes);
+            other[8] = found as u8;
+            let e = Weights::parse(&other).unwrap_err();
+            assert_eq!(
+                e,
+                WeightsError::UnsupportedVersion {
+                    found,
+                    supported: 2
+                }
+            );
+            let text = alloc::format!("{e}");
+            assert!(text.contains(says) && text.contains("version 2"), "{text}");
+        }
         let mut onnx = aligned(&bytes);
         onnx[..4].copy_from_slice(b"\x08\x07\x12\x04");
         assert_eq!(Weights::parse(&onnx).err(), Some(WeightsError::BadMagic));

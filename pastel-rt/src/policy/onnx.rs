@@ -74,6 +74,9 @@ pub(crate) struct Shapes {
     pub spec_features: usize,
     /// Whether the spec encoder reads `spec_adjacency` (the graph encoder).
     pub graph: bool,
+    /// `memory_key_values`: `[layers, 2, heads, S, head_dim]` (a model with a spec memory;
+    /// else zeros).
+    pub memory: [usize; 5],
 }
 
 /// `name`'s shape among `inputs`.
@@ -116,6 +119,7 @@ impl Shapes {
             spec_tokens: 0,
             spec_features: 0,
             graph: false,
+            memory: [0; 5],
         };
         if kind == ModelKind::Pastel {
             let cross: [usize; 4] = shape(decode, "past_cross")
@@ -137,6 +141,16 @@ impl Shapes {
                 ));
             }
             shapes.graph = shape(spec, "spec_adjacency").is_some();
+            if let Some(m) = shape(decode, "memory_key_values") {
+                let expected = [cache[0], 2, cache[2], tokens[1], cache[4]];
+                if m != expected || shape(decode, "spec_padding") != Some(&[1, tokens[1]]) {
+                    return Err(bad(
+                        "`memory_key_values` is not [layers, 2, heads, S, head_dim] with the \
+                         spec encoder's S, or `spec_padding` [1, S] is missing",
+                    ));
+                }
+                shapes.memory = expected;
+            }
         }
         Ok(shapes)
     }
@@ -183,6 +197,8 @@ pub(crate) struct Sequence {
     pub cache: Vec<f32>,
     pub cross: Vec<f32>,
     pub embedding: Option<Vec<f32>>,
+    /// With a spec memory: its keys and values and the spec's padding.
+    pub memory: Option<(Vec<f32>, Vec<bool>)>,
     pub position: usize,
     /// Whether a sequence is started (PASTEL: with its embedding).
     pub started: bool,
@@ -200,6 +216,7 @@ impl Sequence {
             cache: vec![0.0; shapes.cache.iter().product()],
             cross: vec![0.0; cross],
             embedding: None,
+            memory: None,
             position: 0,
             started: false,
         }
@@ -210,11 +227,17 @@ impl Sequence {
         self.shapes.cache[3]
     }
 
-    /// A new sequence (with PASTEL's embedding): the caches back to zero.
-    pub(crate) fn start(&mut self, embedding: Option<Vec<f32>>) {
+    /// A new sequence (with PASTEL's embedding, and a spec memory's keys, values and
+    /// padding): the caches back to zero.
+    pub(crate) fn start(
+        &mut self,
+        embedding: Option<Vec<f32>>,
+        memory: Option<(Vec<f32>, Vec<bool>)>,
+    ) {
         self.cache.fill(0.0);
         self.cross.fill(0.0);
         self.embedding = embedding;
+        self.memory = memory;
         self.position = 0;
         self.started = true;
     }
@@ -346,7 +369,7 @@ impl<E: Engine> Backend for OnnxBackend<E> {
         self.sequence.started = false;
         let shapes = self.sequence.shapes;
         if shapes.kind == ModelKind::Pact {
-            self.sequence.start(None);
+            self.sequence.start(None, None);
             return Ok(());
         }
         let input = SpecInput::new(spec, scale, &shapes)?;
@@ -359,16 +382,34 @@ impl<E: Engine> Backend for OnnxBackend<E> {
         if let Some(a) = &input.adjacency {
             inputs.push(("spec_adjacency", Value::F32(&square, a)));
         }
-        let embedding = self
-            .engine
-            .run(GraphKind::Spec, &inputs, &["spec_embedding"])?
-            .swap_remove(0);
+        let memory = shapes.memory[0] > 0;
+        let names: &[&str] = if memory {
+            &["spec_embedding", "memory_key_values"]
+        } else {
+            &["spec_embedding"]
+        };
+        let mut out = self.engine.run(GraphKind::Spec, &inputs, names)?;
+        if out.len() != names.len() {
+            return Err(OnnxError::Run("the spec encoder gave other outputs".into()));
+        }
+        let memory = if memory {
+            let kv = out.swap_remove(1);
+            if kv.len() != shapes.memory.iter().product::<usize>() {
+                return Err(OnnxError::Run(
+                    "the spec memory has another shape than the decode step reads".into(),
+                ));
+            }
+            Some((kv, input.padding.clone()))
+        } else {
+            None
+        };
+        let embedding = out.swap_remove(0);
         if embedding.len() != shapes.d || !embedding.iter().all(|v| v.is_finite()) {
             return Err(OnnxError::Run(
                 "the spec embedding is not d finite values".into(),
             ));
         }
-        self.sequence.start(Some(embedding));
+        self.sequence.start(Some(embedding), memory);
         Ok(())
     }
 
@@ -390,9 +431,14 @@ impl<E: Engine> Backend for OnnxBackend<E> {
             ("features", Value::F32(&[1, 4], &features)),
             ("past_key_values", Value::F32(&shapes.cache, &q.cache)),
         ];
+        let padding = [1, shapes.memory[3]];
         if let Some(e) = &q.embedding {
             inputs.push(("spec_embedding", Value::F32(&d, e)));
             inputs.push(("past_cross", Value::F32(&shapes.cross, &q.cross)));
+        }
+        if let Some((kv, pad)) = &q.memory {
+            inputs.push(("memory_key_values", Value::F32(&shapes.memory, kv)));
+            inputs.push(("spec_padding", Value::Bool(&padding, pad)));
         }
         let names: &[&str] = if pastel {
             &[

@@ -233,20 +233,24 @@ pub fn round(
         match answer {
             Ok(trajectory) => records.push(Record {
                 spec: scenario
-                    .specs
-                    .keys()
+                    .task_names()
+                    .iter()
                     .position(|name| *name == spec_names[r.spec])
                     .unwrap_or(r.spec),
                 index: r.index,
                 recovery: round + 1,
                 perturbed: Some(k - 1),
                 attempt: 0,
-                regions: scenario
-                    .regions
-                    .keys()
-                    .filter_map(|name| r.layout.get(name).cloned())
-                    .collect::<Vec<Region>>(),
-                text: None,
+                // A family's boxes are in its text; a scenario's by region name.
+                regions: match &r.text {
+                    Some(_) => Vec::new(),
+                    None => scenario
+                        .regions
+                        .keys()
+                        .filter_map(|name| r.layout.get(name).cloned())
+                        .collect::<Vec<Region>>(),
+                },
+                text: r.text.clone(),
                 trajectory,
                 cost,
             }),

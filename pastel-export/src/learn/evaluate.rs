@@ -33,7 +33,7 @@ use pastel_rt::rollout::Actuators;
 use crate::Error;
 use crate::data::families::Family;
 use crate::data::scenario::{
-    Layout, Scenario, ScenarioSpec, SpecFormula, draw_family_start, parse_in,
+    Layout, Scenario, ScenarioSpec, SpecFormula, draw_family_start, parse_in, region_lets,
 };
 use crate::learn::batch::{SpecTokens, spec_tensors, spec_tokens};
 use crate::learn::model::{ACTION_DIM, Model, STATE_DIM};
@@ -187,6 +187,7 @@ struct Job {
     index: usize,
     spec: usize,
     formula: SpecFormula,
+    text: Option<String>,
     tokens: SpecTokens,
     layout: Layout,
     initial: [f64; 4],
@@ -202,6 +203,8 @@ pub struct Rollout {
     pub spec: usize,
     /// The spec's formula in this rollout's layout.
     pub formula: SpecFormula,
+    /// A task family's rollout: the full text of its task (a `let` per box, then the spec).
+    pub text: Option<String>,
     /// The region boxes.
     pub layout: Layout,
     /// `horizon + 1` executed states, the initial one first.
@@ -302,10 +305,12 @@ pub fn roll_out(
                         draw_family_start(&scenario, options.seed, i, families[spec])?;
                     let formula = parse_in(&spec_names[spec], &task.spec, &task.layout)?;
                     let tokens = spec_tokens(&scenario, &formula)?;
+                    let text = format!("{}{}", region_lets(&task.layout), task.spec);
                     return Ok(Job {
                         index: i,
                         spec,
                         formula,
+                        text: Some(text),
                         tokens,
                         layout: task.layout,
                         initial,
@@ -323,6 +328,7 @@ pub fn roll_out(
                     index: i,
                     spec,
                     formula,
+                    text: None,
                     tokens,
                     layout,
                     initial,
@@ -415,6 +421,7 @@ fn drive(model: &Model, scenario: &Scenario, jobs: Vec<Job>) -> Result<Vec<Rollo
             index: j.index,
             spec: j.spec,
             formula: j.formula,
+            text: j.text,
             layout: j.layout,
             states: vec![j.initial],
             actions: Vec::with_capacity(steps),

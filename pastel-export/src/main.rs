@@ -99,7 +99,7 @@ struct DatasetArgs {
     threads: Option<usize>,
     /// Make only shards I..J (of the count the run prints) into FILE.shards/, for a batch
     /// scheduler's array; then `dataset merge` with the same settings
-    #[arg(long, value_name = "I..J", value_parser = shard_range)]
+    #[arg(long, value_name = "I..J", value_parser = shard_range, allow_hyphen_values = true)]
     shards: Option<std::ops::Range<usize>>,
 }
 

@@ -356,6 +356,57 @@ fn malformed_scenarios_are_refused_naming_the_field_and_the_rule() {
     assert!(table.len() >= 60);
 }
 
+/// A `[families]` scenario is refused at load for a misspelt family, one named twice, an
+/// empty `train`, a `[specs]` or `[regions]` beside it, or a robot no family can draw a task
+/// for; the message names the field.
+#[test]
+fn malformed_family_scenarios_are_refused_naming_the_field() {
+    let good = include_str!("../../scenarios/families.toml");
+    Scenario::from_toml(good).unwrap();
+    let edit = |from: &str, to: &str| {
+        assert!(good.contains(from), "{from}");
+        good.replacen(from, to, 1)
+    };
+    for (text, needle) in [
+        (
+            edit("\"until\",", "\"untill\","),
+            "untill: is not a task family (one of reach, reach-avoid",
+        ),
+        (
+            edit("held_out = [\"any-order\"]", "held_out = [\"reach\"]"),
+            "families: reach is named twice",
+        ),
+        (
+            edit("train = [", "train = []\nold = ["),
+            "unknown field `old`, expected `train` or `held_out`",
+        ),
+        (
+            format!("{good}\n[specs]\nphi = \"F[0,3] x > 1\"\n"),
+            "a scenario with [families] has no [specs] or [regions]",
+        ),
+        (
+            format!("{good}\n[regions]\nA = [1.0, 2.0, 1.0, 2.0]\n"),
+            "a scenario with [families] has no [specs] or [regions]",
+        ),
+        (
+            edit("horizon = 30 ", "horizon = 4 "),
+            "families.reach: scenario: dynamics.horizon = 4: task families need a horizon of \
+             at least 6 steps",
+        ),
+        (
+            edit("side = [1.5, 2.5]", "side = [4.5, 4.9]"),
+            "no layout of",
+        ),
+    ] {
+        let e = Scenario::from_toml(&text).err().map(|e| e.to_string());
+        let e = e.unwrap_or_else(|| panic!("accepted, but should fail with `{needle}`"));
+        assert!(e.contains(needle), "expected `{needle}`, got:\n{e}");
+    }
+    let train = edit("\"until\",\n]", "]");
+    let names = Scenario::from_toml(&train).unwrap().task_names();
+    assert_eq!(names.len(), 7, "{names:?}");
+}
+
 #[test]
 fn legitimate_edits_still_load() {
     for text in [
@@ -539,6 +590,47 @@ fn malformed_arguments_exit_with_status_2_and_say_why() {
         (
             base("--out", tmp),
             "exists and is not a pastel-dataset file",
+        ),
+        (
+            base("--shards", "3..3"),
+            "invalid value '3..3' for '--shards <I..J>': `3..3` is not a range I..J",
+        ),
+        (
+            base("--shards", "0..99999999999999999999999"),
+            "invalid value '0..99999999999999999999999' for '--shards <I..J>'",
+        ),
+        (base("--shards", "-1..2"), "invalid value '-1..2'"),
+        (
+            base("--shards", "2"),
+            "invalid value '2' for '--shards <I..J>'",
+        ),
+        (
+            base("--shards", "1..2"),
+            "shards = 1..2: must be a non-empty range within 0..1",
+        ),
+        (
+            [
+                owned(&["dataset", "merge"]),
+                base("--threads", "2")[1..].to_vec(),
+            ]
+            .concat(),
+            "merge: assembles the shards already made: it takes no --shards or --threads",
+        ),
+        (
+            [
+                owned(&["dataset", "merge"]),
+                base("--seed", "0")[1..].to_vec(),
+            ]
+            .concat(),
+            "1 of its 1 shards are missing (0); make them with `--shards`",
+        ),
+        (
+            [
+                owned(&["dataset", "mrge"]),
+                base("--seed", "0")[1..].to_vec(),
+            ]
+            .concat(),
+            "invalid value 'mrge' for '[STEP]'",
         ),
     ];
     let mut table = table;

@@ -3,9 +3,10 @@
 //! through the runtime (feature `train`).
 //!
 //! One direction here too: [`model`] ← [`batch`] (dataset files → the model's inputs) ←
-//! [`evaluate`] ← [`dagger`] ← [`train`].
+//! [`evaluate`] ← [`dagger`] ← [`train`], which draws its [`curves`].
 
 pub mod batch;
+pub mod curves;
 pub mod dagger;
 pub mod evaluate;
 pub mod model;

@@ -36,6 +36,7 @@ use crate::Error;
 use crate::data::dataset;
 use crate::data::scenario::Scenario;
 use crate::learn::batch::{self, Data};
+use crate::learn::curves;
 use crate::learn::dagger::{self, Dagger};
 use crate::learn::evaluate::{self, Options, Report, splitmix};
 use crate::learn::model::{Config, Input, Model, Normalization, rng_lock};
@@ -473,6 +474,19 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
                 trained: data.spec_names.len(),
             },
         )?;
+        if evaluated {
+            let held_out = &evaluated_names[data.spec_names.len()..];
+            let title = format!(
+                "{} {}, closed-loop satisfaction per epoch",
+                if settings.model.spec {
+                    "PASTEL"
+                } else {
+                    "PACT"
+                },
+                out.display()
+            );
+            curves::write(out, held_out, &title)?;
+        }
         say(
             &bar,
             format!(

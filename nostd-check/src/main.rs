@@ -72,7 +72,7 @@ fn check() -> Result<(), u8> {
     // checksum is wrong is refused by the checksum, without an allocator.
     let mut file = [0_u8; 256];
     file[..8].copy_from_slice(&pastel_rt::weights::MAGIC);
-    file[8] = 1;
+    file[8..12].copy_from_slice(&pastel_rt::weights::VERSION.to_le_bytes());
     file[16..24].copy_from_slice(&256_u64.to_le_bytes());
     match pastel_rt::weights::Weights::parse(&file) {
         Err(pastel_rt::weights::WeightsError::Checksum { stored: 0, .. }) => {}

@@ -438,6 +438,34 @@ fn shards_made_apart_merge_into_the_one_machine_file() {
         .to_string();
     assert!(e.contains("within 0..6"), "{e}");
     dataset::generate_shards(&s, &text, &config, &apart, 2..3, |_, _| {}).unwrap();
+    // A shard copied in under another number, or merged with other settings, is refused.
+    let shards = dir.path().join("apart.safetensors.shards");
+    let (three, four) = (
+        shards.join("shard-00003.safetensors"),
+        shards.join("shard-00004.safetensors"),
+    );
+    let kept = std::fs::read(&four).unwrap();
+    std::fs::copy(&three, &four).unwrap();
+    let e = dataset::merge(&s, &text, &config, &apart)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("which is not shard 4's") && e.contains("--shards 4..5"),
+        "{e}"
+    );
+    std::fs::write(&four, kept).unwrap();
+    let other = Config {
+        seed: 12,
+        ..config.clone()
+    };
+    let e = dataset::merge(&s, &text, &other, &apart)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("give merge the settings the shards were made with"),
+        "{e}"
+    );
+    assert!(!apart.exists());
     dataset::merge(&s, &text, &config, &apart).unwrap();
     assert_eq!(std::fs::read(&one).unwrap(), std::fs::read(&apart).unwrap());
 }

@@ -374,7 +374,7 @@ fn malformed_family_scenarios_are_refused_naming_the_field() {
         ),
         (
             edit("held_out = [\"any-order\"]", "held_out = [\"reach\"]"),
-            "families: reach is named twice",
+            "families: reach is named twice (each family once, in train or in held_out)",
         ),
         (
             edit("train = [", "train = []\nold = ["),
@@ -394,8 +394,28 @@ fn malformed_family_scenarios_are_refused_naming_the_field() {
              at least 6 steps",
         ),
         (
+            edit("side = [1.5, 2.5]", "side = [4.5, 5.2]"),
+            "4 boxes of side up to 5.2 may cover more than",
+        ),
+        (
             edit("side = [1.5, 2.5]", "side = [4.5, 4.9]"),
-            "no layout of",
+            "families.reach-avoid: scenario: layout: no layout of 3 boxes",
+        ),
+        (
+            edit(
+                "[layout]\nrandom = true\nside = [1.5, 2.5]\ngap = 0.5\n",
+                "",
+            )
+            .replace(
+                "workspace = [0.0, 10.0, 0.0, 10.0]",
+                "workspace = [0.0, 2.0, 0.0, 2.0]",
+            ),
+            "the default of a scenario with [families] and no [layout] table",
+        ),
+        (
+            edit("min_robustness = 0.5", "min_robustness = 20.0"),
+            "families.reach: its tasks cannot be satisfied with robustness >= \
+             expert.min_robustness = 20",
         ),
     ] {
         let e = Scenario::from_toml(&text).err().map(|e| e.to_string());

@@ -121,7 +121,7 @@ pub enum LoadSpecError {
     },
     /// The spec encoder refused the tokens (PACT, too many, non-finite numbers).
     Encode(SpecError),
-    /// The cache belongs to another model, or the embedding came out non-finite.
+    /// The cache belongs to another model, or the embedding or the spec memory came out non-finite.
     Decode(DecodeError),
 }
 
@@ -323,8 +323,9 @@ impl<'w> Decoder<'w> {
     /// # Errors
     /// [`LoadSpecError`]: PACT, a tokenizer or channel count other than the model's, more
     /// tokens than it reads, or numbers that overflow. Every check runs before the cache is
-    /// touched, so then the cache is unchanged; only an embedding that comes out non-finite
-    /// (which a validated file cannot cause for finite inputs) leaves it reset, without a spec.
+    /// touched, so then the cache is unchanged; only an embedding or spec memory that comes out
+    /// non-finite (which a validated file cannot cause for finite inputs) leaves it reset,
+    /// without a spec.
     pub fn load_spec<const T: usize, const C: usize>(
         &self,
         cache: &mut KvCache<'_>,

@@ -10,8 +10,10 @@
 //! look-ahead is [`KvCache::copy_into`] another buffer of the same length.
 //!
 //! A new spec starts a new sequence, so while [`Decoder::load_spec`](crate::Decoder::load_spec)
-//! encodes one on board, everything after the spec embedding is its working memory: the
-//! buffer is as long as the larger of the two needs, never their sum.
+//! encodes one on board, everything after the spec embedding (and the spec memory, which it
+//! fills) is its working memory: the buffer is as long as the larger of the two needs, never
+//! their sum. A spec memory costs `2 × layers × max_spec_tokens × d_model` values (65,536, or
+//! 256 KiB, at d = 128, 4 layers, 64 tokens).
 
 use crate::weights::{Header, ModelKind};
 

@@ -40,6 +40,7 @@
 //! | `nodes`, `lp_iterations` | I64 | [N] solver work for the record, failed tries included |
 //! | `node_capped` | I32 | [N] solves of the record that stopped at the node cap (incumbent kept) |
 //! | `regions` | F64 | [N, R, 4] each record's boxes `[x0, x1, y0, y1]` (random layouts only) |
+//! | `text` | U8 | [N, L] `pastel-dataset/3` (a scenario's `[families]`): each record's spec text, zero-padded |
 //!
 //! Metadata (strings): `format` (`pastel-dataset/2`), `scenario` (the TOML text),
 //! `spec_names`, `spec_texts` and `spec_formulas` (JSON arrays, same order; a text is a `let`
@@ -779,7 +780,16 @@ pub fn generate_shards(
     let shard_job = |shard: usize| -> Result<(), Error> {
         let path = shard_path(&dir, shard);
         let range = experts(shard);
-        if reusable(&path, scenario_text, config, range.len() * per_expert)? {
+        let resume = "remove its folder to start afresh";
+        if reusable(
+            &path,
+            scenario_text,
+            config,
+            (shard, range.len() * per_expert),
+            resume,
+        )?
+        .is_some()
+        {
             let now = done.fetch_add(range.len(), Ordering::Relaxed) + range.len();
             progress(now, in_range);
             return Ok(());
@@ -851,12 +861,23 @@ pub fn merge(
     }
     let mut records = Vec::with_capacity(total * per_expert);
     let mut summary = Summary::default();
+    let settings = "give merge the settings the shards were made with";
     for (shard, path) in paths.iter().enumerate() {
         let len = (total - shard * config.shard_size).min(config.shard_size) * per_expert;
-        if !reusable(path, scenario_text, config, len)? {
-            return Err(Error::file(path, "is not a readable dataset shard"));
-        }
-        let part = read_file(path)?;
+        let Some(part) = reusable(path, scenario_text, config, (shard, len), settings)? else {
+            // Unreadable: say why, and how to make it again.
+            let why = read_file(path)
+                .err()
+                .map_or(String::new(), |e| e.to_string());
+            return Err(Error::file(
+                path,
+                format!(
+                    "is not a readable dataset shard ({why}); remake it with --shards \
+                     {shard}..{}",
+                    shard + 1
+                ),
+            ));
+        };
         records.extend(part.records);
         summary.add(part.summary);
     }
@@ -910,7 +931,7 @@ fn shard_path(dir: &Path, shard: usize) -> PathBuf {
 }
 
 /// An existing `out` is overwritten only if it is a dataset file (its safetensors header says
-/// `pastel-dataset/1` or `/2`), so that a slip of `--out` cannot destroy another file.
+/// `pastel-dataset/1`, `/2` or `/3`), so that a slip of `--out` cannot destroy another file.
 fn check_output(out: &Path) -> Result<(), Error> {
     if out.as_os_str().is_empty() {
         return Err(Error::setting("out", "the path is empty"));
@@ -926,8 +947,8 @@ fn check_output(out: &Path) -> Result<(), Error> {
     }
 }
 
-/// Whether `path` starts with a safetensors header whose metadata says `pastel-dataset/1` or
-/// `pastel-dataset/2` (reads the header only).
+/// Whether `path` starts with a safetensors header whose metadata says `pastel-dataset/1`, `/2`
+/// or `/3` (reads the header only).
 fn is_dataset(path: &Path) -> bool {
     let Ok(mut file) = std::fs::File::open(path) else {
         return false;
@@ -954,24 +975,55 @@ fn is_dataset(path: &Path) -> bool {
     })
 }
 
-/// Whether a finished shard can be reused: absent or unreadable (a run killed mid-write
-/// leaves only a `.partial`) means no; made with another scenario, seed or layout is an
-/// error, so that stale shards never mix into a new dataset.
-fn reusable(path: &Path, scenario_text: &str, config: &Config, len: usize) -> Result<bool, Error> {
-    let Ok(shard) = read_file(path) else {
-        return Ok(false);
+/// A finished shard to reuse: absent or unreadable (a run killed mid-write leaves only a
+/// `.partial`) means none; made with another scenario, seed or layout, or holding other
+/// experts than shard `shard`'s, is an error, so that stale or misplaced shards never mix
+/// into a dataset. `settings` says what to do then (resuming a run and merging differ).
+fn reusable(
+    path: &Path,
+    scenario_text: &str,
+    config: &Config,
+    (shard, len): (usize, usize),
+    settings: &str,
+) -> Result<Option<Dataset>, Error> {
+    let Ok(part) = read_file(path) else {
+        return Ok(None);
     };
-    if shard.scenario != scenario_text
-        || shard.seed != config.seed
-        || shard.layout != config.layout()
-        || shard.records.len() != len
+    if part.scenario != scenario_text
+        || part.seed != config.seed
+        || part.layout != config.layout()
+        || part.records.len() != len
     {
         return Err(Error::file(
             path,
-            "made with another scenario, seed or shard layout; remove its folder to start afresh",
+            format!(
+                "made with another scenario, seed or shard layout (it says seed={} {}); \
+                 {settings}",
+                part.seed, part.layout
+            ),
         ));
     }
-    Ok(true)
+    // Its experts are shard `shard`'s, in order, each with its recoveries.
+    let first = shard * config.shard_size;
+    let per_expert = 1 + config.recoveries;
+    let misplaced = part.records.iter().enumerate().find(|(k, r)| {
+        let j = first + k / per_expert;
+        (r.spec, r.index, r.recovery) != (j / config.per_spec, j % config.per_spec, k % per_expert)
+    });
+    if let Some((k, r)) = misplaced {
+        return Err(Error::file(
+            path,
+            format!(
+                "holds spec {} trajectory {} as its record {k}, which is not shard {shard}'s \
+                 (a shard copied under another number?); remake it with --shards \
+                 {shard}..{}",
+                r.spec,
+                r.index,
+                shard + 1
+            ),
+        ));
+    }
+    Ok(Some(part))
 }
 
 fn shard_dir(out: &Path) -> PathBuf {
@@ -1286,7 +1338,7 @@ fn write_file(
     })
 }
 
-/// Writes `data` as a `pastel-dataset/2` file at `path` (through a temporary file and a
+/// Writes `data` as a `pastel-dataset/2` file (`/3` for a scenario with `[families]`) at `path` (through a temporary file and a
 /// rename): what [`generate`] writes, for records made elsewhere (the DAgger labels of
 /// [`train`](crate::learn::train)). [`read_file`] gives back the same records, rounded to
 /// `data.precision`.
@@ -1334,11 +1386,11 @@ pub fn write(path: &Path, data: &Dataset) -> Result<(), Error> {
     )
 }
 
-/// Reads a dataset (or shard) file written by [`generate`] (format `pastel-dataset/2`; an
-/// older file is refused with the reason: regenerate it).
+/// Reads a dataset (or shard) file written by [`generate`] (format `pastel-dataset/2`, or `/3`
+/// with each record's text; an older file is refused with the reason: regenerate it).
 ///
 /// # Errors
-/// [`Error::Io`] if unreadable, [`Error::File`] if it is not a `pastel-dataset/2` file or
+/// [`Error::Io`] if unreadable, [`Error::File`] if it is not a `pastel-dataset/2` or `/3` file or
 /// its tensors disagree with each other.
 pub fn read_file(path: &Path) -> Result<Dataset, Error> {
     let bytes = std::fs::read(path).map_err(|source| Error::Io {

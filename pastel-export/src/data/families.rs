@@ -40,6 +40,9 @@ use crate::data::dynamics::Dynamics;
 use crate::data::dynamics::Region;
 use crate::data::layout::{Layout, LayoutConfig, draw_boxes};
 
+/// Most boxes a task has (reach-avoid's goal and three obstacles).
+pub const MAX_BOXES: usize = 4;
+
 /// A mission shape. Deadlines are fractions of the horizon `H`, drawn per task. In a scenario
 /// file a family is written by its [`name`](Family::name).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Deserialize)]

@@ -379,14 +379,27 @@ impl Scenario {
                 ),
             );
         }
-        if let Some(l) = &self.layout {
+        // Task families draw boxes as `[layout]` says, or as its default does.
+        let drawn = match (&self.families, &self.layout) {
+            (Some(_), l) => Some(l.clone().unwrap_or_default()),
+            (None, l) => l.clone(),
+        };
+        let default = if self.layout.is_none() {
+            " (the default of a scenario with [families] and no [layout] table)"
+        } else {
+            ""
+        };
+        if let Some(l) = &drawn {
             let [lo, hi] = l.side;
             let room = (w.x1 - w.x0).min(w.y1 - w.y0);
             if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi && hi < room) {
                 return bad(
                     "layout.side",
                     Some(format!("[{lo:?}, {hi:?}]")),
-                    format!("need 0 < side[0] <= side[1] < {room} (the workspace's smaller side)"),
+                    format!(
+                        "need 0 < side[0] <= side[1] < {room} (the workspace's smaller \
+                         side){default}"
+                    ),
                 );
             }
             if !(l.gap.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&l.gap)) {
@@ -412,15 +425,22 @@ impl Scenario {
                 ),
             );
         }
-        if let Some(l) = self.layout.as_ref().filter(|l| l.random) {
-            let count = self.regions.len();
+        if let Some(l) = drawn
+            .as_ref()
+            .filter(|l| l.random || self.families.is_some())
+        {
+            let count = if self.families.is_some() {
+                families::MAX_BOXES
+            } else {
+                self.regions.len()
+            };
             if count as f64 * l.side[1] * l.side[1] > free_needed {
                 return bad(
                     "layout.side",
                     Some(format!("[{:?}, {:?}]", l.side[0], l.side[1])),
                     format!(
                         "{count} boxes of side up to {:?} may cover more than {}% of the \
-                         workspace, and initial states are drawn outside every box",
+                         workspace, and initial states are drawn outside every box{default}",
                         l.side[1],
                         100.0 * (1.0 - MIN_FREE_FRACTION)
                     ),
@@ -563,16 +583,46 @@ impl Scenario {
             );
         }
         let all: Vec<Family> = f.train.iter().chain(&f.held_out).copied().collect();
+        let d = &self.dynamics;
+        let w = d.workspace;
+        let [vx, vy] = self.initial.velocity;
+        let centre = [(w.x0 + w.x1) / 2.0, (w.y0 + w.y1) / 2.0, vx, vy];
         for (i, family) in all.iter().enumerate() {
             if all[..i].contains(family) {
                 return bad(
                     "families",
-                    format!("{family} is named twice (train and held_out are disjoint)"),
+                    format!("{family} is named twice (each family once, in train or in held_out)"),
                 );
             }
+            // One task of the family must draw, and not be ruled out by the bounds and the
+            // expert's margin alone (a speed limit below the margin, say).
+            let field = format!("families.{family}");
             let mut rng = ChaCha8Rng::seed_from_u64(0);
-            self.draw_task(*family, &mut rng)
-                .map_err(|e| e.within(format!("families.{family}")))?;
+            let task = self
+                .draw_task(*family, &mut rng)
+                .map_err(|e| e.within(&field))?;
+            let phi = parse_in(family.name(), &task.spec, &task.layout)?;
+            let text = format!("{}{}", region_lets(&task.layout), task.spec);
+            let encoding = crate::data::micp::encode_in(
+                &phi,
+                Some(&text),
+                d,
+                &[centre],
+                &[],
+                self.expert.min_robustness,
+                crate::data::micp::Presolve::Structural,
+            )
+            .map_err(|e| e.within(&field))?;
+            if encoding.constant == Some(false) {
+                return bad(
+                    &field,
+                    format!(
+                        "its tasks cannot be satisfied with robustness >= expert.min_robustness \
+                         = {} within the bounds (a drawn one: {})",
+                        self.expert.min_robustness, task.spec
+                    ),
+                );
+            }
         }
         Ok(())
     }

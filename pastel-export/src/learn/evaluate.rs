@@ -271,6 +271,12 @@ pub fn roll_out(
         ));
     }
     // Task families: each rollout draws its own task of the named family.
+    if scenario.families.is_some() && options.layout != Layouts::Scenario {
+        return Err(Error::setting(
+            "evaluate.layout",
+            "a task family draws its own boxes for every rollout: --layout does not apply",
+        ));
+    }
     let families = match &scenario.families {
         Some(_) => Some(
             spec_names

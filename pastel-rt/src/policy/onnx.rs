@@ -399,6 +399,11 @@ impl<E: Engine> Backend for OnnxBackend<E> {
                     "the spec memory has another shape than the decode step reads".into(),
                 ));
             }
+            if !kv.iter().all(|v| v.is_finite()) {
+                return Err(OnnxError::Run(
+                    "the spec memory holds a NaN or infinity".into(),
+                ));
+            }
             Some((kv, input.padding.clone()))
         } else {
             None

@@ -140,6 +140,15 @@ pub fn svg(curves: &[Curve], dashed: &[String], title: &str) -> String {
             r#"<polyline points="{}" fill="none" stroke="{colour}" stroke-width="1.8"{dash}/>"#,
             points.join(" ")
         );
+        // A dot per evaluation, so that a single one shows too.
+        for &(e, v) in &c.points {
+            let _ = write!(
+                s,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="2.5" fill="{colour}"/>"#,
+                x(e),
+                y(v)
+            );
+        }
         let ly = TOP + 8.0 + 18.0 * i as f64;
         let lx = LEFT + w + 14.0;
         let held = if dash.is_empty() { "" } else { " (held out)" };
@@ -211,6 +220,7 @@ mod tests {
             "curve and legend"
         );
         assert!(svg.contains("run &lt;a&gt;"));
+        assert_eq!(svg.matches("<circle").count(), 3, "a dot per evaluation");
         // No curves, one point: still a picture.
         assert!(svg_of_nothing().contains("</svg>"));
     }

@@ -64,7 +64,7 @@ use safetensors::{Dtype, SafeTensors};
 use crate::Error;
 use crate::data::expert::{self, Cost, Failure, Microlp, Trajectory};
 use crate::data::families::Family;
-use crate::data::scenario::{Layout, Region, Scenario, SpecFormula, parse_in, region_lets};
+use crate::data::scenario::{Layout, Region, Scenario, SpecFormula, parse_in};
 
 /// The format this module writes for a scenario's named specs.
 pub const FORMAT: &str = "pastel-dataset/2";
@@ -439,7 +439,7 @@ impl Source {
             Source::Family(family) => {
                 let task = scenario.draw_task(*family, rng)?;
                 let formula = parse_in(family.name(), &task.spec, &task.layout)?;
-                let text = format!("{}{}", region_lets(&task.layout), task.spec);
+                let text = task.text();
                 Ok((task.layout, formula, Some(text)))
             }
         }

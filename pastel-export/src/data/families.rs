@@ -38,7 +38,7 @@ use rand::Rng;
 use crate::Error;
 use crate::data::dynamics::Dynamics;
 use crate::data::dynamics::Region;
-use crate::data::layout::{Layout, LayoutConfig, draw_boxes};
+use crate::data::layout::{Layout, LayoutConfig, draw_boxes, region_lets};
 
 /// Most boxes a task has (reach-avoid's goal and three obstacles).
 pub const MAX_BOXES: usize = 4;
@@ -164,6 +164,13 @@ pub struct Task {
     pub layout: Layout,
     /// The spec, over the layout's names, within the horizon.
     pub spec: String,
+}
+
+impl Task {
+    /// The task's full text: a `let` per box, then the spec (what a dataset record stores).
+    pub fn text(&self) -> String {
+        format!("{}{}", region_lets(&self.layout), self.spec)
+    }
 }
 
 /// A task of `family` for a robot of `dynamics` (its workspace and horizon): boxes drawn with

@@ -2,6 +2,7 @@
 //! scenario's random layouts and the task families draw them the same way).
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 
 use rand::Rng;
 use serde::Deserialize;
@@ -35,6 +36,16 @@ impl Default for LayoutConfig {
             gap: 0.5,
         }
     }
+}
+
+/// A `let` per region of `layout`, one per line: what a spec's text is prefixed with.
+pub fn region_lets(layout: &Layout) -> String {
+    let mut text = String::new();
+    for (region, r) in layout {
+        // Infallible: writing to a String.
+        let _ = writeln!(text, "let {region} = {};", r.formula());
+    }
+    text
 }
 
 /// Draws of a whole layout before [`Scenario::draw_layout`](crate::data::scenario::Scenario::draw_layout) gives up.

@@ -7,7 +7,6 @@
 //! horizon, cannot be compiled, or that no trajectory within the bounds can satisfy.
 
 use std::collections::BTreeMap;
-use std::fmt::Write as _;
 use std::io::Read as _;
 use std::path::Path;
 
@@ -22,21 +21,11 @@ pub use crate::data::dynamics::{
 };
 use crate::data::families::{self, Family, Task};
 use crate::data::layout::uniform;
-pub use crate::data::layout::{LAYOUT_TRIES, Layout, LayoutConfig, draw_boxes};
+pub use crate::data::layout::{LAYOUT_TRIES, Layout, LayoutConfig, draw_boxes, region_lets};
 
 /// A spec as the runtime reads it (formula, split, tokens, episode length), at the scenario's
 /// capacity.
 pub type ScenarioSpec = pastel_rt::spec::Spec<FORMULA_CAPACITY>;
-
-/// A `let` per region of `layout`, one per line: what a spec's text is prefixed with.
-pub fn region_lets(layout: &Layout) -> String {
-    let mut text = String::new();
-    for (region, r) in layout {
-        // Infallible: writing to a String.
-        let _ = writeln!(text, "let {region} = {};", r.formula());
-    }
-    text
-}
 
 /// `text` (spec `name`, which may name `layout`'s regions) parsed with the regions defined
 /// before it. A parse error in `text` is shown against `text` alone, at its own byte, line and
@@ -521,9 +510,6 @@ impl Scenario {
                 format!("{} specs, at most {MAX_SPECS}", self.specs.len()),
             );
         }
-        // The compiler's structure does not depend on the initial position: the middle of the
-        // workspace stands for any.
-        let centre = [(w.x0 + w.x1) / 2.0, (w.y0 + w.y1) / 2.0, vx, vy];
         for name in self.specs.keys() {
             check_name("specs", name)?;
             let field = format!("specs.{name}");
@@ -537,17 +523,7 @@ impl Scenario {
                 );
             }
             let text = self.spec_text(name)?;
-            let encoding = crate::data::micp::encode_in(
-                &phi,
-                Some(&text),
-                d,
-                &[centre],
-                &[],
-                self.expert.min_robustness,
-                crate::data::micp::Presolve::Structural,
-            )
-            .map_err(|e| e.within(&field))?;
-            if encoding.constant == Some(false) {
+            if self.ruled_out(&phi, &text).map_err(|e| e.within(&field))? {
                 return bad(
                     &field,
                     None,
@@ -583,10 +559,6 @@ impl Scenario {
             );
         }
         let all: Vec<Family> = f.train.iter().chain(&f.held_out).copied().collect();
-        let d = &self.dynamics;
-        let w = d.workspace;
-        let [vx, vy] = self.initial.velocity;
-        let centre = [(w.x0 + w.x1) / 2.0, (w.y0 + w.y1) / 2.0, vx, vy];
         for (i, family) in all.iter().enumerate() {
             if all[..i].contains(family) {
                 return bad(
@@ -602,18 +574,10 @@ impl Scenario {
                 .draw_task(*family, &mut rng)
                 .map_err(|e| e.within(&field))?;
             let phi = parse_in(family.name(), &task.spec, &task.layout)?;
-            let text = format!("{}{}", region_lets(&task.layout), task.spec);
-            let encoding = crate::data::micp::encode_in(
-                &phi,
-                Some(&text),
-                d,
-                &[centre],
-                &[],
-                self.expert.min_robustness,
-                crate::data::micp::Presolve::Structural,
-            )
-            .map_err(|e| e.within(&field))?;
-            if encoding.constant == Some(false) {
+            if self
+                .ruled_out(&phi, &task.text())
+                .map_err(|e| e.within(&field))?
+            {
                 return bad(
                     &field,
                     format!(
@@ -625,6 +589,30 @@ impl Scenario {
             }
         }
         Ok(())
+    }
+
+    /// Whether `phi` (whose full text is `text`) is decided false by the bounds and the
+    /// expert's margin alone: no trajectory can satisfy it with robustness at least
+    /// `expert.min_robustness`. The compiler's structure does not depend on the initial
+    /// position, so the middle of the workspace stands for any.
+    ///
+    /// # Errors
+    /// The compiler's ([`micp::encode_in`](crate::data::micp::encode_in)).
+    fn ruled_out(&self, phi: &SpecFormula, text: &str) -> Result<bool, Error> {
+        let d = &self.dynamics;
+        let w = d.workspace;
+        let [vx, vy] = self.initial.velocity;
+        let centre = [(w.x0 + w.x1) / 2.0, (w.y0 + w.y1) / 2.0, vx, vy];
+        let encoding = crate::data::micp::encode_in(
+            phi,
+            Some(text),
+            d,
+            &[centre],
+            &[],
+            self.expert.min_robustness,
+            crate::data::micp::Presolve::Structural,
+        )?;
+        Ok(encoding.constant == Some(false))
     }
 
     /// The names of the dataset's specs, in index order: the `[specs]` names, or the

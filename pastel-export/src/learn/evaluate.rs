@@ -33,7 +33,7 @@ use pastel_rt::rollout::Actuators;
 use crate::Error;
 use crate::data::families::Family;
 use crate::data::scenario::{
-    Layout, Scenario, ScenarioSpec, SpecFormula, draw_family_start, parse_in, region_lets,
+    Layout, Scenario, ScenarioSpec, SpecFormula, draw_family_start, parse_in,
 };
 use crate::learn::batch::{SpecTokens, spec_tensors, spec_tokens};
 use crate::learn::model::{ACTION_DIM, Model, STATE_DIM};
@@ -311,7 +311,7 @@ pub fn roll_out(
                         draw_family_start(&scenario, options.seed, i, families[spec])?;
                     let formula = parse_in(&spec_names[spec], &task.spec, &task.layout)?;
                     let tokens = spec_tokens(&scenario, &formula)?;
-                    let text = format!("{}{}", region_lets(&task.layout), task.spec);
+                    let text = task.text();
                     return Ok(Job {
                         index: i,
                         spec,

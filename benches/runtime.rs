@@ -26,7 +26,7 @@ use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
 use pastel_rt::weights::{AlignedBytes, Header, Weights};
-use pastel_rt::{Decoder, KvCache, Token, spec_encoder};
+use pastel_rt::{Decoder, KvCache, Prediction, Token, spec_encoder};
 use rand::SeedableRng;
 
 /// Initial states per spec.
@@ -55,6 +55,42 @@ struct Timing {
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
     sorted[i]
+}
+
+/// A backend decoding one token at a time (the [`Backend::decode_block`] default), to time
+/// the native decoder without its one weight pass per tick, in the same run.
+struct OneByOne<B>(B);
+
+impl<B: Backend> Backend for OneByOne<B> {
+    type Error = B::Error;
+
+    fn kind(&self) -> pastel_rt::weights::ModelKind {
+        self.0.kind()
+    }
+
+    fn capacity(&self) -> usize {
+        self.0.capacity()
+    }
+
+    fn position(&self) -> usize {
+        self.0.position()
+    }
+
+    fn start(
+        &mut self,
+        spec: &pastel_rt::policy::SpecTokens,
+        scale: &pastel_stl::tokens::Scale<6>,
+    ) -> Result<(), B::Error> {
+        self.0.start(spec, scale)
+    }
+
+    fn decode(&mut self, token: Token) -> Result<Prediction, B::Error> {
+        self.0.decode(token)
+    }
+
+    fn spec_embedding(&self) -> Option<&[f32]> {
+        self.0.spec_embedding()
+    }
 }
 
 /// Runs every (spec, start) rollout `PASSES` times after a warm-up, timing each tick.
@@ -197,12 +233,14 @@ fn flops_at(h: &Header, p: usize) -> f64 {
     blocks + cross + 2.0 * d * (4.0 + 6.0)
 }
 
-/// This core's f32 multiply-add throughput in this build (the same target features as the
-/// decoder): 4 × 8 independent accumulators, kept in registers, so latency never limits it.
+/// This core's f32 multiply-add throughput in the decoder kernel's build (AVX2 where the core
+/// has it, as `pastel-rt` picks at run time; separate multiply and add, as the kernel): 12 × 8
+/// independent accumulators, kept in registers, so latency never limits it.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn peak_flops() -> f64 {
-    let mut acc = [[0.0_f32; 8]; 4];
+    let mut acc = [[0.0_f32; 8]; 12];
     let (a, b) = (black_box([1.000_001_f32; 8]), black_box([1e-7_f32; 8]));
-    let (outer, inner) = (20_000, 1_000);
+    let (outer, inner) = (20_000_u64, 1_000);
     let t = Instant::now();
     for _ in 0..outer {
         let (a, b) = (black_box(a), black_box(b));
@@ -216,12 +254,13 @@ fn peak_flops() -> f64 {
         acc = black_box(acc);
     }
     let s = t.elapsed().as_secs_f64();
-    (outer * inner * 4 * 8 * 2) as f64 / s
+    (outer * inner * 12 * 8 * 2) as f64 / s
 }
 
 /// Bytes per second this core reads from a buffer of `bytes` (16 independent sums, so the
 /// adds keep up): about the weights' size, it stays in the 32 MiB L3 between passes; far
 /// larger, it streams from memory.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn bandwidth(bytes: usize) -> f64 {
     let v = vec![1.0_f32; bytes / 4];
     let read = || {
@@ -288,6 +327,15 @@ fn main() {
     let mut native =
         Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, horizon).unwrap();
     let native_t = time_rollouts(&mut native, &robot, &specs, &starts);
+    let mut storage = vec![0.0_f32; KvCache::required_len(&header)];
+    let weights = Weights::parse(file.as_bytes()).unwrap();
+    let mut one_by_one = Planner::new(
+        OneByOne(Native::new(weights, &mut storage).unwrap()),
+        &robot,
+        horizon,
+    )
+    .unwrap();
+    let one_by_one_t = time_rollouts(&mut one_by_one, &robot, &specs, &starts);
     let mut tract = Planner::new(
         Tract::new(&decode, Some(&encoder)).unwrap(),
         &robot,
@@ -325,7 +373,8 @@ fn main() {
             max_diff(&native_t.trajectories, &t.trajectories),
         );
     };
-    line("native (pastel-rt)", &native_t);
+    line("native (pastel-rt), a tick's tokens in one pass", &native_t);
+    line("native, one token at a time", &one_by_one_t);
     line("tract 0.23.10", &tract_t);
     line("ort 2.0.0-rc.15 (ONNX Runtime 1.31.1, 1 thread)", &ort_t);
     match &python_t {
@@ -334,6 +383,15 @@ fn main() {
             "| Python onnxruntime | not run: {} |",
             e.lines().last().unwrap_or("")
         ),
+    }
+    if let Ok(python) = &python_t {
+        let tick = |t: &Timing| percentile(&t.acts, 0.5);
+        println!();
+        println!(
+            "native tick p50 against Python onnxruntime's: {:.3}× (one token at a time: {:.3}×)",
+            tick(&native_t) / tick(python),
+            tick(&one_by_one_t) / tick(python)
+        );
     }
 
     // The KV cache against recomputing the prefix, native decoder, timestep t's three tokens.
@@ -405,14 +463,15 @@ fn main() {
         recompute_sum / cached_sum
     );
 
-    // The roofline.
+    // The roofline: 30 ticks, each a block that reads the weights once.
     let tokens_per_rollout = 30 * 3 - 1; // a_29 is decoded only if a 31st tick came
+    let passes_per_rollout = 30.0;
     let flops: f64 = (0..tokens_per_rollout).map(|p| flops_at(&header, p)).sum();
     let peak = peak_flops();
     let per_token = bytes_per_token(&Weights::parse(file.as_bytes()).unwrap());
     let (l3, dram) = (bandwidth(4 << 20), bandwidth(512 << 20));
     let native_s = native_rollout / 1e9;
-    let streamed = per_token * tokens_per_rollout as f64;
+    let streamed = per_token * passes_per_rollout;
     println!();
     println!(
         "compute: {:.1} MFLOP per rollout ({:.2} per token on average); this core's f32 peak in \
@@ -425,7 +484,7 @@ fn main() {
         flops / native_s / peak * 100.0
     );
     println!(
-        "memory: each token reads {:.2} MB of weights, {:.0} MB per rollout; this core reads \
+        "memory: each tick reads the {:.2} MB of weights once, {:.0} MB per rollout; this core reads \
          {:.1} GB/s from a 4 MiB buffer (L3) and {:.1} GB/s from 512 MiB (memory): floors of \
          {:.2} ms and {:.2} ms; native read {:.1} GB/s = {:.0} % of the L3 rate",
         per_token / 1e6,

@@ -38,7 +38,7 @@ static MODEL: &Aligned<[u8]> = &Aligned(*include_bytes!("../models/pastel.pstw")
 /// The firmware: the spec loaded, then one shielded, repaired tick per control period.
 fn fly(text: &str, robot: &mut Robot) -> Result<Flight, Box<dyn std::error::Error>> {
     let weights = Weights::parse(&MODEL.0)?;
-    let len = KvCache::required_len(weights.header()); // 120,797 values: 472 KiB each
+    let len = KvCache::required_len(weights.header()); // 123,613 values: 483 KiB each
     let (mut cache, mut imagined) = (vec![0.0_f32; len], vec![0.0_f32; len]);
     let mut spec: Box<Spec<64>> = Box::new(Spec::empty()); // formula, split, tokens
     spec.load(text, STEPS as usize)?; // parsed and tokenized in place

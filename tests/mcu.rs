@@ -476,7 +476,7 @@ fn host_rollouts() -> Vec<String> {
     let file = AlignedBytes::new(&tiny_model());
     let weights = Weights::parse(file.as_bytes()).expect("the tiny model parses");
     let mut storage = vec![0.0_f32; pastel_rt::KvCache::required_len(weights.header())];
-    assert_eq!(storage.len(), 1_633, "the firmware's CACHE_LEN");
+    assert_eq!(storage.len(), 1_721, "the firmware's CACHE_LEN");
     let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
     let native = Native::new(weights, &mut storage).unwrap();
     let mut policy = Planner::new(native, &robot, 30).unwrap();

@@ -16,7 +16,7 @@ pub struct Aligned<T: ?Sized>(pub T);
 pub static TINY: &Aligned<[u8]> = &Aligned(*include_bytes!("../tiny-rollout.pstw"));
 
 /// `KvCache::required_len` of the tiny model (checked at run time).
-pub const CACHE_LEN: usize = 1_633;
+pub const CACHE_LEN: usize = 1_721;
 
 /// The word painted below the stack pointer before a measured call.
 const PAINT: u32 = 0xA5A5_A5A5;

@@ -133,7 +133,7 @@ fn rollout() -> Result<(), u8> {
     use pastel_rt::shield::Shield;
     use pastel_rt::spec::Spec;
     let weights = pastel_rt::weights::Weights::parse(&TINY_ROLLOUT.0).map_err(|_| 20)?;
-    let mut storage = [0.0_f32; 1_633];
+    let mut storage = [0.0_f32; 1_721];
     let native = Native::new(weights, &mut storage).map_err(|_| 21)?;
     let robot =
         DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).map_err(|_| 22)?;
@@ -175,7 +175,7 @@ fn rollout() -> Result<(), u8> {
     // Mission guidance inside the shield: two candidates per tick, imagined on a second cache
     // and a copy of the spec's online monitor.
     let policy = shield.into_policy();
-    let mut imagined = [0.0_f32; 1_633];
+    let mut imagined = [0.0_f32; 1_721];
     let native = Native::new(weights, &mut imagined).map_err(|_| 31)?;
     let imagine = Planner::new(native, &robot, 30).map_err(|_| 32)?;
     let guided: pastel_rt::guidance::Guided<_, 64, 256> =

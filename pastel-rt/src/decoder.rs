@@ -12,7 +12,7 @@
 use libm::sqrtf;
 use pastel_stl::tokens::{KINDS, Scale, Tokens, VERSION as TOKENIZER_VERSION, feature_len};
 
-use crate::kernels::{add, attend, dense, gelu, layer_norm};
+use crate::kernels::{add, attend, dense, dense_rows, gelu, layer_norm};
 use crate::kv_cache::{KvCache, Parts};
 use crate::spec_encoder::{self, SpecError};
 use crate::weights::{Header, ModelKind, SpecEncoder, Weights};
@@ -29,7 +29,7 @@ pub enum Token {
 }
 
 /// What the heads say at a token, physical units.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Prediction {
     /// The action `a_t` (meaningful at a state token). May be NaN or out of the actuator
     /// bounds: the caller (the shield) decides.
@@ -65,6 +65,20 @@ pub enum DecodeError {
         /// Weights the token has (its position + 1).
         needed: usize,
     },
+    /// [`Decoder::step_block`] was given no tokens, more than a tick's, or an output of
+    /// another length.
+    Block {
+        /// Tokens a block may hold (`tokens_per_step`).
+        max: usize,
+    },
+    /// [`Decoder::step_batch`] was given no caches, a token count that is not the same
+    /// `m ≥ 1` for each cache, or an output of another length.
+    Batch,
+    /// [`Decoder::step_batch`]'s scratch is too short.
+    BatchScratch {
+        /// Values it needs ([`Decoder::batch_scratch_len`]).
+        needed: usize,
+    },
 }
 
 impl core::fmt::Display for DecodeError {
@@ -96,6 +110,18 @@ impl core::fmt::Display for DecodeError {
             DecodeError::AttentionBuffer { needed } => write!(
                 f,
                 "the attention buffer needs at least {needed} values (the position + 1)"
+            ),
+            DecodeError::Block { max } => write!(
+                f,
+                "a block holds 1..={max} tokens (one tick's) and an output per token"
+            ),
+            DecodeError::Batch => f.write_str(
+                "a batch needs at least one cache, the same number (≥ 1) of tokens for each, \
+                 and an output per token",
+            ),
+            DecodeError::BatchScratch { needed } => write!(
+                f,
+                "the batch scratch needs at least {needed} values (Decoder::batch_scratch_len)"
             ),
         }
     }
@@ -431,7 +457,9 @@ impl<'w> Decoder<'w> {
     /// # Errors
     /// [`DecodeError`]; the cache is unchanged on error.
     pub fn step(&self, cache: &mut KvCache<'_>, token: Token) -> Result<Prediction, DecodeError> {
-        self.decode(cache, token, None)
+        let mut out = [EMPTY];
+        self.decode_own(cache, &[token], None, &mut out)?;
+        Ok(out[0])
     }
 
     /// [`Decoder::step`], and where the token looked: `attention[..=pos]` receives the last
@@ -451,158 +479,324 @@ impl<'w> Decoder<'w> {
         let Some(weights) = attention.get_mut(..needed) else {
             return Err(DecodeError::AttentionBuffer { needed });
         };
-        self.decode(cache, token, Some(weights))
+        let mut out = [EMPTY];
+        self.decode_own(cache, &[token], Some(weights), &mut out)?;
+        Ok(out[0])
     }
 
-    fn decode(
+    /// Decodes a tick's `tokens` (at most `tokens_per_step` of them: `[a_{t−1}, spec, s_t]`)
+    /// at the cache's next positions in one pass over the weights, causal within the block;
+    /// `out[i]` is what the heads say at `tokens[i]`. The same predictions as one
+    /// [`Decoder::step`] per token (the same sums in the same order), at a third of the weight
+    /// reads: the decoder is memory-bound, so that is most of a tick's time.
+    ///
+    /// ```
+    /// # use pastel_rt::{Decoder, KvCache, Token, weights::{AlignedBytes, Weights}};
+    /// # let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/pact.pstw");
+    /// # let file = AlignedBytes::new(&std::fs::read(path).unwrap());
+    /// # let weights = Weights::parse(file.as_bytes()).unwrap();
+    /// let decoder = Decoder::new(weights);
+    /// let mut storage = vec![0.0_f32; KvCache::required_len(decoder.header())];
+    /// let mut cache = KvCache::new(decoder.header(), &mut storage).unwrap();
+    /// let mut out = [Default::default(); 2];
+    /// let tick = [Token::State([5.0, 1.0, 0.0, 0.0]), Token::Action([0.5, 0.0])];
+    /// decoder.step_block(&mut cache, &tick, &mut out).unwrap();
+    /// assert_eq!(cache.position(), 2);
+    /// ```
+    ///
+    /// # Errors
+    /// [`DecodeError::Block`] for no tokens, more than `tokens_per_step`, or an `out` of
+    /// another length, and the errors of [`Decoder::step`]; the cache is unchanged on error.
+    pub fn step_block(
         &self,
         cache: &mut KvCache<'_>,
-        token: Token,
-        mut attention: Option<&mut [f32]>,
-    ) -> Result<Prediction, DecodeError> {
+        tokens: &[Token],
+        out: &mut [Prediction],
+    ) -> Result<(), DecodeError> {
+        let max = self.parts.block;
+        if tokens.is_empty() || tokens.len() > max || out.len() != tokens.len() {
+            return Err(DecodeError::Block { max });
+        }
+        self.decode_own(cache, tokens, None, out)
+    }
+
+    /// Decodes `m = tokens.len() / caches.len()` tokens for each of `K = caches.len()`
+    /// sequences in one pass over the weights: sequence `k` takes `tokens[k·m..(k+1)·m]` at
+    /// its own next positions and `out[k·m..(k+1)·m]` receives its predictions. Each weight is
+    /// read once per batch instead of once per token, so guidance's `K` candidates cost about
+    /// what one does; the results are those of [`Decoder::step`] per token.
+    ///
+    /// The caches are the caller's (one per sequence, of this model); `scratch` holds
+    /// [`Decoder::batch_scratch_len`]`(tokens.len())` values or more.
+    ///
+    /// # Errors
+    /// [`DecodeError::Batch`] for no caches, a token count that is not `m ≥ 1` per cache or an
+    /// `out` of another length; [`DecodeError::BatchScratch`] for too little scratch; and the
+    /// errors of [`Decoder::step`] for any sequence. Every check runs first: on error no cache
+    /// is changed.
+    pub fn step_batch(
+        &self,
+        caches: &mut [KvCache<'_>],
+        tokens: &[Token],
+        scratch: &mut [f32],
+        out: &mut [Prediction],
+    ) -> Result<(), DecodeError> {
+        let k = caches.len();
+        if k == 0
+            || tokens.is_empty()
+            || !tokens.len().is_multiple_of(k)
+            || out.len() != tokens.len()
+        {
+            return Err(DecodeError::Batch);
+        }
+        let needed = self.batch_scratch_len(tokens.len());
+        let Some(scratch) = scratch.get_mut(..needed) else {
+            return Err(DecodeError::BatchScratch { needed });
+        };
+        let m = tokens.len() / k;
+        for (cache, tokens) in caches.iter().zip(tokens.chunks_exact(m)) {
+            self.check(cache, tokens)?;
+        }
+        self.forward(&mut Batch(&mut *caches), tokens, m, scratch, None, out);
+        for cache in caches.iter_mut() {
+            cache.len += m;
+        }
+        Ok(())
+    }
+
+    /// Scratch values [`Decoder::step_batch`] needs for `tokens` tokens in all.
+    pub fn batch_scratch_len(&self, tokens: usize) -> usize {
+        self.parts.scratch_len(tokens)
+    }
+
+    /// Refuses what [`Decoder::forward`] must not see: another model's cache, too few free
+    /// rows, a spec token without a spec (or for PACT), a non-finite state or action.
+    fn check(&self, cache: &KvCache<'_>, tokens: &[Token]) -> Result<(), DecodeError> {
         let p = self.parts;
-        let h = self.weights.header();
         if cache.parts != p {
             return Err(DecodeError::CacheMismatch);
         }
-        let pos = cache.len;
-        if pos >= p.rows {
+        if cache.len + tokens.len() > p.rows {
             return Err(DecodeError::CacheFull { capacity: p.rows });
         }
-        if p.pastel != cache.has_spec || (!p.pastel && token == Token::Spec) {
+        if p.pastel != cache.has_spec || (!p.pastel && tokens.contains(&Token::Spec)) {
             return Err(DecodeError::NoSpec);
         }
-        let finite = match token {
-            Token::State(s) => s.iter().all(|v| v.is_finite()),
-            Token::Action(a) => a.iter().all(|v| v.is_finite()),
+        let finite = |v: &[f32]| v.iter().all(|v| v.is_finite());
+        let all_finite = tokens.iter().all(|t| match t {
+            Token::State(s) => finite(s),
+            Token::Action(a) => finite(a),
             Token::Spec => true,
-        };
-        if !finite {
+        });
+        if !all_finite {
             return Err(DecodeError::NonFinite);
         }
-        let (d, eps) = (p.d, h.layer_norm_eps);
-        let cache_memory_len = cache.memory_len;
-        let (caches, scratch) = cache.buf.split_at_mut(p.scratch_at);
-        let (x, rest) = scratch.split_at_mut(d);
-        let (xn, rest) = rest.split_at_mut(d);
-        let (y, rest) = rest.split_at_mut(d);
-        let (z, rest) = rest.split_at_mut(d);
-        let (qkv, rest) = rest.split_at_mut(3 * d);
-        let (hidden, rest) = rest.split_at_mut(4 * d);
-        let scores = &mut rest[..p.rows.max(p.spec_rows)];
+        Ok(())
+    }
 
-        // The token's embedding and its positions.
-        let n = &h.norm;
-        match token {
-            Token::Spec => x.copy_from_slice(&caches[p.spec_at..p.spec_at + d]),
-            Token::State(s) => {
-                let v: [f32; 4] =
-                    core::array::from_fn(|i| (s[i] - n.state_mean[i]) / n.state_scale[i]);
-                dense(x, &v, self.t(0), self.t(1));
-            }
-            Token::Action(a) => {
-                let v: [f32; 2] =
-                    core::array::from_fn(|i| (a[i] - n.action_mean[i]) / n.action_scale[i]);
-                dense(x, &v, self.t(2), self.t(3));
-            }
-        }
-        let step = pos / h.tokens_per_step() as usize;
+    /// One block for one cache, in the cache's own scratch.
+    fn decode_own(
+        &self,
+        cache: &mut KvCache<'_>,
+        tokens: &[Token],
+        attention: Option<&mut [f32]>,
+        out: &mut [Prediction],
+    ) -> Result<(), DecodeError> {
+        self.check(cache, tokens)?;
+        let p = self.parts;
+        let (caches, scratch) = cache.buf.split_at_mut(p.scratch_at);
+        let mut one = One {
+            caches,
+            pos: cache.len,
+            memory_len: cache.memory_len,
+        };
+        self.forward(&mut one, tokens, tokens.len(), scratch, attention, out);
+        cache.len += tokens.len();
+        Ok(())
+    }
+
+    /// The forward pass of `tokens` (`m` per sequence of `seqs`, checked), in `scratch`
+    /// ([`Parts::scratch_len`] of `tokens.len()`): every dense layer runs over all the tokens at once
+    /// ([`dense_rows`]), every attention per token over its own sequence's rows. `attention`
+    /// (a single token only) receives the last block's weights.
+    fn forward<S: Sequences + ?Sized>(
+        &self,
+        seqs: &mut S,
+        tokens: &[Token],
+        m: usize,
+        scratch: &mut [f32],
+        mut attention: Option<&mut [f32]>,
+        out: &mut [Prediction],
+    ) {
+        let p = self.parts;
+        let h = self.weights.header();
+        let (d, eps, n) = (p.d, h.layer_norm_eps, tokens.len());
+        let (x, rest) = scratch.split_at_mut(n * d);
+        let (xn, rest) = rest.split_at_mut(n * d);
+        let (y, rest) = rest.split_at_mut(n * d);
+        let (z, rest) = rest.split_at_mut(n * d);
+        let (qkv, rest) = rest.split_at_mut(3 * n * d);
+        let (hidden, rest) = rest.split_at_mut(4 * n * d);
+        let scores = &mut rest[..p.rows.max(p.spec_rows)];
+        // Token r belongs to sequence r / m, at that sequence's position + r % m.
+        let at = |seqs: &S, r: usize| (r / m, seqs.position(r / m) + r % m);
+
+        // Each token's embedding and its positions.
+        let norm = &h.norm;
+        let per_step = h.tokens_per_step() as usize;
         let (pos_token, pos_step) = (self.t(4), self.t(5));
-        for ((v, a), b) in x
-            .iter_mut()
-            .zip(&pos_token[pos * d..(pos + 1) * d])
-            .zip(&pos_step[step * d..(step + 1) * d])
-        {
-            *v += a + b;
+        for ((r, x), token) in x.chunks_exact_mut(d).enumerate().zip(tokens) {
+            let (s, pos) = at(&*seqs, r);
+            match *token {
+                Token::Spec => x.copy_from_slice(&seqs.caches(s)[p.spec_at..p.spec_at + d]),
+                Token::State(v) => {
+                    let v: [f32; 4] =
+                        core::array::from_fn(|i| (v[i] - norm.state_mean[i]) / norm.state_scale[i]);
+                    dense(x, &v, self.t(0), self.t(1));
+                }
+                Token::Action(a) => {
+                    let v: [f32; 2] = core::array::from_fn(|i| {
+                        (a[i] - norm.action_mean[i]) / norm.action_scale[i]
+                    });
+                    dense(x, &v, self.t(2), self.t(3));
+                }
+            }
+            let step = pos / per_step;
+            for ((v, a), b) in x
+                .iter_mut()
+                .zip(&pos_token[pos * d..(pos + 1) * d])
+                .zip(&pos_step[step * d..(step + 1) * d])
+            {
+                *v += a + b;
+            }
         }
 
         // The decoder blocks.
-        let scale = 1.0 / sqrtf(p.head_dim as f32);
+        let hd = p.head_dim;
+        let scale = 1.0 / sqrtf(hd as f32);
         if let Some(a) = attention.as_deref_mut() {
             a.fill(0.0);
         }
+        let norm_rows = |out: &mut [f32], x: &[f32], g: usize, b: usize| {
+            for (o, x) in out.chunks_exact_mut(d).zip(x.chunks_exact(d)) {
+                layer_norm(o, x, self.t(g), self.t(b), eps);
+            }
+        };
         for layer in 0..p.layers {
             let w = self.index.blocks + BLOCK * layer;
-            layer_norm(xn, x, self.t(w), self.t(w + 1), eps);
-            dense(qkv, xn, self.t(w + 2), self.t(w + 3));
-            for head in 0..p.heads {
-                let hd = p.head_dim;
-                let (q, k, v) = (
-                    &qkv[head * hd..(head + 1) * hd],
-                    &qkv[d + head * hd..d + (head + 1) * hd],
-                    &qkv[2 * d + head * hd..2 * d + (head + 1) * hd],
-                );
-                let rows = (p.kv(layer, 0, head, 0), p.kv(layer, 1, head, 0));
-                let out = &mut y[head * hd..(head + 1) * hd];
-                cache_and_attend(
-                    caches,
-                    rows,
-                    pos,
-                    (q, k, v),
-                    out,
-                    &mut scores[..=pos],
-                    scale,
-                );
-                if layer + 1 == p.layers
-                    && let Some(a) = attention.as_deref_mut()
-                {
-                    for (a, s) in a.iter_mut().zip(&scores[..=pos]) {
-                        *a += s / p.heads as f32;
+            norm_rows(xn, x, w, w + 1);
+            dense_rows(qkv, xn, self.t(w + 2), self.t(w + 3));
+            // Every token's key and value into its row, then each attends causally.
+            for (r, qkv) in qkv.chunks_exact(3 * d).enumerate() {
+                let (s, pos) = at(&*seqs, r);
+                let caches = seqs.caches(s);
+                for head in 0..p.heads {
+                    for which in 0..2 {
+                        let row = p.kv(layer, which, head, pos);
+                        let from = (which + 1) * d + head * hd;
+                        caches[row..row + hd].copy_from_slice(&qkv[from..from + hd]);
                     }
                 }
             }
-            dense(z, y, self.t(w + 4), self.t(w + 5));
-            add(x, z);
-            if p.spec_rows > 0 {
-                // Every real spec token's key and value, written once per spec.
-                let m = self.index.memory + MEMORY * layer;
-                let rows = cache_memory_len;
-                layer_norm(xn, x, self.t(m), self.t(m + 1), eps);
-                let q = &mut qkv[..d];
-                dense(q, xn, self.t(m + 2), self.t(m + 3));
+            for ((r, y), qkv) in y
+                .chunks_exact_mut(d)
+                .enumerate()
+                .zip(qkv.chunks_exact(3 * d))
+            {
+                let (s, pos) = at(&*seqs, r);
+                let caches = seqs.caches(s);
                 for head in 0..p.heads {
-                    let hd = p.head_dim;
-                    let (k, v) = (p.memory(layer, 0, head, 0), p.memory(layer, 1, head, 0));
+                    let (k, v) = (p.kv(layer, 0, head, 0), p.kv(layer, 1, head, 0));
+                    let seen = (pos + 1) * hd;
                     attend(
                         &mut y[head * hd..(head + 1) * hd],
-                        &q[head * hd..(head + 1) * hd],
-                        &caches[k..k + rows * hd],
-                        &caches[v..v + rows * hd],
-                        &mut scores[..rows],
+                        &qkv[head * hd..(head + 1) * hd],
+                        &caches[k..k + seen],
+                        &caches[v..v + seen],
+                        &mut scores[..=pos],
                         scale,
                     );
+                    if layer + 1 == p.layers
+                        && let Some(a) = attention.as_deref_mut()
+                    {
+                        for (a, s) in a.iter_mut().zip(&scores[..=pos]) {
+                            *a += s / p.heads as f32;
+                        }
+                    }
                 }
-                dense(z, y, self.t(m + 6), self.t(m + 7));
+            }
+            dense_rows(z, y, self.t(w + 4), self.t(w + 5));
+            add(x, z);
+            if p.spec_rows > 0 {
+                // Every real spec token's key and value, written once per spec; the query in z.
+                let mw = self.index.memory + MEMORY * layer;
+                norm_rows(xn, x, mw, mw + 1);
+                dense_rows(z, xn, self.t(mw + 2), self.t(mw + 3));
+                for ((r, y), q) in y.chunks_exact_mut(d).enumerate().zip(z.chunks_exact(d)) {
+                    let s = r / m;
+                    let rows = seqs.memory_len(s);
+                    let caches = seqs.caches(s);
+                    for head in 0..p.heads {
+                        let (k, v) = (p.memory(layer, 0, head, 0), p.memory(layer, 1, head, 0));
+                        attend(
+                            &mut y[head * hd..(head + 1) * hd],
+                            &q[head * hd..(head + 1) * hd],
+                            &caches[k..k + rows * hd],
+                            &caches[v..v + rows * hd],
+                            &mut scores[..rows],
+                            scale,
+                        );
+                    }
+                }
+                dense_rows(z, y, self.t(mw + 6), self.t(mw + 7));
                 add(x, z);
             }
-            layer_norm(xn, x, self.t(w + 6), self.t(w + 7), eps);
-            dense(hidden, xn, self.t(w + 8), self.t(w + 9));
+            norm_rows(xn, x, w + 6, w + 7);
+            dense_rows(hidden, xn, self.t(w + 8), self.t(w + 9));
             gelu(hidden);
-            dense(z, hidden, self.t(w + 10), self.t(w + 11));
+            dense_rows(z, hidden, self.t(w + 10), self.t(w + 11));
             add(x, z);
         }
         let f = self.index.ln_f;
-        layer_norm(xn, x, self.t(f), self.t(f + 1), eps); // xn = h, the causal output
+        norm_rows(xn, x, f, f + 1); // xn = h, the causal outputs
 
         // PASTEL: the spec's query over the causal outputs so far, then LayerNorm(h + c).
-        let out: &[f32] = if p.pastel {
+        let outputs: &[f32] = if p.pastel {
             let c = self.index.cross;
-            // Keys and values of h, then the spec's query (set once per sequence) beside them,
-            // laid out as the self-attention's (q | k | v) is read below.
-            let (kv, query) = qkv.split_at_mut(2 * d);
-            dense(kv, xn, self.t(c + 2), self.t(c + 3));
-            query.copy_from_slice(&caches[p.spec_at + d..p.spec_at + 2 * d]);
-            for head in 0..p.heads {
-                let hd = p.head_dim;
-                let head_of = |at: usize| &qkv[at + head * hd..at + (head + 1) * hd];
-                let qkv_head = (head_of(2 * d), head_of(0), head_of(d));
-                let rows = (p.cross(0, head, 0), p.cross(1, head, 0));
-                let out = &mut y[head * hd..(head + 1) * hd];
-                cache_and_attend(caches, rows, pos, qkv_head, out, &mut scores[..=pos], scale);
+            let kv = &mut qkv[..2 * n * d];
+            dense_rows(kv, xn, self.t(c + 2), self.t(c + 3));
+            for (r, kv) in kv.chunks_exact(2 * d).enumerate() {
+                let (s, pos) = at(&*seqs, r);
+                let caches = seqs.caches(s);
+                for head in 0..p.heads {
+                    for which in 0..2 {
+                        let row = p.cross(which, head, pos);
+                        let from = which * d + head * hd;
+                        caches[row..row + hd].copy_from_slice(&kv[from..from + hd]);
+                    }
+                }
             }
-            dense(z, y, self.t(c + 4), self.t(c + 5));
+            for (r, y) in y.chunks_exact_mut(d).enumerate() {
+                let (s, pos) = at(&*seqs, r);
+                let caches = seqs.caches(s);
+                // The query depends on the spec alone: set once per sequence.
+                let query = &caches[p.spec_at + d..p.spec_at + 2 * d];
+                for head in 0..p.heads {
+                    let (k, v) = (p.cross(0, head, 0), p.cross(1, head, 0));
+                    let seen = (pos + 1) * hd;
+                    attend(
+                        &mut y[head * hd..(head + 1) * hd],
+                        &query[head * hd..(head + 1) * hd],
+                        &caches[k..k + seen],
+                        &caches[v..v + seen],
+                        &mut scores[..=pos],
+                        scale,
+                    );
+                }
+            }
+            dense_rows(z, y, self.t(c + 4), self.t(c + 5));
             add(z, xn);
-            layer_norm(x, z, self.t(c + 6), self.t(c + 7), eps);
+            norm_rows(x, z, c + 6, c + 7);
             x
         } else {
             xn
@@ -610,48 +804,72 @@ impl<'w> Decoder<'w> {
 
         // The heads, back to physical units.
         let t = self.index.heads;
-        let mut action = [0.0_f32; 2];
-        let mut next_state = [0.0_f32; 4];
-        dense(&mut action, out, self.t(t), self.t(t + 1));
-        dense(&mut next_state, out, self.t(t + 2), self.t(t + 3));
         let physical = |v: &mut [f32], scale: &[f32], mean: &[f32]| {
             for ((v, s), m) in v.iter_mut().zip(scale).zip(mean) {
                 *v = *v * s + m;
             }
         };
-        physical(&mut action, &n.action_scale, &n.action_mean);
-        physical(&mut next_state, &n.state_scale, &n.state_mean);
-        cache.len = pos + 1;
-        Ok(Prediction { action, next_state })
+        for (prediction, row) in out.iter_mut().zip(outputs.chunks_exact(d)) {
+            let Prediction { action, next_state } = prediction;
+            dense(action, row, self.t(t), self.t(t + 1));
+            dense(next_state, row, self.t(t + 2), self.t(t + 3));
+            physical(action, &norm.action_scale, &norm.action_mean);
+            physical(next_state, &norm.state_scale, &norm.state_mean);
+        }
     }
 }
 
-/// One head at position `pos`: writes its key and value into row `pos` of the cache regions
-/// starting at `rows` = (keys, values) offsets of `caches`, then attends with its query over
-/// rows `0..=pos` into `out`.
-fn cache_and_attend(
-    caches: &mut [f32],
-    (keys, values): (usize, usize),
-    pos: usize,
-    (q, k, v): (&[f32], &[f32], &[f32]),
-    out: &mut [f32],
-    scores: &mut [f32],
-    scale: f32,
-) {
-    let hd = q.len();
-    caches[keys + pos * hd..keys + (pos + 1) * hd].copy_from_slice(k);
-    caches[values + pos * hd..values + (pos + 1) * hd].copy_from_slice(v);
-    let seen = (pos + 1) * hd;
-    attend(
-        out,
-        q,
-        &caches[keys..keys + seen],
-        &caches[values..values + seen],
-        scores,
-        scale,
-    );
+/// A prediction before the heads write it.
+const EMPTY: Prediction = Prediction {
+    action: [0.0; 2],
+    next_state: [0.0; 4],
+};
+
+/// The sequences a forward pass decodes: for each, its cache rows (everything below the
+/// scratch), its next position and its spec memory's rows.
+trait Sequences {
+    fn caches(&mut self, s: usize) -> &mut [f32];
+    fn position(&self, s: usize) -> usize;
+    fn memory_len(&self, s: usize) -> usize;
 }
 
+/// One cache, its scratch split off for the pass.
+struct One<'b> {
+    caches: &'b mut [f32],
+    pos: usize,
+    memory_len: usize,
+}
+
+impl Sequences for One<'_> {
+    fn caches(&mut self, _: usize) -> &mut [f32] {
+        self.caches
+    }
+
+    fn position(&self, _: usize) -> usize {
+        self.pos
+    }
+
+    fn memory_len(&self, _: usize) -> usize {
+        self.memory_len
+    }
+}
+
+/// A batch of caches, the scratch the caller's.
+struct Batch<'b, 'c>(&'b mut [KvCache<'c>]);
+
+impl Sequences for Batch<'_, '_> {
+    fn caches(&mut self, s: usize) -> &mut [f32] {
+        self.0[s].buf
+    }
+
+    fn position(&self, s: usize) -> usize {
+        self.0[s].len
+    }
+
+    fn memory_len(&self, s: usize) -> usize {
+        self.0[s].memory_len
+    }
+}
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -856,6 +1074,215 @@ mod tests {
             decoder.set_spec_memory(&mut cache, &embedding, &memory),
             Err(DecodeError::BadMemory)
         );
+    }
+
+    /// The models a parity test runs: PACT, PASTEL with each encoder, PASTEL with a memory.
+    fn models() -> Vec<Header> {
+        vec![
+            header(ModelKind::Pact, SpecEncoder::None),
+            header(ModelKind::Pastel, SpecEncoder::Transformer),
+            header(ModelKind::Pastel, SpecEncoder::Gcn),
+            Header {
+                memory: true,
+                ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+            },
+        ]
+    }
+
+    /// Sequence `k`'s tick `t`: `[a_{t−1}, spec, s_t]` (PACT without the spec token, tick 0
+    /// without the action), numbers that differ by sequence and tick.
+    fn tick(h: &Header, k: usize, t: usize) -> Vec<Token> {
+        let f = (k * 7 + t) as f32 * 0.13;
+        let mut tokens = Vec::new();
+        if t > 0 {
+            tokens.push(Token::Action([0.3 - f * 0.1, f.sin() * 0.4]));
+        }
+        if h.kind == ModelKind::Pastel {
+            tokens.push(Token::Spec);
+        }
+        tokens.push(Token::State([1.0 + f, 9.0 - f, f.cos() * 0.5, -0.2]));
+        tokens
+    }
+
+    /// Starts a sequence in `cache`: a spec embedding and memory of sequence `k`'s own.
+    fn start(decoder: &Decoder<'_>, cache: &mut KvCache<'_>, k: usize) {
+        let h = *decoder.header();
+        let d = h.d_model as usize;
+        let embedding: Vec<f32> = (0..d).map(|i| ((i + k) % 5) as f32 * 0.1).collect();
+        if h.kind == ModelKind::Pact {
+            cache.reset();
+        } else if h.memory {
+            let memory: Vec<f32> = (0..(2 + k) * d)
+                .map(|i| (i % 7) as f32 * 0.1 - 0.3)
+                .collect();
+            decoder.set_spec_memory(cache, &embedding, &memory).unwrap();
+        } else {
+            decoder.set_spec(cache, &embedding).unwrap();
+        }
+    }
+
+    /// Everything a sequence keeps (the scratch is not part of it).
+    fn kept<'a>(cache: &'a KvCache<'_>) -> &'a [f32] {
+        &cache.buf[..cache.parts.scratch_at]
+    }
+
+    #[test]
+    fn a_block_and_a_batch_predict_as_one_step_per_token() {
+        for h in models() {
+            let bytes = file(&h);
+            let w = words(&bytes);
+            let decoder =
+                Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+            let len = KvCache::required_len(&h);
+            let ticks = h.max_steps as usize;
+            const K: usize = 3;
+            let mut stepped: Vec<Vec<f32>> = vec![vec![0.0; len]; K];
+            let mut blocked: Vec<Vec<f32>> = vec![vec![0.0; len]; K];
+            let mut batched: Vec<Vec<f32>> = vec![vec![0.0; len]; K];
+            let mut stepped: Vec<KvCache<'_>> = stepped
+                .iter_mut()
+                .map(|b| KvCache::new(&h, b).unwrap())
+                .collect();
+            let mut blocked: Vec<KvCache<'_>> = blocked
+                .iter_mut()
+                .map(|b| KvCache::new(&h, b).unwrap())
+                .collect();
+            let mut batched: Vec<KvCache<'_>> = batched
+                .iter_mut()
+                .map(|b| KvCache::new(&h, b).unwrap())
+                .collect();
+            for k in 0..K {
+                start(&decoder, &mut stepped[k], k);
+                start(&decoder, &mut blocked[k], k);
+                start(&decoder, &mut batched[k], k);
+            }
+            // Tick 0 has one token fewer (no action yet): batched as its own shape.
+            for t in 0..ticks {
+                let tokens: Vec<Token> = (0..K).flat_map(|k| tick(&h, k, t)).collect();
+                let m = tokens.len() / K;
+                let mut one = Vec::new();
+                for (k, cache) in stepped.iter_mut().enumerate() {
+                    for token in &tokens[k * m..(k + 1) * m] {
+                        one.push(decoder.step(cache, *token).unwrap());
+                    }
+                }
+                let mut block = vec![Prediction::default(); tokens.len()];
+                for (k, cache) in blocked.iter_mut().enumerate() {
+                    let range = k * m..(k + 1) * m;
+                    decoder
+                        .step_block(cache, &tokens[range.clone()], &mut block[range])
+                        .unwrap();
+                }
+                let mut batch = vec![Prediction::default(); tokens.len()];
+                let mut scratch = vec![f32::NAN; decoder.batch_scratch_len(tokens.len())];
+                decoder
+                    .step_batch(&mut batched, &tokens, &mut scratch, &mut batch)
+                    .unwrap();
+                for ((a, b), c) in one.iter().zip(&block).zip(&batch) {
+                    let worst = a
+                        .action
+                        .iter()
+                        .chain(&a.next_state)
+                        .zip(b.action.iter().chain(&b.next_state))
+                        .zip(c.action.iter().chain(&c.next_state))
+                        .map(|((a, b), c)| (a - b).abs().max((a - c).abs()))
+                        .fold(0.0_f32, f32::max);
+                    assert!(worst <= 1e-5, "{:?} {t}: {worst}", h.kind);
+                }
+            }
+            for k in 0..K {
+                assert_eq!(blocked[k].position(), stepped[k].position());
+                assert_eq!(batched[k].position(), stepped[k].position());
+                assert_eq!(kept(&blocked[k]), kept(&stepped[k]));
+                assert_eq!(kept(&batched[k]), kept(&stepped[k]));
+            }
+        }
+    }
+
+    #[test]
+    fn a_refused_block_or_batch_changes_no_cache() {
+        let h = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        let bytes = file(&h);
+        let w = words(&bytes);
+        let decoder =
+            Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+        let len = KvCache::required_len(&h);
+        let (mut a, mut b) = (vec![0.0; len], vec![0.0; len]);
+        let mut caches = [
+            KvCache::new(&h, &mut a).unwrap(),
+            KvCache::new(&h, &mut b).unwrap(),
+        ];
+        for (k, cache) in caches.iter_mut().enumerate() {
+            start(&decoder, cache, k);
+        }
+        let good = tick(&h, 0, 1);
+        let mut nan = good.clone();
+        nan[2] = Token::State([0.0, f32::NAN, 0.0, 0.0]);
+        let before: Vec<Vec<f32>> = caches.iter().map(|c| c.buf.to_vec()).collect();
+        let mut out = [Prediction::default(); 8];
+        let max = h.tokens_per_step() as usize;
+        let [first, _] = &mut caches;
+        // Blocks: none, more than a tick, a short output, a NaN in the last token.
+        let four = [good.clone(), vec![Token::Spec]].concat();
+        assert_eq!(
+            decoder.step_block(first, &[], &mut out[..0]),
+            Err(DecodeError::Block { max })
+        );
+        assert_eq!(
+            decoder.step_block(first, &four, &mut out[..4]),
+            Err(DecodeError::Block { max })
+        );
+        assert_eq!(
+            decoder.step_block(first, &good, &mut out[..2]),
+            Err(DecodeError::Block { max })
+        );
+        assert_eq!(
+            decoder.step_block(first, &nan, &mut out[..3]),
+            Err(DecodeError::NonFinite)
+        );
+        // Batches: no caches, a ragged count, a short output or scratch, one bad sequence.
+        let mut scratch = vec![0.0; decoder.batch_scratch_len(6)];
+        let both = [good.clone(), good.clone()].concat();
+        let one_bad = [good.clone(), nan.clone()].concat();
+        assert_eq!(
+            decoder.step_batch(&mut [], &both, &mut scratch, &mut out[..6]),
+            Err(DecodeError::Batch)
+        );
+        assert_eq!(
+            decoder.step_batch(&mut caches, &both[..5], &mut scratch, &mut out[..5]),
+            Err(DecodeError::Batch)
+        );
+        assert_eq!(
+            decoder.step_batch(&mut caches, &both, &mut scratch, &mut out[..5]),
+            Err(DecodeError::Batch)
+        );
+        assert_eq!(
+            decoder.step_batch(&mut caches, &both, &mut scratch[..10], &mut out[..6]),
+            Err(DecodeError::BatchScratch {
+                needed: decoder.batch_scratch_len(6)
+            })
+        );
+        assert_eq!(
+            decoder.step_batch(&mut caches, &one_bad, &mut scratch, &mut out[..6]),
+            Err(DecodeError::NonFinite)
+        );
+        for (cache, before) in caches.iter().zip(&before) {
+            assert_eq!(cache.position(), 0);
+            assert_eq!(&cache.buf[..], &before[..]);
+        }
+        // A block that would pass the last row is refused whole.
+        let [first, _] = &mut caches;
+        while first.position() + 3 <= first.capacity() {
+            decoder.step_block(first, &good, &mut out[..3]).unwrap();
+        }
+        let at = first.position();
+        assert_eq!(
+            decoder.step_block(first, &good, &mut out[..3]),
+            Err(DecodeError::CacheFull {
+                capacity: first.capacity()
+            })
+        );
+        assert_eq!(first.position(), at);
     }
 
     #[test]

@@ -6,12 +6,92 @@ use libm::{erff, expf, sqrtf};
 /// `out = x · W + b`, `W` `(n_in, n_out)` row-major as the file stores it (burn's layout): the
 /// inner loop runs over the output, contiguous in `W`, so it vectorises.
 pub(crate) fn dense(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
-    out.copy_from_slice(b);
-    let n_out = out.len();
-    for (xi, row) in x.iter().zip(w.chunks_exact(n_out)) {
-        for (o, wij) in out.iter_mut().zip(row) {
-            *o += xi * wij;
+    dense_rows(out, x, w, b);
+}
+
+/// [`dense`] of `m` rows at once: `out` `(m, n_out)`, `x` `(m, n_in)`, `n_out = b.len()`.
+///
+/// The weights are most of a token's memory traffic, so each tile of `TILE` columns of `W` is
+/// read once for up to three rows, their sums held in registers across the whole input
+/// (`3 × TILE` accumulators: 12 of AVX2's 16 registers). Every output still sums in `dense`'s
+/// order, `b` first and then `x_i · w_ij` for i = 0, 1, …, each a multiply then an add (no
+/// fused multiply-add), so the results are those of one row alone, bit for bit, on every
+/// target: the AVX2 build (picked at run time with `std`) and the portable one agree exactly.
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets("x86_64+avx2+fma"))
+)]
+pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
+    let n_out = b.len();
+    if n_out == 0 || out.len() < n_out {
+        return;
+    }
+    let rows = out.len() / n_out;
+    let n_in = x.len() / rows;
+    if n_in == 0 || w.len() < n_in * n_out {
+        for o in out.chunks_exact_mut(n_out) {
+            o.copy_from_slice(b);
         }
+        return;
+    }
+    // Tiles where there are vector registers to hold them; elsewhere (a Cortex-M) their
+    // accumulators would live on the stack for nothing, and the columns run one by one.
+    let tiled = if TILED { n_out / TILE * TILE } else { 0 };
+    for j in (0..tiled).step_by(TILE) {
+        let mut r = 0;
+        while r < rows {
+            match rows - r {
+                1 => tile::<1>(out, x, w, b, (n_in, n_out), (r, j)),
+                2 => tile::<2>(out, x, w, b, (n_in, n_out), (r, j)),
+                _ => tile::<3>(out, x, w, b, (n_in, n_out), (r, j)),
+            }
+            r += 3;
+        }
+    }
+    // Columns past the last whole tile (all of them untiled), row by row of `W`.
+    for (o, x) in out.chunks_exact_mut(n_out).zip(x.chunks_exact(n_in)) {
+        let o = &mut o[tiled..];
+        o.copy_from_slice(&b[tiled..]);
+        for (xi, row) in x.iter().zip(w.chunks_exact(n_out)) {
+            for (o, wij) in o.iter_mut().zip(&row[tiled..]) {
+                *o += xi * wij;
+            }
+        }
+    }
+}
+
+/// Columns of `W` a tile holds: four AVX2 vectors.
+const TILE: usize = 32;
+
+/// Whether [`dense_rows`] tiles: on targets with vector registers.
+const TILED: bool = cfg!(any(target_arch = "x86_64", target_arch = "aarch64"));
+
+/// Rows `r..r + R` by columns `j..j + TILE` of [`dense_rows`], the sums in registers.
+#[inline(always)]
+fn tile<const R: usize>(
+    out: &mut [f32],
+    x: &[f32],
+    w: &[f32],
+    b: &[f32],
+    (n_in, n_out): (usize, usize),
+    (r, j): (usize, usize),
+) {
+    let mut acc = [[0.0_f32; TILE]; R];
+    for a in &mut acc {
+        a.copy_from_slice(&b[j..j + TILE]);
+    }
+    let x = &x[r * n_in..(r + R) * n_in];
+    for (i, row) in w.chunks_exact(n_out).take(n_in).enumerate() {
+        let row = &row[j..j + TILE];
+        for (k, a) in acc.iter_mut().enumerate() {
+            let xi = x[k * n_in + i];
+            for (a, wij) in a.iter_mut().zip(row) {
+                *a += xi * wij;
+            }
+        }
+    }
+    for (k, a) in acc.iter().enumerate() {
+        out[(r + k) * n_out + j..(r + k) * n_out + j + TILE].copy_from_slice(a);
     }
 }
 

@@ -77,7 +77,9 @@ pub(crate) struct Parts {
     pub kv_at: usize,
     /// `(2, heads, rows, head_dim)` after the self-attention cache (PASTEL; else 0 long).
     pub cross_at: usize,
-    /// Scratch: `x, xn, y, z (d each), qkv (3d), hidden (4d), scores (max(rows, spec_rows))`.
+    /// Tokens one forward pass in the cache's own scratch may hold: a tick's.
+    pub block: usize,
+    /// Scratch of a forward pass over `block` tokens ([`Parts::scratch_len`]).
     pub scratch_at: usize,
     /// Where the on-board spec encoder's working memory starts (after the spec embedding).
     pub encoder_at: usize,
@@ -105,7 +107,8 @@ impl Parts {
             0
         };
         let memory_len = layers * 2 * heads * spec_rows * head_dim;
-        let scratch_len = 4 * d + 3 * d + 4 * d + rows.max(spec_rows);
+        let block = h.tokens_per_step() as usize;
+        let scratch_len = forward_scratch(d, rows.max(spec_rows), block);
         let spec_at = 0;
         let memory_at = spec_at + spec_len;
         let kv_at = memory_at + memory_len;
@@ -134,6 +137,7 @@ impl Parts {
             pastel,
             spec_at,
             spec_rows,
+            block,
             memory_at,
             kv_at,
             cross_at,
@@ -141,6 +145,11 @@ impl Parts {
             encoder_at,
             len: decoding.max(encoding),
         }
+    }
+
+    /// Scratch values of a forward pass over `tokens` tokens.
+    pub(crate) fn scratch_len(&self, tokens: usize) -> usize {
+        forward_scratch(self.d, self.rows.max(self.spec_rows), tokens)
     }
 
     /// Offset of row `row` of head `head`'s keys (`which` = 0) or values (1) in layer `layer`.
@@ -158,6 +167,12 @@ impl Parts {
     pub(crate) fn cross(&self, which: usize, head: usize, row: usize) -> usize {
         self.cross_at + ((which * self.heads + head) * self.rows + row) * self.head_dim
     }
+}
+
+/// Scratch of a forward pass over `tokens` tokens: `x, xn, y, z (d each), qkv (3d), hidden
+/// (4d)` per token, and one row of `scores` attention scores.
+fn forward_scratch(d: usize, scores: usize, tokens: usize) -> usize {
+    11 * d * tokens + scores
 }
 
 /// One sequence's state: caches, spec embedding, position, scratch.

@@ -134,6 +134,24 @@ pub trait Backend {
     /// A full sequence, a non-finite token, or a runtime failure.
     fn decode(&mut self, token: Token) -> Result<Prediction, Self::Error>;
 
+    /// Decodes a tick's `tokens` (`[a_{t−1}, spec, s_t]`, or a prefix of it) at the next
+    /// positions, `out[i]` the prediction at `tokens[i]`. The default decodes them one by one;
+    /// [`Native`] reads its weights once for the whole block.
+    ///
+    /// # Errors
+    /// As [`Backend::decode`]; an `out` of another length than `tokens` is a caller's bug,
+    /// and the default then decodes only as many tokens as both hold.
+    fn decode_block(
+        &mut self,
+        tokens: &[Token],
+        out: &mut [Prediction],
+    ) -> Result<(), Self::Error> {
+        for (token, out) in tokens.iter().zip(out) {
+            *out = self.decode(*token)?;
+        }
+        Ok(())
+    }
+
     /// The spec embedding of the current sequence (PASTEL, once started).
     fn spec_embedding(&self) -> Option<&[f32]>;
 }
@@ -311,8 +329,12 @@ impl<B: Backend> Planner<B> {
         Ok(copied)
     }
 
-    fn decode(&mut self, token: Token) -> Result<Prediction, PolicyError<B::Error>> {
-        self.backend.decode(token).map_err(|e| {
+    fn decode_block(
+        &mut self,
+        tokens: &[Token],
+        out: &mut [Prediction],
+    ) -> Result<(), PolicyError<B::Error>> {
+        self.backend.decode_block(tokens, out).map_err(|e| {
             // The sequence may be half written: the episode is over.
             self.episode = false;
             PolicyError::Backend(e)
@@ -365,13 +387,24 @@ impl<B: Backend> Policy for Planner<B> {
                 steps: self.backend.capacity() / per,
             });
         }
-        if let Some(action) = self.pending.take() {
-            self.last = Some(self.decode(Token::Action(action))?);
+        // The tick's tokens in one block: the executed action, the spec token, the state.
+        let mut tokens = [Token::Spec; 3];
+        let mut n = 0;
+        let mut push = |token| {
+            tokens[n] = token;
+            n += 1;
+        };
+        if let Some(action) = self.pending {
+            push(Token::Action(action));
         }
         if self.backend.kind() == ModelKind::Pastel {
-            self.decode(Token::Spec)?;
+            push(Token::Spec);
         }
-        let prediction = self.decode(Token::State(state))?;
+        push(Token::State(state));
+        let mut out = [Prediction::default(); 3];
+        self.decode_block(&tokens[..n], &mut out[..n])?;
+        self.pending = None;
+        let prediction = out[n - 1];
         self.last = Some(prediction);
         self.pending = Some(prediction.action);
         Ok(prediction.action)

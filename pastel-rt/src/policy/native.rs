@@ -107,6 +107,16 @@ impl Backend for Native<'_, '_> {
             .step(&mut self.cache, token)
             .map_err(NativeError::Decode)
     }
+
+    fn decode_block(
+        &mut self,
+        tokens: &[Token],
+        out: &mut [Prediction],
+    ) -> Result<(), NativeError> {
+        self.decoder
+            .step_block(&mut self.cache, tokens, out)
+            .map_err(NativeError::Decode)
+    }
 }
 
 impl CopyFrom for Native<'_, '_> {

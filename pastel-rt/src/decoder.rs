@@ -1076,7 +1076,8 @@ mod tests {
         );
     }
 
-    /// The models a parity test runs: PACT, PASTEL with each encoder, PASTEL with a memory.
+    /// The models a parity test runs: PACT, PASTEL with each encoder, PASTEL with a memory,
+    /// and one wide enough (d = 64) for the dense kernel's register tiles.
     fn models() -> Vec<Header> {
         vec![
             header(ModelKind::Pact, SpecEncoder::None),
@@ -1084,6 +1085,11 @@ mod tests {
             header(ModelKind::Pastel, SpecEncoder::Gcn),
             Header {
                 memory: true,
+                ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+            },
+            Header {
+                memory: true,
+                d_model: 64,
                 ..header(ModelKind::Pastel, SpecEncoder::Transformer)
             },
         ]

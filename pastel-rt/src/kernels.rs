@@ -154,3 +154,50 @@ pub(crate) fn attend(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use alloc::vec::Vec;
+    use proptest::prelude::*;
+
+    /// One row at a time, one output at a time: the order every output must sum in.
+    fn reference(x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
+        let n_out = b.len();
+        (0..n_out)
+            .map(|j| {
+                let mut sum = b[j];
+                for (i, xi) in x.iter().enumerate() {
+                    sum += xi * w[i * n_out + j];
+                }
+                sum
+            })
+            .collect()
+    }
+
+    proptest! {
+        /// Tiled or not, any number of rows, any width (whole tiles, a remainder, neither):
+        /// every row equals the reference bit for bit.
+        #[test]
+        fn dense_rows_is_each_row_alone(
+            rows in 1_usize..9,
+            n_in in 1_usize..70,
+            n_out in 1_usize..100,
+            seed in 0_u32..1000,
+        ) {
+            let value = |k: usize| {
+                let h = (k as u32).wrapping_mul(2_654_435_761).wrapping_add(seed * 97);
+                (h % 2001) as f32 / 1000.0 - 1.0
+            };
+            let x: Vec<f32> = (0..rows * n_in).map(value).collect();
+            let w: Vec<f32> = (0..n_in * n_out).map(|k| value(k + 7)).collect();
+            let b: Vec<f32> = (0..n_out).map(|k| value(k + 3)).collect();
+            let mut out = alloc::vec![f32::NAN; rows * n_out];
+            dense_rows(&mut out, &x, &w, &b);
+            for (r, out) in out.chunks_exact(n_out).enumerate() {
+                let expected = reference(&x[r * n_in..(r + 1) * n_in], &w, &b);
+                prop_assert_eq!(out, &expected[..]);
+            }
+        }
+    }
+}

@@ -479,6 +479,12 @@ fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
         config.shard_size,
         out.display()
     );
+    // A resumed run reuses the shards already made: its time is not the file's.
+    let resumed = {
+        let mut dir = out.as_os_str().to_owned();
+        dir.push(".shards");
+        std::path::Path::new(&dir).is_dir()
+    };
     let started = Instant::now();
     if let Some(shards) = &args.shards {
         let progress = bar(0);
@@ -513,14 +519,24 @@ fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
     let (e, r) = (summary.expert, summary.recovery);
     let per = |work: u64, count: u64| work as f64 / count.max(1) as f64;
     let recoveries = total * config.recoveries as u64;
+    let rate = if resumed {
+        format!(
+            "this run's time: it resumed, reusing the shards an earlier run made, on {} threads",
+            config.threads
+        )
+    } else {
+        format!(
+            "{:.1}/min on {} threads",
+            records as f64 / secs * 60.0,
+            config.threads
+        )
+    };
     eprintln!(
-        "{records} records ({total} expert, {recoveries} recoveries) in {secs:.1} s ({:.1}/min \
-         on {} threads) -> {}\n  expert: redrawn {} infeasible, {} capped, {} failed \
+        "{records} records ({total} expert, {recoveries} recoveries) in {secs:.1} s ({rate}) \
+         -> {}\n  expert: redrawn {} infeasible, {} capped, {} failed \
          verification; {:.0} nodes and {:.0} LP iterations per trajectory, {} solves stopped \
          at the node cap\n  recoveries: retried {} infeasible, {} capped, {} failed \
          verification; {:.0} nodes and {:.0} LP iterations per record",
-        records as f64 / secs * 60.0,
-        config.threads,
         out.display(),
         e.infeasible,
         e.capped,

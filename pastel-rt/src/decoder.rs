@@ -523,8 +523,8 @@ impl<'w> Decoder<'w> {
     /// Decodes `m = tokens.len() / caches.len()` tokens for each of `K = caches.len()`
     /// sequences in one pass over the weights: sequence `k` takes `tokens[k·m..(k+1)·m]` at
     /// its own next positions and `out[k·m..(k+1)·m]` receives its predictions. Each weight is
-    /// read once per batch instead of once per token, so guidance's `K` candidates cost about
-    /// what one does; the results are those of [`Decoder::step`] per token.
+    /// fetched from memory once per batch instead of once per token (the arithmetic still
+    /// grows with `K · m`); the results are those of [`Decoder::step`] per token.
     ///
     /// The caches are the caller's (one per sequence, of this model); `scratch` holds
     /// [`Decoder::batch_scratch_len`]`(tokens.len())` values or more.
@@ -549,14 +549,15 @@ impl<'w> Decoder<'w> {
         {
             return Err(DecodeError::Batch);
         }
-        let needed = self.batch_scratch_len(tokens.len());
-        let Some(scratch) = scratch.get_mut(..needed) else {
-            return Err(DecodeError::BatchScratch { needed });
-        };
+        // Every sequence first (each has room for its m tokens), so the scratch is bounded.
         let m = tokens.len() / k;
         for (cache, tokens) in caches.iter().zip(tokens.chunks_exact(m)) {
             self.check(cache, tokens)?;
         }
+        let needed = self.batch_scratch_len(tokens.len());
+        let Some(scratch) = scratch.get_mut(..needed) else {
+            return Err(DecodeError::BatchScratch { needed });
+        };
         self.forward(&mut Batch(&mut *caches), tokens, m, scratch, None, out);
         for cache in caches.iter_mut() {
             cache.len += m;
@@ -564,7 +565,8 @@ impl<'w> Decoder<'w> {
         Ok(())
     }
 
-    /// Scratch values [`Decoder::step_batch`] needs for `tokens` tokens in all.
+    /// Scratch values [`Decoder::step_batch`] needs for `tokens` tokens in all (saturating: a
+    /// count no batch can hold gives `usize::MAX`).
     pub fn batch_scratch_len(&self, tokens: usize) -> usize {
         self.parts.scratch_len(tokens)
     }
@@ -1140,7 +1142,8 @@ mod tests {
             let decoder =
                 Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
             let len = KvCache::required_len(&h);
-            let ticks = h.max_steps as usize;
+            // One tick fewer than the model holds: room for the offsets below.
+            let ticks = h.max_steps as usize - 1;
             const K: usize = 3;
             let mut stepped: Vec<Vec<f32>> = vec![vec![0.0; len]; K];
             let mut blocked: Vec<Vec<f32>> = vec![vec![0.0; len]; K];
@@ -1157,10 +1160,16 @@ mod tests {
                 .iter_mut()
                 .map(|b| KvCache::new(&h, b).unwrap())
                 .collect();
+            // Sequence k starts k tokens further on: the batch's positions differ.
             for k in 0..K {
-                start(&decoder, &mut stepped[k], k);
-                start(&decoder, &mut blocked[k], k);
-                start(&decoder, &mut batched[k], k);
+                for cache in [&mut stepped[k], &mut blocked[k], &mut batched[k]] {
+                    start(&decoder, cache, k);
+                    for _ in 0..k {
+                        decoder
+                            .step(cache, Token::State([1.0, 2.0, 0.0, 0.0]))
+                            .unwrap();
+                    }
+                }
             }
             // Tick 0 has one token fewer (no action yet): batched as its own shape.
             for t in 0..ticks {
@@ -1184,17 +1193,9 @@ mod tests {
                 decoder
                     .step_batch(&mut batched, &tokens, &mut scratch, &mut batch)
                     .unwrap();
-                for ((a, b), c) in one.iter().zip(&block).zip(&batch) {
-                    let worst = a
-                        .action
-                        .iter()
-                        .chain(&a.next_state)
-                        .zip(b.action.iter().chain(&b.next_state))
-                        .zip(c.action.iter().chain(&c.next_state))
-                        .map(|((a, b), c)| (a - b).abs().max((a - c).abs()))
-                        .fold(0.0_f32, f32::max);
-                    assert!(worst <= 1e-5, "{:?} {t}: {worst}", h.kind);
-                }
+                // The same sums in the same order: bit for bit.
+                assert_eq!(block, one, "{:?}, tick {t}", h.kind);
+                assert_eq!(batch, one, "{:?}, tick {t}", h.kind);
             }
             for k in 0..K {
                 assert_eq!(blocked[k].position(), stepped[k].position());

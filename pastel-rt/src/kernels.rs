@@ -23,11 +23,16 @@ pub(crate) fn dense(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
 )]
 pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
     let n_out = b.len();
+    debug_assert!(
+        n_out > 0 && out.len().is_multiple_of(n_out),
+        "whole output rows"
+    );
     if n_out == 0 || out.len() < n_out {
         return;
     }
     let rows = out.len() / n_out;
     let n_in = x.len() / rows;
+    debug_assert!(x.len() == rows * n_in && w.len() >= n_in * n_out, "shapes");
     if n_in == 0 || w.len() < n_in * n_out {
         for o in out.chunks_exact_mut(n_out) {
             o.copy_from_slice(b);

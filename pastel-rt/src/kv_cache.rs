@@ -172,7 +172,7 @@ impl Parts {
 /// Scratch of a forward pass over `tokens` tokens: `x, xn, y, z (d each), qkv (3d), hidden
 /// (4d)` per token, and one row of `scores` attention scores.
 fn forward_scratch(d: usize, scores: usize, tokens: usize) -> usize {
-    11 * d * tokens + scores
+    (11 * d).saturating_mul(tokens).saturating_add(scores)
 }
 
 /// One sequence's state: caches, spec embedding, position, scratch.

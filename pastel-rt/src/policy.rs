@@ -134,18 +134,19 @@ pub trait Backend {
     /// A full sequence, a non-finite token, or a runtime failure.
     fn decode(&mut self, token: Token) -> Result<Prediction, Self::Error>;
 
-    /// Decodes a tick's `tokens` (`[a_{t−1}, spec, s_t]`, or a prefix of it) at the next
-    /// positions, `out[i]` the prediction at `tokens[i]`. The default decodes them one by one;
+    /// Decodes a tick's tokens (PASTEL `[a_{t−1}, spec, s_t]`, PACT `[a_{t−1}, s_t]`, without
+    /// the action at the first tick) at the next positions, `out[i]` the prediction at
+    /// `tokens[i]`; `out` is as long as `tokens`. The default decodes them one by one;
     /// [`Native`] reads its weights once for the whole block.
     ///
     /// # Errors
-    /// As [`Backend::decode`]; an `out` of another length than `tokens` is a caller's bug,
-    /// and the default then decodes only as many tokens as both hold.
+    /// As [`Backend::decode`].
     fn decode_block(
         &mut self,
         tokens: &[Token],
         out: &mut [Prediction],
     ) -> Result<(), Self::Error> {
+        debug_assert_eq!(tokens.len(), out.len(), "an output per token");
         for (token, out) in tokens.iter().zip(out) {
             *out = self.decode(*token)?;
         }
@@ -290,8 +291,9 @@ impl<B: Backend> Planner<B> {
         &mut self.backend
     }
 
-    /// What the heads said at the last decoded token: after an `act`, the action at `s_t` and
-    /// (from the action token before it) the model's guess of `s_t` itself.
+    /// What the heads said at the last `act`: the action at `s_t` and (from the action token
+    /// before it) the model's guess of `s_t` itself; at an episode's first tick, with no action
+    /// token yet, `next_state` is the state token's, which means nothing.
     pub fn last_prediction(&self) -> Option<Prediction> {
         self.last
     }
@@ -403,11 +405,14 @@ impl<B: Backend> Policy for Planner<B> {
         push(Token::State(state));
         let mut out = [Prediction::default(); 3];
         self.decode_block(&tokens[..n], &mut out[..n])?;
-        self.pending = None;
-        let prediction = out[n - 1];
-        self.last = Some(prediction);
-        self.pending = Some(prediction.action);
-        Ok(prediction.action)
+        // The action at s_t, and the guess of s_t made at the action token before it.
+        let mut last = out[n - 1];
+        if self.pending.is_some() {
+            last.next_state = out[0].next_state;
+        }
+        self.last = Some(last);
+        self.pending = Some(last.action);
+        Ok(last.action)
     }
 
     fn executed(&mut self, action: [f32; ACTION_DIM]) -> Result<(), Self::Error> {

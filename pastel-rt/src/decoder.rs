@@ -675,7 +675,6 @@ impl<'w> Decoder<'w> {
 
         // The decoder blocks.
         let hd = p.head_dim;
-        let scale = 1.0 / sqrtf(hd as f32);
         if let Some(a) = attention.as_deref_mut() {
             a.fill(0.0);
         }
@@ -691,14 +690,8 @@ impl<'w> Decoder<'w> {
             // Every token's key and value into its row, then each attends causally.
             for (r, qkv) in qkv.chunks_exact(3 * d).enumerate() {
                 let (s, pos) = at(&*seqs, r);
-                let caches = seqs.caches(s);
-                for head in 0..p.heads {
-                    for which in 0..2 {
-                        let row = p.kv(layer, which, head, pos);
-                        let from = (which + 1) * d + head * hd;
-                        caches[row..row + hd].copy_from_slice(&qkv[from..from + hd]);
-                    }
-                }
+                let row = |which, head| p.kv(layer, which, head, pos);
+                write_rows(seqs.caches(s), &qkv[d..], hd, row);
             }
             for ((r, y), qkv) in y
                 .chunks_exact_mut(d)
@@ -706,26 +699,22 @@ impl<'w> Decoder<'w> {
                 .zip(qkv.chunks_exact(3 * d))
             {
                 let (s, pos) = at(&*seqs, r);
-                let caches = seqs.caches(s);
-                for head in 0..p.heads {
-                    let (k, v) = (p.kv(layer, 0, head, 0), p.kv(layer, 1, head, 0));
-                    let seen = (pos + 1) * hd;
-                    attend(
-                        &mut y[head * hd..(head + 1) * hd],
-                        &qkv[head * hd..(head + 1) * hd],
-                        &caches[k..k + seen],
-                        &caches[v..v + seen],
-                        &mut scores[..=pos],
-                        scale,
-                    );
-                    if layer + 1 == p.layers
-                        && let Some(a) = attention.as_deref_mut()
-                    {
-                        for (a, s) in a.iter_mut().zip(&scores[..=pos]) {
+                let last = layer + 1 == p.layers;
+                let observe = |scores: &[f32]| {
+                    if let Some(a) = attention.as_deref_mut().filter(|_| last) {
+                        for (a, s) in a.iter_mut().zip(scores) {
                             *a += s / p.heads as f32;
                         }
                     }
-                }
+                };
+                let rows = |head| (p.kv(layer, 0, head, 0), p.kv(layer, 1, head, 0));
+                let q = &qkv[..d];
+                attend_heads(
+                    (y, q, hd),
+                    (seqs.caches(s), rows),
+                    &mut scores[..=pos],
+                    observe,
+                );
             }
             dense_rows(z, y, self.t(w + 4), self.t(w + 5));
             add(x, z);
@@ -737,18 +726,13 @@ impl<'w> Decoder<'w> {
                 for ((r, y), q) in y.chunks_exact_mut(d).enumerate().zip(z.chunks_exact(d)) {
                     let s = r / m;
                     let rows = seqs.memory_len(s);
-                    let caches = seqs.caches(s);
-                    for head in 0..p.heads {
-                        let (k, v) = (p.memory(layer, 0, head, 0), p.memory(layer, 1, head, 0));
-                        attend(
-                            &mut y[head * hd..(head + 1) * hd],
-                            &q[head * hd..(head + 1) * hd],
-                            &caches[k..k + rows * hd],
-                            &caches[v..v + rows * hd],
-                            &mut scores[..rows],
-                            scale,
-                        );
-                    }
+                    let at = |head| (p.memory(layer, 0, head, 0), p.memory(layer, 1, head, 0));
+                    attend_heads(
+                        (y, q, hd),
+                        (seqs.caches(s), at),
+                        &mut scores[..rows],
+                        |_| {},
+                    );
                 }
                 dense_rows(z, y, self.t(mw + 6), self.t(mw + 7));
                 add(x, z);
@@ -769,32 +753,17 @@ impl<'w> Decoder<'w> {
             dense_rows(kv, xn, self.t(c + 2), self.t(c + 3));
             for (r, kv) in kv.chunks_exact(2 * d).enumerate() {
                 let (s, pos) = at(&*seqs, r);
-                let caches = seqs.caches(s);
-                for head in 0..p.heads {
-                    for which in 0..2 {
-                        let row = p.cross(which, head, pos);
-                        let from = which * d + head * hd;
-                        caches[row..row + hd].copy_from_slice(&kv[from..from + hd]);
-                    }
-                }
+                write_rows(seqs.caches(s), kv, hd, |which, head| {
+                    p.cross(which, head, pos)
+                });
             }
             for (r, y) in y.chunks_exact_mut(d).enumerate() {
                 let (s, pos) = at(&*seqs, r);
                 let caches = seqs.caches(s);
                 // The query depends on the spec alone: set once per sequence.
                 let query = &caches[p.spec_at + d..p.spec_at + 2 * d];
-                for head in 0..p.heads {
-                    let (k, v) = (p.cross(0, head, 0), p.cross(1, head, 0));
-                    let seen = (pos + 1) * hd;
-                    attend(
-                        &mut y[head * hd..(head + 1) * hd],
-                        &query[head * hd..(head + 1) * hd],
-                        &caches[k..k + seen],
-                        &caches[v..v + seen],
-                        &mut scores[..=pos],
-                        scale,
-                    );
-                }
+                let rows = |head| (p.cross(0, head, 0), p.cross(1, head, 0));
+                attend_heads((y, query, hd), (caches, rows), &mut scores[..=pos], |_| {});
             }
             dense_rows(z, y, self.t(c + 4), self.t(c + 5));
             add(z, xn);
@@ -818,6 +787,37 @@ impl<'w> Decoder<'w> {
             physical(action, &norm.action_scale, &norm.action_mean);
             physical(next_state, &norm.state_scale, &norm.state_mean);
         }
+    }
+}
+
+/// One token's keys and values (`kv`: `d` keys, then `d` values) into the cache rows that
+/// `row(which, head)` locates (`which` 0 the keys, 1 the values), `hd` values per head.
+fn write_rows(caches: &mut [f32], kv: &[f32], hd: usize, row: impl Fn(usize, usize) -> usize) {
+    let d = kv.len() / 2;
+    for head in 0..d / hd.max(1) {
+        for which in 0..2 {
+            let (at, from) = (row(which, head), which * d + head * hd);
+            caches[at..at + hd].copy_from_slice(&kv[from..from + hd]);
+        }
+    }
+}
+
+/// One token's heads: head `h`'s slice of `q` (`hd` values each) attends over the first
+/// `scores.len()` rows of the keys and values whose row 0 `rows(h)` locates in `caches`, into
+/// its slice of `y`; `observe` sees each head's weights.
+fn attend_heads(
+    (y, q, hd): (&mut [f32], &[f32], usize),
+    (caches, rows): (&[f32], impl Fn(usize) -> (usize, usize)),
+    scores: &mut [f32],
+    mut observe: impl FnMut(&[f32]),
+) {
+    let scale = 1.0 / sqrtf(hd as f32);
+    let seen = scores.len() * hd;
+    for head in 0..q.len() / hd.max(1) {
+        let ((k, v), span) = (rows(head), head * hd..(head + 1) * hd);
+        let (keys, values) = (&caches[k..k + seen], &caches[v..v + seen]);
+        attend(&mut y[span.clone()], &q[span], keys, values, scores, scale);
+        observe(scores);
     }
 }
 

@@ -323,18 +323,13 @@ impl<'w> Decoder<'w> {
     /// `kv` (2d values).
     fn fill_memory(&self, caches: &mut [f32], rows: &[f32], kv: &mut [f32]) {
         let p = self.parts;
-        let hd = p.head_dim;
         for layer in 0..p.layers {
             let m = self.index.memory + MEMORY * layer;
             for (j, row) in rows.chunks_exact(p.d).enumerate() {
                 dense(kv, row, self.t(m + 4), self.t(m + 5));
-                for head in 0..p.heads {
-                    for which in 0..2 {
-                        let at = p.memory(layer, which, head, j);
-                        let from = which * p.d + head * hd;
-                        caches[at..at + hd].copy_from_slice(&kv[from..from + hd]);
-                    }
-                }
+                write_rows(caches, kv, p.head_dim, |which, head| {
+                    p.memory(layer, which, head, j)
+                });
             }
         }
     }
@@ -639,7 +634,7 @@ impl<'w> Decoder<'w> {
         let (z, rest) = rest.split_at_mut(n * d);
         let (qkv, rest) = rest.split_at_mut(3 * n * d);
         let (hidden, rest) = rest.split_at_mut(4 * n * d);
-        let scores = &mut rest[..p.rows.max(p.spec_rows)];
+        let scores = &mut rest[..p.score_rows()];
         // Token r belongs to sequence r / m, at that sequence's position + r % m.
         let at = |seqs: &S, r: usize| (r / m, seqs.position(r / m) + r % m);
 

@@ -149,7 +149,13 @@ impl Parts {
 
     /// Scratch values of a forward pass over `tokens` tokens.
     pub(crate) fn scratch_len(&self, tokens: usize) -> usize {
-        forward_scratch(self.d, self.rows.max(self.spec_rows), tokens)
+        forward_scratch(self.d, self.score_rows(), tokens)
+    }
+
+    /// The most attention scores one head of one token needs: over the cache's rows or the
+    /// spec memory's.
+    pub(crate) fn score_rows(&self) -> usize {
+        self.rows.max(self.spec_rows)
     }
 
     /// Offset of row `row` of head `head`'s keys (`which` = 0) or values (1) in layer `layer`.

@@ -25,7 +25,7 @@ use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native, Planner, Policy};
 use pastel_rt::rollout::rollout;
-use pastel_rt::weights::{AlignedBytes, Header, Weights};
+use pastel_rt::weights::{self, AlignedBytes, Encoding, Header, Weights};
 use pastel_rt::{Decoder, KvCache, Prediction, Token, spec_encoder};
 use rand::SeedableRng;
 
@@ -336,6 +336,17 @@ fn main() {
     )
     .unwrap();
     let one_by_one_t = time_rollouts(&mut one_by_one, &robot, &specs, &starts);
+    // The same model with f16 matrices (converted here) and int8 ones (the committed file).
+    let f16_file = AlignedBytes::new(&weights::convert(&weights, Encoding::F16).unwrap());
+    let int8_file = AlignedBytes::new(&read("pastel-int8.pstw"));
+    let mut encoded = Vec::new();
+    for file in [&f16_file, &int8_file] {
+        let weights = Weights::parse(file.as_bytes()).unwrap();
+        let mut storage = vec![0.0_f32; KvCache::required_len(&header)];
+        let mut planner =
+            Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, horizon).unwrap();
+        encoded.push(time_rollouts(&mut planner, &robot, &specs, &starts));
+    }
     let mut tract = Planner::new(
         Tract::new(&decode, Some(&encoder)).unwrap(),
         &robot,
@@ -375,6 +386,11 @@ fn main() {
     };
     line("native (pastel-rt), a tick's tokens in one pass", &native_t);
     line("native, one token at a time", &one_by_one_t);
+    line("native, f16 matrices", &encoded[0]);
+    line(
+        "native, int8 matrices (models/pastel-int8.pstw)",
+        &encoded[1],
+    );
     line("tract 0.23.10", &tract_t);
     line("ort 2.0.0-rc.15 (ONNX Runtime 1.31.1, 1 thread)", &ort_t);
     match &python_t {
@@ -388,11 +404,22 @@ fn main() {
         let tick = |t: &Timing| percentile(&t.acts, 0.5);
         println!();
         println!(
-            "native tick p50 against Python onnxruntime's: {:.3}× (one token at a time: {:.3}×)",
+            "native tick p50 against Python onnxruntime's: {:.3}× (one token at a time: {:.3}×; \
+             f16: {:.3}×; int8: {:.3}×)",
             tick(&native_t) / tick(python),
-            tick(&one_by_one_t) / tick(python)
+            tick(&one_by_one_t) / tick(python),
+            tick(&encoded[0]) / tick(python),
+            tick(&encoded[1]) / tick(python),
         );
     }
+    println!(
+        "weight file: f32 {} bytes, f16 {} bytes ({:.3}×), int8 {} bytes ({:.3}×)",
+        file.as_bytes().len(),
+        f16_file.as_bytes().len(),
+        f16_file.as_bytes().len() as f64 / file.as_bytes().len() as f64,
+        int8_file.as_bytes().len(),
+        int8_file.as_bytes().len() as f64 / file.as_bytes().len() as f64,
+    );
 
     // The KV cache against recomputing the prefix, native decoder, timestep t's three tokens.
     let weights = Weights::parse(file.as_bytes()).unwrap();

@@ -4,10 +4,12 @@
 //! Any bytes: `Weights::parse` returns an error or a file (never panics or reads out of
 //! bounds), both as given and with the checksum field recomputed, so that mutations reach the
 //! checks behind the checksum. A file that parses keeps its promises: every tensor of the
-//! header's layout is there with its shape, finite, and writing the header and tensors again
-//! gives back exactly the same bytes.
+//! header's layout is there with its shape, every weight the kernels read is finite, and
+//! writing the header and tensors again gives back exactly the same bytes (f32 and f16; an
+//! int8 file's scales are the writer's only when each column reaches ±127, so its widened
+//! values are written again as f32, which must succeed).
 
-use pastel_rt::weights::{self, Weights};
+use pastel_rt::weights::{self, Encoding, Header, Weights};
 
 /// `data` copied to 8-byte aligned memory, so that the reader's alignment rule is not what
 /// stops it.
@@ -37,11 +39,23 @@ fn check(bytes: &[u8]) {
     for (i, spec) in header.layout().enumerate() {
         let t = w.get(i).expect("every tensor of the layout is there");
         assert_eq!(t.shape(), spec.shape(), "{}", spec.name);
-        assert_eq!(t.data.len() as u64, spec.len());
-        assert!(t.data.iter().all(|v| v.is_finite()));
-        owned.push((spec.name, t.data));
+        assert_eq!(t.values.encoding(), spec.encoding, "{}", spec.name);
+        assert_eq!(t.values.len() as u64, spec.len());
+        let values: Vec<f32> = (0..t.values.len())
+            .map(|k| t.values.get(k).expect("in range"))
+            .collect();
+        assert!(values.iter().all(|v| v.is_finite()));
+        owned.push((spec.name, values));
     }
-    let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, d)| (n.as_str(), *d)).collect();
+    let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, d)| (n.as_str(), &d[..])).collect();
+    if header.weights == Encoding::Int8 {
+        let plain = Header {
+            weights: Encoding::F32,
+            ..header
+        };
+        weights::write(&plain, &refs).expect("an int8 file's weights write as f32");
+        return;
+    }
     let again = weights::write(&header, &refs).expect("a file that parses writes");
     assert_eq!(
         again, bytes,

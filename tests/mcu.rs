@@ -30,7 +30,7 @@ use pastel_rt::policy::{Native, Planner, Policy};
 use pastel_rt::repair::Repaired;
 use pastel_rt::spec::Spec;
 use pastel_rt::weights::{
-    AlignedBytes, Header, ModelKind, Normalization, SpecEncoder, Weights, write,
+    AlignedBytes, Encoding, Header, ModelKind, Normalization, SpecEncoder, Weights, write,
 };
 use pastel_stl::{Formula, Monitor, ParseErrorKind, Trace, robustness};
 
@@ -442,6 +442,7 @@ fn tiny_model() -> Vec<u8> {
             action_scale: [0.3, 0.3],
         },
         memory: false,
+        weights: Encoding::F32,
     };
     let owned: Vec<(String, Vec<f32>)> = header
         .layout()

@@ -36,7 +36,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Param;
 use burn::nn::{LayerNorm, Linear};
 use burn::tensor::Tensor;
-use pastel_rt::weights::{self, Header, ModelKind, Normalization as RtNormalization};
+use pastel_rt::weights::{self, Encoding, Header, ModelKind, Normalization as RtNormalization};
 use prost::Message;
 use tract_onnx::pb::{
     AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, StringStringEntryProto,
@@ -62,11 +62,11 @@ const MASKED: f32 = -1.0e4;
 /// A model's tensors by module path, with their shapes: one list for both file formats.
 pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
-/// The three files of an export.
+/// The files of an export.
 #[derive(Clone, Debug)]
 pub struct Files {
-    /// The decode step.
-    pub decode: PathBuf,
+    /// The decode step (an f32 export only: the graphs are f32).
+    pub decode: Option<PathBuf>,
     /// The spec encoder (PASTEL).
     pub spec: Option<PathBuf>,
     /// The native weight file.
@@ -75,12 +75,15 @@ pub struct Files {
 
 /// Exports the checkpoint at `checkpoint` (a checkpoint or run folder) to `out.onnx`,
 /// `out-spec.onnx` (PASTEL) and `out.pstw`; `out` is a path prefix such as `models/pastel`.
+/// With `weights` other than f32 only `out.pstw` is written, its matrices in that encoding
+/// (the ONNX graphs are f32: those of the f32 export).
 ///
 /// # Errors
 /// [`Error::Setting`] if `out` names a folder (ends with a separator); as
 /// [`train::load_checkpoint`]; [`Error::Write`] when a file cannot be written;
-/// [`Error::Weight`] or [`Error::Weights`] when the weights hold a NaN or infinity.
-pub fn export(checkpoint: &Path, out: &Path) -> Result<Files, Error> {
+/// [`Error::Weight`] or [`Error::Weights`] when the weights hold a NaN or infinity, or one
+/// that the encoding cannot hold.
+pub fn export(checkpoint: &Path, out: &Path, weights: Encoding) -> Result<Files, Error> {
     let device = burn::tensor::Device::flex();
     let prefix = out.as_os_str().to_string_lossy();
     if prefix.ends_with(std::path::MAIN_SEPARATOR) || out.file_name().is_none() {
@@ -109,16 +112,21 @@ pub fn export(checkpoint: &Path, out: &Path) -> Result<Files, Error> {
             source,
         })
     };
+    let graphs = weights == Encoding::F32;
     let files = Files {
-        decode: path(".onnx"),
-        spec: model.is_pastel().then(|| path("-spec.onnx")),
+        decode: graphs.then(|| path(".onnx")),
+        spec: (graphs && model.is_pastel()).then(|| path("-spec.onnx")),
         weights: path(".pstw"),
     };
-    write(&files.decode, &decode_graph(&model, &meta)?.encode_to_vec())?;
+    // Everything is made before anything is written: a refusal leaves no partial export.
+    let bytes = weight_file(&model, &meta, weights)?;
+    if let Some(p) = &files.decode {
+        write(p, &decode_graph(&model, &meta)?.encode_to_vec())?;
+    }
     if let (Some(p), Some(graph)) = (&files.spec, spec_graph(&model, &meta)?) {
         write(p, &graph.encode_to_vec())?;
     }
-    write(&files.weights, &weight_file(&model, &meta)?)?;
+    write(&files.weights, &bytes)?;
     Ok(files)
 }
 
@@ -293,18 +301,24 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
         layer_norm_eps: LAYER_NORM_EPS,
         norm: normalization(model),
         memory: pastel && c.memory,
+        weights: Encoding::F32,
     }
 }
 
-/// The native weight file of `model`.
+/// The native weight file of `model`, its matrices stored in `weights` (f32 as trained, or
+/// f16 / int8, [`pastel_rt::weights::write`] says how).
 ///
 /// # Errors
-/// [`Error::Weights`] when the writer refuses it (a NaN weight, a shape the header does not
-/// imply).
-pub fn weight_file(model: &Model, meta: &Meta) -> Result<Vec<u8>, Error> {
+/// [`Error::Weights`] when the writer refuses it (a NaN weight, one beyond f16's range, a
+/// shape the header does not imply).
+pub fn weight_file(model: &Model, meta: &Meta, weights: Encoding) -> Result<Vec<u8>, Error> {
     let all = tensors(model);
     let refs: Vec<(&str, &[f32])> = all.iter().map(|(n, (_, v))| (n.as_str(), &v[..])).collect();
-    weights::write(&header(model, meta), &refs).map_err(Error::Weights)
+    let header = Header {
+        weights,
+        ..header(model, meta)
+    };
+    weights::write(&header, &refs).map_err(Error::Weights)
 }
 
 // ---------------------------------------------------------------------------------------------

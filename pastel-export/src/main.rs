@@ -79,6 +79,20 @@ struct ExportArgs {
     /// Path prefix of the files: PREFIX.onnx, PREFIX-spec.onnx (PASTEL) and PREFIX.pstw
     #[arg(long, value_name = "PREFIX", value_parser = path)]
     out: PathBuf,
+    /// How PREFIX.pstw stores the matrices: f32 as trained; f16 (half the bytes) or int8 (a
+    /// quarter, a scale per output column) write PREFIX.pstw alone, since the ONNX graphs are
+    /// f32 and the same as the f32 export's
+    #[arg(long, value_name = "ENCODING", default_value = "f32", value_parser = encoding)]
+    weights: pastel_rt::weights::Encoding,
+}
+
+/// `--weights`: f32, f16 or int8.
+fn encoding(s: &str) -> Result<pastel_rt::weights::Encoding, String> {
+    use pastel_rt::weights::Encoding;
+    [Encoding::F32, Encoding::F16, Encoding::Int8]
+        .into_iter()
+        .find(|e| e.to_string() == s)
+        .ok_or_else(|| format!("`{s}` is not an encoding: f32, f16 or int8"))
 }
 
 /// `dataset`: generate (every shard and the file, or `--shards I..J` of them); `dataset merge`:
@@ -554,13 +568,21 @@ fn run(args: &DatasetArgs) -> Result<(), pastel_export::Error> {
 }
 
 fn export(args: &ExportArgs) -> Result<(), pastel_export::Error> {
-    let files = pastel_export::export::export(&args.checkpoint, &args.out)?;
+    let files = pastel_export::export::export(&args.checkpoint, &args.out, args.weights)?;
     let size = |p: &std::path::Path| std::fs::metadata(p).map_or(0, |m| m.len());
-    for path in std::iter::once(&files.decode)
+    for path in files
+        .decode
+        .iter()
         .chain(&files.spec)
         .chain(std::iter::once(&files.weights))
     {
         eprintln!("{} ({} bytes)", path.display(), size(path));
+    }
+    if files.decode.is_none() {
+        eprintln!(
+            "{} weights: the ONNX graphs are f32, written by an export without --weights",
+            args.weights
+        );
     }
     Ok(())
 }

@@ -15,7 +15,7 @@ use pastel_export::learn::train::{self, FORMAT, Meta};
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native};
-use pastel_rt::weights::{AlignedBytes, Weights};
+use pastel_rt::weights::{AlignedBytes, Encoding, Weights};
 use pastel_rt::{KvCache, Token};
 use prost::Message;
 use rand::{Rng, SeedableRng};
@@ -278,7 +278,7 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
             .encode_spec(&batch::spec_tensors(&[&tokens], &model.device()))
             .map(|e| e.embedding.try_into_vec_as::<f32>().unwrap());
         let on_board = check_on_board_features(&formula, &tokens);
-        let native = AlignedBytes::new(&export::weight_file(model, meta).unwrap());
+        let native = AlignedBytes::new(&export::weight_file(model, meta, Encoding::F32).unwrap());
         let weights = Weights::parse(native.as_bytes()).unwrap();
         let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
         let runs = [
@@ -386,10 +386,81 @@ fn committed_models_decode_step_by_step_as_burn_forwards_and_match_their_files()
             );
         }
         assert!(
-            committed(".pstw") == export::weight_file(&model, &meta).unwrap(),
+            committed(".pstw") == export::weight_file(&model, &meta, Encoding::F32).unwrap(),
             "models/{name}.pstw is stale"
         );
+        if name == "pastel" {
+            assert!(
+                committed("-int8.pstw")
+                    == export::weight_file(&model, &meta, Encoding::Int8).unwrap(),
+                "models/pastel-int8.pstw is stale: `pastel-export export --checkpoint \
+                 models/pastel --out models/pastel-int8 --weights int8`"
+            );
+        }
     }
+}
+
+/// `export --weights`: f16 and int8 write the weight file alone, in that encoding; a misspelt
+/// encoding is a usage error that writes nothing.
+#[test]
+fn export_writes_the_encoding_asked_for() {
+    let dir = tempfile::tempdir().unwrap();
+    let device = Device::flex();
+    let checkpoint = root().join("models/pact");
+    let (model, meta, _) = train::load_checkpoint(&checkpoint, &device).unwrap();
+    let run = |prefix: &str, weights: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_pastel-export"))
+            .args([
+                "export",
+                "--checkpoint",
+                checkpoint.to_str().unwrap(),
+                "--out",
+            ])
+            .arg(dir.path().join(prefix))
+            .args(weights)
+            .output()
+            .unwrap()
+    };
+    let listing = || {
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        names
+    };
+    for (encoding, flag) in [(Encoding::F16, "f16"), (Encoding::Int8, "int8")] {
+        let out = run(flag, &["--weights", flag]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{stderr}");
+        assert!(stderr.contains("the ONNX graphs are f32"), "{stderr}");
+        let bytes = std::fs::read(dir.path().join(format!("{flag}.pstw"))).unwrap();
+        assert_eq!(bytes, export::weight_file(&model, &meta, encoding).unwrap());
+        let aligned = AlignedBytes::new(&bytes);
+        assert_eq!(
+            Weights::parse(aligned.as_bytes()).unwrap().header().weights,
+            encoding
+        );
+    }
+    assert_eq!(
+        listing(),
+        ["f16.pstw", "int8.pstw"],
+        "no ONNX file beside them"
+    );
+    let out = run("bad", &["--weights", "int4"]);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("`int4` is not an encoding: f32, f16 or int8"),
+        "{stderr}"
+    );
+    let out = run("plain", &[]);
+    assert!(out.status.success());
+    assert_eq!(
+        listing(),
+        ["f16.pstw", "int8.pstw", "plain.onnx", "plain.pstw"],
+        "f32 by default, with its graph (PACT has no spec graph)"
+    );
 }
 
 #[test]
@@ -403,7 +474,7 @@ fn the_weight_file_holds_exactly_the_models_tensors() {
     ] {
         let model = Model::new(&config, &norm(), 3, &device).unwrap();
         let meta = meta(&config, &norm());
-        let bytes = export::weight_file(&model, &meta).unwrap();
+        let bytes = export::weight_file(&model, &meta, Encoding::F32).unwrap();
         let w = Weights::parse(&bytes).unwrap();
         let all = export::tensors(&model);
         assert_eq!(w.len(), all.len(), "no tensor left out, none added");
@@ -411,7 +482,7 @@ fn the_weight_file_holds_exactly_the_models_tensors() {
             let t = w.tensor(name).unwrap_or_else(|e| panic!("{name}: {e}"));
             let shape: Vec<u32> = shape.iter().map(|&d| d as u32).collect();
             assert_eq!(t.shape(), &shape[..], "{name}");
-            assert_eq!(t.data, &values[..], "{name}");
+            assert_eq!(t.values.as_f32(), Some(&values[..]), "{name}");
         }
         assert_eq!(w.header().norm.state_mean, norm().state_mean);
         assert_eq!(w.header().norm.action_scale, norm().action_scale);
@@ -472,7 +543,7 @@ fn bad_files_give_clear_errors_from_every_reader() {
     let model = Model::new(&config, &norm(), 5, &device).unwrap();
     let meta = meta(&config, &norm());
     let onnx = export::decode_graph(&model, &meta).unwrap().encode_to_vec();
-    let native = export::weight_file(&model, &meta).unwrap();
+    let native = export::weight_file(&model, &meta, Encoding::F32).unwrap();
     // Truncated.
     let cut = &onnx[..onnx.len() / 2];
     let e = Tract::new(cut, None).unwrap_err().to_string();
@@ -515,7 +586,9 @@ fn bad_files_give_clear_errors_from_every_reader() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("action_head.bias") && e.contains("NaN"), "{e}");
-    let e = export::weight_file(&broken, &meta).unwrap_err().to_string();
+    let e = export::weight_file(&broken, &meta, Encoding::F32)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("action_head.bias") && e.contains("NaN"), "{e}");
 }
 

@@ -15,7 +15,7 @@ use pastel_stl::tokens::{KINDS, Scale, Tokens, VERSION as TOKENIZER_VERSION, fea
 use crate::kernels::{add, attend, dense, dense_rows, gelu, layer_norm};
 use crate::kv_cache::{KvCache, Parts};
 use crate::spec_encoder::{self, SpecError};
-use crate::weights::{Header, ModelKind, SpecEncoder, Weights};
+use crate::weights::{Header, ModelKind, SpecEncoder, Values, Weights};
 
 /// A token of the sequence, physical units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -242,9 +242,18 @@ impl<'w> Decoder<'w> {
         self.weights.header()
     }
 
-    /// Tensor `i`'s values (the layout guarantees it exists for a validated file).
+    /// Tensor `i`'s values, an f32 vector or table (the layout guarantees it exists for a
+    /// validated file).
     fn t(&self, i: usize) -> &'w [f32] {
-        self.weights.get(i).map_or(&[], |t| t.data)
+        self.weights
+            .get(i)
+            .and_then(|t| t.values.as_f32())
+            .unwrap_or(&[])
+    }
+
+    /// Matrix `i`, in the file's encoding.
+    fn m(&self, i: usize) -> Values<'w> {
+        self.weights.get(i).map_or(Values::F32(&[]), |t| t.values)
     }
 
     /// Sets the sequence's spec embedding (PASTEL; from the spec encoder) and resets the
@@ -314,7 +323,7 @@ impl<'w> Decoder<'w> {
         spec.copy_from_slice(embedding);
         // The cross-attention's query depends on the spec alone: once per sequence.
         let c = self.index.cross;
-        dense(query, spec, self.t(c), self.t(c + 1));
+        dense(query, spec, self.m(c), self.t(c + 1));
         cache.has_spec = true;
         Ok(())
     }
@@ -326,7 +335,7 @@ impl<'w> Decoder<'w> {
         for layer in 0..p.layers {
             let m = self.index.memory + MEMORY * layer;
             for (j, row) in rows.chunks_exact(p.d).enumerate() {
-                dense(kv, row, self.t(m + 4), self.t(m + 5));
+                dense(kv, row, self.m(m + 4), self.t(m + 5));
                 write_rows(caches, kv, p.head_dim, |which, head| {
                     p.memory(layer, which, head, j)
                 });
@@ -442,7 +451,7 @@ impl<'w> Decoder<'w> {
             return Err(LoadSpecError::Decode(DecodeError::BadSpec));
         }
         let c = self.index.cross;
-        dense(query, spec, self.t(c), self.t(c + 1));
+        dense(query, spec, self.m(c), self.t(c + 1));
         cache.has_spec = true;
         Ok(())
     }
@@ -649,13 +658,13 @@ impl<'w> Decoder<'w> {
                 Token::State(v) => {
                     let v: [f32; 4] =
                         core::array::from_fn(|i| (v[i] - norm.state_mean[i]) / norm.state_scale[i]);
-                    dense(x, &v, self.t(0), self.t(1));
+                    dense(x, &v, self.m(0), self.t(1));
                 }
                 Token::Action(a) => {
                     let v: [f32; 2] = core::array::from_fn(|i| {
                         (a[i] - norm.action_mean[i]) / norm.action_scale[i]
                     });
-                    dense(x, &v, self.t(2), self.t(3));
+                    dense(x, &v, self.m(2), self.t(3));
                 }
             }
             let step = pos / per_step;
@@ -681,7 +690,7 @@ impl<'w> Decoder<'w> {
         for layer in 0..p.layers {
             let w = self.index.blocks + BLOCK * layer;
             norm_rows(xn, x, w, w + 1);
-            dense_rows(qkv, xn, self.t(w + 2), self.t(w + 3));
+            dense_rows(qkv, xn, self.m(w + 2), self.t(w + 3));
             // Every token's key and value into its row, then each attends causally.
             for (r, qkv) in qkv.chunks_exact(3 * d).enumerate() {
                 let (s, pos) = at(&*seqs, r);
@@ -711,13 +720,13 @@ impl<'w> Decoder<'w> {
                     observe,
                 );
             }
-            dense_rows(z, y, self.t(w + 4), self.t(w + 5));
+            dense_rows(z, y, self.m(w + 4), self.t(w + 5));
             add(x, z);
             if p.spec_rows > 0 {
                 // Every real spec token's key and value, written once per spec; the query in z.
                 let mw = self.index.memory + MEMORY * layer;
                 norm_rows(xn, x, mw, mw + 1);
-                dense_rows(z, xn, self.t(mw + 2), self.t(mw + 3));
+                dense_rows(z, xn, self.m(mw + 2), self.t(mw + 3));
                 for ((r, y), q) in y.chunks_exact_mut(d).enumerate().zip(z.chunks_exact(d)) {
                     let s = r / m;
                     let rows = seqs.memory_len(s);
@@ -729,13 +738,13 @@ impl<'w> Decoder<'w> {
                         |_| {},
                     );
                 }
-                dense_rows(z, y, self.t(mw + 6), self.t(mw + 7));
+                dense_rows(z, y, self.m(mw + 6), self.t(mw + 7));
                 add(x, z);
             }
             norm_rows(xn, x, w + 6, w + 7);
-            dense_rows(hidden, xn, self.t(w + 8), self.t(w + 9));
+            dense_rows(hidden, xn, self.m(w + 8), self.t(w + 9));
             gelu(hidden);
-            dense_rows(z, hidden, self.t(w + 10), self.t(w + 11));
+            dense_rows(z, hidden, self.m(w + 10), self.t(w + 11));
             add(x, z);
         }
         let f = self.index.ln_f;
@@ -745,7 +754,7 @@ impl<'w> Decoder<'w> {
         let outputs: &[f32] = if p.pastel {
             let c = self.index.cross;
             let kv = &mut qkv[..2 * n * d];
-            dense_rows(kv, xn, self.t(c + 2), self.t(c + 3));
+            dense_rows(kv, xn, self.m(c + 2), self.t(c + 3));
             for (r, kv) in kv.chunks_exact(2 * d).enumerate() {
                 let (s, pos) = at(&*seqs, r);
                 write_rows(seqs.caches(s), kv, hd, |which, head| {
@@ -760,7 +769,7 @@ impl<'w> Decoder<'w> {
                 let rows = |head| (p.cross(0, head, 0), p.cross(1, head, 0));
                 attend_heads((y, query, hd), (caches, rows), &mut scores[..=pos], |_| {});
             }
-            dense_rows(z, y, self.t(c + 4), self.t(c + 5));
+            dense_rows(z, y, self.m(c + 4), self.t(c + 5));
             add(z, xn);
             norm_rows(x, z, c + 6, c + 7);
             x
@@ -777,8 +786,8 @@ impl<'w> Decoder<'w> {
         };
         for (prediction, row) in out.iter_mut().zip(outputs.chunks_exact(d)) {
             let Prediction { action, next_state } = prediction;
-            dense(action, row, self.t(t), self.t(t + 1));
-            dense(next_state, row, self.t(t + 2), self.t(t + 3));
+            dense(action, row, self.m(t), self.t(t + 1));
+            dense(next_state, row, self.m(t + 2), self.t(t + 3));
             physical(action, &norm.action_scale, &norm.action_mean);
             physical(next_state, &norm.state_scale, &norm.state_mean);
         }
@@ -1197,6 +1206,105 @@ mod tests {
                 assert_eq!(batched[k].position(), stepped[k].position());
                 assert_eq!(kept(&blocked[k]), kept(&stepped[k]));
                 assert_eq!(kept(&batched[k]), kept(&stepped[k]));
+            }
+        }
+    }
+
+    /// `bytes` (any encoding) written again as f32 with the values the kernels read: the
+    /// widened f16 or the int8 times its scale.
+    fn widened(bytes: &[u8]) -> (Header, Vec<u8>) {
+        let w = words(bytes);
+        let weights = Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap();
+        let plain = crate::weights::convert(&weights, crate::weights::Encoding::F32).unwrap();
+        let h = Header {
+            weights: crate::weights::Encoding::F32,
+            ..*weights.header()
+        };
+        (h, plain)
+    }
+
+    /// An f16 model decodes exactly as the f32 model of its widened values (the kernel widens
+    /// as it reads and sums in the same order); an int8 one within 1e-5 relative (it applies
+    /// each column's scale to the sum instead of to every weight). Spec encoder included.
+    #[test]
+    fn f16_and_int8_weights_decode_as_their_widened_f32_values() {
+        use crate::weights::Encoding;
+        for base in models() {
+            for encoding in [Encoding::F16, Encoding::Int8] {
+                let h = Header {
+                    weights: encoding,
+                    ..base
+                };
+                let bytes = file(&h);
+                let (plain_h, plain) = widened(&bytes);
+                let (w, pw) = (words(&bytes), words(&plain));
+                let coded = Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap();
+                let exact = Weights::parse(&bytemuck::cast_slice(&pw)[..plain.len()]).unwrap();
+                let close = |a: f32, b: f32| match encoding {
+                    Encoding::F16 => a.to_bits() == b.to_bits(),
+                    _ => (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                };
+                if h.kind == ModelKind::Pastel {
+                    let (d, n) = (h.d_model as usize, 4);
+                    let features: Vec<f32> = (0..n * h.spec_features as usize)
+                        .map(|i| (i % 9) as f32 * 0.2 - 0.8)
+                        .collect();
+                    let adjacency = vec![0.25; n * n];
+                    let adjacency = (h.encoder == SpecEncoder::Gcn).then_some(&adjacency[..]);
+                    let mut scratch = vec![0.0; spec_encoder::scratch_len(&h)];
+                    let (mut a, mut b) = (vec![0.0; d], vec![0.0; d]);
+                    let (mut ma, mut mb) = (vec![0.0; n * d], vec![0.0; n * d]);
+                    spec_encoder::encode_memory(
+                        &coded,
+                        &features,
+                        adjacency,
+                        &mut scratch,
+                        &mut a,
+                        &mut ma,
+                    )
+                    .unwrap();
+                    spec_encoder::encode_memory(
+                        &exact,
+                        &features,
+                        adjacency,
+                        &mut scratch,
+                        &mut b,
+                        &mut mb,
+                    )
+                    .unwrap();
+                    for (x, y) in a.iter().chain(&ma).zip(b.iter().chain(&mb)) {
+                        assert!(close(*x, *y), "{encoding} encoder: {x} vs {y}");
+                    }
+                }
+                let (one, two) = (Decoder::new(coded), Decoder::new(exact));
+                assert_eq!(*two.header(), plain_h);
+                let len = KvCache::required_len(&h);
+                let (mut sa, mut sb) = (vec![0.0; len], vec![0.0; len]);
+                let mut ca = KvCache::new(&h, &mut sa).unwrap();
+                let mut cb = KvCache::new(&plain_h, &mut sb).unwrap();
+                start(&one, &mut ca, 1);
+                start(&two, &mut cb, 1);
+                for t in 0..h.max_steps as usize {
+                    for token in tick(&h, 1, t) {
+                        let (p, q) = (
+                            one.step(&mut ca, token).unwrap(),
+                            two.step(&mut cb, token).unwrap(),
+                        );
+                        for (x, y) in p
+                            .action
+                            .iter()
+                            .chain(&p.next_state)
+                            .zip(q.action.iter().chain(&q.next_state))
+                        {
+                            assert!(
+                                close(*x, *y),
+                                "{encoding} {:?} d={} tick {t}: {x} vs {y}",
+                                h.kind,
+                                h.d_model
+                            );
+                        }
+                    }
+                }
             }
         }
     }

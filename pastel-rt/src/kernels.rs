@@ -3,25 +3,91 @@
 
 use libm::{erff, expf, sqrtf};
 
+use crate::weights::Values;
+
 /// `out = x · W + b`, `W` `(n_in, n_out)` row-major as the file stores it (burn's layout): the
 /// inner loop runs over the output, contiguous in `W`, so it vectorises.
-pub(crate) fn dense(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
+pub(crate) fn dense(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
     dense_rows(out, x, w, b);
 }
 
-/// [`dense`] of `m` rows at once: `out` `(m, n_out)`, `x` `(m, n_in)`, `n_out = b.len()`.
+/// [`dense`] of `m` rows at once: `out` `(m, n_out)`, `x` `(m, n_in)`, `n_out = b.len()`, `W`
+/// in any of the file's encodings, widened to f32 as it is read.
 ///
 /// The weights are most of a token's memory traffic, so each tile of `TILE` columns of `W` is
 /// read once for up to three rows, their sums held in registers across the whole input
-/// (`3 × TILE` accumulators: 12 of AVX2's 16 registers). Every output still sums in `dense`'s
+/// (`3 × TILE` accumulators: 12 of AVX2's 16 registers). Every output still sums in one
 /// order, `b` first and then `x_i · w_ij` for i = 0, 1, …, each a multiply then an add (no
 /// fused multiply-add), so the results are those of one row alone, bit for bit, on every
 /// target: the AVX2 build (picked at run time with `std`) and the portable one agree exactly.
+/// An int8 matrix sums `x_i · q_ij` from zero and adds `b_j + s_j · sum` at the end: its
+/// scale is applied once per output, not once per weight.
+pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
+    match w {
+        Values::F32(w) => dense_f32(out, x, w, b),
+        Values::F16(w) => dense_f16(out, x, bytemuck::cast_slice(w), b),
+        Values::Int8 { scales, values } => dense_i8(out, x, values, scales, b),
+    }
+}
+
 #[cfg_attr(
     feature = "std",
     multiversion::multiversion(targets("x86_64+avx2+fma"))
 )]
-pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
+fn dense_f32(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
+    rows(out, x, w, None, b);
+}
+
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets("x86_64+avx2+fma"))
+)]
+fn dense_f16(out: &mut [f32], x: &[f32], w: &[u16], b: &[f32]) {
+    rows(out, x, w, None, b);
+}
+
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets("x86_64+avx2+fma"))
+)]
+fn dense_i8(out: &mut [f32], x: &[f32], w: &[i8], scales: &[f32], b: &[f32]) {
+    rows(out, x, w, Some(scales), b);
+}
+
+/// A stored weight, widened to f32 where it is used.
+trait Weight: Copy {
+    fn widen(self) -> f32;
+}
+
+impl Weight for f32 {
+    #[inline(always)]
+    fn widen(self) -> f32 {
+        self
+    }
+}
+
+impl Weight for i8 {
+    #[inline(always)]
+    fn widen(self) -> f32 {
+        f32::from(self)
+    }
+}
+
+/// IEEE half-precision bits, as `half::f16::to_f32` for every finite value (the reader refuses
+/// the others), but branch-free so that it vectorises: the exponent and mantissa move to
+/// f32's places and one multiply by 2^112 moves the bias from 15 to 127, subnormals included.
+impl Weight for u16 {
+    #[inline(always)]
+    fn widen(self) -> f32 {
+        let bits = u32::from(self);
+        let magnitude = f32::from_bits((bits & 0x7fff) << 13) * f32::from_bits(0x7780_0000);
+        f32::from_bits(magnitude.to_bits() | ((bits & 0x8000) << 16))
+    }
+}
+
+/// The body of [`dense_rows`] for one encoding: `scales` for int8, `None` for the others.
+#[inline(always)]
+fn rows<W: Weight>(out: &mut [f32], x: &[f32], w: &[W], scales: Option<&[f32]>, b: &[f32]) {
     let n_out = b.len();
     debug_assert!(
         n_out > 0 && out.len().is_multiple_of(n_out),
@@ -33,7 +99,7 @@ pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
     let rows = out.len() / n_out;
     let n_in = x.len() / rows;
     debug_assert!(x.len() == rows * n_in && w.len() >= n_in * n_out, "shapes");
-    if n_in == 0 || w.len() < n_in * n_out {
+    if n_in == 0 || w.len() < n_in * n_out || scales.is_some_and(|s| s.len() != n_out) {
         for o in out.chunks_exact_mut(n_out) {
             o.copy_from_slice(b);
         }
@@ -46,9 +112,9 @@ pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
         let mut r = 0;
         while r < rows {
             match rows - r {
-                1 => tile::<1>(out, x, w, b, (n_in, n_out), (r, j)),
-                2 => tile::<2>(out, x, w, b, (n_in, n_out), (r, j)),
-                _ => tile::<3>(out, x, w, b, (n_in, n_out), (r, j)),
+                1 => tile::<1, W>(out, x, (w, scales), b, (n_in, n_out), (r, j)),
+                2 => tile::<2, W>(out, x, (w, scales), b, (n_in, n_out), (r, j)),
+                _ => tile::<3, W>(out, x, (w, scales), b, (n_in, n_out), (r, j)),
             }
             r += 3;
         }
@@ -56,10 +122,18 @@ pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
     // Columns past the last whole tile (all of them untiled), row by row of `W`.
     for (o, x) in out.chunks_exact_mut(n_out).zip(x.chunks_exact(n_in)) {
         let o = &mut o[tiled..];
-        o.copy_from_slice(&b[tiled..]);
+        match scales {
+            None => o.copy_from_slice(&b[tiled..]),
+            Some(_) => o.fill(0.0),
+        }
         for (xi, row) in x.iter().zip(w.chunks_exact(n_out)) {
             for (o, wij) in o.iter_mut().zip(&row[tiled..]) {
-                *o += xi * wij;
+                *o += xi * wij.widen();
+            }
+        }
+        if let Some(s) = scales {
+            for ((o, s), b) in o.iter_mut().zip(&s[tiled..]).zip(&b[tiled..]) {
+                *o = b + s * *o;
             }
         }
     }
@@ -73,30 +147,44 @@ const TILED: bool = cfg!(any(target_arch = "x86_64", target_arch = "aarch64"));
 
 /// Rows `r..r + R` by columns `j..j + TILE` of [`dense_rows`], the sums in registers.
 #[inline(always)]
-fn tile<const R: usize>(
+fn tile<const R: usize, W: Weight>(
     out: &mut [f32],
     x: &[f32],
-    w: &[f32],
+    (w, scales): (&[W], Option<&[f32]>),
     b: &[f32],
     (n_in, n_out): (usize, usize),
     (r, j): (usize, usize),
 ) {
     let mut acc = [[0.0_f32; TILE]; R];
-    for a in &mut acc {
-        a.copy_from_slice(&b[j..j + TILE]);
+    if scales.is_none() {
+        for a in &mut acc {
+            a.copy_from_slice(&b[j..j + TILE]);
+        }
     }
     let x = &x[r * n_in..(r + R) * n_in];
     for (i, row) in w.chunks_exact(n_out).take(n_in).enumerate() {
-        let row = &row[j..j + TILE];
+        // Widened once for the R rows.
+        let mut wide = [0.0_f32; TILE];
+        for (v, wij) in wide.iter_mut().zip(&row[j..j + TILE]) {
+            *v = wij.widen();
+        }
         for (k, a) in acc.iter_mut().enumerate() {
             let xi = x[k * n_in + i];
-            for (a, wij) in a.iter_mut().zip(row) {
+            for (a, wij) in a.iter_mut().zip(&wide) {
                 *a += xi * wij;
             }
         }
     }
     for (k, a) in acc.iter().enumerate() {
-        out[(r + k) * n_out + j..(r + k) * n_out + j + TILE].copy_from_slice(a);
+        let o = &mut out[(r + k) * n_out + j..(r + k) * n_out + j + TILE];
+        match scales {
+            None => o.copy_from_slice(a),
+            Some(s) => {
+                for (((o, a), s), b) in o.iter_mut().zip(a).zip(&s[j..j + TILE]).zip(&b[j..]) {
+                    *o = b + s * a;
+                }
+            }
+        }
     }
 }
 
@@ -198,11 +286,66 @@ mod tests {
             let w: Vec<f32> = (0..n_in * n_out).map(|k| value(k + 7)).collect();
             let b: Vec<f32> = (0..n_out).map(|k| value(k + 3)).collect();
             let mut out = alloc::vec![f32::NAN; rows * n_out];
-            dense_rows(&mut out, &x, &w, &b);
+            dense_rows(&mut out, &x, Values::F32(&w), &b);
             for (r, out) in out.chunks_exact(n_out).enumerate() {
                 let expected = reference(&x[r * n_in..(r + 1) * n_in], &w, &b);
                 prop_assert_eq!(out, &expected[..]);
             }
+
+            // f16: widened as it is read, so exactly the f32 kernel on the widened matrix.
+            let halves: Vec<half::f16> = w.iter().map(|&v| half::f16::from_f32(v)).collect();
+            let widened: Vec<f32> = halves.iter().map(|h| h.to_f32()).collect();
+            let mut f16_out = alloc::vec![f32::NAN; rows * n_out];
+            dense_rows(&mut f16_out, &x, Values::F16(&halves), &b);
+            for (r, out) in f16_out.chunks_exact(n_out).enumerate() {
+                let expected = reference(&x[r * n_in..(r + 1) * n_in], &widened, &b);
+                prop_assert_eq!(out, &expected[..]);
+            }
+
+            // int8: `b_j + s_j · Σ x_i q_ij`, every row and column alike, tiled or not.
+            let q: Vec<i8> = w.iter().map(|&v| (v * 127.0) as i8).collect();
+            let scales: Vec<f32> = (0..n_out).map(|j| 0.01 + value(j + 11).abs() / 50.0).collect();
+            let mut int8_out = alloc::vec![f32::NAN; rows * n_out];
+            dense_rows(&mut int8_out, &x, Values::Int8 { scales: &scales, values: &q }, &b);
+            for (r, out) in int8_out.chunks_exact(n_out).enumerate() {
+                let x = &x[r * n_in..(r + 1) * n_in];
+                for (j, got) in out.iter().enumerate() {
+                    let mut sum = 0.0_f32;
+                    for (i, xi) in x.iter().enumerate() {
+                        sum += xi * f32::from(q[i * n_out + j]);
+                    }
+                    prop_assert_eq!(*got, b[j] + scales[j] * sum);
+                }
+            }
         }
+    }
+
+    /// The kernel's branch-free widening is `half`'s for every finite f16.
+    #[test]
+    fn f16_widening_is_exact_for_every_finite_value() {
+        for bits in 0..=u16::MAX {
+            let h = half::f16::from_bits(bits);
+            if h.is_finite() {
+                assert_eq!(bits.widen().to_bits(), h.to_f32().to_bits(), "{bits:#06x}");
+            }
+        }
+    }
+
+    /// A scale list of the wrong length (never from a validated file) gives the bias, not a
+    /// panic.
+    #[test]
+    fn int8_without_a_scale_per_column_gives_the_bias() {
+        let mut out = [f32::NAN; 2];
+        let b = [0.5, -0.5];
+        dense_rows(
+            &mut out,
+            &[1.0, 2.0],
+            Values::Int8 {
+                scales: &[1.0],
+                values: &[1, 2, 3, 4],
+            },
+            &b,
+        );
+        assert_eq!(out, b);
     }
 }

@@ -11,7 +11,7 @@ use libm::sqrtf;
 use pastel_stl::tokens::{KINDS, Kind, Scale, Token, feature_len};
 
 use crate::kernels::{add, dense, gelu, layer_norm, softmax};
-use crate::weights::{Header, ModelKind, SpecEncoder, Weights};
+use crate::weights::{Header, ModelKind, SpecEncoder, Values, Weights};
 
 /// Why a spec could not be encoded.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -263,7 +263,7 @@ fn norm_dense(
     out: &mut [f32],
     d: usize,
     (g, beta): (&[f32], &[f32]),
-    (w, b): (&[f32], &[f32]),
+    (w, b): (Values<'_>, &[f32]),
     eps: f32,
 ) {
     let width = b.len();
@@ -359,7 +359,13 @@ fn encode_into(
     if !finite(features) || !adjacency.is_none_or(finite) {
         return Err(SpecError::NonFinite);
     }
-    let t = |i: usize| weights.get(i).map_or(&[][..], |t| t.data);
+    let t = |i: usize| {
+        weights
+            .get(i)
+            .and_then(|t| t.values.as_f32())
+            .unwrap_or(&[])
+    };
+    let m = |i: usize| weights.get(i).map_or(Values::F32(&[]), |t| t.values);
     let eps = h.layer_norm_eps;
     let first = 6 + 12 * h.n_layers as usize + 2; // spec.embed.weight
 
@@ -375,7 +381,7 @@ fn encode_into(
     let pos = t(first + 2);
     for i in 0..n {
         let row = &mut x[i * d..(i + 1) * d];
-        dense(row, &features[i * f..(i + 1) * f], t(first), t(first + 1));
+        dense(row, &features[i * f..(i + 1) * f], m(first), t(first + 1));
         add(row, &pos[i * d..(i + 1) * d]);
     }
     let layers = h.encoder_layers as usize;
@@ -384,7 +390,7 @@ fn encode_into(
         // x + proj(GELU(Â · fc(LN(x)))), every token at once.
         for _ in 0..layers {
             let msg = &mut qkv[..n * d];
-            norm_dense(x, xn, msg, d, (t(w), t(w + 1)), (t(w + 2), t(w + 3)), eps);
+            norm_dense(x, xn, msg, d, (t(w), t(w + 1)), (m(w + 2), t(w + 3)), eps);
             for i in 0..n {
                 let yi = &mut y[i * d..(i + 1) * d];
                 yi.fill(0.0);
@@ -396,7 +402,7 @@ fn encode_into(
                 }
                 gelu(yi);
                 let z = &mut hidden[..d];
-                dense(z, yi, t(w + 4), t(w + 5));
+                dense(z, yi, m(w + 4), t(w + 5));
                 add(&mut x[i * d..(i + 1) * d], z);
             }
             w += 6;
@@ -407,7 +413,7 @@ fn encode_into(
         let scale = 1.0 / sqrtf(hd as f32);
         let qkv = &mut qkv[..n * 3 * d];
         for _ in 0..layers {
-            norm_dense(x, xn, qkv, d, (t(w), t(w + 1)), (t(w + 2), t(w + 3)), eps);
+            norm_dense(x, xn, qkv, d, (t(w), t(w + 1)), (m(w + 2), t(w + 3)), eps);
             for i in 0..n {
                 for head in 0..heads {
                     let q = &qkv[i * 3 * d + head * hd..i * 3 * d + (head + 1) * hd];
@@ -431,13 +437,13 @@ fn encode_into(
             for i in 0..n {
                 let (xi, yi) = (&mut x[i * d..(i + 1) * d], &y[i * d..(i + 1) * d]);
                 let z = &mut xn[i * d..(i + 1) * d];
-                dense(z, yi, t(w + 4), t(w + 5));
+                dense(z, yi, m(w + 4), t(w + 5));
                 add(xi, z);
                 layer_norm(z, xi, t(w + 6), t(w + 7), eps);
-                dense(hidden, z, t(w + 8), t(w + 9));
+                dense(hidden, z, m(w + 8), t(w + 9));
                 gelu(hidden);
                 let back = &mut y[i * d..(i + 1) * d];
-                dense(back, hidden, t(w + 10), t(w + 11));
+                dense(back, hidden, m(w + 10), t(w + 11));
                 add(xi, back);
             }
             w += 12;
@@ -455,9 +461,9 @@ fn encode_into(
         *p /= n as f32;
     }
     let fc = &mut y[..d];
-    dense(fc, pooled, t(w + 2), t(w + 3));
+    dense(fc, pooled, m(w + 2), t(w + 3));
     gelu(fc);
-    dense(out, fc, t(w + 4), t(w + 5));
+    dense(out, fc, m(w + 4), t(w + 5));
     if let Some(m) = memory {
         m.copy_from_slice(&xn[..n * d]);
     }

@@ -22,11 +22,20 @@
 //! | 88 | 4 × 12 | normalisation (f32): state mean (4), state scale (4), action mean (2), action scale (2) |
 //! | 136 | 4 | tensor count `n` |
 //! | 140 | 4 | spec memory: 0 none, 1 every decoder block also attends to the spec encoder's token outputs (PASTEL) |
-//! | 144 | 48 | reserved, zero |
-//! | 192 | 96 × `n` | the table: per tensor its name (64 bytes, ASCII, zero-padded), rank (4), dims (4 × 4, unused ones zero), data offset from the file's start (8, a multiple of 64), reserved (4, zero) |
-//! | `H` | … | data: each tensor's f32 values, row-major, at its offset; zero bytes between |
+//! | 144 | 4 | weight [`Encoding`] of the matrices: 0 f32 (version 2), 1 f16, 2 int8 (version 3) |
+//! | 148 | 44 | reserved, zero |
+//! | 192 | 96 × `n` | the table: per tensor its name (64 bytes, ASCII, zero-padded), rank (4), dims (4 × 4, unused ones zero), data offset from the file's start (8, a multiple of 64), encoding (4: the file's for a matrix, 0 for the rest) |
+//! | `H` | … | data: each tensor's values, row-major, at its offset; zero bytes between |
 //!
 //! Every integer is an unsigned little-endian `u32` unless the table says 8 bytes (`u64`).
+//!
+//! The matrices of the blocks, the spec memory, the cross-attention and the spec encoder (each
+//! `(k·d, m·d)`, read for every token) are most of the bytes and may be stored smaller
+//! ([`Encoding`]); embeddings, positions, heads, biases and norms are small and stay f32. An
+//! f16 matrix holds IEEE half-precision values; an int8 matrix `(n_in, n_out)` holds one f32
+//! scale per output column, then the `i8` values, and its weight is `w_ij = q_ij · s_j`.
+//! A file is written at the oldest version that can say what it holds: f32 files stay
+//! version 2, readable by every release since the spec memory.
 //!
 //! Reading validates everything and returns a [`WeightsError`] for each violation: magic,
 //! version, every length against the header, every hyper-parameter's range, offsets in range,
@@ -39,10 +48,13 @@ use heapless::String;
 
 /// The first eight bytes of every weight file.
 pub const MAGIC: [u8; 8] = *b"PASTELW\0";
-/// The format version this crate reads and writes. Version 2 added the spec memory (offset
-/// 140, and its tensors after the heads); a version 1 file is refused with that reason
+/// The newest format version this crate reads and writes. Version 2 added the spec memory
+/// (offset 140, and its tensors after the heads); version 3 the f16 and int8 matrices
+/// (offset 144 and the table's encoding field). A version 1 file is refused with that reason
 /// (re-export its checkpoint).
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
+/// The oldest format version this crate reads: an f32 file is still written as version 2.
+pub const OLDEST_VERSION: u32 = 2;
 /// Alignment of the header length and of every tensor's data, in bytes.
 pub const ALIGN: usize = 64;
 /// Bytes of a tensor name field (the name is at most one byte shorter).
@@ -78,6 +90,64 @@ pub enum SpecEncoder {
     Transformer,
     /// Residual graph convolutions over the formula's syntax graph.
     Gcn,
+}
+
+/// How the file stores its matrices (everything else is f32).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Encoding {
+    /// 4 bytes a weight, as trained.
+    #[default]
+    F32,
+    /// IEEE half precision, 2 bytes a weight: about three decimal digits.
+    F16,
+    /// One byte a weight and one f32 scale per output column (`w_ij = q_ij · s_j`, symmetric,
+    /// `s_j = max_i |w_ij| / 127`).
+    Int8,
+}
+
+impl Encoding {
+    /// The code of offset 144 and of the table's encoding field.
+    pub fn code(self) -> u32 {
+        match self {
+            Encoding::F32 => 0,
+            Encoding::F16 => 1,
+            Encoding::Int8 => 2,
+        }
+    }
+
+    fn from_code(code: u32) -> Option<Self> {
+        [Encoding::F32, Encoding::F16, Encoding::Int8]
+            .into_iter()
+            .find(|e| e.code() == code)
+    }
+
+    /// The file version that holds this encoding (the oldest that can).
+    pub fn version(self) -> u32 {
+        match self {
+            Encoding::F32 => OLDEST_VERSION,
+            Encoding::F16 | Encoding::Int8 => 3,
+        }
+    }
+
+    /// Bytes of a `(rows, cols)` matrix in this encoding (saturating).
+    fn bytes(self, rows: u64, cols: u64) -> u64 {
+        let n = rows.saturating_mul(cols);
+        match self {
+            Encoding::F32 => n.saturating_mul(4),
+            Encoding::F16 => n.saturating_mul(2),
+            Encoding::Int8 => cols.saturating_mul(4).saturating_add(n),
+        }
+    }
+}
+
+impl fmt::Display for Encoding {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Encoding::F32 => "f32",
+            Encoding::F16 => "f16",
+            Encoding::Int8 => "int8",
+        })
+    }
 }
 
 /// The dataset's per-channel means and scales: the model works in `(v - mean) / scale`, and
@@ -132,6 +202,8 @@ pub struct Header {
     /// PASTEL: every decoder block also attends to the spec memory, the spec encoder's token
     /// outputs (`max_spec_tokens` rows, projected once per spec into the cache).
     pub memory: bool,
+    /// How the matrices are stored.
+    pub weights: Encoding,
 }
 
 /// Why a weight file was refused.
@@ -153,8 +225,10 @@ pub enum WeightsError {
     UnsupportedVersion {
         /// The file's.
         found: u32,
-        /// This reader's ([`VERSION`]).
-        supported: u32,
+        /// The oldest this reader knows ([`OLDEST_VERSION`]).
+        oldest: u32,
+        /// The newest this reader knows ([`VERSION`]).
+        newest: u32,
     },
     /// A length field disagrees with the file or with what the header implies.
     LengthMismatch {
@@ -190,12 +264,23 @@ pub enum WeightsError {
         /// What is wrong with the entry.
         problem: &'static str,
     },
-    /// A weight is NaN or infinite.
+    /// A weight is NaN or infinite (for an int8 matrix: a scale, or one that is negative or
+    /// so large that a weight `q · s` overflows).
     NonFinite {
+        /// The tensor.
+        tensor: Name,
+        /// Flat index of the value (of the scale, for int8).
+        element: u64,
+    },
+    /// Writing: a finite f32 weight that the file's encoding cannot hold (beyond f16's
+    /// ±65,504).
+    Unrepresentable {
         /// The tensor.
         tensor: Name,
         /// Flat index of the value.
         element: u64,
+        /// The encoding asked for.
+        encoding: Encoding,
     },
     /// The tensor data do not start at a 4-byte aligned address, so they cannot be borrowed
     /// as `f32` (copy the file into aligned memory, e.g. a `#[repr(align(64))]` static).
@@ -226,10 +311,15 @@ impl fmt::Display for WeightsError {
                 f,
                 "not a PASTEL weight file (the first 8 bytes are not \"PASTELW\\0\")"
             ),
-            WeightsError::UnsupportedVersion { found, supported } => write!(
+            WeightsError::UnsupportedVersion {
+                found,
+                oldest,
+                newest,
+            } => write!(
                 f,
-                "weight file format version {found}; this reader knows version {supported}{}",
-                if *found < *supported {
+                "weight file format version {found}; this reader knows versions {oldest} to \
+                 {newest}{}",
+                if *found < *oldest {
                     " (an older file: export its checkpoint again with `pastel-export export`)"
                 } else {
                     " (a newer file: use the pastel-rt that wrote it)"
@@ -258,7 +348,17 @@ impl fmt::Display for WeightsError {
             } => write!(f, "weight file tensor {index} (`{expected}`): {problem}"),
             WeightsError::NonFinite { tensor, element } => write!(
                 f,
-                "weight file tensor `{tensor}` holds a NaN or infinity at element {element}"
+                "weight file tensor `{tensor}` holds a NaN or infinity (or an int8 scale that \
+                 is negative or too large) at element {element}"
+            ),
+            WeightsError::Unrepresentable {
+                tensor,
+                element,
+                encoding,
+            } => write!(
+                f,
+                "tensor `{tensor}` holds a value at element {element} that {encoding} cannot \
+                 hold; export it as f32"
             ),
             WeightsError::Misaligned { address_mod_64 } => write!(
                 f,
@@ -292,12 +392,23 @@ pub struct TensorSpec {
     pub dims: [u32; MAX_RANK],
     /// Number of dimensions.
     pub rank: u32,
+    /// How it is stored: the header's [`Encoding`] for a matrix, f32 for the rest.
+    pub encoding: Encoding,
 }
 
 impl TensorSpec {
     /// The dimensions in use.
     pub fn shape(&self) -> &[u32] {
         &self.dims[..self.rank as usize]
+    }
+
+    /// Bytes of its data in the file (saturating, as [`TensorSpec::len`]).
+    pub fn bytes(&self) -> u64 {
+        let cols = match self.rank {
+            2 => u64::from(self.dims[1]),
+            _ => 1,
+        };
+        self.encoding.bytes(self.len() / cols.max(1), cols)
     }
 
     /// Number of values (saturating: a layout that overflows is refused before use).
@@ -331,6 +442,7 @@ fn spec(n: Name, shape: &[u32]) -> TensorSpec {
         name: n,
         dims,
         rank: shape.len() as u32,
+        encoding: Encoding::F32,
     }
 }
 
@@ -386,12 +498,16 @@ impl Layout {
         let h = &self.header;
         let d = h.d_model;
         let k = h.tokens_per_step();
+        // The matrices here are what the encoding applies to.
         let dxd = |prefix: &dyn fmt::Display, (suffix, rows, cols): (&str, u32, u32)| {
             let n = name(&[prefix, &suffix]);
             if rows == 0 {
                 spec(n, &[cols * d])
             } else {
-                spec(n, &[rows * d, cols * d])
+                TensorSpec {
+                    encoding: h.weights,
+                    ..spec(n, &[rows * d, cols * d])
+                }
             }
         };
         // Embeddings and positions.
@@ -646,7 +762,7 @@ impl Header {
         let mut data = 0_u64;
         for t in self.layout() {
             count += 1;
-            data = align(data).saturating_add(t.len().saturating_mul(4));
+            data = align(data).saturating_add(t.bytes());
         }
         let header = align((FIXED + ENTRY * count) as u64);
         (count, header, header.saturating_add(align(data)))
@@ -675,8 +791,71 @@ pub struct Tensor<'a> {
     pub dims: [u32; MAX_RANK],
     /// Number of dimensions.
     pub rank: u32,
-    /// Row-major values.
-    pub data: &'a [f32],
+    /// Row-major values, as the file stores them.
+    pub values: Values<'a>,
+}
+
+/// A tensor's values, borrowed from the file in its [`Encoding`].
+#[derive(Clone, Copy, Debug)]
+pub enum Values<'a> {
+    /// As trained.
+    F32(&'a [f32]),
+    /// Half precision.
+    F16(&'a [half::f16]),
+    /// A matrix `(n_in, n_out)`: `values[i · n_out + j] · scales[j]` is its weight `w_ij`.
+    Int8 {
+        /// One per output column, not negative, and small enough that `127 · s` is finite.
+        scales: &'a [f32],
+        /// Row-major.
+        values: &'a [i8],
+    },
+}
+
+impl<'a> Values<'a> {
+    /// The f32 values, if that is how they are stored.
+    pub fn as_f32(&self) -> Option<&'a [f32]> {
+        match self {
+            Values::F32(v) => Some(v),
+            _ => None,
+        }
+    }
+
+    /// The encoding.
+    pub fn encoding(&self) -> Encoding {
+        match self {
+            Values::F32(_) => Encoding::F32,
+            Values::F16(_) => Encoding::F16,
+            Values::Int8 { .. } => Encoding::Int8,
+        }
+    }
+
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        match self {
+            Values::F32(v) => v.len(),
+            Values::F16(v) => v.len(),
+            Values::Int8 { values, .. } => values.len(),
+        }
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Value `k` (row-major) as the kernels use it: an f16 widened, an int8 times its
+    /// column's scale.
+    pub fn get(&self, k: usize) -> Option<f32> {
+        match *self {
+            Values::F32(v) => v.get(k).copied(),
+            Values::F16(v) => v.get(k).map(|h| h.to_f32()),
+            Values::Int8 { scales, values } => {
+                let q = *values.get(k)?;
+                let s = scales.get(k.checked_rem(scales.len())?)?;
+                Some(f32::from(q) * s)
+            }
+        }
+    }
 }
 
 /// Reads little-endian fields at fixed offsets of a slice known to be long enough.
@@ -733,10 +912,11 @@ impl<'a> Weights<'a> {
             return Err(WeightsError::BadMagic);
         }
         let version = f.u32(8);
-        if version != VERSION {
+        if !(OLDEST_VERSION..=VERSION).contains(&version) {
             return Err(WeightsError::UnsupportedVersion {
                 found: version,
-                supported: VERSION,
+                oldest: OLDEST_VERSION,
+                newest: VERSION,
             });
         }
         let stated = f.u64(16);
@@ -753,6 +933,13 @@ impl<'a> Weights<'a> {
             return Err(WeightsError::Checksum { stored, computed });
         }
         let header = read_header(&f)?;
+        if header.weights.version() != version {
+            return Err(WeightsError::BadField {
+                field: "weight encoding",
+                value: header.weights.code().into(),
+                rule: "version 2 files are f32 (0), version 3 files f16 (1) or int8 (2)",
+            });
+        }
         header.validate()?;
         let (count, header_len, file_len) = header.sizes();
         let listed = f.u32(136);
@@ -777,7 +964,7 @@ impl<'a> Weights<'a> {
                 got: len as u64,
             });
         }
-        if bytes[144..FIXED].iter().any(|&b| b != 0) {
+        if bytes[148..FIXED].iter().any(|&b| b != 0) {
             return Err(WeightsError::BadField {
                 field: "reserved header bytes",
                 value: 0,
@@ -834,8 +1021,10 @@ impl<'a> Weights<'a> {
         if dims != expected.dims {
             return Err(wrong("the shape differs"));
         }
-        if f.u32(ENTRY - 4) != 0 {
-            return Err(wrong("the reserved field is not zero"));
+        if f.u32(ENTRY - 4) != expected.encoding.code() {
+            return Err(wrong(
+                "the encoding field is not the file's encoding (a matrix) or 0 (the rest)",
+            ));
         }
         let offset = f.u64(NAME_BYTES + 4 + 4 * MAX_RANK);
         if offset != end {
@@ -844,7 +1033,7 @@ impl<'a> Weights<'a> {
             ));
         }
         // `sizes` already bounded every tensor by the file length.
-        Ok((offset as usize, offset + expected.len() * 4))
+        Ok((offset as usize, offset + expected.bytes()))
     }
 
     /// Padding is zero, so that a file is exactly what [`write`] makes of its contents.
@@ -860,8 +1049,16 @@ impl<'a> Weights<'a> {
     }
 
     fn check_finite(&self, expected: &TensorSpec, start: usize) -> Result<(), WeightsError> {
-        let values = self.slice(start, expected.len() as usize);
-        match values.iter().position(|v| !v.is_finite()) {
+        let values = self.values(start, &expected.dims, expected.rank, expected.encoding);
+        let bad = match values {
+            Values::F32(v) => v.iter().position(|v| !v.is_finite()),
+            Values::F16(v) => v.iter().position(|v| !v.is_finite()),
+            // 128 · s finite: every weight `q · s` is.
+            Values::Int8 { scales, .. } => scales
+                .iter()
+                .position(|s| !(*s >= 0.0 && (s * 128.0).is_finite())),
+        };
+        match bad {
             Some(element) => Err(WeightsError::NonFinite {
                 tensor: expected.name.clone(),
                 element: element as u64,
@@ -870,12 +1067,25 @@ impl<'a> Weights<'a> {
         }
     }
 
-    /// The `n` values at byte `start` (validated in range and aligned by `parse`).
-    fn slice(&self, start: usize, n: usize) -> &'a [f32] {
-        let bytes = &self.bytes[start..start + 4 * n];
-        // `parse` checked the base address and `start` are 4-byte aligned, so this cannot fail;
-        // an empty slice keeps the no-panic promise if it ever did.
-        bytemuck::try_cast_slice(bytes).unwrap_or(&[])
+    /// The values of a tensor of shape `dims` at byte `start` (validated in range and
+    /// aligned by `parse`).
+    fn values(&self, start: usize, dims: &[u32; MAX_RANK], rank: u32, e: Encoding) -> Values<'a> {
+        let n = dims[..rank as usize]
+            .iter()
+            .map(|&d| d as usize)
+            .product::<usize>();
+        let cols = if rank == 2 { dims[1] as usize } else { 1 };
+        // `parse` checked the base address and `start` are 4-byte aligned, so the casts
+        // cannot fail; empty slices keep the no-panic promise if they ever did.
+        let bytes = |from: usize, len: usize| &self.bytes[start + from..start + from + len];
+        match e {
+            Encoding::F32 => Values::F32(bytemuck::try_cast_slice(bytes(0, 4 * n)).unwrap_or(&[])),
+            Encoding::F16 => Values::F16(bytemuck::try_cast_slice(bytes(0, 2 * n)).unwrap_or(&[])),
+            Encoding::Int8 => Values::Int8 {
+                scales: bytemuck::try_cast_slice(bytes(0, 4 * cols)).unwrap_or(&[]),
+                values: bytemuck::cast_slice(bytes(4 * cols, n)),
+            },
+        }
     }
 
     /// The header.
@@ -902,12 +1112,13 @@ impl<'a> Weights<'a> {
         let f = Fields(&self.bytes[at..at + ENTRY]);
         let rank = f.u32(NAME_BYTES);
         let dims: [u32; MAX_RANK] = core::array::from_fn(|i| f.u32(NAME_BYTES + 4 + 4 * i));
-        let n = dims[..rank as usize].iter().product::<u32>() as usize;
         let offset = f.u64(NAME_BYTES + 4 + 4 * MAX_RANK) as usize;
+        // `parse` checked the field against the layout.
+        let encoding = Encoding::from_code(f.u32(ENTRY - 4)).unwrap_or_default();
         Some(Tensor {
             dims,
             rank,
-            data: self.slice(offset, n),
+            values: self.values(offset, &dims, rank, encoding),
         })
     }
 
@@ -940,6 +1151,11 @@ impl Tensor<'_> {
 }
 
 fn read_header(f: &Fields<'_>) -> Result<Header, WeightsError> {
+    let weights = Encoding::from_code(f.u32(144)).ok_or(WeightsError::BadField {
+        field: "weight encoding",
+        value: f.u32(144).into(),
+        rule: "must be 0 (f32), 1 (f16) or 2 (int8)",
+    })?;
     let kind = match f.u32(28) {
         0 => ModelKind::Pact,
         1 => ModelKind::Pastel,
@@ -996,6 +1212,7 @@ fn read_header(f: &Fields<'_>) -> Result<Header, WeightsError> {
                 });
             }
         },
+        weights,
     })
 }
 
@@ -1021,13 +1238,17 @@ fn checksum(bytes: &[u8]) -> u32 {
 // ---------------------------------------------------------------------------------------------
 // Writing (with `alloc`).
 
-/// Writes a weight file: `header` and, for every tensor of [`Header::layout`], its values
-/// looked up by name in `tensors` (any order).
+/// Writes a weight file: `header` and, for every tensor of [`Header::layout`], its f32
+/// values looked up by name in `tensors` (any order). The matrices are stored in
+/// `header.weights`: f16 rounded to nearest, int8 with each column's scale
+/// `max_i |w_ij| / 127` and `q_ij = round(w_ij / s_j)`. The file's version is the oldest
+/// that holds the encoding ([`Encoding::version`]).
 ///
 /// # Errors
 /// [`WeightsError::BadField`] for a header out of range, [`WeightsError::MissingOrWrongTensor`]
 /// for a tensor missing or of the wrong length, [`WeightsError::NonFinite`] for a NaN or
-/// infinite value, [`WeightsError::UnknownTensor`] for a name the layout does not hold.
+/// infinite value, [`WeightsError::Unrepresentable`] for one beyond f16's range,
+/// [`WeightsError::UnknownTensor`] for a name the layout does not hold.
 #[cfg(feature = "alloc")]
 pub fn write(
     header: &Header,
@@ -1054,7 +1275,7 @@ pub fn write(
     let put =
         |out: &mut [u8], at: usize, bytes: &[u8]| out[at..at + bytes.len()].copy_from_slice(bytes);
     put(&mut out, 0, &MAGIC);
-    put(&mut out, 8, &VERSION.to_le_bytes());
+    put(&mut out, 8, &header.weights.version().to_le_bytes());
     put(&mut out, 12, &(header_len as u32).to_le_bytes());
     put(&mut out, 16, &file_len.to_le_bytes());
     let kind = match header.kind {
@@ -1099,6 +1320,7 @@ pub fn write(
     }
     put(&mut out, 136, &(count as u32).to_le_bytes());
     put(&mut out, 140, &u32::from(h.memory).to_le_bytes());
+    put(&mut out, 144, &h.weights.code().to_le_bytes());
     let mut offset = header_len;
     for (index, t) in header.layout().enumerate() {
         let values = tensors
@@ -1126,14 +1348,93 @@ pub fn write(
             at + NAME_BYTES + 4 + 4 * MAX_RANK,
             &offset.to_le_bytes(),
         );
-        for (i, v) in values.iter().enumerate() {
-            put(&mut out, offset as usize + 4 * i, &v.to_le_bytes());
-        }
-        offset = align(offset + 4 * t.len());
+        put(&mut out, at + ENTRY - 4, &t.encoding.code().to_le_bytes());
+        let data = &mut out[offset as usize..(offset + t.bytes()) as usize];
+        encode(data, values, &t)?;
+        offset = align(offset + t.bytes());
     }
     let crc = checksum(&out);
     put(&mut out, CHECKSUM_AT, &crc.to_le_bytes());
     Ok(out)
+}
+
+/// The model of `weights` written again with its matrices in `encoding`, from the values the
+/// kernels read (an f16 widened, an int8 times its scale): e.g. an f32 file as int8 without
+/// its checkpoint, or an int8 file as the f32 file it decodes like.
+///
+/// # Errors
+/// As [`write`] ([`WeightsError::Unrepresentable`] for f16 of a value beyond its range).
+#[cfg(feature = "alloc")]
+pub fn convert(
+    weights: &Weights<'_>,
+    encoding: Encoding,
+) -> Result<alloc::vec::Vec<u8>, WeightsError> {
+    use alloc::vec::Vec;
+    let header = Header {
+        weights: encoding,
+        ..*weights.header()
+    };
+    let owned: Vec<(Name, Vec<f32>)> = header
+        .layout()
+        .enumerate()
+        .map(|(k, t)| {
+            let v = weights.get(k).map_or(Values::F32(&[]), |t| t.values);
+            (t.name, (0..v.len()).filter_map(|i| v.get(i)).collect())
+        })
+        .collect();
+    let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, v)| (n.as_str(), &v[..])).collect();
+    write(&header, &refs)
+}
+
+/// Stores tensor `t`'s f32 `values` (finite, as many as it holds) into `data` (its bytes) in
+/// its encoding.
+#[cfg(feature = "alloc")]
+fn encode(data: &mut [u8], values: &[f32], t: &TensorSpec) -> Result<(), WeightsError> {
+    match t.encoding {
+        Encoding::F32 => {
+            for (d, v) in data.chunks_exact_mut(4).zip(values) {
+                d.copy_from_slice(&v.to_le_bytes());
+            }
+        }
+        Encoding::F16 => {
+            for (k, (d, v)) in data.chunks_exact_mut(2).zip(values).enumerate() {
+                let h = half::f16::from_f32(*v);
+                if !h.is_finite() {
+                    return Err(WeightsError::Unrepresentable {
+                        tensor: t.name.clone(),
+                        element: k as u64,
+                        encoding: Encoding::F16,
+                    });
+                }
+                d.copy_from_slice(&h.to_le_bytes());
+            }
+        }
+        Encoding::Int8 => {
+            let cols = t.dims[1] as usize;
+            let (scales, q) = data.split_at_mut(4 * cols);
+            for (j, s) in scales.chunks_exact_mut(4).enumerate() {
+                let column = values.iter().skip(j).step_by(cols);
+                let scale = column.fold(0.0_f32, |m, v| m.max(v.abs())) / 127.0;
+                s.copy_from_slice(&scale.to_le_bytes());
+                for (q, v) in q
+                    .iter_mut()
+                    .skip(j)
+                    .step_by(cols)
+                    .zip(values.iter().skip(j).step_by(cols))
+                {
+                    // |v| ≤ 127 · scale, so the rounded quotient is in −127..=127; a zero
+                    // column stays zero.
+                    let level = if scale > 0.0 {
+                        libm::roundf(v / scale)
+                    } else {
+                        0.0
+                    };
+                    *q = (level.clamp(-127.0, 127.0) as i8).to_le_bytes()[0];
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A weight file's bytes copied into memory aligned for reading in place (`alloc`): what a
@@ -1203,6 +1504,7 @@ pub(crate) mod tests {
                 action_scale: [0.3, 0.3],
             },
             memory: false,
+            weights: Encoding::F32,
         }
     }
 
@@ -1252,9 +1554,10 @@ pub(crate) mod tests {
             for (k, t) in h.layout().enumerate() {
                 let got = w.tensor(&t.name).expect("present");
                 assert_eq!(got.shape(), t.shape(), "{}", t.name);
-                assert_eq!(got.data.len() as u64, t.len());
-                assert_eq!(got.data[0], ((k * 7) % 13) as f32 * 0.05 - 0.3);
-                let offset = got.data.as_ptr() as usize - bytes.as_ptr() as usize;
+                let data = got.values.as_f32().expect("f32");
+                assert_eq!(data.len() as u64, t.len());
+                assert_eq!(data[0], ((k * 7) % 13) as f32 * 0.05 - 0.3);
+                let offset = data.as_ptr() as usize - bytes.as_ptr() as usize;
                 assert_eq!(offset % ALIGN, 0, "{} is aligned", t.name);
             }
             assert_eq!(
@@ -1345,7 +1648,7 @@ pub(crate) mod tests {
     #[test]
     fn wrong_version_and_magic_say_so() {
         let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
-        for (found, says) in [(1, "older file"), (3, "newer file")] {
+        for (found, says) in [(1, "older file"), (4, "newer file")] {
             let mut other = aligned(&bytes);
             other[8] = found as u8;
             let e = Weights::parse(&other).unwrap_err();
@@ -1353,11 +1656,15 @@ pub(crate) mod tests {
                 e,
                 WeightsError::UnsupportedVersion {
                     found,
-                    supported: 2
+                    oldest: 2,
+                    newest: 3,
                 }
             );
             let text = alloc::format!("{e}");
-            assert!(text.contains(says) && text.contains("version 2"), "{text}");
+            assert!(
+                text.contains(says) && text.contains("versions 2 to 3"),
+                "{text}"
+            );
         }
         let mut onnx = aligned(&bytes);
         onnx[..4].copy_from_slice(b"\x08\x07\x12\x04");
@@ -1371,7 +1678,8 @@ pub(crate) mod tests {
         // The first value of `pos_step` becomes NaN, and the checksum is recomputed, so only
         // the finiteness check can catch it.
         let w = Weights::parse(&bytes).unwrap();
-        let at = w.tensor("pos_step").unwrap().data.as_ptr() as usize - bytes.as_ptr() as usize;
+        let data = w.tensor("pos_step").unwrap().values.as_f32().unwrap();
+        let at = data.as_ptr() as usize - bytes.as_ptr() as usize;
         bytes[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
         let crc = checksum(&bytes);
         bytes[CHECKSUM_AT..CHECKSUM_AT + 4].copy_from_slice(&crc.to_le_bytes());
@@ -1411,6 +1719,229 @@ pub(crate) mod tests {
             write(&h, &[("nope", &[1.0])]).err(),
             Some(WeightsError::UnknownTensor)
         );
+    }
+
+    /// `bytes` with the checksum recomputed, so that only the check under test can refuse.
+    fn resealed(mut bytes: Vec<u8>) -> Vec<u8> {
+        let crc = checksum(&bytes);
+        bytes[CHECKSUM_AT..CHECKSUM_AT + 4].copy_from_slice(&crc.to_le_bytes());
+        bytes
+    }
+
+    #[test]
+    fn f16_and_int8_files_store_the_matrices_small_and_the_rest_as_f32() {
+        for (kind, encoder) in [
+            (ModelKind::Pact, SpecEncoder::None),
+            (ModelKind::Pastel, SpecEncoder::Transformer),
+            (ModelKind::Pastel, SpecEncoder::Gcn),
+        ] {
+            let plain = Header {
+                memory: kind == ModelKind::Pastel,
+                ..header(kind, encoder)
+            };
+            let f32_file = file(&plain);
+            assert_eq!(f32_file[8], 2, "an f32 file stays version 2");
+            for (encoding, tolerance) in [(Encoding::F16, 1.0 / 2048.0), (Encoding::Int8, 0.5)] {
+                let h = Header {
+                    weights: encoding,
+                    ..plain
+                };
+                let bytes = aligned(&file(&h));
+                assert_eq!(bytes[8], 3);
+                assert!(bytes.len() < f32_file.len());
+                let w = Weights::parse(&bytes).expect("reads");
+                assert_eq!(*w.header(), h);
+                let exact = Weights::parse(&f32_file).unwrap();
+                let mut matrices = 0;
+                for (k, t) in h.layout().enumerate() {
+                    let got = w.get(k).unwrap();
+                    let want = exact.get(k).unwrap().values.as_f32().unwrap();
+                    assert_eq!(got.values.encoding(), t.encoding, "{}", t.name);
+                    assert_eq!(got.values.len(), want.len());
+                    matrices += usize::from(t.encoding != Encoding::F32);
+                    // int8: within half a step of the column's scale; f16: relative rounding.
+                    let step = |j: usize| match got.values {
+                        Values::Int8 { scales, .. } => scales[j % scales.len()],
+                        _ => 1.0,
+                    };
+                    for (i, v) in want.iter().enumerate() {
+                        let g = got.values.get(i).unwrap();
+                        let bound = match t.encoding {
+                            Encoding::F32 => 0.0,
+                            Encoding::F16 => v.abs() * tolerance,
+                            Encoding::Int8 => step(i) * tolerance * 1.0001,
+                        };
+                        assert!((g - v).abs() <= bound, "{} [{i}]: {g} vs {v}", t.name);
+                    }
+                }
+                let expected = 4 * plain.n_layers as usize
+                    + usize::from(kind == ModelKind::Pastel)
+                        * (plain.encoder_layers as usize
+                            * if encoder == SpecEncoder::Gcn { 2 } else { 4 }
+                            + 2
+                            + 3
+                            + 3 * plain.n_layers as usize);
+                assert_eq!(matrices, expected, "{kind:?} {encoder:?} {encoding}");
+            }
+        }
+    }
+
+    #[test]
+    fn an_encoding_and_its_version_must_agree() {
+        let f32_file = file(&header(ModelKind::Pastel, SpecEncoder::Transformer));
+        let int8 = file(&Header {
+            weights: Encoding::Int8,
+            ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+        });
+        let field = |bytes: &[u8]| match Weights::parse(&aligned(bytes)) {
+            Err(WeightsError::BadField { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        // An int8 file that calls itself version 2, an f32 one that calls itself 3.
+        let mut v2 = int8.clone();
+        v2[8] = 2;
+        assert_eq!(field(&resealed(v2)), "weight encoding");
+        let mut v3 = f32_file.clone();
+        v3[8] = 3;
+        assert_eq!(field(&resealed(v3)), "weight encoding");
+        // An encoding nobody knows.
+        let mut unknown = int8.clone();
+        unknown[144] = 3;
+        assert_eq!(field(&resealed(unknown)), "weight encoding");
+        // A matrix whose table entry disagrees with the file's encoding.
+        let qkv = header(ModelKind::Pastel, SpecEncoder::Transformer)
+            .layout()
+            .position(|t| t.name == "layer0.attn.qkv.weight")
+            .unwrap();
+        let mut entry = int8.clone();
+        entry[FIXED + ENTRY * qkv + ENTRY - 4] = 1;
+        assert!(matches!(
+            Weights::parse(&aligned(&resealed(entry))),
+            Err(WeightsError::TensorMismatch { problem, .. }) if problem.contains("encoding")
+        ));
+    }
+
+    #[test]
+    fn bad_scales_and_half_infinities_are_refused() {
+        let h = Header {
+            weights: Encoding::Int8,
+            ..header(ModelKind::Pact, SpecEncoder::None)
+        };
+        let bytes = aligned(&file(&h));
+        let w = Weights::parse(&bytes).unwrap();
+        let Values::Int8 { scales, .. } = w.tensor("layer1.mlp.fc.weight").unwrap().values else {
+            panic!("an int8 matrix")
+        };
+        let at = scales.as_ptr() as usize - bytes.as_ptr() as usize + 4 * 3;
+        for bad in [f32::NAN, f32::INFINITY, -0.5, f32::MAX / 100.0] {
+            let mut b = bytes.clone();
+            b[at..at + 4].copy_from_slice(&bad.to_le_bytes());
+            let err = Weights::parse(&aligned(&resealed(b))).unwrap_err();
+            assert!(
+                matches!(&err, WeightsError::NonFinite { tensor, element: 3 } if tensor == "layer1.mlp.fc.weight"),
+                "{bad}: {err}"
+            );
+        }
+        let h = Header {
+            weights: Encoding::F16,
+            ..h
+        };
+        let bytes = aligned(&file(&h));
+        let w = Weights::parse(&bytes).unwrap();
+        let Values::F16(v) = w.tensor("layer0.attn.proj.weight").unwrap().values else {
+            panic!("an f16 matrix")
+        };
+        let at = v.as_ptr() as usize - bytes.as_ptr() as usize + 2 * 5;
+        for bad in [half::f16::NAN, half::f16::INFINITY, half::f16::NEG_INFINITY] {
+            let mut b = bytes.clone();
+            b[at..at + 2].copy_from_slice(&bad.to_le_bytes());
+            let err = Weights::parse(&aligned(&resealed(b))).unwrap_err();
+            assert!(
+                matches!(err, WeightsError::NonFinite { element: 5, .. }),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_weight_beyond_half_precision_is_refused_and_a_zero_column_stays_zero() {
+        let h = header(ModelKind::Pact, SpecEncoder::None);
+        let mut owned: Vec<(Name, Vec<f32>)> = h
+            .layout()
+            .map(|t| (t.name.clone(), alloc::vec![0.0; t.len() as usize]))
+            .collect();
+        let fc = owned
+            .iter()
+            .position(|(n, _)| n == "layer0.mlp.fc.weight")
+            .unwrap();
+        owned[fc].1[7] = 1.0e6;
+        let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, v)| (n.as_str(), &v[..])).collect();
+        let err = write(
+            &Header {
+                weights: Encoding::F16,
+                ..h
+            },
+            &refs,
+        )
+        .unwrap_err();
+        assert_eq!(
+            err,
+            WeightsError::Unrepresentable {
+                tensor: Name::try_from("layer0.mlp.fc.weight").unwrap(),
+                element: 7,
+                encoding: Encoding::F16
+            }
+        );
+        assert!(alloc::format!("{err}").contains("f16 cannot hold"));
+        // int8 holds it (its column's scale grows); the all-zero columns get scale 0.
+        let bytes = aligned(
+            &write(
+                &Header {
+                    weights: Encoding::Int8,
+                    ..h
+                },
+                &refs,
+            )
+            .unwrap(),
+        );
+        let w = Weights::parse(&bytes).unwrap();
+        let t = w.tensor("layer0.mlp.fc.weight").unwrap();
+        let Values::Int8 { scales, values } = t.values else {
+            panic!("int8")
+        };
+        assert_eq!(t.values.get(7), Some(1.0e6 / 127.0 * 127.0));
+        assert!(
+            scales
+                .iter()
+                .enumerate()
+                .all(|(j, &s)| (s == 0.0) == (j != 7))
+        );
+        assert_eq!(values.iter().filter(|&&q| q != 0).count(), 1);
+    }
+
+    #[test]
+    fn every_byte_flip_and_truncation_of_an_int8_or_f16_file_is_refused() {
+        for weights in [Encoding::Int8, Encoding::F16] {
+            let bytes = file(&Header {
+                weights,
+                memory: true,
+                ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+            });
+            for i in (0..bytes.len()).step_by(5) {
+                let mut bad = aligned(&bytes);
+                bad[i] ^= 0x04;
+                assert!(
+                    Weights::parse(&bad).is_err(),
+                    "{weights}: flip at {i} accepted"
+                );
+            }
+            for n in (0..bytes.len()).step_by(11) {
+                assert!(
+                    Weights::parse(&aligned(&bytes[..n])).is_err(),
+                    "{weights}: {n} bytes"
+                );
+            }
+        }
     }
 
     #[test]

@@ -81,9 +81,9 @@ fn the_board_computes_exactly_what_the_host_computes() {
     preflight();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-check");
     let started = Instant::now();
-    let firmware = build(&dir);
+    let firmware = build(&dir, M3_ELF);
     let built = started.elapsed();
-    let output = run_in_qemu(&firmware);
+    let output = run_in_qemu(&firmware, &M3);
     println!(
         "mcu-check: built in {:.1} s, ran in {:.2} s",
         built.as_secs_f64(),
@@ -192,8 +192,8 @@ fn stacks_within_budget(output: &str) -> BTreeMap<String, usize> {
 fn the_shielded_planners_in_f32_fly_exactly_as_on_the_host() {
     preflight();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-check");
-    let firmware = build(&dir).with_file_name("shielded");
-    let output = run_in_qemu(&firmware);
+    let firmware = build(&dir, M3_ELF).with_file_name("shielded");
+    let output = run_in_qemu(&firmware, &M3);
     let stacks = stacks_within_budget(&output);
     for planner in ["guided", "repaired"] {
         let ticks = format!("{planner}-tick-");
@@ -342,8 +342,24 @@ fn preflight() {
     );
 }
 
-/// Builds the firmware with Debian's cargo and returns the ELF.
-fn build(dir: &Path) -> PathBuf {
+/// The firmware's ELF under `mcu-check/`.
+const M3_ELF: &str = "target/thumbv7m-none-eabi/release/pastel-mcu-check";
+/// The LM3S6965 board (Cortex-M3, no FPU) that `mcu-check/` flies on.
+const M3: [&str; 4] = ["-cpu", "cortex-m3", "-machine", "lm3s6965evb"];
+/// The MPS2 AN500 board (Cortex-M7 with an FPU) that `mcu-cost/` counts instructions on: one
+/// instruction per nanosecond of virtual time, none while idle.
+const M7: [&str; 6] = [
+    "-cpu",
+    "cortex-m7",
+    "-machine",
+    "mps2-an500",
+    "-icount",
+    "shift=0,sleep=off",
+];
+
+/// Builds the firmware in `dir` with Debian's cargo and returns its ELF (`elf`, relative to
+/// `dir`).
+fn build(dir: &Path, elf: &str) -> PathBuf {
     let build = Command::new(CARGO)
         .args(["build", "--release", "--quiet"])
         .current_dir(dir)
@@ -366,16 +382,17 @@ fn build(dir: &Path) -> PathBuf {
         "the firmware's build failed:\n{}",
         String::from_utf8_lossy(&build.stderr)
     );
-    dir.join("target/thumbv7m-none-eabi/release/pastel-mcu-check")
+    dir.join(elf)
 }
 
-/// Runs the firmware on the emulated LM3S6965 and returns what it printed over semihosting;
+/// Runs the firmware on the emulated `board` and returns what it printed over semihosting;
 /// fails on a non-zero exit or after [`TIMEOUT`].
-fn run_in_qemu(firmware: &Path) -> String {
+fn run_in_qemu(firmware: &Path, board: &[&str]) -> String {
     let out = tempfile::NamedTempFile::new().expect("a temporary file");
     let err = tempfile::NamedTempFile::new().expect("a temporary file");
     let mut child = Command::new(QEMU)
-        .args(["-cpu", "cortex-m3", "-machine", "lm3s6965evb", "-nographic"])
+        .args(board)
+        .arg("-nographic")
         .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
         .arg(firmware)
         .stdin(Stdio::null())
@@ -456,6 +473,98 @@ fn tiny_model() -> Vec<u8> {
         .collect();
     let refs: Vec<(&str, &[f32])> = owned.iter().map(|(n, v)| (n.as_str(), &v[..])).collect();
     write(&header, &refs).expect("a valid tiny model")
+}
+
+/// The models `mcu-cost/` flies, as it names them: the tiny PASTEL and the committed one, each
+/// in f32 and in int8.
+fn cost_models() -> Vec<(&'static str, Vec<u8>)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let read = |p: &str| std::fs::read(root.join(p)).unwrap_or_else(|e| panic!("{p}: {e}"));
+    vec![
+        ("tiny", tiny_model()),
+        ("tiny", read("mcu-cost/tiny-rollout-int8.pstw")),
+        ("pastel", read("models/pastel.pstw")),
+        ("pastel", read("models/pastel-int8.pstw")),
+    ]
+}
+
+#[test]
+fn the_committed_tiny_int8_model_is_the_tiny_model_converted() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-cost/tiny-rollout-int8.pstw");
+    let tiny = AlignedBytes::new(&tiny_model());
+    let converted =
+        pastel_rt::weights::convert(&Weights::parse(tiny.as_bytes()).unwrap(), Encoding::Int8)
+            .unwrap();
+    if std::env::var_os("PASTEL_WRITE_TINY").is_some() {
+        std::fs::write(&path, &converted).expect("writes the tiny int8 model");
+    }
+    assert!(
+        std::fs::read(&path).expect("mcu-cost/tiny-rollout-int8.pstw") == converted,
+        "mcu-cost/tiny-rollout-int8.pstw is not the tiny model in int8; regenerate it with \
+         PASTEL_WRITE_TINY=1 cargo test --release --test mcu the_committed_tiny"
+    );
+}
+
+/// On a Cortex-M7 with an FPU (`mcu-cost/`), the tiny and the committed PASTEL, in f32 (the
+/// committed one from external RAM) and in int8 (from 2 MiB of flash), plan φ1 bit for bit as
+/// on the host, and every tick has an instruction count. The counts themselves are the
+/// firmware's table (docs/mcu.md), not asserted here.
+#[test]
+fn a_cortex_m7_plans_with_f32_and_int8_weights_exactly_as_the_host() {
+    preflight();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("mcu-cost");
+    let firmware = build(&dir, "target/thumbv7em-none-eabihf/release/pastel-mcu-cost");
+    let output = run_in_qemu(&firmware, &M7);
+    let calibration: Vec<u64> = output
+        .lines()
+        .find_map(|l| l.strip_prefix("calibration "))
+        .expect("a calibration line")
+        .split(' ')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert!(
+        calibration[1] > 0 && calibration[0].is_multiple_of(calibration[1]),
+        "whole instructions per SysTick count under -icount: {calibration:?}"
+    );
+    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
+    let spec: Spec<64> = Spec::parse(SPECS[0].1, ROLLOUT_STEPS).unwrap();
+    let mut sections = output.split("model ").skip(1);
+    for (name, bytes) in cost_models() {
+        let section = sections.next().expect("a section per model");
+        assert!(section.starts_with(&format!("{name} ")), "{section}");
+        let file = AlignedBytes::new(&bytes);
+        let weights = Weights::parse(file.as_bytes()).unwrap();
+        let encoding = weights.header().weights;
+        let mut storage = vec![0.0_f32; pastel_rt::KvCache::required_len(weights.header())];
+        let mut policy =
+            Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
+        let mut states = [[0.0; 4]; ROLLOUT_STEPS + 1];
+        let mut actions = [[0.0; 2]; ROLLOUT_STEPS];
+        pastel_rt::rollout::rollout(
+            &mut policy,
+            &robot,
+            &spec,
+            ROLLOUT_START,
+            &mut states,
+            &mut actions,
+        )
+        .unwrap();
+        let host: Vec<String> = actions
+            .iter()
+            .enumerate()
+            .map(|(t, &action)| cases::RolloutLine { spec: 0, t, action }.to_string())
+            .collect();
+        let board: Vec<&str> = section
+            .lines()
+            .filter(|l| l.starts_with("rollout "))
+            .collect();
+        assert_eq!(
+            board, host,
+            "{name} ({encoding}): the board's actions are the host's"
+        );
+        let costs = section.lines().filter(|l| l.starts_with("cost ")).count();
+        assert_eq!(costs, ROLLOUT_STEPS, "{name} ({encoding}): a cost per tick");
+    }
 }
 
 #[test]

@@ -139,11 +139,16 @@ fn rows<W: Weight>(out: &mut [f32], x: &[f32], w: &[W], scales: Option<&[f32]>, 
     }
 }
 
-/// Columns of `W` a tile holds: four AVX2 vectors.
-const TILE: usize = 32;
+/// Columns of `W` a tile holds: four AVX2 vectors; on 32-bit Arm eight of the FPU's 32
+/// single-precision registers per row.
+const TILE: usize = if cfg!(target_arch = "arm") { 8 } else { 32 };
 
-/// Whether [`dense_rows`] tiles: on targets with vector registers.
-const TILED: bool = cfg!(any(target_arch = "x86_64", target_arch = "aarch64"));
+/// Whether [`dense_rows`] tiles: on targets with vector registers, or an FPU's register file.
+const TILED: bool = cfg!(any(
+    target_arch = "x86_64",
+    target_arch = "aarch64",
+    all(target_arch = "arm", target_feature = "fpregs")
+));
 
 /// Rows `r..r + R` by columns `j..j + TILE` of [`dense_rows`], the sums in registers.
 #[inline(always)]

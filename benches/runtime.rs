@@ -21,6 +21,7 @@ use pastel::timed::Timed;
 use pastel_export::data::scenario::Scenario;
 use pastel_export::data::scenario::ScenarioSpec;
 use pastel_rt::dynamics::DoubleIntegrator;
+use pastel_rt::guidance::Guided;
 use pastel_rt::policy::ort::Ort;
 use pastel_rt::policy::tract::Tract;
 use pastel_rt::policy::{Backend, Native, Planner, Policy};
@@ -33,6 +34,8 @@ use rand::SeedableRng;
 const STARTS: usize = 10;
 /// Timed passes over all the rollouts, after one warm-up pass.
 const PASSES: usize = 3;
+/// Guidance's candidates in the guided row.
+const GUIDED_K: usize = 8;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -399,6 +402,52 @@ fn main() {
             "| Python onnxruntime | not run: {} |",
             e.lines().last().unwrap_or("")
         ),
+    }
+    // Guidance with K = 8, every candidate imagined (no early stop), over the first two starts
+    // of each spec after a warm-up rollout: the mean tick of an episode.
+    let guided_tick = {
+        let weights = Weights::parse(file.as_bytes()).unwrap();
+        let mut storage_a = vec![0.0_f32; KvCache::required_len(&header)];
+        let mut storage_b = vec![0.0_f32; KvCache::required_len(&header)];
+        let main = Planner::new(
+            Native::new(weights, &mut storage_a).unwrap(),
+            &robot,
+            horizon,
+        )
+        .unwrap();
+        let imagine = Planner::new(
+            Native::new(weights, &mut storage_b).unwrap(),
+            &robot,
+            horizon,
+        )
+        .unwrap();
+        let guided = Guided::new(main, imagine, robot, (GUIDED_K, 0.2, 0)).unwrap();
+        let mut timed = Timed::new(guided);
+        let (mut total, mut ticks) = (0.0, 0);
+        for (k, spec) in specs.iter().enumerate() {
+            for (i, start) in starts[k * STARTS..k * STARTS + 2].iter().enumerate() {
+                let (mut states, mut actions) = (vec![[0.0; 4]; 31], vec![[0.0; 2]; 30]);
+                timed.clear();
+                rollout(&mut timed, &robot, spec, *start, &mut states, &mut actions).unwrap();
+                if k + i > 0 {
+                    total += timed.acts.iter().map(|d| d.as_nanos() as f64).sum::<f64>();
+                    ticks += timed.acts.len();
+                }
+            }
+        }
+        total / ticks as f64
+    };
+    println!();
+    println!(
+        "guided, K = {GUIDED_K}, every candidate imagined (native): {:.2} ms a tick (mean of 5 \
+         episodes)",
+        guided_tick / 1e6
+    );
+    if let Ok(python) = &python_t {
+        println!(
+            "guided K = {GUIDED_K} tick against Python onnxruntime's bare tick p50: {:.1}×",
+            guided_tick / percentile(&python.acts, 0.5)
+        );
     }
     if let Ok(python) = &python_t {
         let tick = |t: &Timing| percentile(&t.acts, 0.5);

@@ -230,6 +230,9 @@ pub(crate) fn add(x: &mut [f32], y: &[f32]) {
     }
 }
 
+/// Key rows whose scores [`attend`] sums side by side.
+const ROWS: usize = 8;
+
 /// One head: `out = softmax(q · K^T · scale) · V` over the `rows` rows of `keys` and `values`
 /// (each `(rows, head_dim)`), `scores` the scratch of `rows` values.
 pub(crate) fn attend(
@@ -241,7 +244,32 @@ pub(crate) fn attend(
     scale: f32,
 ) {
     let hd = q.len();
-    for (s, k) in scores.iter_mut().zip(keys.chunks_exact(hd)) {
+    if hd == 0 {
+        return;
+    }
+    // Each score sums its products in order, as `Iterator::sum` does (from −0.0), but eight
+    // rows' sums run side by side: eight independent chains instead of one long one, and the
+    // same bits.
+    let rows = scores.len().min(keys.len() / hd);
+    let whole = rows / ROWS * ROWS;
+    for (s, k) in scores[..whole]
+        .chunks_exact_mut(ROWS)
+        .zip(keys.chunks_exact(ROWS * hd))
+    {
+        let mut sums = [-0.0_f32; ROWS];
+        for (i, qi) in q.iter().enumerate() {
+            for (r, sum) in sums.iter_mut().enumerate() {
+                *sum += qi * k[r * hd + i];
+            }
+        }
+        for (s, sum) in s.iter_mut().zip(sums) {
+            *s = sum * scale;
+        }
+    }
+    for (s, k) in scores[whole..rows]
+        .iter_mut()
+        .zip(keys[whole * hd..].chunks_exact(hd))
+    {
         *s = q.iter().zip(k).map(|(a, b)| a * b).sum::<f32>() * scale;
     }
     softmax(scores);
@@ -322,6 +350,36 @@ mod tests {
                     prop_assert_eq!(*got, b[j] + scales[j] * sum);
                 }
             }
+        }
+    }
+
+    proptest! {
+        /// Eight rows' scores side by side are each row's sum alone, bit for bit.
+        #[test]
+        fn attend_is_the_plain_sum_per_row(rows in 1_usize..40, hd in 1_usize..40, seed in 0_u32..500) {
+            let value = |k: usize| {
+                let h = (k as u32).wrapping_mul(2_246_822_519).wrapping_add(seed * 31);
+                (h % 2001) as f32 / 500.0 - 2.0
+            };
+            let q: Vec<f32> = (0..hd).map(value).collect();
+            let keys: Vec<f32> = (0..rows * hd).map(|k| value(k + 101)).collect();
+            let values: Vec<f32> = (0..rows * hd).map(|k| value(k + 707)).collect();
+            let mut scores = alloc::vec![0.0; rows];
+            let mut out = alloc::vec![f32::NAN; hd];
+            attend(&mut out, &q, &keys, &values, &mut scores, 0.3);
+            let mut expected: Vec<f32> = keys
+                .chunks_exact(hd)
+                .map(|k| q.iter().zip(k).map(|(a, b)| a * b).sum::<f32>() * 0.3)
+                .collect();
+            softmax(&mut expected);
+            prop_assert_eq!(&scores, &expected);
+            let mut o = alloc::vec![0.0_f32; hd];
+            for (s, v) in expected.iter().zip(values.chunks_exact(hd)) {
+                for (o, vi) in o.iter_mut().zip(v) {
+                    *o += s * vi;
+                }
+            }
+            prop_assert_eq!(out, o);
         }
     }
 

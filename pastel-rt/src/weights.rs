@@ -1363,7 +1363,7 @@ pub fn write(
 /// its checkpoint, or an int8 file as the f32 file it decodes like.
 ///
 /// # Errors
-/// As [`write`] ([`WeightsError::Unrepresentable`] for f16 of a value beyond its range).
+/// As [`write()`] ([`WeightsError::Unrepresentable`] for f16 of a value beyond its range).
 #[cfg(feature = "alloc")]
 pub fn convert(
     weights: &Weights<'_>,

@@ -1,7 +1,8 @@
 //! The runtime's latency, side by side in one run on the committed PASTEL: the same closed-loop
 //! rollouts (the paper's three specs, seeded initial states, 30 steps) through the native
-//! decoder, tract and ONNX Runtime (one intra-op thread), and Python's `onnxruntime` on the
-//! same ONNX files; then the KV cache against recomputing the prefix, the roofline (FLOPs per
+//! decoder (f32, f16 and int8 matrices), tract and ONNX Runtime (one intra-op thread), and
+//! Python's `onnxruntime` on the same ONNX files; guidance with K = 8 and every candidate
+//! imagined; then the KV cache against recomputing the prefix, the roofline (FLOPs per
 //! step against this core's measured f32 peak, bytes against its measured bandwidth), and the
 //! memory the native decoder needs.
 //!
@@ -236,9 +237,9 @@ fn flops_at(h: &Header, p: usize) -> f64 {
     blocks + cross + 2.0 * d * (4.0 + 6.0)
 }
 
-/// This core's f32 multiply-add throughput in the decoder kernel's build (AVX2 where the core
-/// has it, as `pastel-rt` picks at run time; separate multiply and add, as the kernel): 12 × 8
-/// independent accumulators, kept in registers, so latency never limits it.
+/// This core's f32 multiply-add throughput with AVX2 where the core has it (separate multiply
+/// and add, as the kernel): 12 × 8 independent accumulators, kept in registers, so latency
+/// never limits it. (An AVX-512 build of this loop measured 2 GFLOP/s here: not a peak.)
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn peak_flops() -> f64 {
     let mut acc = [[0.0_f32; 8]; 12];
@@ -263,7 +264,7 @@ fn peak_flops() -> f64 {
 /// Bytes per second this core reads from a buffer of `bytes` (16 independent sums, so the
 /// adds keep up): about the weights' size, it stays in the 32 MiB L3 between passes; far
 /// larger, it streams from memory.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))]
 fn bandwidth(bytes: usize) -> f64 {
     let v = vec![1.0_f32; bytes / 4];
     let read = || {

@@ -16,10 +16,11 @@ pub(crate) fn dense(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
 ///
 /// The weights are most of a token's memory traffic, so each tile of `TILE` columns of `W` is
 /// read once for up to three rows, their sums held in registers across the whole input
-/// (`3 × TILE` accumulators: 12 of AVX2's 16 registers). Every output still sums in one
+/// (`3 × TILE` accumulators: 12 of AVX2's 16 registers, 6 of AVX-512's 32). Every output still sums in one
 /// order, `b` first and then `x_i · w_ij` for i = 0, 1, …, each a multiply then an add (no
 /// fused multiply-add), so the results are those of one row alone, bit for bit, on every
-/// target: the AVX2 build (picked at run time with `std`) and the portable one agree exactly.
+/// target: the AVX-512 and AVX2 builds (picked at run time with `std`) and the portable one
+/// agree exactly.
 /// An int8 matrix sums `x_i · q_ij` from zero and adds `b_j + s_j · sum` at the end: its
 /// scale is applied once per output, not once per weight.
 pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
@@ -32,7 +33,7 @@ pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
 
 #[cfg_attr(
     feature = "std",
-    multiversion::multiversion(targets("x86_64+avx2+fma"))
+    multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
 )]
 fn dense_f32(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
     rows(out, x, w, None, b);
@@ -40,7 +41,7 @@ fn dense_f32(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
 
 #[cfg_attr(
     feature = "std",
-    multiversion::multiversion(targets("x86_64+avx2+fma"))
+    multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
 )]
 fn dense_f16(out: &mut [f32], x: &[f32], w: &[u16], b: &[f32]) {
     rows(out, x, w, None, b);
@@ -48,7 +49,7 @@ fn dense_f16(out: &mut [f32], x: &[f32], w: &[u16], b: &[f32]) {
 
 #[cfg_attr(
     feature = "std",
-    multiversion::multiversion(targets("x86_64+avx2+fma"))
+    multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
 )]
 fn dense_i8(out: &mut [f32], x: &[f32], w: &[i8], scales: &[f32], b: &[f32]) {
     rows(out, x, w, Some(scales), b);

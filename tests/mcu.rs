@@ -526,34 +526,13 @@ fn a_cortex_m7_plans_with_f32_and_int8_weights_exactly_as_the_host() {
         calibration[1] > 0 && calibration[0].is_multiple_of(calibration[1]),
         "whole instructions per SysTick count under -icount: {calibration:?}"
     );
-    let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
-    let spec: Spec<64> = Spec::parse(SPECS[0].1, ROLLOUT_STEPS).unwrap();
     let mut sections = output.split("model ").skip(1);
     for (name, bytes) in cost_models() {
         let section = sections.next().expect("a section per model");
         assert!(section.starts_with(&format!("{name} ")), "{section}");
         let file = AlignedBytes::new(&bytes);
-        let weights = Weights::parse(file.as_bytes()).unwrap();
-        let encoding = weights.header().weights;
-        let mut storage = vec![0.0_f32; pastel_rt::KvCache::required_len(weights.header())];
-        let mut policy =
-            Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, 30).unwrap();
-        let mut states = [[0.0; 4]; ROLLOUT_STEPS + 1];
-        let mut actions = [[0.0; 2]; ROLLOUT_STEPS];
-        pastel_rt::rollout::rollout(
-            &mut policy,
-            &robot,
-            &spec,
-            ROLLOUT_START,
-            &mut states,
-            &mut actions,
-        )
-        .unwrap();
-        let host: Vec<String> = actions
-            .iter()
-            .enumerate()
-            .map(|(t, &action)| cases::RolloutLine { spec: 0, t, action }.to_string())
-            .collect();
+        let encoding = Weights::parse(file.as_bytes()).unwrap().header().weights;
+        let host = host_rollouts_of(&bytes, 0..1);
         let board: Vec<&str> = section
             .lines()
             .filter(|l| l.starts_with("rollout "))
@@ -583,16 +562,28 @@ fn the_committed_tiny_model_is_the_generated_one() {
 
 /// The firmware's rollout lines, computed here with the same model, specs and start.
 fn host_rollouts() -> Vec<String> {
-    let file = AlignedBytes::new(&tiny_model());
-    let weights = Weights::parse(file.as_bytes()).expect("the tiny model parses");
+    let tiny = AlignedBytes::new(&tiny_model());
+    let header = *Weights::parse(tiny.as_bytes()).unwrap().header();
+    assert_eq!(
+        pastel_rt::KvCache::required_len(&header),
+        1_721,
+        "the firmware's CACHE_LEN"
+    );
+    host_rollouts_of(&tiny_model(), 0..SPECS.len())
+}
+
+/// The host's closed-loop rollouts of `model` from the cases' start, one per spec of `specs`
+/// (indices into `SPECS`), as `cases::RolloutLine`s.
+fn host_rollouts_of(model: &[u8], specs: std::ops::Range<usize>) -> Vec<String> {
+    let file = AlignedBytes::new(model);
+    let weights = Weights::parse(file.as_bytes()).expect("the model parses");
     let mut storage = vec![0.0_f32; pastel_rt::KvCache::required_len(weights.header())];
-    assert_eq!(storage.len(), 1_721, "the firmware's CACHE_LEN");
     let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5).unwrap();
     let native = Native::new(weights, &mut storage).unwrap();
     let mut policy = Planner::new(native, &robot, 30).unwrap();
     let mut lines = Vec::new();
-    for (s, (_, text)) in SPECS.iter().enumerate() {
-        let spec: Spec<64> = Spec::parse(text, ROLLOUT_STEPS).unwrap();
+    for s in specs {
+        let spec: Spec<64> = Spec::parse(SPECS[s].1, ROLLOUT_STEPS).unwrap();
         let mut states = [[0.0; 4]; ROLLOUT_STEPS + 1];
         let mut actions = [[0.0; 2]; ROLLOUT_STEPS];
         pastel_rt::rollout::rollout(

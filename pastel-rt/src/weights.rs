@@ -273,7 +273,8 @@ pub enum WeightsError {
         element: u64,
     },
     /// Writing: a finite f32 weight that the file's encoding cannot hold (beyond f16's
-    /// ±65,504).
+    /// ±65,504, or within 1 % of f32's largest for int8, whose scale must leave `128 · s`
+    /// finite).
     Unrepresentable {
         /// The tensor.
         tensor: Name,
@@ -1415,6 +1416,14 @@ fn encode(data: &mut [u8], values: &[f32], t: &TensorSpec) -> Result<(), Weights
             for (j, s) in scales.chunks_exact_mut(4).enumerate() {
                 let column = values.iter().skip(j).step_by(cols);
                 let scale = column.fold(0.0_f32, |m, v| m.max(v.abs())) / 127.0;
+                // The reader's bound: every `q · s` finite.
+                if !(scale * 128.0).is_finite() {
+                    return Err(WeightsError::Unrepresentable {
+                        tensor: t.name.clone(),
+                        element: j as u64,
+                        encoding: Encoding::Int8,
+                    });
+                }
                 s.copy_from_slice(&scale.to_le_bytes());
                 for (q, v) in q
                     .iter_mut()
@@ -1893,7 +1902,26 @@ pub(crate) mod tests {
             }
         );
         assert!(alloc::format!("{err}").contains("f16 cannot hold"));
-        // int8 holds it (its column's scale grows); the all-zero columns get scale 0.
+        // int8 refuses only a weight near f32's largest (the reader's scale bound).
+        let mut huge = owned.clone();
+        huge[fc].1[7] = f32::MAX;
+        let refs_huge: Vec<(&str, &[f32])> =
+            huge.iter().map(|(n, v)| (n.as_str(), &v[..])).collect();
+        assert!(matches!(
+            write(
+                &Header {
+                    weights: Encoding::Int8,
+                    ..h
+                },
+                &refs_huge
+            ),
+            Err(WeightsError::Unrepresentable {
+                element: 7,
+                encoding: Encoding::Int8,
+                ..
+            })
+        ));
+        // int8 holds 1e6 (its column's scale grows); the all-zero columns get scale 0.
         let bytes = aligned(
             &write(
                 &Header {

@@ -235,7 +235,12 @@ pub(crate) fn add(x: &mut [f32], y: &[f32]) {
 const ROWS: usize = 8;
 
 /// One head: `out = softmax(q · K^T · scale) · V` over the `rows` rows of `keys` and `values`
-/// (each `(rows, head_dim)`), `scores` the scratch of `rows` values.
+/// (each `(rows, head_dim)`), `scores` the scratch of `rows` values. Compiled as
+/// [`dense_rows`] is (the same operations in the same order on every build).
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
+)]
 pub(crate) fn attend(
     out: &mut [f32],
     q: &[f32],

@@ -91,25 +91,29 @@ fn calibrate() -> u32 {
     start.wrapping_sub(end) & 0x00FF_FFFF
 }
 
+/// A model's row of the table: its encoding and its ticks' instructions.
+#[derive(Clone, Copy)]
+struct Cost {
+    encoding: Encoding,
+    median: u64,
+    min: u64,
+    max: u64,
+}
+
 /// One model's rollout: the executed actions and each tick's instructions, printed; returns
-/// the median, the smallest and the largest.
+/// its row of the table.
 fn fly(
     name: &str,
     file: &'static [u8],
     cache: &mut [f32],
     spec: &Spec<64>,
     per_count: (u32, u32),
-) -> Result<(u64, u64, u64), &'static str> {
+) -> Result<Cost, &'static str> {
     let weights = Weights::parse(file).map_err(|_| "weights")?;
     let header = *weights.header();
     let len = pastel_rt::KvCache::required_len(&header);
     let cache = cache.get_mut(..len).ok_or("CACHE_LEN is too small")?;
-    let encoding = match header.weights {
-        Encoding::F32 => "f32",
-        Encoding::F16 => "f16",
-        Encoding::Int8 => "int8",
-    };
-    hprintln!("model {} {} {}", name, encoding, file.len());
+    hprintln!("model {} {} {}", name, header.weights, file.len());
     let robot = DoubleIntegrator::double_integrator([0.0, 10.0, 0.0, 10.0], 1.0, 0.5)
         .map_err(|_| "dynamics")?;
     let native = Native::new(weights, cache).map_err(|_| "cache")?;
@@ -140,11 +144,12 @@ fn fly(
         hprintln!("cost {} {} {}", name, t, i);
     }
     instructions.sort_unstable();
-    Ok((
-        instructions[ROLLOUT_STEPS / 2],
-        instructions[0],
-        instructions[ROLLOUT_STEPS - 1],
-    ))
+    Ok(Cost {
+        encoding: header.weights,
+        median: instructions[ROLLOUT_STEPS / 2],
+        min: instructions[0],
+        max: instructions[ROLLOUT_STEPS - 1],
+    })
 }
 
 #[entry]
@@ -179,25 +184,26 @@ fn run(cache: &mut [f32; CACHE_LEN], spec: &mut Spec<64>) -> Result<(), &'static
         ("pastel", &PASTEL_F32.0),
         ("pastel", &PASTEL_INT8.0),
     ];
-    let mut rows = [(0_u64, 0_u64, 0_u64); 4];
+    let mut rows = [Cost {
+        encoding: Encoding::F32,
+        median: 0,
+        min: 0,
+        max: 0,
+    }; 4];
     for (row, (name, file)) in rows.iter_mut().zip(models) {
         *row = fly(name, file, cache, spec, (NOPS, counts))?;
     }
     hprintln!("| model | weights | file bytes | instructions per tick, median | min | max |");
     hprintln!("|---|---|---|---|---|---|");
-    for ((name, file), (median, min, max)) in models.iter().zip(rows) {
-        let encoding = Weights::parse(file).map_or("?", |w| match w.header().weights {
-            Encoding::Int8 => "int8",
-            _ => "f32",
-        });
+    for ((name, file), c) in models.iter().zip(rows) {
         hprintln!(
             "| {} | {} | {} | {} | {} | {} |",
             name,
-            encoding,
+            c.encoding,
             file.len(),
-            median,
-            min,
-            max
+            c.median,
+            c.min,
+            c.max
         );
     }
     Ok(())

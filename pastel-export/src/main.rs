@@ -89,7 +89,7 @@ struct ExportArgs {
 /// `--weights`: f32, f16 or int8.
 fn encoding(s: &str) -> Result<pastel_rt::weights::Encoding, String> {
     use pastel_rt::weights::Encoding;
-    [Encoding::F32, Encoding::F16, Encoding::Int8]
+    Encoding::ALL
         .into_iter()
         .find(|e| e.to_string() == s)
         .ok_or_else(|| format!("`{s}` is not an encoding: f32, f16 or int8"))

@@ -245,15 +245,12 @@ impl<'w> Decoder<'w> {
     /// Tensor `i`'s values, an f32 vector or table (the layout guarantees it exists for a
     /// validated file).
     fn t(&self, i: usize) -> &'w [f32] {
-        self.weights
-            .get(i)
-            .and_then(|t| t.values.as_f32())
-            .unwrap_or(&[])
+        self.weights.vector(i)
     }
 
     /// Matrix `i`, in the file's encoding.
     fn m(&self, i: usize) -> Values<'w> {
-        self.weights.get(i).map_or(Values::F32(&[]), |t| t.values)
+        self.weights.matrix(i)
     }
 
     /// Sets the sequence's spec embedding (PASTEL; from the spec encoder) and resets the

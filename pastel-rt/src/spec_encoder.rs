@@ -359,13 +359,8 @@ fn encode_into(
     if !finite(features) || !adjacency.is_none_or(finite) {
         return Err(SpecError::NonFinite);
     }
-    let t = |i: usize| {
-        weights
-            .get(i)
-            .and_then(|t| t.values.as_f32())
-            .unwrap_or(&[])
-    };
-    let m = |i: usize| weights.get(i).map_or(Values::F32(&[]), |t| t.values);
+    let t = |i: usize| weights.vector(i);
+    let m = |i: usize| weights.matrix(i);
     let eps = h.layer_norm_eps;
     let first = 6 + 12 * h.n_layers as usize + 2; // spec.embed.weight
 

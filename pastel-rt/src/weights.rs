@@ -106,6 +106,9 @@ pub enum Encoding {
 }
 
 impl Encoding {
+    /// Every encoding, in the order of their codes.
+    pub const ALL: [Encoding; 3] = [Encoding::F32, Encoding::F16, Encoding::Int8];
+
     /// The code of offset 144 and of the table's encoding field.
     pub fn code(self) -> u32 {
         match self {
@@ -116,9 +119,7 @@ impl Encoding {
     }
 
     fn from_code(code: u32) -> Option<Self> {
-        [Encoding::F32, Encoding::F16, Encoding::Int8]
-            .into_iter()
-            .find(|e| e.code() == code)
+        Encoding::ALL.into_iter().find(|e| e.code() == code)
     }
 
     /// The file version that holds this encoding (the oldest that can).
@@ -405,11 +406,16 @@ impl TensorSpec {
 
     /// Bytes of its data in the file (saturating, as [`TensorSpec::len`]).
     pub fn bytes(&self) -> u64 {
-        let cols = match self.rank {
+        let cols = self.columns();
+        self.encoding.bytes(self.len() / cols.max(1), cols)
+    }
+
+    /// Output columns of a matrix (an int8 matrix's scales); 1 for the rest.
+    fn columns(&self) -> u64 {
+        match self.rank {
             2 => u64::from(self.dims[1]),
             _ => 1,
-        };
-        self.encoding.bytes(self.len() / cols.max(1), cols)
+        }
     }
 
     /// Number of values (saturating: a layout that overflows is refused before use).
@@ -805,7 +811,7 @@ pub enum Values<'a> {
     F16(&'a [half::f16]),
     /// A matrix `(n_in, n_out)`: `values[i · n_out + j] · scales[j]` is its weight `w_ij`.
     Int8 {
-        /// One per output column, not negative, and small enough that `127 · s` is finite.
+        /// One per output column, not negative, and small enough that `128 · s` is finite.
         scales: &'a [f32],
         /// Row-major.
         values: &'a [i8],
@@ -1050,7 +1056,7 @@ impl<'a> Weights<'a> {
     }
 
     fn check_finite(&self, expected: &TensorSpec, start: usize) -> Result<(), WeightsError> {
-        let values = self.values(start, &expected.dims, expected.rank, expected.encoding);
+        let values = self.stored(start, expected);
         let bad = match values {
             Values::F32(v) => v.iter().position(|v| !v.is_finite()),
             Values::F16(v) => v.iter().position(|v| !v.is_finite()),
@@ -1068,18 +1074,13 @@ impl<'a> Weights<'a> {
         }
     }
 
-    /// The values of a tensor of shape `dims` at byte `start` (validated in range and
-    /// aligned by `parse`).
-    fn values(&self, start: usize, dims: &[u32; MAX_RANK], rank: u32, e: Encoding) -> Values<'a> {
-        let n = dims[..rank as usize]
-            .iter()
-            .map(|&d| d as usize)
-            .product::<usize>();
-        let cols = if rank == 2 { dims[1] as usize } else { 1 };
+    /// The values of tensor `t` at byte `start` (validated in range and aligned by `parse`).
+    fn stored(&self, start: usize, t: &TensorSpec) -> Values<'a> {
+        let (n, cols) = (t.len() as usize, t.columns() as usize);
         // `parse` checked the base address and `start` are 4-byte aligned, so the casts
         // cannot fail; empty slices keep the no-panic promise if they ever did.
         let bytes = |from: usize, len: usize| &self.bytes[start + from..start + from + len];
-        match e {
+        match t.encoding {
             Encoding::F32 => Values::F32(bytemuck::try_cast_slice(bytes(0, 4 * n)).unwrap_or(&[])),
             Encoding::F16 => Values::F16(bytemuck::try_cast_slice(bytes(0, 2 * n)).unwrap_or(&[])),
             Encoding::Int8 => Values::Int8 {
@@ -1114,13 +1115,32 @@ impl<'a> Weights<'a> {
         let rank = f.u32(NAME_BYTES);
         let dims: [u32; MAX_RANK] = core::array::from_fn(|i| f.u32(NAME_BYTES + 4 + 4 * i));
         let offset = f.u64(NAME_BYTES + 4 + 4 * MAX_RANK) as usize;
-        // `parse` checked the field against the layout.
-        let encoding = Encoding::from_code(f.u32(ENTRY - 4)).unwrap_or_default();
+        // `parse` checked the entry against the layout.
+        let stored = TensorSpec {
+            name: Name::new(),
+            dims,
+            rank,
+            encoding: Encoding::from_code(f.u32(ENTRY - 4)).unwrap_or_default(),
+        };
         Some(Tensor {
             dims,
             rank,
-            values: self.values(offset, &dims, rank, encoding),
+            values: self.stored(offset, &stored),
         })
+    }
+
+    /// Tensor `index`'s values if they are f32 (a vector or table), empty otherwise: what the
+    /// decoder and the spec encoder read a bias, a norm or a position table with.
+    pub(crate) fn vector(&self, index: usize) -> &'a [f32] {
+        self.get(index)
+            .and_then(|t| t.values.as_f32())
+            .unwrap_or(&[])
+    }
+
+    /// Tensor `index`'s values in its encoding (empty past the end): what the kernels read a
+    /// matrix with.
+    pub(crate) fn matrix(&self, index: usize) -> Values<'a> {
+        self.get(index).map_or(Values::F32(&[]), |t| t.values)
     }
 
     /// The tensor called `name`.

@@ -71,6 +71,21 @@ fn opaque<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// Ends the firmware: prints `error …` for a failure, then `done`, and exits QEMU with the
+/// matching status (what the host test reads).
+pub fn finish(result: Result<(), impl core::fmt::Display>) -> ! {
+    let code = match result {
+        Ok(()) => debug::EXIT_SUCCESS,
+        Err(e) => {
+            hprintln!("error {}", e);
+            debug::EXIT_FAILURE
+        }
+    };
+    hprintln!("done");
+    debug::exit(code);
+    loop {}
+}
+
 #[panic_handler]
 fn panic(info: &PanicInfo) -> ! {
     hprintln!("panic {}", info);

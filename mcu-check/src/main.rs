@@ -12,7 +12,7 @@
 use core::mem::size_of;
 
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use pastel_stl::{
     Bounds, EvalError, Formula, Monitor, MonitorError, ParseError, Trace, Verdict, robustness,
 };
@@ -93,16 +93,7 @@ fn main() -> ! {
         nestings(TEXT, DEEP);
         result = rollouts(SPEC, CACHE, STATES, ACTIONS);
     }
-    let code = match result {
-        Ok(()) => debug::EXIT_SUCCESS,
-        Err(e) => {
-            hprintln!("error {}", e);
-            debug::EXIT_FAILURE
-        }
-    };
-    hprintln!("done");
-    debug::exit(code);
-    loop {}
+    board::finish(result)
 }
 
 /// Each spec planned by the tiny PASTEL through the double integrator, the spec and the KV

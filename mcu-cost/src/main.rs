@@ -15,7 +15,7 @@
 use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::policy::{Native, Planner, Policy};
 use pastel_rt::spec::Spec;
@@ -157,16 +157,7 @@ fn main() -> ! {
     static mut CACHE: [f32; CACHE_LEN] = [0.0; CACHE_LEN];
     static mut SPEC: Spec<64> = Spec::empty();
 
-    let code = match run(CACHE, SPEC) {
-        Ok(()) => debug::EXIT_SUCCESS,
-        Err(e) => {
-            hprintln!("error {}", e);
-            debug::EXIT_FAILURE
-        }
-    };
-    hprintln!("done");
-    debug::exit(code);
-    loop {}
+    board::finish(run(CACHE, SPEC))
 }
 
 fn run(cache: &mut [f32; CACHE_LEN], spec: &mut Spec<64>) -> Result<(), &'static str> {

@@ -16,7 +16,7 @@
 use core::mem::size_of;
 
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::hprintln;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::policy::{Native, Planner, Policy};
@@ -79,16 +79,7 @@ fn main() -> ! {
     let mut caches: Caches = (CACHE, IMAGINED);
     // One planner after the other, each in a frame of its own: the stack holds one at a time.
     let flown = guided(&mut flight, &mut caches).and_then(|()| repaired(&mut flight, &mut caches));
-    let code = match flown {
-        Ok(()) => debug::EXIT_SUCCESS,
-        Err(what) => {
-            hprintln!("error {}", what);
-            debug::EXIT_FAILURE
-        }
-    };
-    hprintln!("done");
-    debug::exit(code);
-    loop {}
+    board::finish(flown)
 }
 
 /// The tiny model's two planners (one follows the episode, one imagines) over the caches.

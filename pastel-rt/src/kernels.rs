@@ -1,7 +1,7 @@
 //! The decoder's kernels: dense layers, LayerNorm, the exact GELU, softmax and one attention
 //! head, over plain slices, output first (as llama2.c's `matmul(out, x, w, n, d)`).
 
-use libm::{erff, expf, sqrtf};
+use libm::sqrtf;
 
 use crate::weights::Values;
 
@@ -205,24 +205,94 @@ pub(crate) fn layer_norm(out: &mut [f32], x: &[f32], g: &[f32], b: &[f32], eps: 
     }
 }
 
-/// The exact GELU, `x · (1 + erf(x / √2)) / 2`, as burn's.
+/// The exact GELU, `x · (1 + erf(x / √2)) / 2`, as burn's, with [`erf`] in place of a libm
+/// call so that the loop vectorises.
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
+)]
 pub(crate) fn gelu(x: &mut [f32]) {
     for v in x {
-        *v = 0.5 * *v * (1.0 + erff(*v / core::f32::consts::SQRT_2));
+        *v = 0.5 * *v * (1.0 + erf(*v / core::f32::consts::SQRT_2));
     }
 }
 
-/// Softmax in place.
+/// Softmax in place (compiled for AVX-512 and AVX2 with `std`; [`attend`] inlines its body).
+#[cfg_attr(
+    feature = "std",
+    multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
+)]
 pub(crate) fn softmax(x: &mut [f32]) {
+    softmax_inline(x);
+}
+
+/// [`softmax`]'s body: the exponentials in one branch-free loop that vectorises, then their
+/// sum in order (one chain, as before: the same sum of the same values on every build).
+#[inline(always)]
+fn softmax_inline(x: &mut [f32]) {
     let max = x.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v));
-    let mut sum = 0.0;
     for v in x.iter_mut() {
-        *v = expf(*v - max);
-        sum += *v;
+        *v = exp(*v - max);
     }
+    let sum: f32 = x.iter().fold(0.0, |sum, v| sum + v);
     for v in x.iter_mut() {
         *v /= sum;
     }
+}
+
+/// `e^x` without a branch, so that a loop of it vectorises (libm's `expf` branches per
+/// value): Cephes' `expf` (Cody–Waite reduction by `n · ln 2` in two parts, a degree-6
+/// polynomial on `|r| ≤ ln 2 / 2`, then `· 2^n` built from the exponent bits), within two
+/// units in the last place of libm's on `[−87, 88]`. Below −87 it is 0 (e^−87 ≈ 1.6e−38 is at
+/// f32's smallest normal), above 88 it is e^88, and NaN stays NaN. Plain multiplies and adds
+/// (no fused multiply-add) so that every target computes the same bits.
+#[inline(always)]
+pub(crate) fn exp(x: f32) -> f32 {
+    // Compare-and-select keeps NaN (`f32::clamp` would too, but it panics on no bound).
+    let c = if x < -87.0 { -87.0 } else { x };
+    let c = if c > 88.0 { 88.0 } else { c };
+    // Round `c / ln 2` to the nearest integer: adding 1.5 · 2^23 leaves no fraction bits.
+    const ROUND: f32 = 12_582_912.0;
+    let n = (c * core::f32::consts::LOG2_E + ROUND) - ROUND;
+    // ln 2 = 0.693359375 (exact in 9 bits, so n · it is exact) − 2.12194440e−4.
+    let r = c - n * 0.693_359_375;
+    let r = r - n * -2.121_944_4e-4;
+    let mut p = 1.987_569_1e-4;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_6e-1;
+    p = p * r + 0.5;
+    let y = p * (r * r) + r + 1.0;
+    // n ∈ [−126, 127], so 2^n is a normal number; NaN gives n = 0 and stays NaN in y.
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    if x < -87.0 { 0.0 } else { y * scale }
+}
+
+/// `erf(x)` without a branch or a call, so that GELU's loop vectorises: the rational minimax
+/// approximation Eigen and XLA use for f32 (`x · P(x²) / Q(x²)` on `x` clamped to `[−4, 4]`,
+/// where erf is ±1 in f32), within 1e−6 of libm's `erff` everywhere, the result kept within
+/// `[−1, 1]`; NaN stays NaN.
+#[inline(always)]
+pub(crate) fn erf(x: f32) -> f32 {
+    let x = if x < -4.0 { -4.0 } else { x };
+    let x = if x > 4.0 { 4.0 } else { x };
+    let x2 = x * x;
+    let mut p = -2.726_142_4e-10;
+    p = p * x2 + 2.770_681_5e-8;
+    p = p * x2 + -2.101_024e-6;
+    p = p * x2 + -5.692_506_2e-5;
+    p = p * x2 + -7.349_906_4e-4;
+    p = p * x2 + -2.954_6e-3;
+    p = p * x2 + -1.609_603_3e-2;
+    let mut q = -1.456_607_15e-5;
+    q = q * x2 + -2.133_740_5e-4;
+    q = q * x2 + -1.682_827e-3;
+    q = q * x2 + -7.373_329_3e-3;
+    q = q * x2 + -1.426_473_9e-2;
+    let y = x * p / q;
+    let y = if y > 1.0 { 1.0 } else { y };
+    if y < -1.0 { -1.0 } else { y }
 }
 
 pub(crate) fn add(x: &mut [f32], y: &[f32]) {
@@ -278,7 +348,7 @@ pub(crate) fn attend(
     {
         *s = q.iter().zip(k).map(|(a, b)| a * b).sum::<f32>() * scale;
     }
-    softmax(scores);
+    softmax_inline(scores);
     out.fill(0.0);
     for (s, v) in scores.iter().zip(values.chunks_exact(hd)) {
         for (o, vi) in out.iter_mut().zip(v) {
@@ -387,6 +457,60 @@ mod tests {
             }
             prop_assert_eq!(out, o);
         }
+    }
+
+    /// The branch-free `exp` is libm's within 2 units in the last place on its whole range
+    /// (a sweep of 2^20 points), 0 below −87, e^88 above 88; NaN stays NaN.
+    #[test]
+    fn exp_is_libms_within_two_ulp() {
+        let steps = 1 << 20;
+        for k in 0..=steps {
+            let x = -87.0 + 175.0 * k as f32 / steps as f32;
+            let (got, want) = (exp(x), libm::expf(x));
+            let ulp = (got.to_bits() as i64 - want.to_bits() as i64).abs();
+            assert!(ulp <= 2, "exp({x}) = {got}, libm {want}: {ulp} ulp");
+        }
+        assert_eq!(exp(0.0), 1.0);
+        assert_eq!(exp(-87.01), 0.0);
+        assert_eq!(exp(f32::NEG_INFINITY), 0.0);
+        assert_eq!(exp(f32::INFINITY), exp(88.0));
+        assert!(exp(88.0).is_finite());
+        assert!(exp(f32::NAN).is_nan());
+    }
+
+    /// The branch-free `erf` is within 1e−6 of libm's everywhere, odd, within [−1, 1], and
+    /// NaN stays NaN; GELU follows it (`gelu(−∞)` is NaN as `erff`'s would be: −∞ · 0).
+    #[test]
+    fn erf_is_libms_within_1e_6() {
+        let steps = 1 << 20;
+        for k in 0..=steps {
+            let x = -6.0 + 12.0 * k as f32 / steps as f32;
+            let (got, want) = (erf(x), libm::erff(x));
+            assert!((got - want).abs() <= 1e-6, "erf({x}) = {got}, libm {want}");
+            assert!((-1.0..=1.0).contains(&got));
+            assert_eq!(erf(-x), -got);
+        }
+        assert_eq!((erf(f32::INFINITY), erf(f32::NEG_INFINITY)), (1.0, -1.0));
+        assert!(erf(f32::NAN).is_nan());
+        let mut g = [0.0, 1.0, -1.0, 40.0, -40.0, f32::INFINITY, f32::NAN];
+        gelu(&mut g);
+        for (got, want) in g.iter().zip([0.0, 0.841_344_7, -0.158_655_3, 40.0, 0.0]) {
+            assert!((got - want).abs() < 1e-6, "{got} against {want}");
+        }
+        assert_eq!(g[5], f32::INFINITY);
+        assert!(g[6].is_nan());
+    }
+
+    /// Softmax sums to one, keeps order, survives −∞ scores and gives NaN for NaN.
+    #[test]
+    fn softmax_is_a_distribution() {
+        let mut x = [1.0, 2.0, 3.0, f32::NEG_INFINITY, -200.0];
+        softmax(&mut x);
+        assert!((x.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert!(x[0] < x[1] && x[1] < x[2] && x[3] == 0.0 && x[4] == 0.0);
+        let mut y = [1.0, f32::NAN];
+        softmax(&mut y);
+        assert!(y.iter().all(|v| v.is_nan()));
     }
 
     /// The kernel's branch-free widening is `half`'s for every finite f16.

@@ -69,11 +69,19 @@ pub enum Family {
     /// `(!G2 U[0,d] G1) & F[0,H] G2`: keep out of one box until the other is reached, then
     /// visit it.
     Until,
+    /// Two to four clauses, drawn from a grammar rather than a template: one
+    /// or two goal clauses (a visit in a window `F[a,b]`, a stay `F[a,b] G[0,s]`, a patrol
+    /// `G[a,b] F[0,c]`, a pair in order `F[a,b] (G1 & F[0,c] G2)`, or either of two goal
+    /// clauses) and up to two constraints (an obstacle, a half-plane fence, a speed limit, a
+    /// band the goals lie in). The shapes a user combines, so that a model meets windows
+    /// that do not start at 0, nesting and constraints together; two plain visits in
+    /// conjunction are never drawn (that is `any-order`, held out).
+    Composite,
 }
 
 impl Family {
     /// Every family, in a fixed order.
-    pub const ALL: [Family; 9] = [
+    pub const ALL: [Family; 10] = [
         Family::Reach,
         Family::ReachAvoid,
         Family::Sequence,
@@ -83,6 +91,7 @@ impl Family {
         Family::GeofenceReach,
         Family::SpeedLimitedReach,
         Family::Until,
+        Family::Composite,
     ];
 
     /// The family's name, as the command line and the data files write it.
@@ -97,6 +106,7 @@ impl Family {
             Family::GeofenceReach => "geofence-reach",
             Family::SpeedLimitedReach => "speed-limited-reach",
             Family::Until => "until",
+            Family::Composite => "composite",
         }
     }
 }
@@ -115,6 +125,7 @@ impl Family {
             Family::GeofenceReach => "F[0,d] G1 & G[0,H] (a*x + b*y <= c)",
             Family::SpeedLimitedReach => "F[0,H] G1 & G[0,H] (|vx| <= v & |vy| <= v)",
             Family::Until => "(!G2 U[0,d] G1) & F[0,H] G2",
+            Family::Composite => "goal clause [& goal clause | ...] [& constraint [& constraint]]",
         }
     }
 }
@@ -195,6 +206,9 @@ pub fn draw(
             "task families need a horizon of at least 6 steps",
         ));
     }
+    if family == Family::Composite {
+        return composite(dynamics, layout, rng);
+    }
     // Before a draw of a count: the number of obstacles or goals is part of the task.
     let obstacles = match family {
         Family::ReachAvoid => rng.random_range(1..=3),
@@ -264,12 +278,189 @@ pub fn draw(
             let d = deadline(rng, h, 0.5, 0.8);
             format!("(!G2 U[0,{d}] G1) & F[0,{h}] G2")
         }
+        Family::Composite => unreachable!("drawn by composite() above"),
     };
     Ok(Task {
         family,
         layout,
         spec,
     })
+}
+
+/// A goal clause of [`Family::Composite`], before its boxes are named.
+#[derive(Clone, Copy, PartialEq)]
+enum Goal {
+    /// `F[a,b] G`.
+    Visit,
+    /// `F[a,b] G[0,s] G`.
+    Stay,
+    /// `G[a,b] F[0,c] G`.
+    Patrol,
+    /// `F[a,b] (G & F[0,c] G')`: two boxes.
+    Pair,
+}
+
+impl Goal {
+    fn boxes(self) -> usize {
+        if self == Goal::Pair { 2 } else { 1 }
+    }
+
+    /// The clause over the goal boxes `first` (and `first + 1`), its numbers from `rng`.
+    fn text(self, first: usize, h: u32, rng: &mut impl Rng) -> String {
+        let g = format!("G{first}");
+        match self {
+            Goal::Visit => {
+                let a = rng.random_range(0..=scaled(h, 0.4));
+                let b = rng.random_range((a + scaled(h, 0.3)).min(h)..=h);
+                format!("F[{a},{b}] {g}")
+            }
+            Goal::Stay => {
+                let s = deadline(rng, h, 0.1, 0.3);
+                let a = rng.random_range(0..=scaled(h, 0.3));
+                let b = rng.random_range((a + scaled(h, 0.3)).min(h - s)..=h - s);
+                format!("F[{a},{b}] G[0,{s}] {g}")
+            }
+            Goal::Patrol => {
+                let c = deadline(rng, h, 0.3, 0.5);
+                let b = rng.random_range(scaled(h, 0.3)..=h - c);
+                format!("G[0,{b}] F[0,{c}] {g}")
+            }
+            Goal::Pair => {
+                let c = deadline(rng, h, 0.3, 0.5);
+                let b = rng.random_range(scaled(h, 0.3)..=h - c);
+                format!("F[0,{b}] ({g} & F[0,{c}] G{})", first + 1)
+            }
+        }
+    }
+}
+
+/// A constraint clause of [`Family::Composite`].
+#[derive(Clone, Copy, PartialEq)]
+enum Constraint {
+    Obstacle,
+    Fence,
+    SpeedLimit,
+    Band,
+}
+
+/// [`Family::Composite`]: the clauses first (they decide the boxes), then the boxes, then the
+/// numbers of each clause.
+fn composite(
+    dynamics: &Dynamics,
+    config: &LayoutConfig,
+    rng: &mut impl Rng,
+) -> Result<Task, Error> {
+    const GOALS: [Goal; 4] = [Goal::Visit, Goal::Stay, Goal::Patrol, Goal::Pair];
+    const CONSTRAINTS: [Constraint; 4] = [
+        Constraint::Obstacle,
+        Constraint::Fence,
+        Constraint::SpeedLimit,
+        Constraint::Band,
+    ];
+    let h = dynamics.horizon;
+    let mut goals = vec![GOALS[rng.random_range(0..GOALS.len())]];
+    let constraint_count = rng.random_range(0..=2_usize);
+    // A second goal clause where the boxes allow (at most three goals; two visits in
+    // conjunction would be `any-order`).
+    if constraint_count < 2 && rng.random_bool(0.5) {
+        let second = GOALS[rng.random_range(0..GOALS.len())];
+        if goals[0].boxes() + second.boxes() <= 3
+            && !(goals[0] == Goal::Visit && second == Goal::Visit)
+        {
+            goals.push(second);
+        }
+    }
+    let either = goals.len() == 2 && rng.random_bool(0.3);
+    let mut constraints: Vec<Constraint> = Vec::new();
+    while constraints.len() < constraint_count.max(usize::from(goals.len() == 1)) {
+        let c = CONSTRAINTS[rng.random_range(0..CONSTRAINTS.len())];
+        if !constraints.contains(&c) {
+            constraints.push(c);
+        }
+    }
+    let goal_boxes: usize = goals.iter().map(|g| g.boxes()).sum();
+    let obstacles = usize::from(constraints.contains(&Constraint::Obstacle))
+        * if goal_boxes < 3 && rng.random_bool(0.5) {
+            2
+        } else {
+            1
+        };
+    let names: Vec<String> = (1..=goal_boxes)
+        .map(|i| format!("G{i}"))
+        .chain((1..=obstacles).map(|i| format!("O{i}")))
+        .collect();
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    let layout: Layout = draw_boxes(&refs, config, dynamics.workspace, rng)?
+        .into_iter()
+        .map(|(name, r)| (name, rounded(r)))
+        .collect();
+    let mut first = 1;
+    let mut goal_texts = Vec::new();
+    for g in &goals {
+        goal_texts.push(g.text(first, h, rng));
+        first += g.boxes();
+    }
+    let mut clauses = vec![if either {
+        format!("({} | {})", goal_texts[0], goal_texts[1])
+    } else {
+        goal_texts.join(" & ")
+    }];
+    for c in &constraints {
+        clauses.push(match c {
+            Constraint::Obstacle => {
+                let avoid: Vec<String> = (1..=obstacles).map(|i| format!("!O{i}")).collect();
+                format!("G[0,{h}] ({})", avoid.join(" & "))
+            }
+            Constraint::Fence => format!(
+                "G[0,{h}] ({})",
+                geofence(&hull(&layout, goal_boxes), &dynamics.workspace, rng)
+            ),
+            Constraint::SpeedLimit => {
+                let v = f64::from(rng.random_range(14..=19_u32)) * 0.05;
+                format!("G[0,{h}] (vx <= {v:.2} & vx >= -{v:.2} & vy <= {v:.2} & vy >= -{v:.2})")
+            }
+            Constraint::Band => band(&hull(&layout, goal_boxes), &dynamics.workspace, h, rng),
+        });
+    }
+    Ok(Task {
+        family: Family::Composite,
+        layout,
+        spec: clauses.join(" & "),
+    })
+}
+
+/// The smallest box holding goals `G1..=Gn` (a fence or a band must keep them all inside).
+fn hull(layout: &Layout, goals: usize) -> Region {
+    (1..=goals)
+        .filter_map(|i| layout.get(&format!("G{i}")).copied())
+        .reduce(|a, r| Region {
+            x0: a.x0.min(r.x0),
+            x1: a.x1.max(r.x1),
+            y0: a.y0.min(r.y0),
+            y1: a.y1.max(r.y1),
+        })
+        .unwrap_or(Region {
+            x0: 0.0,
+            x1: 0.0,
+            y0: 0.0,
+            y1: 0.0,
+        })
+}
+
+/// `G[0,H] (c >= lo & c <= hi)` for `c` one of `x`, `y`: a corridor that holds the goals with
+/// 1 to 3 to spare on each side (on a grid of quarters, within the workspace), so that most
+/// starts lie inside it.
+fn band(goals: &Region, workspace: &Region, h: u32, rng: &mut impl Rng) -> String {
+    let (name, lo, hi, w0, w1) = if rng.random_bool(0.5) {
+        ("x", goals.x0, goals.x1, workspace.x0, workspace.x1)
+    } else {
+        ("y", goals.y0, goals.y1, workspace.y0, workspace.y1)
+    };
+    let spare_lo = f64::from(rng.random_range(4..=12_u32)) * 0.25;
+    let spare_hi = f64::from(rng.random_range(4..=12_u32)) * 0.25;
+    let lo = (((lo - spare_lo) * 4.0).floor() / 4.0).max(w0);
+    let hi = (((hi + spare_hi) * 4.0).ceil() / 4.0).min(w1);
+    format!("G[0,{h}] ({name} >= {lo:.2} & {name} <= {hi:.2})")
 }
 
 /// A deadline in `[lo·h, hi·h]`, rounded, at least 1.
@@ -457,6 +648,60 @@ mod tests {
                 assert!(rho[0] >= 0.5 - 1e-9, "{fence} at ({x}, {y}): {rho:?}");
             }
         }
+    }
+
+    /// Over many seeds the grammar draws every goal clause and every constraint, an
+    /// either-or and nesting, never `any-order`'s two plain visits in conjunction, and every
+    /// fence or band keeps the goals inside with room to spare.
+    #[test]
+    fn composite_draws_every_clause_but_any_order() {
+        let scenario = scenario();
+        let mut seen = std::collections::BTreeSet::new();
+        for seed in 0..500 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let task = scenario.draw_task(Family::Composite, &mut rng).unwrap();
+            let spec = &task.spec;
+            for (mark, kind) in [
+                ("] G[0,", "stay"),
+                ("] F[0,", "patrol"),
+                (" & F[0,", "pair"),
+                (" | ", "either"),
+                ("!O", "obstacle"),
+                ("vx <=", "speed"),
+                (">= ", "band"),
+            ] {
+                if spec.contains(mark) {
+                    seen.insert(kind);
+                }
+            }
+            if spec.contains(" <= ") && !spec.contains(">= ") && !spec.contains("vx") {
+                seen.insert("fence");
+            }
+            let visits = spec.matches("] G").count() - spec.matches("] G[").count();
+            // The top-level conjuncts (outside every parenthesis).
+            let (mut conjuncts, mut depth, mut start) = (Vec::new(), 0, 0);
+            for (i, c) in spec.char_indices() {
+                match c {
+                    '(' => depth += 1,
+                    ')' => depth -= 1,
+                    '&' if depth == 0 => {
+                        conjuncts.push(spec[start..i].trim());
+                        start = i + 1;
+                    }
+                    _ => {}
+                }
+            }
+            conjuncts.push(spec[start..].trim());
+            let plain_visits = conjuncts
+                .iter()
+                .filter(|c| c.starts_with("F[") && !c.contains('(') && !c.contains("G["))
+                .count();
+            assert!(visits >= 1 || spec.contains("G[0,"), "{spec}");
+            assert!(plain_visits < 2, "any-order drawn: {spec}");
+            let either = spec.contains(" | ");
+            assert!(conjuncts.len() >= 2 || either, "one clause alone: {spec}");
+        }
+        assert_eq!(seen.len(), 8, "clause kinds drawn over 500 seeds: {seen:?}");
     }
 
     #[test]

@@ -540,6 +540,55 @@ fn main() {
         recompute_sum / cached_sum
     );
 
+    // One weight pass for K sequences (`step_batch`, as batched look-ahead would decode the
+    // candidates) against K passes of one sequence each (`step_block`, what guidance does
+    // now): K copies of the cache at timestep 15, each decoding that tick's three tokens.
+    let t = 15;
+    prefix(&mut cache, t);
+    let mut copy_bufs = vec![vec![0.0_f32; KvCache::required_len(&header)]; GUIDED_K];
+    let mut copies: Vec<KvCache<'_>> = copy_bufs
+        .iter_mut()
+        .map(|b| KvCache::new(&header, b).unwrap())
+        .collect();
+    for copy in &mut copies {
+        cache.copy_into(copy).unwrap();
+    }
+    let shared = cache.position();
+    let tick: Vec<Token> = (0..GUIDED_K).flat_map(|_| tokens(t)).collect();
+    let mut out = vec![Prediction::default(); tick.len()];
+    let mut scratch = vec![0.0_f32; decoder.batch_scratch_len(tick.len())];
+    let sync = |copies: &mut [KvCache<'_>]| {
+        for copy in copies {
+            cache.copy_newer_into(copy, shared).unwrap();
+        }
+    };
+    let sync_only = median_ns(51, || sync(&mut copies));
+    let blocks = median_ns(51, || {
+        sync(&mut copies);
+        for (copy, out) in copies.iter_mut().zip(out.chunks_exact_mut(3)) {
+            decoder.step_block(copy, &tick[..3], out).unwrap();
+        }
+        black_box(&out);
+    }) - sync_only;
+    let batch = median_ns(51, || {
+        sync(&mut copies);
+        decoder
+            .step_batch(&mut copies, &tick, &mut scratch, &mut out)
+            .unwrap();
+        black_box(&out);
+    }) - sync_only;
+    println!();
+    println!(
+        "K = {GUIDED_K} sequences at timestep {t}, a tick's three tokens each: {GUIDED_K} \
+         passes (step_block) {:.1} µs, one batched pass (step_batch) {:.1} µs: {:.1} against \
+         {:.1} µs a sequence, {:.2}× faster batched",
+        blocks / 1e3,
+        batch / 1e3,
+        blocks / 1e3 / GUIDED_K as f64,
+        batch / 1e3 / GUIDED_K as f64,
+        blocks / batch
+    );
+
     // The roofline: 30 ticks, each a block that reads the weights once.
     let tokens_per_rollout = 30 * 3 - 1; // a_29 is decoded only if a 31st tick came
     let passes_per_rollout = 30.0;

@@ -292,8 +292,9 @@ pub(crate) fn exp(x: f32) -> f32 {
     // Round `c / ln 2` to the nearest integer: adding 1.5 · 2^23 leaves no fraction bits.
     const ROUND: f32 = 12_582_912.0;
     let n = (c * core::f32::consts::LOG2_E + ROUND) - ROUND;
-    // ln 2 = 0.693359375 (exact in 9 bits, so n · it is exact) − 2.12194440e−4.
-    let r = c - n * 0.693_359_375;
+    // ln 2 = 355/512 (9 bits, so n · it is exact) − 2.12194440e−4.
+    const LN2_HI: f32 = 355.0 / 512.0;
+    let r = c - n * LN2_HI;
     let r = r - n * -2.121_944_4e-4;
     let mut p = 1.987_569_1e-4;
     p = p * r + 1.398_199_9e-3;

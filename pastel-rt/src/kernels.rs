@@ -286,9 +286,8 @@ fn softmax_inline(x: &mut [f32]) {
 /// (no fused multiply-add) so that every target computes the same bits.
 #[inline(always)]
 pub(crate) fn exp(x: f32) -> f32 {
-    // Compare-and-select keeps NaN (`f32::clamp` would too, but it panics on no bound).
-    let c = if x < -87.0 { -87.0 } else { x };
-    let c = if c > 88.0 { 88.0 } else { c };
+    // `clamp` compares and selects, so NaN stays NaN (`max`/`min` would drop it).
+    let c = x.clamp(-87.0, 88.0);
     // Round `c / ln 2` to the nearest integer: adding 1.5 · 2^23 leaves no fraction bits.
     const ROUND: f32 = 12_582_912.0;
     let n = (c * core::f32::consts::LOG2_E + ROUND) - ROUND;
@@ -314,8 +313,7 @@ pub(crate) fn exp(x: f32) -> f32 {
 /// `[−1, 1]`; NaN stays NaN.
 #[inline(always)]
 pub(crate) fn erf(x: f32) -> f32 {
-    let x = if x < -4.0 { -4.0 } else { x };
-    let x = if x > 4.0 { 4.0 } else { x };
+    let x = x.clamp(-4.0, 4.0);
     let x2 = x * x;
     let mut p = -2.726_142_4e-10;
     p = p * x2 + 2.770_681_5e-8;
@@ -329,9 +327,7 @@ pub(crate) fn erf(x: f32) -> f32 {
     q = q * x2 + -1.682_827e-3;
     q = q * x2 + -7.373_329_3e-3;
     q = q * x2 + -1.426_473_9e-2;
-    let y = x * p / q;
-    let y = if y > 1.0 { 1.0 } else { y };
-    if y < -1.0 { -1.0 } else { y }
+    (x * p / q).clamp(-1.0, 1.0)
 }
 
 pub(crate) fn add(x: &mut [f32], y: &[f32]) {

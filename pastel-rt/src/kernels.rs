@@ -18,8 +18,9 @@ pub(crate) fn dense(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
 /// once for up to three rows, their sums held in registers across the whole input: `3 × 32`
 /// accumulators (12 of AVX2's 16 registers) in the portable and AVX2 builds, `3 × 128` (24 of
 /// AVX-512's 32) in the AVX-512 build, whose row of a tile is 512 contiguous bytes of `W`
-/// (a whole tick 0.76× the time of 32-column tiles on this project's AMD EPYC). Every output still sums in one
-/// order, `b` first and then `x_i · w_ij` for i = 0, 1, …, each a multiply then an add (no
+/// (the main job 0.76× the time of 32-column tiles on this project's AMD EPYC). Every output
+/// still sums in one order, `b` first and then `x_i · w_ij` for i = 0, 1, …, each a multiply
+/// then an add (no
 /// fused multiply-add), so the results are those of one row alone, bit for bit, on every
 /// target and with every tile: the AVX-512 and AVX2 builds (picked at run time with `std`)
 /// and the portable one agree exactly.
@@ -53,11 +54,7 @@ macro_rules! wide_tiles {
     multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
 )]
 fn dense_f32(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
-    if wide_tiles!() {
-        rows::<WIDE_TILE, _>(out, x, w, None, b);
-    } else {
-        rows::<TILE, _>(out, x, w, None, b);
-    }
+    rows_in(wide_tiles!(), out, x, w, None, b);
 }
 
 #[cfg_attr(
@@ -65,11 +62,7 @@ fn dense_f32(out: &mut [f32], x: &[f32], w: &[f32], b: &[f32]) {
     multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
 )]
 fn dense_f16(out: &mut [f32], x: &[f32], w: &[u16], b: &[f32]) {
-    if wide_tiles!() {
-        rows::<WIDE_TILE, _>(out, x, w, None, b);
-    } else {
-        rows::<TILE, _>(out, x, w, None, b);
-    }
+    rows_in(wide_tiles!(), out, x, w, None, b);
 }
 
 #[cfg_attr(
@@ -77,11 +70,7 @@ fn dense_f16(out: &mut [f32], x: &[f32], w: &[u16], b: &[f32]) {
     multiversion::multiversion(targets("x86_64+avx512f+avx512vl+avx2+fma", "x86_64+avx2+fma"))
 )]
 fn dense_i8(out: &mut [f32], x: &[f32], w: &[i8], scales: &[f32], b: &[f32]) {
-    if wide_tiles!() {
-        rows::<WIDE_TILE, _>(out, x, w, Some(scales), b);
-    } else {
-        rows::<TILE, _>(out, x, w, Some(scales), b);
-    }
+    rows_in(wide_tiles!(), out, x, w, Some(scales), b);
 }
 
 /// A stored weight, widened to f32 where it is used.
@@ -112,6 +101,23 @@ impl Weight for u16 {
         let bits = u32::from(self);
         let magnitude = f32::from_bits((bits & 0x7fff) << 13) * f32::from_bits(0x7780_0000);
         f32::from_bits(magnitude.to_bits() | ((bits & 0x8000) << 16))
+    }
+}
+
+/// [`rows`] with the tile this build has the registers for (`wide`: [`WIDE_TILE`]).
+#[inline(always)]
+fn rows_in<W: Weight>(
+    wide: bool,
+    out: &mut [f32],
+    x: &[f32],
+    w: &[W],
+    scales: Option<&[f32]>,
+    b: &[f32],
+) {
+    if wide {
+        rows::<WIDE_TILE, W>(out, x, w, scales, b);
+    } else {
+        rows::<TILE, W>(out, x, w, scales, b);
     }
 }
 

@@ -69,7 +69,7 @@ pub enum Family {
     /// `(!G2 U[0,d] G1) & F[0,H] G2`: keep out of one box until the other is reached, then
     /// visit it.
     Until,
-    /// Two to four clauses, drawn from a grammar rather than a template: one
+    /// Two or three clauses, drawn from a grammar rather than a template: one
     /// or two goal clauses (a visit in a window `F[a,b]`, a stay `F[a,b] G[0,s]`, a patrol
     /// `G[a,b] F[0,c]`, a pair in order `F[a,b] (G1 & F[0,c] G2)`, or either of two goal
     /// clauses) and up to two constraints (an obstacle, a half-plane fence, a speed limit, a
@@ -231,10 +231,7 @@ pub fn draw(
         .into_iter()
         .map(|(name, r)| (name, rounded(r)))
         .collect();
-    let avoid = (1..=obstacles)
-        .map(|i| format!("!O{i}"))
-        .collect::<Vec<_>>()
-        .join(" & ");
+    let avoid = avoid(obstacles);
     let spec = match family {
         Family::Reach => format!("F[0,{}] G1", deadline(rng, h, 0.5, 1.0)),
         Family::ReachAvoid => {
@@ -266,14 +263,7 @@ pub fn draw(
             let fence = geofence(&layout["G1"], &dynamics.workspace, rng);
             format!("F[0,{d}] G1 & G[0,{h}] ({fence})")
         }
-        Family::SpeedLimitedReach => {
-            // The expert keeps its margin on every predicate, the velocity ones too: a limit v
-            // leaves it |v| <= v - margin, so limits start well above the margin.
-            let v = f64::from(rng.random_range(14..=19_u32)) * 0.05;
-            format!(
-                "F[0,{h}] G1 & G[0,{h}] (vx <= {v:.2} & vx >= -{v:.2} & vy <= {v:.2} & vy >= -{v:.2})"
-            )
-        }
+        Family::SpeedLimitedReach => format!("F[0,{h}] G1 & G[0,{h}] ({})", speed_limit(rng)),
         Family::Until => {
             let d = deadline(rng, h, 0.5, 0.8);
             format!("(!G2 U[0,{d}] G1) & F[0,{h}] G2")
@@ -407,18 +397,12 @@ fn composite(
     }];
     for c in &constraints {
         clauses.push(match c {
-            Constraint::Obstacle => {
-                let avoid: Vec<String> = (1..=obstacles).map(|i| format!("!O{i}")).collect();
-                format!("G[0,{h}] ({})", avoid.join(" & "))
-            }
+            Constraint::Obstacle => format!("G[0,{h}] ({})", avoid(obstacles)),
             Constraint::Fence => format!(
                 "G[0,{h}] ({})",
                 geofence(&hull(&layout, goal_boxes), &dynamics.workspace, rng)
             ),
-            Constraint::SpeedLimit => {
-                let v = f64::from(rng.random_range(14..=19_u32)) * 0.05;
-                format!("G[0,{h}] (vx <= {v:.2} & vx >= -{v:.2} & vy <= {v:.2} & vy >= -{v:.2})")
-            }
+            Constraint::SpeedLimit => format!("G[0,{h}] ({})", speed_limit(rng)),
             Constraint::Band => band(&hull(&layout, goal_boxes), &dynamics.workspace, h, rng),
         });
     }
@@ -461,6 +445,22 @@ fn band(goals: &Region, workspace: &Region, h: u32, rng: &mut impl Rng) -> Strin
     let lo = (((lo - spare_lo) * 4.0).floor() / 4.0).max(w0);
     let hi = (((hi + spare_hi) * 4.0).ceil() / 4.0).min(w1);
     format!("G[0,{h}] ({name} >= {lo:.2} & {name} <= {hi:.2})")
+}
+
+/// `!O1 & … & !On`: every obstacle of a task.
+fn avoid(obstacles: usize) -> String {
+    (1..=obstacles)
+        .map(|i| format!("!O{i}"))
+        .collect::<Vec<_>>()
+        .join(" & ")
+}
+
+/// `|vx| <= v & |vy| <= v` for a limit `v` in [0.70, 0.95]: the expert keeps its margin on
+/// every predicate, the velocity ones too (a limit v leaves it |v| <= v - margin), so limits
+/// start well above the margin.
+fn speed_limit(rng: &mut impl Rng) -> String {
+    let v = f64::from(rng.random_range(14..=19_u32)) * 0.05;
+    format!("vx <= {v:.2} & vx >= -{v:.2} & vy <= {v:.2} & vy >= -{v:.2}")
 }
 
 /// A deadline in `[lo·h, hi·h]`, rounded, at least 1.

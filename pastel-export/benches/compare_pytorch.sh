@@ -4,17 +4,17 @@
 # one after the other (never at once: they would share the cores). Prints both tables, then the
 # time per step of burn over PyTorch's per model (> 1: burn is slower).
 #
-#     pastel-export/benches/compare_pytorch.sh [STEPS]
+#     pastel-export/benches/compare_pytorch.sh [STEPS] [THREADS]
 #
 # PASTEL_TORCH_PYTHON: the Python with torch (default /work/venv-torch/bin/python; see
-# train_step.py's docstring for the install). Threads: PyTorch gets --threads 2; burn's flex
-# backend uses rayon's pool, so RAYON_NUM_THREADS is set to 2 as well unless already set.
+# train_step.py's docstring for the install). THREADS (default 2): PyTorch's --threads, and
+# RAYON_NUM_THREADS for burn's flex backend, which uses rayon's pool.
 # burn's bench builds in release first (minutes, not timed) and also times one closed-loop
 # evaluation per model (its last column), which the ratio leaves out.
 set -euo pipefail
 
 steps="${1:-20}"
-threads=2
+threads="${2:-2}"
 python="${PASTEL_TORCH_PYTHON:-/work/venv-torch/bin/python}"
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cd "$here/../.."
@@ -29,7 +29,7 @@ torch_out="$(mktemp)"
 trap 'rm -f "$burn_out" "$torch_out"' EXIT
 
 echo "## burn (cargo bench -p pastel-export --bench train_step -- $steps)"
-RAYON_NUM_THREADS="${RAYON_NUM_THREADS:-$threads}" \
+RAYON_NUM_THREADS="$threads" \
     cargo bench -p pastel-export --bench train_step -- "$steps" | tee "$burn_out"
 echo
 echo "## PyTorch (train_step.py --threads $threads --steps $steps --model both)"

@@ -45,7 +45,8 @@ is False):
 
     python3 -m venv /work/venv-torch && /work/venv-torch/bin/pip install torch numpy
 
-torch 2.15.0+cu132, Python 3.11.7; the venv is 5.4 GB, nvidia-* and triton included.
+Measured with torch 2.16.0+cu132 (the registry's newest on 2026-12-25; 2.15.0 before), Python 3.11.7;
+the venv is 5.7 GB, nvidia-* and triton included.
 """
 
 import argparse

@@ -16,6 +16,7 @@ use pastel_export::learn::model::{Config, Model, Normalization};
 use pastel_export::learn::train::{self, Settings};
 
 fn main() {
+    pastel_export::learn::heap::keep_freed_blocks(); // as `pastel-export train` does
     let steps: u64 = std::env::args()
         .skip(1)
         .find_map(|a| a.parse().ok())

@@ -604,8 +604,14 @@ fn main() -> ExitCode {
     let result = match Cli::parse().command {
         Command::Dataset(args) if args.step.is_some() => merge(&args),
         Command::Dataset(args) => run(&args),
-        Command::Train(args) => train(&args),
-        Command::Evaluate(args) => evaluate(&args),
+        Command::Train(args) => {
+            pastel_export::learn::heap::keep_freed_blocks();
+            train(&args)
+        }
+        Command::Evaluate(args) => {
+            pastel_export::learn::heap::keep_freed_blocks();
+            evaluate(&args)
+        }
         Command::Export(args) => export(&args),
         Command::Tokens(args) => tokens(&args),
     };

@@ -3,11 +3,13 @@
 //! through the runtime (feature `train`).
 //!
 //! One direction here too: [`model`] ← [`batch`] (dataset files → the model's inputs) ←
-//! [`evaluate`] ← [`dagger`] ← [`train`], which draws its [`curves`].
+//! [`evaluate`] ← [`dagger`] ← [`train`], which draws its [`curves`]; [`heap`] tunes the
+//! process's allocator for burn's many large tensors.
 
 pub mod batch;
 pub mod curves;
 pub mod dagger;
 pub mod evaluate;
+pub mod heap;
 pub mod model;
 pub mod train;

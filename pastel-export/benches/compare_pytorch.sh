@@ -15,6 +15,12 @@ set -euo pipefail
 
 steps="${1:-20}"
 threads="${2:-2}"
+for value in "$steps" "$threads"; do
+    [[ "$value" =~ ^[1-9][0-9]{0,5}$ ]] || {
+        echo "compare_pytorch.sh: STEPS and THREADS are whole numbers from 1 to 999999, not '$value'" >&2
+        exit 2
+    }
+done
 python="${PASTEL_TORCH_PYTHON:-/work/venv-torch/bin/python}"
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cd "$here/../.."

@@ -20,10 +20,9 @@ pub(crate) fn dense(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {
 /// AVX-512's 32) in the AVX-512 build, whose row of a tile is 512 contiguous bytes of `W`
 /// (the main job 0.76× the time of 32-column tiles on this project's AMD EPYC). Every output
 /// still sums in one order, `b` first and then `x_i · w_ij` for i = 0, 1, …, each a multiply
-/// then an add (no
-/// fused multiply-add), so the results are those of one row alone, bit for bit, on every
-/// target and with every tile: the AVX-512 and AVX2 builds (picked at run time with `std`)
-/// and the portable one agree exactly.
+/// then an add (no fused multiply-add), so the results are those of one row alone, bit for
+/// bit, on every target and with every tile: the AVX-512 and AVX2 builds (picked at run time
+/// with `std`) and the portable one agree exactly.
 /// An int8 matrix sums `x_i · q_ij` from zero and adds `b_j + s_j · sum` at the end: its
 /// scale is applied once per output, not once per weight.
 pub(crate) fn dense_rows(out: &mut [f32], x: &[f32], w: Values<'_>, b: &[f32]) {

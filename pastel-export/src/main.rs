@@ -601,17 +601,16 @@ fn tokens(args: &TokensArgs) -> Result<(), pastel_export::Error> {
 
 fn main() -> ExitCode {
     // Usage errors print clap's message and exit with status 2; --help and --version with 0.
-    let result = match Cli::parse().command {
+    let command = Cli::parse().command;
+    // burn's many large tensors: before the first of them (learn::heap).
+    if matches!(command, Command::Train(_) | Command::Evaluate(_)) {
+        pastel_export::learn::heap::keep_freed_blocks();
+    }
+    let result = match command {
         Command::Dataset(args) if args.step.is_some() => merge(&args),
         Command::Dataset(args) => run(&args),
-        Command::Train(args) => {
-            pastel_export::learn::heap::keep_freed_blocks();
-            train(&args)
-        }
-        Command::Evaluate(args) => {
-            pastel_export::learn::heap::keep_freed_blocks();
-            evaluate(&args)
-        }
+        Command::Train(args) => train(&args),
+        Command::Evaluate(args) => evaluate(&args),
         Command::Export(args) => export(&args),
         Command::Tokens(args) => tokens(&args),
     };

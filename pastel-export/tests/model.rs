@@ -419,3 +419,64 @@ fn per_spec_trains_on_the_first_trajectories_of_each_spec() {
     let other = tempfile::tempdir().unwrap();
     assert!(train::run(&bad, other.path(), &Session::default()).is_err());
 }
+
+/// A family dataset of `families` (as `scenarios/families.toml` otherwise), two experts each.
+fn family_file(dir: &std::path::Path, families: &[&str], seed: u64) -> std::path::PathBuf {
+    use pastel_export::data::dataset;
+    use pastel_export::data::scenario::Scenario;
+    let text = include_str!("../../scenarios/families.toml");
+    let (from, to) = (
+        text.find("train = [").unwrap(),
+        text.find("held_out").unwrap(),
+    );
+    let list: Vec<String> = families.iter().map(|f| format!("{f:?}")).collect();
+    let text = format!(
+        "{}train = [{}]\n{}",
+        &text[..from],
+        list.join(", "),
+        &text[to..]
+    );
+    let out = dir.join(format!("{}-{seed}.safetensors", families.join("+")));
+    let scenario = Scenario::from_toml(&text).unwrap();
+    dataset::generate(
+        &scenario,
+        &text,
+        &dataset::Config::new(2, seed),
+        &out,
+        |_, _| {},
+    )
+    .unwrap();
+    out
+}
+
+#[test]
+fn a_later_file_may_weight_some_of_the_first_files_specs() {
+    let dir = tempfile::tempdir().unwrap();
+    let both = family_file(dir.path(), &["reach", "sequence"], 1);
+    let sequence = family_file(dir.path(), &["sequence"], 2);
+    let until = family_file(dir.path(), &["until"], 3);
+    let data = batch::load(&[both.clone(), sequence.clone()]).unwrap();
+    assert_eq!(data.spec_names, ["reach", "sequence"]);
+    let names: Vec<&str> = data
+        .examples
+        .iter()
+        .map(|e| data.spec_names[e.spec_name].as_str())
+        .collect();
+    // The first file's records in its order (reach, then sequence), then the later file's,
+    // filed under the first file's index of "sequence", each with its own spec text.
+    assert_eq!(
+        names,
+        [
+            "reach", "reach", "sequence", "sequence", "sequence", "sequence"
+        ]
+    );
+    assert_eq!(data.specs.len(), 6, "every record has its own boxes");
+    // A later file with a spec the first lacks is refused, naming both lists.
+    for paths in [vec![sequence.clone(), both.clone()], vec![both, until]] {
+        let err = batch::load(&paths).unwrap_err().to_string();
+        assert!(
+            err.contains("a later file may hold some of the first's specs"),
+            "{err}"
+        );
+    }
+}

@@ -182,11 +182,13 @@ pub fn read_mask(path: &Path, n: usize, steps: usize) -> Result<Option<Vec<f32>>
     Ok(Some(values))
 }
 
-/// Reads dataset files (as [`dataset::read_file`]) into examples.
+/// Reads dataset files (as [`dataset::read_file`]) into examples. The first file names the
+/// specs (or families); a later one may hold any of them, not all (more records of some
+/// shapes to weight a mix), and its records are filed under the first file's names.
 ///
 /// # Errors
-/// [`Error::Setting`] for no files, [`Error::File`] for files whose spec names, horizons or
-/// dynamics disagree or whose records do not fit them, [`Error::Spec`] or [`Error::Tokens`]
+/// [`Error::Setting`] for no files, [`Error::File`] for a file with a spec name the first
+/// lacks, other dynamics, or records that do not fit them, [`Error::Spec`] or [`Error::Tokens`]
 /// for a spec that does not parse or tokenize; the errors of [`dataset::read_file`] and
 /// [`read_mask`].
 pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
@@ -223,28 +225,38 @@ pub fn load_where(
         };
         let this = Scenario::from_toml(&file.scenario)?;
         let names: Vec<String> = file.specs.iter().map(|(n, _)| n.clone()).collect();
-        if names != data.spec_names || this.dynamics != scenario.dynamics {
+        // Each of this file's spec indices as an index into the first file's names.
+        let filed: Option<Vec<usize>> = names
+            .iter()
+            .map(|n| data.spec_names.iter().position(|m| m == n))
+            .collect();
+        let (Some(filed), true) = (filed, this.dynamics == scenario.dynamics) else {
             return Err(Error::file(
                 path,
                 format!(
                     "has specs {names:?} and dynamics {:?}; the first file of data has {:?} and \
-                     {:?}",
+                     {:?} (a later file may hold some of the first's specs, no others)",
                     this.dynamics, data.spec_names, scenario.dynamics
                 ),
             ));
-        }
-        add_file(&mut data, &mut by_text, &scenario, &file, path, |r| {
-            keep(number, r)
-        })?;
+        };
+        add_file(
+            &mut data,
+            &mut by_text,
+            (&scenario, &filed),
+            &file,
+            path,
+            |r| keep(number, r),
+        )?;
     }
     Ok(data)
 }
 
-/// Appends one file's records to `data`.
+/// Appends one file's records to `data`, its spec `i` filed as the first file's `filed[i]`.
 fn add_file(
     data: &mut Data,
     by_text: &mut HashMap<String, usize>,
-    scenario: &Scenario,
+    (scenario, filed): (&Scenario, &[usize]),
     file: &Dataset,
     path: &Path,
     keep: impl Fn(&dataset::Record) -> bool,
@@ -263,9 +275,10 @@ fn add_file(
                 t.states.len()
             )));
         }
-        let Some(name) = data.spec_names.get(record.spec) else {
+        let Some(&spec_name) = filed.get(record.spec) else {
             return Err(at(format!("spec index {} past the names", record.spec)));
         };
+        let name = &data.spec_names[spec_name];
         let text = file.spec_text(record);
         let spec = match by_text.get(&text) {
             Some(&i) => i,
@@ -295,7 +308,7 @@ fn add_file(
                 None => vec![1.0; steps],
             },
             spec,
-            spec_name: record.spec,
+            spec_name,
         };
         let finite = example.states.iter().flatten().all(|x| x.is_finite())
             && example.actions.iter().flatten().all(|x| x.is_finite());

@@ -27,7 +27,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use npyz::WriterBuilder;
-use pastel_rt::spec_encoder::{encoder_input, features_per_token};
+use pastel_rt::spec_encoder::{SpecError, encoder_input, features_per_token};
 use pastel_stl::tokens::{Kind, Scale, Token, VERSION};
 use serde::Serialize;
 
@@ -103,8 +103,8 @@ impl SpecInput {
     ///
     /// # Errors
     /// [`Error::Setting`] for `rows` outside `1..=MAX_ROWS`; [`Error::Spec`] for a spec that
-    /// does not parse (located in `text`), looks past the episode, or has more tokens than
-    /// `rows`.
+    /// does not parse (located in `text`), looks past the episode, has more tokens than
+    /// `rows`, or a number that is not finite once scaled to `f32`.
     pub fn new(scenario: &Scenario, name: &str, text: &str, rows: usize) -> Result<Self, Error> {
         if !(1..=MAX_ROWS).contains(&rows) {
             return Err(Error::setting_value(
@@ -135,7 +135,12 @@ impl SpecInput {
         )
         .map_err(|e| Error::Spec {
             name: name.to_owned(),
-            rendered: format!("{e} (the encoder's rows: {rows})"),
+            rendered: match e {
+                SpecError::NonFinite => format!(
+                    "{e}: a constant or coefficient too large for the scenario's scale (in f32)"
+                ),
+                _ => format!("{e} (the encoder's rows: {rows})"),
+            },
         })?;
         Ok(SpecInput {
             text: text.to_owned(),
@@ -353,6 +358,9 @@ mod tests {
         }
         let e = SpecInput::new(&scenario, "s", "F[0,20] R9", 64).unwrap_err();
         assert!(e.to_string().contains("R9"), "{e}");
+        // Finite as written, infinite as the f32 the graph reads: refused, not written.
+        let e = SpecInput::new(&scenario, "s", "F[0,20] x > 1e308", 64).unwrap_err();
+        assert!(e.to_string().contains("not finite"), "{e}");
     }
 
     #[test]

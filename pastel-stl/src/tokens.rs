@@ -636,7 +636,7 @@ impl<const C: usize> Scale<C> {
     ///
     /// # Errors
     /// [`TokenError::FeatureLength`] if `out` has the wrong length, [`TokenError::NonFinite`]
-    /// if a number overflows.
+    /// if a number overflows (in `f64`, or on its way to `f32`: `x > 1e308` on a 10 m range).
     pub fn features(&self, token: &Token<C>, out: &mut [f32]) -> Result<(), TokenError> {
         if out.len() != feature_len(C) {
             return Err(TokenError::FeatureLength {
@@ -674,19 +674,23 @@ impl<const C: usize> Scale<C> {
             let k = if largest > 0.0 { largest } else { 1.0 };
             wide[5] = constant / k;
             for i in 0..C {
-                let v = token.coefficients[i] * self.half_range[i] / k;
-                if !v.is_finite() {
-                    return Err(TokenError::NonFinite);
-                }
-                out[FIXED_FEATURES + i] = v as f32;
+                out[FIXED_FEATURES + i] = narrow(token.coefficients[i] * self.half_range[i] / k)?;
             }
         }
         for (o, w) in out.iter_mut().zip(wide) {
-            if !w.is_finite() {
-                return Err(TokenError::NonFinite);
-            }
-            *o = w as f32;
+            *o = narrow(w)?;
         }
         Ok(())
+    }
+}
+
+/// `w` as the `f32` a model reads: finite in `f64` is not enough, as past `f32::MAX` the cast
+/// gives infinity.
+fn narrow(w: f64) -> Result<f32, TokenError> {
+    let v = w as f32;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(TokenError::NonFinite)
     }
 }

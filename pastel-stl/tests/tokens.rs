@@ -175,6 +175,24 @@ fn limits_and_malformed_sequences_are_errors() {
     ));
 }
 
+/// A constant finite in `f64` but past `f32::MAX` once scaled is refused, not read as
+/// infinity; one just inside is kept.
+#[test]
+fn a_feature_past_f32_is_non_finite() {
+    let scale = Scale::new(30, [0.0], [10.0]).unwrap();
+    for (text, overflows) in [("x > 1e308", true), ("x > 2e39", true), ("x > 1e38", false)] {
+        let phi = parse(text, &["x"]).unwrap();
+        let tokens: Tokens<4, 1> = Tokens::encode(&phi).unwrap();
+        let mut out = [0.0_f32; feature_len(1)];
+        let got = scale.features(&tokens.as_slice()[0], &mut out);
+        if overflows {
+            assert_eq!(got, Err(TokenError::NonFinite), "{text}");
+        } else {
+            assert!(got.is_ok() && out.iter().all(|v| v.is_finite()), "{text}");
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(2_000))]
 

@@ -38,23 +38,11 @@ pub fn spec_tokens<'py>(
     // A located SpecError first; `SpecInput` parses the same text again (microseconds).
     scenario.spec(py, &text)?;
     // On a stack of its own off the main thread: the spec is built by value (see `stack`).
+    // `SpecInput` refuses a number past f32 once scaled (`x > 1e308`), as the runtime does.
     let input = big_stack(has_room(py), || {
         SpecInput::new(&scenario.scenario, "spec", &text, rows)
     })?
     .map_err(|e| PyValueError::new_err(e.to_string()))?;
-    // The runtime's spec encoder refuses what does not fit an f32 (a constant far outside
-    // the scenario's bounds, `x > 1e308`): so must its inputs, not hand inf to the graph.
-    if !input
-        .features
-        .iter()
-        .chain(&input.adjacency)
-        .all(|v| v.is_finite())
-    {
-        return Err(PyValueError::new_err(
-            "a spec feature or adjacency value is not finite (as f32): a constant or a \
-             coefficient too large for the scenario's scale, which the spec encoder refuses",
-        ));
-    }
     let per = FEATURE_NAMES.len();
     let out = PyDict::new(py);
     out.set_item(

@@ -72,6 +72,10 @@ impl<B: Backend> Backend for OneByOne<B> {
         self.0.kind()
     }
 
+    fn spec_token(&self) -> bool {
+        self.0.spec_token()
+    }
+
     fn capacity(&self) -> usize {
         self.0.capacity()
     }

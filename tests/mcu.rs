@@ -459,6 +459,7 @@ fn tiny_model() -> Vec<u8> {
             action_scale: [0.3, 0.3],
         },
         memory: false,
+        spec_token: true,
         weights: Encoding::F32,
     };
     let owned: Vec<(String, Vec<f32>)> = header

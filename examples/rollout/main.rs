@@ -757,7 +757,7 @@ where
 
 /// PASTEL's last-block self-attention at every token of the executed rollout `r`, decoded
 /// again on a fresh cache (the same tokens the planner decoded: per tick the executed action,
-/// the spec token, the state).
+/// the spec token if the model has one, the state).
 fn attention(
     path: &Path,
     scenario: &Scenario,
@@ -787,7 +787,9 @@ fn attention(
             let u = r.actions[t - 1].map(|v| v as f32);
             sequence.push((plot::Kind::Action, Token::Action(u)));
         }
-        sequence.push((plot::Kind::Spec, Token::Spec));
+        if weights.header().spec_token {
+            sequence.push((plot::Kind::Spec, Token::Spec));
+        }
         sequence.push((plot::Kind::State, Token::State(x.map(|v| v as f32))));
     }
     let mut weights_at = vec![0.0_f32; cache.capacity()];

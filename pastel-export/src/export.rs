@@ -12,10 +12,10 @@
 //!
 //! | input | shape | meaning |
 //! |---|---|---|
-//! | `kind` | `[1]` i64 | 0 spec token (PASTEL), 1 state `s_t`, 2 action `a_t` |
+//! | `kind` | `[1]` i64 | 0 spec token (PASTEL with the per-step spec token), 1 state `s_t`, 2 action `a_t` |
 //! | `position` | `[1]` i64 | the token's index in the sequence, `0..T` (step × tokens per step + slot) |
 //! | `features` | `[1, 4]` f32 | a state `(x, y, vx, vy)`, or an action `(ux, uy, 0, 0)`, physical units |
-//! | `spec_embedding` | `[1, d]` f32 | PASTEL: the spec graph's output |
+//! | `spec_embedding` | `[1, d]` f32 | PASTEL: the spec graph's output (the cross-attention's query, and the spec token) |
 //! | `past_key_values` | `[layers, 2, heads, T, head_dim]` f32 | self-attention keys and values of the tokens before |
 //! | `past_cross` | `[2, heads, T, head_dim]` f32 | PASTEL: the cross-attention's keys and values |
 //!
@@ -301,6 +301,7 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
         layer_norm_eps: LAYER_NORM_EPS,
         norm: normalization(model),
         memory: pastel && c.memory,
+        spec_token: pastel && c.spec_token,
         weights: Encoding::F32,
     }
 }
@@ -610,6 +611,8 @@ struct Shape {
     rows: usize,
     per_step: usize,
     pastel: bool,
+    /// PASTEL's spec embedding is a token of every timestep (`kind` 0).
+    spec_token: bool,
     /// Rows of the spec memory (`max_spec_tokens` with one, else 0).
     memory: usize,
 }
@@ -624,6 +627,7 @@ fn shape(model: &Model, meta: &Meta) -> Shape {
         rows: c.max_steps * c.tokens_per_step(),
         per_step: c.tokens_per_step(),
         pastel: model.is_pastel(),
+        spec_token: model.is_pastel() && c.has_spec_token(),
         memory: if model.is_pastel() && c.memory {
             c.max_spec_tokens
         } else {
@@ -700,7 +704,11 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     // index outside [-n, n-1], so `kind - lo` bounds it above and `kind - lo - n` below,
     // and a caller passing a kind it should not gets the runtime's error, not a silent
     // state token.
-    let kinds: Vec<i64> = if s.pastel { vec![0, 1, 2] } else { vec![1, 2] };
+    let kinds: Vec<i64> = if s.spec_token {
+        vec![0, 1, 2]
+    } else {
+        vec![1, 2]
+    };
     let (lo, n) = (kinds[0], kinds.len() as i64);
     let table = g.i64s("token.kind_check.kinds", &[kinds.len()], kinds);
     let first = g.i64s("token.kind_check.lo", &[1], vec![lo]);
@@ -714,7 +722,7 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     let kind_action = g.i64s("const.kind_action", &[1], vec![2]);
     let is_state = g.binary("Equal", "token.is_state", &kind, &kind_state);
     let is_action = g.binary("Equal", "token.is_action", &kind, &kind_action);
-    let other = if s.pastel {
+    let other = if s.spec_token {
         g.op(
             "Where",
             "token.spec_or_state",

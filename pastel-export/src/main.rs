@@ -246,6 +246,10 @@ struct TrainArgs {
     /// memory), not only to the pooled spec token
     #[arg(long, group = "fresh")]
     memory: bool,
+    /// PASTEL: no spec token in every timestep (a tick is [s_t, a_t]); the spec reaches the
+    /// decoder through the memory (--memory) and the cross-attention
+    #[arg(long, group = "fresh")]
+    no_spec_token: bool,
     /// Dropout in training, [0, 1)
     #[arg(long, value_name = "P", default_value_t = 0.1, group = "fresh")]
     dropout: f64,
@@ -334,6 +338,7 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
             },
             dropout: args.dropout,
             memory: args.memory,
+            spec_token: !args.no_spec_token,
             ..base
         },
         seed: args.seed,

@@ -44,6 +44,7 @@ fn tiny(spec: bool, encoder: Encoder) -> Config {
         max_spec_tokens: 64,
         encoder,
         memory: false,
+        spec_token: true,
     }
 }
 
@@ -159,19 +160,19 @@ fn burn_reference(
 }
 
 /// The decode loop through one of `pastel-rt`'s backends: the spec (PASTEL), then per step
-/// the spec token, the state, the action; the action is read at the state token and the next
-/// state at the action token. Returns the spec embedding the backend computed, and what the
-/// heads said.
+/// the spec token (a model with one), the state, the action; the action is read at the state
+/// token and the next state at the action token. Returns the spec embedding the backend
+/// computed, what the heads said, and whether the backend took a spec token every step.
 fn decode_loop<B: Backend>(
     backend: &mut B,
     spec: &pastel_rt::policy::SpecTokens,
     states: &[[f32; 4]],
     actions: &[[f32; 2]],
-) -> (Option<Vec<f32>>, Predictions)
+) -> (Option<Vec<f32>>, Predictions, bool)
 where
     B::Error: std::fmt::Debug,
 {
-    let pastel = backend.kind() == pastel_rt::weights::ModelKind::Pastel;
+    let spec_token = backend.spec_token();
     backend.start(spec, &scale()).unwrap();
     let embedding = backend.spec_embedding().map(<[f32]>::to_vec);
     let mut out = Predictions {
@@ -179,8 +180,13 @@ where
         next_states: vec![],
     };
     for (s, a) in states.iter().zip(actions) {
-        if pastel {
+        if spec_token {
             backend.decode(Token::Spec).unwrap();
+        } else {
+            // A model without the per-step spec token refuses one, and changes nothing.
+            let at = backend.position();
+            assert!(backend.decode(Token::Spec).is_err());
+            assert_eq!(backend.position(), at);
         }
         out.actions
             .push(backend.decode(Token::State(*s)).unwrap().action);
@@ -191,7 +197,7 @@ where
     let at = backend.position();
     assert!(backend.decode(Token::State(states[0])).is_err());
     assert_eq!(backend.position(), at);
-    (embedding, out)
+    (embedding, out, spec_token)
 }
 
 /// The scenario's spec scale: the horizon and the channel bounds.
@@ -310,11 +316,16 @@ fn parity(model: &Model, meta: &Meta, label: &str) -> f32 {
                 ),
             ),
         ];
-        for (rt_name, (embedding, got)) in runs {
+        for (rt_name, (embedding, got, spec_token)) in runs {
             assert_eq!(
                 embedding.is_some(),
                 pastel,
                 "{label} {rt_name}: a spec embedding"
+            );
+            assert_eq!(
+                spec_token,
+                meta.model.has_spec_token(),
+                "{label} {rt_name}: the per-step spec token"
             );
             if let (Some(e), Some(b)) = (&embedding, &burn_spec) {
                 let diff = e
@@ -355,10 +366,91 @@ fn tiny_random_models_decode_step_by_step_as_burn_forwards() {
             tiny_memory(Encoder::Gcn),
             "tiny PASTEL with a spec memory (graph encoder)",
         ),
+        (
+            Config {
+                spec_token: false,
+                ..tiny_memory(Encoder::Transformer)
+            },
+            "tiny PASTEL with a spec memory and no per-step spec token",
+        ),
+        (
+            Config {
+                spec_token: false,
+                ..tiny(true, Encoder::Transformer)
+            },
+            "tiny PASTEL without the per-step spec token",
+        ),
     ] {
         let model = scrambled(&config, 11);
         parity(&model, &meta(&config, &norm()), label);
     }
+}
+
+#[test]
+fn a_planner_without_the_per_step_spec_token_decodes_two_tokens_a_tick_on_every_backend() {
+    use pastel_rt::policy::{Planner, Policy};
+    let config = Config {
+        spec_token: false,
+        ..tiny_memory(Encoder::Transformer)
+    };
+    let model = scrambled(&config, 5);
+    let meta = meta(&config, &norm());
+    let decode = export::decode_graph(&model, &meta).unwrap().encode_to_vec();
+    let encoder = export::spec_graph(&model, &meta)
+        .unwrap()
+        .unwrap()
+        .encode_to_vec();
+    let native = AlignedBytes::new(&export::weight_file(&model, &meta, Encoding::F32).unwrap());
+    let weights = Weights::parse(native.as_bytes()).unwrap();
+    let s = scenario();
+    let robot = s.dynamics.system().unwrap();
+    let horizon = s.dynamics.horizon;
+    let mut storage = vec![0.0_f32; KvCache::required_len(weights.header())];
+    let mut planners = (
+        Planner::new(Native::new(weights, &mut storage).unwrap(), &robot, horizon).unwrap(),
+        Planner::new(
+            Tract::new(&decode, Some(&encoder)).unwrap(),
+            &robot,
+            horizon,
+        )
+        .unwrap(),
+        Planner::new(
+            Ort::new(ort_env(), &decode, Some(&encoder)).unwrap(),
+            &robot,
+            horizon,
+        )
+        .unwrap(),
+    );
+    let spec = s.spec("phi1").unwrap();
+    planners.0.reset(&spec).unwrap();
+    planners.1.reset(&spec).unwrap();
+    planners.2.reset(&spec).unwrap();
+    let mut worst = 0.0_f32;
+    for t in 0..horizon {
+        let state = [1.0 + 0.2 * t as f32, 2.0, 0.1, -0.1];
+        let a = planners.0.act(state).unwrap();
+        let b = planners.1.act(state).unwrap();
+        let c = planners.2.act(state).unwrap();
+        for (x, y) in a.iter().zip(&b).chain(a.iter().zip(&c)) {
+            worst = worst.max((x - y).abs());
+        }
+        // The first tick decodes the state alone, every later one the action and the state.
+        assert_eq!(
+            planners.0.backend().position(),
+            2 * t as usize + 1,
+            "tick {t}"
+        );
+        assert_eq!(
+            planners.1.backend().position(),
+            2 * t as usize + 1,
+            "tick {t}"
+        );
+        let executed = [a[0].clamp(-0.5, 0.5), a[1].clamp(-0.5, 0.5)];
+        planners.0.executed(executed).unwrap();
+        planners.1.executed(executed).unwrap();
+        planners.2.executed(executed).unwrap();
+    }
+    assert!(worst <= TOLERANCE, "native vs tract and ort: |Δ| = {worst}");
 }
 
 #[test]

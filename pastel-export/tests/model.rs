@@ -19,6 +19,7 @@ fn tiny(spec: bool) -> Config {
         max_spec_tokens: 64,
         encoder: Encoder::Transformer,
         memory: false,
+        spec_token: true,
     }
 }
 
@@ -52,6 +53,13 @@ fn changing_a_future_token_changes_no_earlier_output() {
         (false, tiny(false)),
         (true, gcn),
         (true, tiny_memory()),
+        (
+            true,
+            Config {
+                spec_token: false,
+                ..tiny_memory()
+            },
+        ),
     ] {
         let model = Model::new(&config, &Normalization::identity(), 1, &device).unwrap();
         let (input, _) = batch::batch(&data, &[0, 150, 299], &device).unwrap();
@@ -81,6 +89,35 @@ fn changing_a_future_token_changes_no_earlier_output() {
             }
         }
     }
+}
+
+#[test]
+fn the_per_step_spec_token_is_a_switch_that_old_settings_keep_on() {
+    let device = Device::flex();
+    // A configuration written before the switch existed has the token.
+    let mut old = serde_json::to_value(tiny_memory()).unwrap();
+    old.as_object_mut().unwrap().remove("spec_token").unwrap();
+    let read: Config = serde_json::from_value(old).unwrap();
+    assert!(read.spec_token && read.has_spec_token());
+    assert_eq!(read.tokens_per_step(), 3);
+    // Without it a timestep is two tokens: the cross-attention sees 2 per step.
+    let without = Config {
+        spec_token: false,
+        ..tiny_memory()
+    };
+    assert_eq!(without.tokens_per_step(), 2);
+    let model = Model::new(&without, &Normalization::identity(), 2, &device).unwrap();
+    let (input, _) = batch::batch(&paper(), &[0, 1], &device).unwrap();
+    let out = model.forward(&input).unwrap();
+    assert_eq!(out.cross.unwrap().dims(), [2, 62, 16]);
+    assert_eq!(out.action.dims(), [2, 31, 2]);
+    // PACT has no spec token to drop.
+    let pact = Config {
+        spec_token: false,
+        ..tiny(false)
+    };
+    let e = Model::new(&pact, &Normalization::identity(), 2, &device).unwrap_err();
+    assert!(e.to_string().contains("spec_token"), "{e}");
 }
 
 fn settings(spec: bool) -> Settings {

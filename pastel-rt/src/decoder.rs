@@ -51,7 +51,8 @@ pub enum DecodeError {
     NonFinite,
     /// The cache was made for a model of another shape.
     CacheMismatch,
-    /// A PASTEL token came before [`Decoder::set_spec`], or a spec token went to PACT.
+    /// A PASTEL token came before [`Decoder::set_spec`], or a spec token went to a model
+    /// without one (PACT, or PASTEL without the per-step spec token).
     NoSpec,
     /// A spec embedding of the wrong length or with a NaN or infinity.
     BadSpec,
@@ -95,7 +96,7 @@ impl core::fmt::Display for DecodeError {
             DecodeError::NoSpec => write!(
                 f,
                 "PASTEL needs a spec embedding (Decoder::set_spec) before its first token, \
-                 and PACT has no spec token"
+                 and PACT or a PASTEL without the per-step spec token takes no spec token"
             ),
             DecodeError::BadSpec => write!(
                 f,
@@ -485,7 +486,8 @@ impl<'w> Decoder<'w> {
         Ok(out[0])
     }
 
-    /// Decodes a tick's `tokens` (at most `tokens_per_step` of them: `[a_{t−1}, spec, s_t]`)
+    /// Decodes a tick's `tokens` (at most `tokens_per_step` of them: `[a_{t−1}, spec, s_t]`,
+    /// without `spec` for PACT and a model without the per-step spec token)
     /// at the cache's next positions in one pass over the weights, causal within the block;
     /// `out[i]` is what the heads say at `tokens[i]`. The same predictions as one
     /// [`Decoder::step`] per token (the same sums in the same order), at a third of the weight
@@ -582,7 +584,7 @@ impl<'w> Decoder<'w> {
         if cache.len + tokens.len() > p.rows {
             return Err(DecodeError::CacheFull { capacity: p.rows });
         }
-        if p.pastel != cache.has_spec || (!p.pastel && tokens.contains(&Token::Spec)) {
+        if p.pastel != cache.has_spec || (!p.spec_token && tokens.contains(&Token::Spec)) {
             return Err(DecodeError::NoSpec);
         }
         let finite = |v: &[f32]| v.iter().all(|v| v.is_finite());
@@ -967,6 +969,43 @@ mod tests {
     }
 
     #[test]
+    fn a_model_without_the_per_step_spec_token_refuses_one() {
+        let h = Header {
+            memory: true,
+            spec_token: false,
+            ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+        };
+        let bytes = file(&h);
+        let w = words(&bytes);
+        let decoder =
+            Decoder::new(Weights::parse(&bytemuck::cast_slice(&w)[..bytes.len()]).unwrap());
+        let mut storage = vec![0.0; KvCache::required_len(&h)];
+        let mut cache = KvCache::new(&h, &mut storage).unwrap();
+        assert_eq!(cache.capacity(), 2 * h.max_steps as usize);
+        start(&decoder, &mut cache, 0);
+        assert_eq!(
+            decoder.step(&mut cache, Token::Spec),
+            Err(DecodeError::NoSpec)
+        );
+        let mut out = [Prediction::default(); 3];
+        let state = Token::State([1.0, 2.0, 0.0, 0.0]);
+        let with_spec = [Token::Action([0.1, 0.0]), Token::Spec, state];
+        assert_eq!(
+            decoder.step_block(&mut cache, &with_spec, &mut out),
+            Err(DecodeError::Block { max: 2 })
+        );
+        assert_eq!(
+            decoder.step_block(&mut cache, &[Token::Spec, state], &mut out[..2]),
+            Err(DecodeError::NoSpec)
+        );
+        assert_eq!(cache.position(), 0, "refusals write nothing");
+        decoder
+            .step_block(&mut cache, &[state], &mut out[..1])
+            .unwrap();
+        assert_eq!(cache.position(), 1);
+    }
+
+    #[test]
     fn an_observed_step_predicts_the_same_and_its_weights_sum_to_one() {
         let h = header(ModelKind::Pastel, SpecEncoder::Transformer);
         let bytes = file(&h);
@@ -1079,8 +1118,9 @@ mod tests {
         );
     }
 
-    /// The models a parity test runs: PACT, PASTEL with each encoder, PASTEL with a memory,
-    /// and one wide enough (d = 64) for the dense kernel's register tiles.
+    /// The models a parity test runs: PACT, PASTEL with each encoder, PASTEL with a memory
+    /// (with and without the per-step spec token), and one wide enough (d = 64) for the dense
+    /// kernel's register tiles.
     fn models() -> Vec<Header> {
         vec![
             header(ModelKind::Pact, SpecEncoder::None),
@@ -1092,21 +1132,27 @@ mod tests {
             },
             Header {
                 memory: true,
+                spec_token: false,
+                ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+            },
+            Header {
+                memory: true,
                 d_model: 64,
                 ..header(ModelKind::Pastel, SpecEncoder::Transformer)
             },
         ]
     }
 
-    /// Sequence `k`'s tick `t`: `[a_{t−1}, spec, s_t]` (PACT without the spec token, tick 0
-    /// without the action), numbers that differ by sequence and tick.
+    /// Sequence `k`'s tick `t`: `[a_{t−1}, spec, s_t]` (without the spec token for PACT and
+    /// a model without one, tick 0 without the action), numbers that differ by sequence and
+    /// tick.
     fn tick(h: &Header, k: usize, t: usize) -> Vec<Token> {
         let f = (k * 7 + t) as f32 * 0.13;
         let mut tokens = Vec::new();
         if t > 0 {
             tokens.push(Token::Action([0.3 - f * 0.1, f.sin() * 0.4]));
         }
-        if h.kind == ModelKind::Pastel {
+        if h.spec_token {
             tokens.push(Token::Spec);
         }
         tokens.push(Token::State([1.0 + f, 9.0 - f, f.cos() * 0.5, -0.2]));

@@ -67,6 +67,8 @@ pub(crate) struct Parts {
     pub layers: usize,
     pub rows: usize,
     pub pastel: bool,
+    /// A spec token is one of every tick's tokens (PASTEL with the per-step spec token).
+    pub spec_token: bool,
     /// `spec (d), cross query (d)` at 0 (PASTEL; else 0 long).
     pub spec_at: usize,
     /// Rows of the spec memory (`max_spec_tokens` with a memory, else 0).
@@ -135,6 +137,7 @@ impl Parts {
             layers,
             rows,
             pastel,
+            spec_token: h.spec_token,
             spec_at,
             spec_rows,
             block,

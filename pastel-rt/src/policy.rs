@@ -115,6 +115,10 @@ pub trait Backend {
     /// PASTEL or PACT.
     fn kind(&self) -> ModelKind;
 
+    /// Whether every tick carries the spec token (PASTEL with the per-step spec token; a
+    /// PASTEL without it reads the spec through its memory and cross-attention only).
+    fn spec_token(&self) -> bool;
+
     /// Positions of the sequence (`max_steps × tokens_per_step`).
     fn capacity(&self) -> usize;
 
@@ -134,8 +138,8 @@ pub trait Backend {
     /// A full sequence, a non-finite token, or a runtime failure.
     fn decode(&mut self, token: Token) -> Result<Prediction, Self::Error>;
 
-    /// Decodes a tick's tokens (PASTEL `[a_{t−1}, spec, s_t]`, PACT `[a_{t−1}, s_t]`, without
-    /// the action at the first tick) at the next positions, `out[i]` the prediction at
+    /// Decodes a tick's tokens (`[a_{t−1}, spec, s_t]` with the spec token, else
+    /// `[a_{t−1}, s_t]`, without the action at the first tick) at the next positions, `out[i]` the prediction at
     /// `tokens[i]`; `out` is as long as `tokens`. The default decodes them one by one;
     /// [`Native`] reads its weights once for the whole block.
     ///
@@ -298,12 +302,9 @@ impl<B: Backend> Planner<B> {
         self.last
     }
 
-    /// Tokens one timestep takes.
+    /// Tokens one timestep takes: the state, the action and, with one, the spec token.
     fn tokens_per_step(&self) -> usize {
-        match self.backend.kind() {
-            ModelKind::Pastel => 3,
-            ModelKind::Pact => 2,
-        }
+        2 + usize::from(self.backend.spec_token())
     }
 
     /// Makes this planner a copy of `other`'s episode (the sequence, the pending action), so
@@ -389,7 +390,8 @@ impl<B: Backend> Policy for Planner<B> {
                 steps: self.backend.capacity() / per,
             });
         }
-        // The tick's tokens in one block: the executed action, the spec token, the state.
+        // The tick's tokens in one block: the executed action, the spec token (with one), the
+        // state.
         let mut tokens = [Token::Spec; 3];
         let mut n = 0;
         let mut push = |token| {
@@ -399,7 +401,7 @@ impl<B: Backend> Policy for Planner<B> {
         if let Some(action) = self.pending {
             push(Token::Action(action));
         }
-        if self.backend.kind() == ModelKind::Pastel {
+        if self.backend.spec_token() {
             push(Token::Spec);
         }
         push(Token::State(state));

@@ -23,7 +23,8 @@
 //! | 136 | 4 | tensor count `n` |
 //! | 140 | 4 | spec memory: 0 none, 1 every decoder block also attends to the spec encoder's token outputs (PASTEL) |
 //! | 144 | 4 | weight [`Encoding`] of the matrices: 0 f32 (version 2), 1 f16, 2 int8 (version 3) |
-//! | 148 | 44 | reserved, zero |
+//! | 148 | 4 | per-step spec token: 0 PASTEL's spec embedding is a token of every timestep (and PACT, which has none), 1 it is not: a PASTEL tick is `[a_{t−1}, s_t]` (version 4) |
+//! | 152 | 40 | reserved, zero |
 //! | 192 | 96 × `n` | the table: per tensor its name (64 bytes, ASCII, zero-padded), rank (4), dims (4 × 4, unused ones zero), data offset from the file's start (8, a multiple of 64), encoding (4: the file's for a matrix, 0 for the rest) |
 //! | `H` | … | data: each tensor's values, row-major, at its offset; zero bytes between |
 //!
@@ -34,8 +35,9 @@
 //! ([`Encoding`]); embeddings, positions, heads, biases and norms are small and stay f32. An
 //! f16 matrix holds IEEE half-precision values; an int8 matrix `(n_in, n_out)` holds one f32
 //! scale per output column, then the `i8` values, and its weight is `w_ij = q_ij · s_j`.
-//! A file is written at the oldest version that can say what it holds: f32 files stay
-//! version 2, readable by every release since the spec memory.
+//! A file is written at the oldest version that can say what it holds ([`Header::version`]):
+//! f32 files stay version 2, readable by every release since the spec memory; a model without
+//! the per-step spec token is version 4, which older readers refuse by its number.
 //!
 //! Reading validates everything and returns a [`WeightsError`] for each violation: magic,
 //! version, every length against the header, every hyper-parameter's range, offsets in range,
@@ -50,9 +52,10 @@ use heapless::String;
 pub const MAGIC: [u8; 8] = *b"PASTELW\0";
 /// The newest format version this crate reads and writes. Version 2 added the spec memory
 /// (offset 140, and its tensors after the heads); version 3 the f16 and int8 matrices
-/// (offset 144 and the table's encoding field). A version 1 file is refused with that reason
-/// (re-export its checkpoint).
-pub const VERSION: u32 = 3;
+/// (offset 144 and the table's encoding field); version 4 PASTEL without the per-step spec
+/// token (offset 148). A version 1 file is refused with that reason (re-export its
+/// checkpoint).
+pub const VERSION: u32 = 4;
 /// The oldest format version this crate reads: an f32 file is still written as version 2.
 pub const OLDEST_VERSION: u32 = 2;
 /// Alignment of the header length and of every tensor's data, in bytes.
@@ -77,7 +80,8 @@ pub type Name = String<NAME_BYTES>;
 pub enum ModelKind {
     /// The decoder alone: tokens `[s_t, a_t]`.
     Pact,
-    /// Spec token, spec encoder, cross-attention: tokens `[spec, s_t, a_t]`.
+    /// Spec encoder and cross-attention, and a spec token `[spec, s_t, a_t]` unless
+    /// [`Header::spec_token`] says otherwise.
     Pastel,
 }
 
@@ -203,6 +207,10 @@ pub struct Header {
     /// PASTEL: every decoder block also attends to the spec memory, the spec encoder's token
     /// outputs (`max_spec_tokens` rows, projected once per spec into the cache).
     pub memory: bool,
+    /// PASTEL: the spec embedding is a token of every timestep (`[spec, s_t, a_t]`). Without
+    /// it a timestep is `[s_t, a_t]`, as PACT's, and the spec reaches the decoder through the
+    /// spec memory and the cross-attention. False for PACT.
+    pub spec_token: bool,
     /// How the matrices are stored.
     pub weights: Encoding,
 }
@@ -625,11 +633,20 @@ impl Iterator for Layout {
 }
 
 impl Header {
-    /// Tokens per timestep: 3 for PASTEL (`spec, s_t, a_t`), 2 for PACT.
+    /// Tokens per timestep: 3 with the per-step spec token (`spec, s_t, a_t`), 2 without it
+    /// and for PACT.
     pub fn tokens_per_step(&self) -> u32 {
-        match self.kind {
-            ModelKind::Pastel => 3,
-            ModelKind::Pact => 2,
+        if self.spec_token { 3 } else { 2 }
+    }
+
+    /// The file version that can say what this header holds, the oldest that can: 2 for f32,
+    /// 3 for f16 and int8 matrices, 4 for PASTEL without the per-step spec token.
+    pub fn version(&self) -> u32 {
+        let without_token = self.kind == ModelKind::Pastel && !self.spec_token;
+        if without_token {
+            4
+        } else {
+            self.weights.version()
         }
     }
 
@@ -696,6 +713,9 @@ impl Header {
                 }
                 if self.memory {
                     return bad("spec memory", 1, "PACT reads no spec");
+                }
+                if self.spec_token {
+                    return bad("spec token", 1, "PACT reads no spec");
                 }
             }
             ModelKind::Pastel => {
@@ -940,11 +960,17 @@ impl<'a> Weights<'a> {
             return Err(WeightsError::Checksum { stored, computed });
         }
         let header = read_header(&f)?;
-        if header.weights.version() != version {
+        if header.version() != version {
+            let (field, value) = if version == 4 || header.version() == 4 {
+                ("per-step spec token", f.u32(148))
+            } else {
+                ("weight encoding", header.weights.code())
+            };
             return Err(WeightsError::BadField {
-                field: "weight encoding",
-                value: header.weights.code().into(),
-                rule: "version 2 files are f32 (0), version 3 files f16 (1) or int8 (2)",
+                field,
+                value: value.into(),
+                rule: "version 2 files are f32 (0), version 3 files f16 (1) or int8 (2), \
+                       version 4 files PASTEL without the per-step spec token (1)",
             });
         }
         header.validate()?;
@@ -971,7 +997,7 @@ impl<'a> Weights<'a> {
                 got: len as u64,
             });
         }
-        if bytes[148..FIXED].iter().any(|&b| b != 0) {
+        if bytes[152..FIXED].iter().any(|&b| b != 0) {
             return Err(WeightsError::BadField {
                 field: "reserved header bytes",
                 value: 0,
@@ -1233,6 +1259,18 @@ fn read_header(f: &Fields<'_>) -> Result<Header, WeightsError> {
                 });
             }
         },
+        spec_token: match (kind, f.u32(148)) {
+            (ModelKind::Pastel, 0) => true,
+            (ModelKind::Pastel, 1) | (ModelKind::Pact, 0) => false,
+            (_, other) => {
+                return Err(WeightsError::BadField {
+                    field: "per-step spec token",
+                    value: other.into(),
+                    rule: "must be 0 (PASTEL: a spec token every timestep; PACT) or 1 (PASTEL \
+                           without it)",
+                });
+            }
+        },
         weights,
     })
 }
@@ -1296,7 +1334,7 @@ pub fn write(
     let put =
         |out: &mut [u8], at: usize, bytes: &[u8]| out[at..at + bytes.len()].copy_from_slice(bytes);
     put(&mut out, 0, &MAGIC);
-    put(&mut out, 8, &header.weights.version().to_le_bytes());
+    put(&mut out, 8, &header.version().to_le_bytes());
     put(&mut out, 12, &(header_len as u32).to_le_bytes());
     put(&mut out, 16, &file_len.to_le_bytes());
     let kind = match header.kind {
@@ -1342,6 +1380,8 @@ pub fn write(
     put(&mut out, 136, &(count as u32).to_le_bytes());
     put(&mut out, 140, &u32::from(h.memory).to_le_bytes());
     put(&mut out, 144, &h.weights.code().to_le_bytes());
+    let without_token = h.kind == ModelKind::Pastel && !h.spec_token;
+    put(&mut out, 148, &u32::from(without_token).to_le_bytes());
     let mut offset = header_len;
     for (index, t) in header.layout().enumerate() {
         let values = tensors
@@ -1533,6 +1573,7 @@ pub(crate) mod tests {
                 action_scale: [0.3, 0.3],
             },
             memory: false,
+            spec_token: pastel,
             weights: Encoding::F32,
         }
     }
@@ -1677,7 +1718,7 @@ pub(crate) mod tests {
     #[test]
     fn wrong_version_and_magic_say_so() {
         let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
-        for (found, says) in [(1, "older file"), (4, "newer file")] {
+        for (found, says) in [(1, "older file"), (5, "newer file")] {
             let mut other = aligned(&bytes);
             other[8] = found as u8;
             let e = Weights::parse(&other).unwrap_err();
@@ -1686,12 +1727,12 @@ pub(crate) mod tests {
                 WeightsError::UnsupportedVersion {
                     found,
                     oldest: 2,
-                    newest: 3,
+                    newest: 4,
                 }
             );
             let text = alloc::format!("{e}");
             assert!(
-                text.contains(says) && text.contains("versions 2 to 3"),
+                text.contains(says) && text.contains("versions 2 to 4"),
                 "{text}"
             );
         }
@@ -1813,6 +1854,64 @@ pub(crate) mod tests {
                 assert_eq!(matrices, expected, "{kind:?} {encoder:?} {encoding}");
             }
         }
+    }
+
+    #[test]
+    fn a_model_without_the_per_step_spec_token_is_version_4_and_says_so() {
+        let with = Header {
+            memory: true,
+            ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+        };
+        let without = Header {
+            spec_token: false,
+            ..with
+        };
+        assert_eq!((with.tokens_per_step(), without.tokens_per_step()), (3, 2));
+        let field = |bytes: &[u8]| match Weights::parse(&aligned(bytes)) {
+            Err(WeightsError::BadField { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        for encoding in Encoding::ALL {
+            let h = Header {
+                weights: encoding,
+                ..without
+            };
+            let bytes = file(&h);
+            assert_eq!((bytes[8], bytes[148]), (4, 1), "{encoding}");
+            let held = aligned(&bytes);
+            let w = Weights::parse(&held).expect("reads");
+            assert_eq!(*w.header(), h);
+            let pos = h.layout().find(|t| t.name == "pos_token").unwrap();
+            assert_eq!(pos.dims[0], 2 * h.max_steps, "two tokens a step");
+            // The same model calling itself version 3 (what a reader before version 4 would
+            // need to read it) is refused by name.
+            let mut v3 = bytes.clone();
+            v3[8] = 3;
+            assert_eq!(field(&resealed(v3)), "per-step spec token");
+        }
+        // A model with the token that calls itself version 4.
+        let mut v4 = file(&with);
+        assert_eq!((v4[8], v4[148]), (2, 0));
+        v4[8] = 4;
+        assert_eq!(field(&resealed(v4)), "per-step spec token");
+        // A value nobody knows, and PACT, which has no spec token to drop.
+        let mut unknown = file(&without);
+        unknown[148] = 2;
+        assert_eq!(field(&resealed(unknown)), "per-step spec token");
+        let mut pact = file(&header(ModelKind::Pact, SpecEncoder::None));
+        (pact[8], pact[148]) = (4, 1);
+        assert_eq!(field(&resealed(pact)), "per-step spec token");
+        let pact_with_token = Header {
+            spec_token: true,
+            ..header(ModelKind::Pact, SpecEncoder::None)
+        };
+        assert!(matches!(
+            write(&pact_with_token, &[]),
+            Err(WeightsError::BadField {
+                field: "spec token",
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -94,6 +94,17 @@ pub struct Config {
     /// memory), not only to the pooled spec token. Off in checkpoints written before it.
     #[serde(default)]
     pub memory: bool,
+    /// PASTEL: the pooled spec embedding is a token of every timestep (`[spec, s_t, a_t]`).
+    /// Off, a timestep is `[s_t, a_t]` and the spec reaches the decoder through the memory and
+    /// the cross-attention: a third fewer tokens a tick. On in checkpoints written before it;
+    /// ignored for PACT.
+    #[serde(default = "on")]
+    pub spec_token: bool,
+}
+
+/// Serde's default of a switch that was always on before it existed.
+fn on() -> bool {
+    true
 }
 
 /// The spec encoder's kind.
@@ -123,6 +134,7 @@ impl Default for Config {
             max_steps: 31,
             max_spec_tokens: DEFAULT_TOKENS,
             memory: false,
+            spec_token: true,
         }
     }
 }
@@ -137,14 +149,20 @@ impl Config {
         }
     }
 
-    /// Tokens per timestep: 3 for PASTEL, 2 for PACT.
+    /// Tokens per timestep: 3 for PASTEL with the per-step spec token, 2 without it and for
+    /// PACT.
     pub fn tokens_per_step(&self) -> usize {
-        if self.spec { 3 } else { 2 }
+        2 + usize::from(self.has_spec_token())
+    }
+
+    /// Whether every timestep starts with the spec token (PASTEL with [`Config::spec_token`]).
+    pub fn has_spec_token(&self) -> bool {
+        self.spec && self.spec_token
     }
 
     /// Offset of `s_t` within its timestep's tokens (the action head reads here).
     fn state_slot(&self) -> usize {
-        usize::from(self.spec)
+        usize::from(self.has_spec_token())
     }
 
     /// Checks every field's range.
@@ -178,6 +196,13 @@ impl Config {
                 "n_heads",
                 self.n_heads.to_string(),
                 format!("must divide model.d_model = {}", self.d_model),
+            );
+        }
+        if !self.spec_token && !self.spec {
+            return bad(
+                "spec_token",
+                "false".into(),
+                "the per-step spec token is PASTEL's: PACT has none to drop".into(),
             );
         }
         if self.memory && !self.spec {
@@ -771,7 +796,7 @@ pub struct Model {
     pub action_scale: Param<Tensor<1>>,
     /// Tokens per timestep (3 or 2).
     pub tokens_per_step: usize,
-    /// Offset of `s_t` in its timestep.
+    /// Offset of `s_t` in its timestep: 1 after the per-step spec token, else 0.
     pub state_slot: usize,
     /// Heads of the decoder.
     pub n_heads: usize,
@@ -970,7 +995,7 @@ impl Model {
             .forward(self.normalize_actions(actions.clone())); // (b, t, d)
         let [_, _, d] = s.dims();
         let mut per_step = Vec::with_capacity(k);
-        if let Some(e) = &spec {
+        if let (Some(e), true) = (&spec, self.state_slot == 1) {
             per_step.push(e.clone().reshape([b, 1, d]).expand([b, t, d])); // (b, t, d)
         }
         per_step.push(s);

@@ -77,6 +77,10 @@ impl Backend for Native<'_, '_> {
         self.decoder.header().kind
     }
 
+    fn spec_token(&self) -> bool {
+        self.decoder.header().spec_token
+    }
+
     fn capacity(&self) -> usize {
         self.cache.capacity()
     }

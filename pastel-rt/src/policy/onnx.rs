@@ -51,7 +51,7 @@ impl core::fmt::Display for OnnxError {
             OnnxError::NonFinite => f.write_str("a state or action value is NaN or infinite"),
             OnnxError::NoSpec => f.write_str(
                 "PASTEL needs its spec (and the spec encoder graph) before its first token, \
-                 and PACT has no spec token",
+                 and PACT or a PASTEL without the per-step spec token takes none",
             ),
         }
     }
@@ -59,10 +59,16 @@ impl core::fmt::Display for OnnxError {
 
 impl core::error::Error for OnnxError {}
 
+/// The decode step's metadata key that says how many tokens a timestep takes (2 or 3): a
+/// PASTEL export without the per-step spec token says 2.
+pub(crate) const TOKENS_PER_STEP: &str = "pastel.tokens_per_step";
+
 /// The shapes of an exported decode step (and spec encoder), from their inputs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Shapes {
     pub kind: ModelKind,
+    /// Every tick carries the spec token (PASTEL, unless its metadata says 2 tokens a step).
+    pub spec_token: bool,
     /// `past_key_values`: `[layers, 2, heads, T, head_dim]`.
     pub cache: [usize; 5],
     /// `past_cross`: `[2, heads, T, head_dim]` (PASTEL).
@@ -88,10 +94,11 @@ fn shape<'a>(inputs: &'a [(String, Vec<usize>)], name: &str) -> Option<&'a [usiz
 }
 
 impl Shapes {
-    /// From the decode step's inputs (name, concrete shape) and, for PASTEL, the spec
-    /// encoder's.
+    /// From the decode step's inputs (name, concrete shape) and its [`TOKENS_PER_STEP`]
+    /// metadata (absent: 3 for PASTEL, 2 for PACT) and, for PASTEL, the spec encoder's inputs.
     pub(crate) fn of(
         decode: &[(String, Vec<usize>)],
+        tokens_per_step: Option<&str>,
         spec: Option<&[(String, Vec<usize>)]>,
     ) -> Result<Self, OnnxError> {
         let bad = |what: &str| OnnxError::Graph(what.to_string());
@@ -111,8 +118,25 @@ impl Shapes {
         } else {
             ModelKind::Pact
         };
+        let per_step = match (kind, tokens_per_step.map(str::trim)) {
+            (ModelKind::Pastel, None | Some("3")) => 3,
+            (_, None | Some("2")) => 2,
+            (_, Some(other)) => {
+                return Err(bad(&format!(
+                    "metadata `{TOKENS_PER_STEP}` is {other:?}: PASTEL takes 3 or 2 tokens a \
+                     step, PACT 2"
+                )));
+            }
+        };
+        if !cache[3].is_multiple_of(per_step) {
+            return Err(bad(&format!(
+                "`past_key_values` has {} rows, not a whole number of {per_step}-token steps",
+                cache[3]
+            )));
+        }
         let mut shapes = Shapes {
             kind,
+            spec_token: per_step == 3,
             cache,
             cross: [0; 4],
             d: cache[2] * cache[4],
@@ -252,7 +276,7 @@ impl Sequence {
         let pastel = self.shapes.kind == ModelKind::Pastel;
         if !self.started
             || (pastel && self.embedding.is_none())
-            || (!pastel && token == Token::Spec)
+            || (!self.shapes.spec_token && token == Token::Spec)
         {
             return Err(OnnxError::NoSpec);
         }
@@ -355,6 +379,10 @@ impl<E: Engine> Backend for OnnxBackend<E> {
 
     fn kind(&self) -> ModelKind {
         self.sequence.shapes.kind
+    }
+
+    fn spec_token(&self) -> bool {
+        self.sequence.shapes.spec_token
     }
 
     fn capacity(&self) -> usize {

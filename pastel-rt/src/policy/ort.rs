@@ -23,7 +23,7 @@ use ::ort::session::Session;
 use ::ort::value::{DynValue, PrimitiveTensorElementType, Tensor};
 
 pub use super::onnx::OnnxError;
-use super::onnx::{Graphs, OnnxBackend, RunGraph, Sequence, Shapes, Value};
+use super::onnx::{Graphs, OnnxBackend, RunGraph, Sequence, Shapes, TOKENS_PER_STEP, Value};
 
 /// ONNX Runtime's process-wide environment, loaded from `library` on the first call (later
 /// calls return the first one, whatever their path: a process has one runtime).
@@ -52,6 +52,8 @@ pub fn environment(library: &Path) -> Result<&'static Environment, OnnxError> {
 pub struct OrtGraph {
     session: Session,
     inputs: Vec<(String, Vec<usize>)>,
+    /// The export's `pastel.tokens_per_step` metadata, if the graph has it.
+    tokens_per_step: Option<String>,
 }
 
 impl OrtGraph {
@@ -78,7 +80,15 @@ impl OrtGraph {
             let shape = shape.iter().map(|&d| d as usize).collect();
             inputs.push((outlet.name().to_string(), shape));
         }
-        Ok(OrtGraph { session, inputs })
+        let tokens_per_step = session
+            .metadata()
+            .ok()
+            .and_then(|m| m.custom(TOKENS_PER_STEP));
+        Ok(OrtGraph {
+            session,
+            inputs,
+            tokens_per_step,
+        })
     }
 }
 
@@ -134,7 +144,11 @@ impl OnnxBackend<Graphs<OrtGraph>> {
     pub fn new(env: &Environment, decode: &[u8], spec: Option<&[u8]>) -> Result<Self, OnnxError> {
         let decode = OrtGraph::load(env, decode)?;
         let spec = spec.map(|s| OrtGraph::load(env, s)).transpose()?;
-        let shapes = Shapes::of(&decode.inputs, spec.as_ref().map(|s| &s.inputs[..]))?;
+        let shapes = Shapes::of(
+            &decode.inputs,
+            decode.tokens_per_step.as_deref(),
+            spec.as_ref().map(|s| &s.inputs[..]),
+        )?;
         Ok(OnnxBackend {
             engine: Graphs { decode, spec },
             sequence: Sequence::new(shapes),

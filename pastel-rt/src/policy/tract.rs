@@ -24,7 +24,7 @@ use tract_onnx::prelude::{
 };
 
 pub use super::onnx::OnnxError;
-use super::onnx::{Graphs, OnnxBackend, RunGraph, Sequence, Shapes, Value};
+use super::onnx::{Graphs, OnnxBackend, RunGraph, Sequence, Shapes, TOKENS_PER_STEP, Value};
 
 /// A graph loaded, optimised and ready to run, with a state reused across runs.
 pub struct TractGraph {
@@ -33,6 +33,8 @@ pub struct TractGraph {
     inputs: Vec<(String, Vec<usize>)>,
     /// Output names in the graph's order.
     outputs: Vec<String>,
+    /// The export's `pastel.tokens_per_step` metadata, if the graph has it.
+    tokens_per_step: Option<String>,
 }
 
 fn load_error(e: tract_onnx::prelude::TractError) -> OnnxError {
@@ -45,9 +47,21 @@ fn run_error(e: tract_onnx::prelude::TractError) -> OnnxError {
 
 impl TractGraph {
     fn load(bytes: &[u8]) -> Result<Self, OnnxError> {
-        let plan: Arc<TypedRunnableModel> = tract_onnx::onnx()
+        let model = tract_onnx::onnx()
             .model_for_read(&mut &bytes[..])
-            .and_then(|m| m.into_optimized())
+            .map_err(load_error)?;
+        let tokens_per_step = model
+            .properties
+            .get(&format!("onnx.metadata_props.{TOKENS_PER_STEP}"))
+            .and_then(|t| {
+                t.to_plain_array_view::<String>()
+                    .ok()?
+                    .iter()
+                    .next()
+                    .cloned()
+            });
+        let plan: Arc<TypedRunnableModel> = model
+            .into_optimized()
             .and_then(|m| m.into_runnable())
             .map_err(load_error)?;
         let model = plan.model();
@@ -81,6 +95,7 @@ impl TractGraph {
             state,
             inputs,
             outputs,
+            tokens_per_step,
         })
     }
 }
@@ -136,7 +151,11 @@ impl OnnxBackend<Graphs<TractGraph>> {
     pub fn new(decode: &[u8], spec: Option<&[u8]>) -> Result<Self, OnnxError> {
         let decode = TractGraph::load(decode)?;
         let spec = spec.map(TractGraph::load).transpose()?;
-        let shapes = Shapes::of(&decode.inputs, spec.as_ref().map(|s| &s.inputs[..]))?;
+        let shapes = Shapes::of(
+            &decode.inputs,
+            decode.tokens_per_step.as_deref(),
+            spec.as_ref().map(|s| &s.inputs[..]),
+        )?;
         Ok(OnnxBackend {
             engine: Graphs { decode, spec },
             sequence: Sequence::new(shapes),

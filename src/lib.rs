@@ -8,6 +8,7 @@
 //!   (`pastel-rt`).
 //! - [`signal`]: CSV signals whose header names the channels.
 //! - [`timed`]: a policy wrapper that times each call, for the tools' and benches' latencies.
+//! - [`episode`]: one closed-loop episode, timed and observed as the tools report it.
 //!
 //! ```
 //! let signal = pastel::signal::Signal::from_csv_str("x,y\n0,1\n2,3\n").unwrap();
@@ -23,6 +24,7 @@
 #[doc = include_str!("../README.md")]
 pub struct ReadmeDocs;
 
+pub mod episode;
 pub mod error;
 pub mod signal;
 pub mod timed;

@@ -1,16 +1,14 @@
-//! One closed-loop rollout through `pastel-rt`'s one loop ([`rollout_with`]), observed tick by
-//! tick (the policy's time, the shield's report), and what the runtime's judge says of it.
+//! One closed-loop rollout through `pastel-rt`'s one loop, observed tick by tick (the
+//! policy's time, the shield's report: [`episode::drive`]), and what the runtime's judge says
+//! of it.
 
-use std::ops::ControlFlow;
-
-use pastel::timed::Timed;
+use pastel::episode::{self, Episode};
 use pastel_export::data::scenario::{FORMULA_CAPACITY, ScenarioSpec};
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::guidance::Guided;
 use pastel_rt::judge::{self, Verdict};
 use pastel_rt::policy::{Backend, CopyFrom, Planner, Policy};
 use pastel_rt::repair::{DEFAULT_SCRATCH, Receding, Repaired, Warm};
-use pastel_rt::rollout::rollout_with;
 use pastel_rt::shield::{Shield, Tick};
 use pastel_rt::spec::Spec;
 use pastel_stl::monitor::DEFAULT_BUFFER;
@@ -244,74 +242,27 @@ impl Task<'_> {
     }
 }
 
-/// What [`drive`] saw of one rollout.
-struct Driven {
-    states: Vec<[f64; 4]>,
-    actions: Vec<[f64; 2]>,
-    /// Ticks whose proposal was outside the actuator box.
-    outside: usize,
-    ticks: Vec<Tick>,
-    /// The best ρ a planner's plan reached at any tick (repair's).
-    planned: Option<f64>,
-    /// Mean tick time, ns.
-    latency: f64,
-    /// The first tick's `act`, ns.
-    first: f64,
-}
-
 /// What a rollout's observer reads of the policy after each `act`: the shield's report, and
 /// the ρ of the plan a planner follows (repair's).
 type Report<P> = fn(&P) -> (Option<Tick>, Option<f64>);
 
-/// Runs `policy` on the task from start `x0` (the `start`-th) through the runtime's one loop,
-/// its actions disturbed by the task's noise; `report` reads the policy after each `act`.
-/// The policy comes back.
+/// Runs `policy` on the task from start `x0` (the `start`-th) through the runtime's one loop
+/// ([`episode::drive`]), its actions disturbed by the task's noise; `report` reads the policy
+/// after each `act`. The policy comes back.
 fn drive<P: Policy>(
     policy: P,
     robot: &DoubleIntegrator,
     task: &Task<'_>,
     (start, x0): (usize, [f64; 4]),
     report: Report<P>,
-) -> Result<(Driven, P), RunError>
+) -> Result<(Episode, P), RunError>
 where
     P::Error: std::fmt::Display,
 {
-    let steps = task.spec.steps();
-    let mut timed = Timed::new(Disturbed::new(policy, task.noise, start));
-    let (mut states, mut actions) = (vec![[0.0; 4]; steps + 1], vec![[0.0; 2]; steps]);
-    let (mut outside, mut ticks, mut planned) = (0, vec![], None::<f64>);
-    rollout_with(
-        &mut timed,
-        robot,
-        task.spec,
-        x0,
-        (&mut states, &mut actions),
-        |step, timed| {
-            if let Some(proposed) = step.proposed {
-                let (tick, rho) = report(&timed.inner.inner);
-                planned = rho.map(|r| planned.map_or(r, |p| p.max(r)));
-                // The model's own proposal: what the shield was given, if there is one.
-                let proposal = tick.map_or(proposed, |t| t.proposed);
-                outside += usize::from(!robot.action_within(&proposal.map(f64::from)));
-                ticks.extend(tick);
-            }
-            ControlFlow::Continue(())
-        },
-    )
-    .map_err(|e| RunError(e.to_string()))?;
-    // A tick: the policy's `act` and `executed`.
-    let latency = (timed.acting() + timed.executed).as_nanos() as f64 / steps.max(1) as f64;
-    let first = timed.acts.first().map_or(0.0, |d| d.as_nanos() as f64);
-    let driven = Driven {
-        states,
-        actions,
-        outside,
-        ticks,
-        planned,
-        latency,
-        first,
-    };
-    Ok((driven, timed.inner.inner))
+    let disturbed = Disturbed::new(policy, task.noise, start);
+    let (run, disturbed) = episode::drive(disturbed, robot, task.spec, x0, |d| report(&d.inner))
+        .map_err(|e| RunError(e.error.to_string()))?;
+    Ok((run, disturbed.inner))
 }
 
 /// The judge's verdict on an executed rollout of `task`.
@@ -333,16 +284,16 @@ fn record(
     task: &Task<'_>,
     robot: &DoubleIntegrator,
     start: usize,
-    run: Driven,
+    run: Episode,
 ) -> Result<Record, RunError> {
-    let Driven {
+    let Episode {
         states,
         actions,
         outside,
         ticks,
         planned,
-        latency,
-        first,
+        tick_ns,
+        first_act_ns,
     } = run;
     let verdict = judged(task, robot, &states, &actions)?;
     let violations = verdict
@@ -376,8 +327,8 @@ fn record(
         proposals_outside_box: outside,
         smoothness: verdict.smoothness,
         shield_changed,
-        latency_us: latency / 1e3,
-        first_tick_us: first / 1e3,
+        latency_us: tick_ns / 1e3,
+        first_tick_us: first_act_ns / 1e3,
         planned_rho: planned,
         expert: None,
         case: None,
@@ -394,14 +345,14 @@ pub fn planned(
     start: usize,
     (states, actions): (Vec<[f64; 4]>, Vec<[f64; 2]>),
 ) -> Result<Record, RunError> {
-    let run = Driven {
+    let run = Episode {
         states,
         actions,
         outside: 0,
         ticks: vec![],
         planned: None,
-        latency: 0.0,
-        first: 0.0,
+        tick_ns: 0.0,
+        first_act_ns: 0.0,
     };
     record(model, Mode::Expert, task, robot, start, run)
 }

@@ -42,7 +42,7 @@ pub const MAX_SPEC_BYTES: usize = 1 << 20;
 /// # Errors
 /// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if too large.
 pub fn read_spec(path: &Path) -> Result<String, Error> {
-    crate::data::scenario::read_limited(path, MAX_SPEC_BYTES, "a spec file")
+    crate::data::file::read_text_limited(path, MAX_SPEC_BYTES, "a spec file")
 }
 
 /// Most rows a caller may ask for (the spec encoder's `S`): far past any committed model (64).

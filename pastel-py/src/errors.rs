@@ -4,7 +4,6 @@
 //! [`ScenarioError`] (both `ValueError`s); a file that cannot be read → the `OSError` subclass
 //! its errno names (`FileNotFoundError`, `PermissionError`, ...).
 
-use std::io::Read as _;
 use std::path::Path;
 
 use pastel_stl::ParseError;
@@ -94,33 +93,15 @@ pub fn io_error(path: &Path, error: &std::io::Error) -> PyErr {
     }
 }
 
-/// A file's bytes, at most `limit` of them (`what` names the file in the error): a path to a
-/// device that never ends, or to a file far larger than any of its kind, is refused before it
-/// fills the memory.
+/// A file's bytes, at most `limit` of them (`what` names the file in the error), through
+/// `pastel_export::data::file::read_limited`: a path to a device that never ends, or to a file
+/// far larger than any of its kind, is a ValueError before it fills the memory; a file that
+/// cannot be read is the errno's OSError.
 pub fn read_limited(path: &Path, limit: usize, what: &str) -> PyResult<Vec<u8>> {
-    let file = std::fs::File::open(path).map_err(|e| io_error(path, &e))?;
-    let too_large = || {
-        PyValueError::new_err(format!(
-            "{}: larger than {limit} bytes, the most {what} may hold",
-            path.display()
-        ))
-    };
-    // A regular file says its size: one too large is refused before a byte is read (not
-    // after `limit` bytes were).
-    if let Ok(metadata) = file.metadata()
-        && metadata.is_file()
-        && metadata.len() > limit as u64
-    {
-        return Err(too_large());
-    }
-    let mut bytes = Vec::new();
-    file.take(limit as u64 + 1)
-        .read_to_end(&mut bytes)
-        .map_err(|e| io_error(path, &e))?;
-    if bytes.len() > limit {
-        return Err(too_large());
-    }
-    Ok(bytes)
+    pastel_export::data::file::read_limited(path, limit, what).map_err(|e| match e {
+        pastel_export::Error::Io { path, source } => io_error(&path, &source),
+        other => PyValueError::new_err(other.to_string()),
+    })
 }
 
 /// An evaluation error of `pastel-stl` on samples whose channels are `channels`.

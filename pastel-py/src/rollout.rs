@@ -1,17 +1,13 @@
-//! `pastel.rollout`: one closed-loop episode through the runtime's one loop
-//! (`pastel_rt::rollout::rollout_with`), observed and judged as the rollout example observes
-//! and judges it (`examples/rollout/run.rs`: `drive`, `record`), returned as a dict of its
-//! JSON record's fields.
-
-use std::ops::ControlFlow;
+//! `pastel.rollout`: one closed-loop episode through the runtime's one loop, observed as the
+//! rollout example observes it (`pastel::episode::drive`, which both call) and judged by the
+//! runtime's judge, returned as a dict of the example's JSON record's fields.
 
 use numpy::{IntoPyArray, PyArrayMethods};
-use pastel::timed::Timed;
+use pastel::episode::{Episode, drive};
 use pastel_export::data::scenario::ScenarioSpec;
 use pastel_rt::dynamics::DoubleIntegrator;
 use pastel_rt::judge::{self, Verdict};
-use pastel_rt::rollout::{RolloutError, rollout_with};
-use pastel_rt::shield::Tick;
+use pastel_rt::rollout::RolloutError;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -22,20 +18,6 @@ use crate::policy::{Refusal, Settings, build};
 use crate::scenario::Scenario;
 use crate::stack::{big_stack, has_room};
 use crate::weights;
-
-/// What the loop saw of one episode (the example's `Driven`).
-struct Driven {
-    states: Vec<[f64; 4]>,
-    actions: Vec<[f64; 2]>,
-    /// Ticks whose proposal was outside the actuator box.
-    outside: usize,
-    ticks: Vec<Tick>,
-    /// The best ρ a plan reached at any tick (repair's).
-    planned: Option<f64>,
-    /// Mean tick (`act` and `executed`), and the first `act`, ns.
-    latency: f64,
-    first: f64,
-}
 
 /// Why an episode could not be run or judged.
 enum Failed {
@@ -59,7 +41,7 @@ fn run(
     robot: &DoubleIntegrator,
     spec: &ScenarioSpec,
     x0: [f64; 4],
-) -> Result<(Driven, Verdict), Failed> {
+) -> Result<(Episode, Verdict), Failed> {
     let steps = spec.steps();
     let (mut main, mut imagine) = (Vec::new(), Vec::new());
     let policy = build(
@@ -69,47 +51,17 @@ fn run(
         steps as u32,
         settings,
     )?;
-    let mut timed = Timed::new(policy);
-    let (mut states, mut actions) = (vec![[0.0; 4]; steps + 1], vec![[0.0; 2]; steps]);
-    let (mut outside, mut ticks, mut planned) = (0, vec![], None::<f64>);
-    rollout_with(
-        &mut timed,
-        robot,
-        spec,
-        x0,
-        (&mut states, &mut actions),
-        |step, timed| {
-            if let Some(proposed) = step.proposed {
-                let (tick, rho) = (timed.inner.last_tick(), timed.inner.planned_rho());
-                planned = rho.map(|r| planned.map_or(r, |p| p.max(r)));
-                // The model's own proposal: what the shield was given, if there is one.
-                let proposal = tick.map_or(proposed, |t| t.proposed);
-                outside += usize::from(!robot.action_within(&proposal.map(f64::from)));
-                ticks.extend(tick);
-            }
-            ControlFlow::Continue(())
-        },
-    )
-    .map_err(|e| match e {
+    let (driven, _) = drive(policy, robot, spec, x0, |p| {
+        (p.last_tick(), p.planned_rho())
+    })
+    .map_err(|e| match e.error {
         RolloutError::BadInitial => Failed::Start,
-        // Refused before the first act: by `reset` (the loop says step 0 for both).
-        RolloutError::Policy { step: 0, error } if timed.acts.is_empty() => Failed::Reset(error.0),
-        e => Failed::Refused(e.to_string()),
+        RolloutError::Policy { error, .. } if e.at_reset => Failed::Reset(error.0),
+        error => Failed::Refused(error.to_string()),
     })?;
-    let latency = (timed.acting() + timed.executed).as_nanos() as f64 / steps.max(1) as f64;
-    let first = timed.acts.first().map_or(0.0, |d| d.as_nanos() as f64);
     let mut scratch = vec![0.0; judge::scratch_len(spec)];
-    let verdict = judge::judge(spec, robot, &states, &actions, &mut scratch)
+    let verdict = judge::judge(spec, robot, &driven.states, &driven.actions, &mut scratch)
         .map_err(|e| Failed::Refused(e.to_string()))?;
-    let driven = Driven {
-        states,
-        actions,
-        outside,
-        ticks,
-        planned,
-        latency,
-        first,
-    };
     Ok((driven, verdict))
 }
 
@@ -227,8 +179,8 @@ pub fn rollout<'py>(
         .filter(|t| t.intervention.is_some())
         .count();
     out.set_item("shield_changed", changed)?;
-    out.set_item("latency_us", driven.latency / 1e3)?;
-    out.set_item("first_tick_us", driven.first / 1e3)?;
+    out.set_item("latency_us", driven.tick_ns / 1e3)?;
+    out.set_item("first_tick_us", driven.first_act_ns / 1e3)?;
     out.set_item("planned_rho", driven.planned)?;
     Ok(out)
 }

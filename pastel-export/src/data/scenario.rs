@@ -7,7 +7,6 @@
 //! horizon, cannot be compiled, or that no trajectory within the bounds can satisfy.
 
 use std::collections::BTreeMap;
-use std::io::Read as _;
 use std::path::Path;
 
 use pastel_stl::Formula;
@@ -20,6 +19,7 @@ pub use crate::data::dynamics::{
     CHANNELS, Dynamics, FORMULA_CAPACITY, MAX_HORIZON, MAX_MAGNITUDE, Region, SpecFormula,
 };
 use crate::data::families::{self, Family, Task};
+use crate::data::file::read_text_limited;
 use crate::data::layout::uniform;
 pub use crate::data::layout::{LAYOUT_TRIES, Layout, LayoutConfig, draw_boxes, region_lets};
 
@@ -49,29 +49,6 @@ pub fn parse_in(name: &str, text: &str, layout: &Layout) -> Result<SpecFormula, 
             rendered,
         }
     })
-}
-
-/// A UTF-8 text file of at most `limit` bytes (`what` names it in the error).
-///
-/// # Errors
-/// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if larger than `limit`.
-pub(crate) fn read_limited(path: &Path, limit: usize, what: &str) -> Result<String, Error> {
-    let io = |source| Error::Io {
-        path: path.to_owned(),
-        source,
-    };
-    let file = std::fs::File::open(path).map_err(io)?;
-    let mut text = String::new();
-    file.take(limit as u64 + 1)
-        .read_to_string(&mut text)
-        .map_err(io)?;
-    if text.len() > limit {
-        return Err(Error::file(
-            path,
-            format!("larger than {limit} bytes, the limit of {what}"),
-        ));
-    }
-    Ok(text)
 }
 
 /// Most regions: each becomes a `let` of every spec, and the parser allows
@@ -288,7 +265,7 @@ impl Scenario {
     /// # Errors
     /// [`Error::Io`] if unreadable or not UTF-8, [`Error::File`] if too large.
     pub fn read_text(path: &Path) -> Result<String, Error> {
-        read_limited(path, MAX_SCENARIO_BYTES, "a scenario file")
+        read_text_limited(path, MAX_SCENARIO_BYTES, "a scenario file")
     }
 
     /// Reads and validates a scenario file.

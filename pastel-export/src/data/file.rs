@@ -47,7 +47,10 @@ pub fn read_limited(path: &Path, limit: usize, what: &str) -> Result<Vec<u8>, Er
 pub fn read_text_limited(path: &Path, limit: usize, what: &str) -> Result<String, Error> {
     String::from_utf8(read_limited(path, limit, what)?).map_err(|e| Error::Io {
         path: path.to_owned(),
-        source: std::io::Error::new(std::io::ErrorKind::InvalidData, e.utf8_error()),
+        source: std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!("not UTF-8 text: {}", e.utf8_error()),
+        ),
     })
 }
 

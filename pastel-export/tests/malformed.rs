@@ -601,7 +601,10 @@ fn malformed_arguments_exit_with_status_2_and_say_why() {
             "error: cannot read /definitely/not/here.toml",
         ),
         (base("--scenario", tmp), "error: cannot read"),
-        (base("--scenario", not_utf8), "not UTF-8 text: invalid utf-8 sequence"),
+        (
+            base("--scenario", not_utf8),
+            "not UTF-8 text: invalid utf-8 sequence",
+        ),
         (base("--scenario", typo), "unknown field `node_limt`"),
         (
             base("--out", precious),

@@ -501,3 +501,59 @@ impl<E: Engine> Backend for OnnxBackend<E> {
         Ok(Prediction { action, next_state })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::borrow::ToOwned;
+
+    /// A decode step's inputs: PASTEL (with a spec embedding) or PACT, `rows` cache rows.
+    fn decode(pastel: bool, rows: usize) -> Vec<(String, Vec<usize>)> {
+        let mut inputs = vec![
+            ("kind".to_owned(), vec![1]),
+            ("position".to_owned(), vec![1]),
+            ("features".to_owned(), vec![1, 4]),
+            ("past_key_values".to_owned(), vec![2, 2, 2, rows, 8]),
+        ];
+        if pastel {
+            inputs.push(("spec_embedding".to_owned(), vec![1, 16]));
+            inputs.push(("past_cross".to_owned(), vec![2, 2, rows, 8]));
+        }
+        inputs
+    }
+
+    fn spec() -> Vec<(String, Vec<usize>)> {
+        let f = spec_encoder::features_per_token(CHANNELS);
+        vec![
+            ("spec_tokens".to_owned(), vec![1, 64, f]),
+            ("spec_padding".to_owned(), vec![1, 64]),
+        ]
+    }
+
+    #[test]
+    fn the_tokens_per_step_metadata_says_whether_a_tick_has_the_spec_token() {
+        let s = spec();
+        let of = |pastel, rows, meta| Shapes::of(&decode(pastel, rows), meta, Some(&s[..]));
+        assert!(
+            of(true, 93, None).unwrap().spec_token,
+            "absent: 3 for PASTEL"
+        );
+        assert!(of(true, 93, Some("3")).unwrap().spec_token);
+        assert!(!of(true, 62, Some("2")).unwrap().spec_token);
+        assert!(!of(false, 62, None).unwrap().spec_token, "PACT has none");
+        for (pastel, rows, meta) in [
+            (false, 93, Some("3")),
+            (true, 93, Some("4")),
+            (true, 93, Some("")),
+            (true, 93, Some("three")),
+            (true, 62, Some("3")),
+            (true, 93, Some("2")),
+        ] {
+            let e = of(pastel, rows, meta).unwrap_err();
+            assert!(
+                matches!(e, OnnxError::Graph(_)),
+                "{pastel} {rows} {meta:?}: {e}"
+            );
+        }
+    }
+}

@@ -627,7 +627,7 @@ fn shape(model: &Model, meta: &Meta) -> Shape {
         rows: c.max_steps * c.tokens_per_step(),
         per_step: c.tokens_per_step(),
         pastel: model.is_pastel(),
-        spec_token: model.is_pastel() && c.has_spec_token(),
+        spec_token: c.has_spec_token(),
         memory: if model.is_pastel() && c.memory {
             c.max_spec_tokens
         } else {

@@ -139,9 +139,9 @@ pub trait Backend {
     fn decode(&mut self, token: Token) -> Result<Prediction, Self::Error>;
 
     /// Decodes a tick's tokens (`[a_{t−1}, spec, s_t]` with the spec token, else
-    /// `[a_{t−1}, s_t]`, without the action at the first tick) at the next positions, `out[i]` the prediction at
-    /// `tokens[i]`; `out` is as long as `tokens`. The default decodes them one by one;
-    /// [`Native`] reads its weights once for the whole block.
+    /// `[a_{t−1}, s_t]`, without the action at the first tick) at the next positions, `out[i]`
+    /// the prediction at `tokens[i]`; `out` is as long as `tokens`. The default decodes them
+    /// one by one; [`Native`] reads its weights once for the whole block.
     ///
     /// # Errors
     /// As [`Backend::decode`].

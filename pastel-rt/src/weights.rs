@@ -642,12 +642,17 @@ impl Header {
     /// The file version that can say what this header holds, the oldest that can: 2 for f32,
     /// 3 for f16 and int8 matrices, 4 for PASTEL without the per-step spec token.
     pub fn version(&self) -> u32 {
-        let without_token = self.kind == ModelKind::Pastel && !self.spec_token;
-        if without_token {
+        if self.drops_spec_token() {
             4
         } else {
             self.weights.version()
         }
+    }
+
+    /// PASTEL without the per-step spec token: what offset 148 says, and what makes a file
+    /// version 4.
+    fn drops_spec_token(&self) -> bool {
+        self.kind == ModelKind::Pastel && !self.spec_token
     }
 
     /// Rows of the self-attention cache: `max_steps × tokens_per_step`.
@@ -1380,8 +1385,11 @@ pub fn write(
     put(&mut out, 136, &(count as u32).to_le_bytes());
     put(&mut out, 140, &u32::from(h.memory).to_le_bytes());
     put(&mut out, 144, &h.weights.code().to_le_bytes());
-    let without_token = h.kind == ModelKind::Pastel && !h.spec_token;
-    put(&mut out, 148, &u32::from(without_token).to_le_bytes());
+    put(
+        &mut out,
+        148,
+        &u32::from(h.drops_spec_token()).to_le_bytes(),
+    );
     let mut offset = header_len;
     for (index, t) in header.layout().enumerate() {
         let values = tensors

@@ -460,6 +460,7 @@ fn tiny_model() -> Vec<u8> {
         },
         memory: false,
         spec_token: true,
+        action_modes: 1,
         weights: Encoding::F32,
     };
     let owned: Vec<(String, Vec<f32>)> = header

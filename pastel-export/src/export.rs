@@ -21,7 +21,7 @@
 //!
 //! | output | shape | meaning |
 //! |---|---|---|
-//! | `action` | `[1, 2]` | the action `a_t`, physical units (read at a state token) |
+//! | `action` | `[1, 2]` | the action `a_t`, physical units (read at a state token; with several candidate actions the best-scored, by `ArgMax`) |
 //! | `next_state` | `[1, 4]` | the state `s_{t+1}`, physical units (read at an action token) |
 //! | `present_key_values`, `present_cross` | as the inputs | the caches with row `position` written |
 //!
@@ -254,6 +254,9 @@ pub fn tensors(model: &Model) -> Tensors {
     }
     put_linear(&mut out, "action_head", &model.action_head);
     put_linear(&mut out, "state_head", &model.state_head);
+    if let Some(head) = &model.mode_head {
+        put_linear(&mut out, "mode_head", head);
+    }
     out
 }
 
@@ -302,6 +305,7 @@ pub fn header(model: &Model, meta: &Meta) -> Header {
         norm: normalization(model),
         memory: pastel && c.memory,
         spec_token: pastel && c.spec_token,
+        action_modes: c.action_modes as u32,
         weights: Encoding::F32,
     }
 }
@@ -871,8 +875,23 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
         hf
     };
 
-    // The heads, back to physical units.
+    // The heads, back to physical units; with several candidate actions the best-scored
+    // (ArgMax: the first of equal scores).
     let a = g.linear("action_head", &z);
+    let a = if model.action_modes > 1 {
+        let k = model.action_modes as i64;
+        let scores = g.linear("mode_head", &z); // (1, k)
+        let best = g.op(
+            "ArgMax",
+            "mode.best",
+            &[&scores],
+            vec![attr_int("axis", 1), attr_int("keepdims", 0)],
+        ); // (1)
+        let candidates = g.reshape("action.candidates", &a, &[k, ACTION_DIM as i64]);
+        g.gather("action.best", &candidates, &best, 0) // (1, 2)
+    } else {
+        a
+    };
     let scale = g.f32s(
         "norm.action_scale",
         &[ACTION_DIM],

@@ -250,6 +250,11 @@ struct TrainArgs {
     /// decoder through the memory (--memory) and the cross-attention
     #[arg(long, group = "fresh")]
     no_spec_token: bool,
+    /// Candidate actions the head proposes at every step, each with a score (the model acts on
+    /// the best-scored): more than one lets it commit to one way where the expert goes either
+    /// way, 1..=16
+    #[arg(long, value_name = "K", default_value_t = 1, value_parser = count(16), group = "fresh")]
+    action_modes: usize,
     /// Dropout in training, [0, 1)
     #[arg(long, value_name = "P", default_value_t = 0.1, group = "fresh")]
     dropout: f64,
@@ -339,6 +344,7 @@ fn train(args: &TrainArgs) -> Result<(), pastel_export::Error> {
             dropout: args.dropout,
             memory: args.memory,
             spec_token: !args.no_spec_token,
+            action_modes: args.action_modes,
             ..base
         },
         seed: args.seed,

@@ -45,6 +45,7 @@ fn tiny(spec: bool, encoder: Encoder) -> Config {
         encoder,
         memory: false,
         spec_token: true,
+        action_modes: 1,
     }
 }
 
@@ -379,6 +380,20 @@ fn tiny_random_models_decode_step_by_step_as_burn_forwards() {
                 ..tiny(true, Encoder::Transformer)
             },
             "tiny PASTEL without the per-step spec token",
+        ),
+        (
+            Config {
+                action_modes: 4,
+                ..tiny_memory(Encoder::Transformer)
+            },
+            "tiny PASTEL with a spec memory and four candidate actions",
+        ),
+        (
+            Config {
+                action_modes: 3,
+                ..tiny(false, Encoder::Transformer)
+            },
+            "tiny PACT with three candidate actions",
         ),
     ] {
         let model = scrambled(&config, 11);

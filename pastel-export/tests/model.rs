@@ -20,6 +20,15 @@ fn tiny(spec: bool) -> Config {
         encoder: Encoder::Transformer,
         memory: false,
         spec_token: true,
+        action_modes: 1,
+    }
+}
+
+/// PASTEL whose head proposes three candidate actions.
+fn tiny_modes() -> Config {
+    Config {
+        action_modes: 3,
+        ..tiny_memory()
     }
 }
 
@@ -58,6 +67,14 @@ fn changing_a_future_token_changes_no_earlier_output() {
             Config {
                 spec_token: false,
                 ..tiny_memory()
+            },
+        ),
+        (true, tiny_modes()),
+        (
+            false,
+            Config {
+                action_modes: 2,
+                ..tiny(false)
             },
         ),
     ] {
@@ -120,6 +137,53 @@ fn the_per_step_spec_token_is_a_switch_that_old_settings_keep_on() {
     assert!(e.to_string().contains("spec_token"), "{e}");
 }
 
+#[test]
+fn with_several_candidate_actions_the_model_acts_on_the_best_scored() {
+    let device = Device::flex();
+    let model = Model::new(&tiny_modes(), &Normalization::identity(), 4, &device).unwrap();
+    let (input, _) = batch::batch(&paper(), &[0, 120, 250], &device).unwrap();
+    let out = model.forward(&input).unwrap();
+    let (candidates, scores) = out.modes.expect("three candidates");
+    assert_eq!(candidates.dims(), [3, 31, 3, 2]);
+    assert_eq!(scores.dims(), [3, 31, 3]);
+    let (c, p, a) = (
+        candidates.try_into_vec_as::<f32>().unwrap(),
+        values(scores),
+        values(out.action),
+    );
+    let mut chosen = [0; 3];
+    for step in 0..3 * 31 {
+        let s = &p[step * 3..][..3];
+        let best = (0..3).fold(0, |b, k| if s[k] > s[b] { k } else { b });
+        chosen[best] += 1;
+        assert_eq!(
+            a[step * 2..][..2],
+            c[(step * 3 + best) * 2..][..2],
+            "step {step}"
+        );
+    }
+    // The steps do not all pick one candidate, so the choice is what was checked.
+    assert!(chosen.iter().filter(|&&n| n > 0).count() > 1, "{chosen:?}");
+    // One candidate alone is a single regression, with no scores.
+    let one = Model::new(&tiny_memory(), &Normalization::identity(), 4, &device).unwrap();
+    assert!(one.forward(&input).unwrap().modes.is_none());
+    // A configuration written before the field reads as one candidate; 0 and 17 are refused.
+    let mut old = serde_json::to_value(tiny_memory()).unwrap();
+    old.as_object_mut().unwrap().remove("action_modes").unwrap();
+    assert_eq!(
+        serde_json::from_value::<Config>(old).unwrap().action_modes,
+        1
+    );
+    for k in [0, 17] {
+        let bad = Config {
+            action_modes: k,
+            ..tiny_memory()
+        };
+        let e = Model::new(&bad, &Normalization::identity(), 4, &device).unwrap_err();
+        assert!(e.to_string().contains("action_modes"), "{k}: {e}");
+    }
+}
+
 fn settings(spec: bool) -> Settings {
     Settings {
         data: vec![concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors").into()],
@@ -140,14 +204,16 @@ fn two_optimiser_steps_lower_the_loss_on_a_fixed_batch() {
     let data = paper();
     let device = Device::flex().autodiff();
     let indices: Vec<usize> = (0..300).step_by(10).collect();
-    for (spec, encoder) in [
-        (true, Encoder::Transformer),
-        (false, Encoder::Transformer),
-        (true, Encoder::Gcn),
+    for (spec, encoder, modes) in [
+        (true, Encoder::Transformer, 1),
+        (false, Encoder::Transformer, 1),
+        (true, Encoder::Gcn, 1),
+        (true, Encoder::Transformer, 4),
     ] {
         let mut s = settings(spec);
         s.model.dropout = 0.0;
         s.model.encoder = encoder;
+        s.model.action_modes = modes;
         let norm = Normalization {
             state_mean: [5.0, 5.0, 0.0, 0.0],
             state_scale: [2.5, 2.5, 0.3, 0.3],

@@ -15,7 +15,7 @@ use pastel_stl::tokens::{KINDS, Scale, Tokens, VERSION as TOKENIZER_VERSION, fea
 use crate::kernels::{add, attend, dense, dense_rows, gelu, layer_norm};
 use crate::kv_cache::{KvCache, Parts};
 use crate::spec_encoder::{self, SpecError};
-use crate::weights::{Header, ModelKind, SpecEncoder, Values, Weights};
+use crate::weights::{Header, MAX_ACTION_MODES, ModelKind, SpecEncoder, Values, Weights};
 
 /// A token of the sequence, physical units.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -185,6 +185,8 @@ struct Index {
     heads: usize,
     /// `layer0.ln_m.weight` (with a spec memory).
     memory: usize,
+    /// `mode_head.weight` (with several candidate actions).
+    modes: usize,
 }
 
 /// Tensors per decoder block, in the layout's order.
@@ -209,12 +211,19 @@ impl Index {
                 (cross, cross + 8)
             }
         };
+        let memory = heads + 4;
+        let memory_tensors = if h.memory {
+            MEMORY * h.n_layers as usize
+        } else {
+            0
+        };
         Index {
             blocks,
             ln_f,
             cross,
             heads,
-            memory: heads + 4,
+            memory,
+            modes: memory + memory_tensors,
         }
     }
 }
@@ -783,14 +792,46 @@ impl<'w> Decoder<'w> {
                 *v = *v * s + m;
             }
         };
+        let modes = h.action_modes as usize;
         for (prediction, row) in out.iter_mut().zip(outputs.chunks_exact(d)) {
             let Prediction { action, next_state } = prediction;
-            dense(action, row, self.m(t), self.t(t + 1));
+            if modes > 1 {
+                // Every candidate and its score; the model acts on the best-scored.
+                let mut candidates = [0.0; 2 * MAX_ACTION_MODES as usize];
+                let mut scores = [0.0; MAX_ACTION_MODES as usize];
+                let (candidates, scores) = (&mut candidates[..2 * modes], &mut scores[..modes]);
+                dense(candidates, row, self.m(t), self.t(t + 1));
+                let m = self.index.modes;
+                dense(scores, row, self.m(m), self.t(m + 1));
+                match best_scored(scores) {
+                    Some(k) => action.copy_from_slice(&candidates[2 * k..2 * k + 2]),
+                    // No candidate is best: the action is as broken as the scores, and the
+                    // runtime refuses it as any non-finite output.
+                    None => action.fill(f32::NAN),
+                }
+            } else {
+                dense(action, row, self.m(t), self.t(t + 1));
+            }
             dense(next_state, row, self.m(t + 2), self.t(t + 3));
             physical(action, &norm.action_scale, &norm.action_mean);
             physical(next_state, &norm.state_scale, &norm.state_mean);
         }
     }
+}
+
+/// The index of the highest score, the first of equal ones (ONNX's `ArgMax` and burn's
+/// `argmax`), or `None` when a score is NaN (no order says which is best).
+fn best_scored(scores: &[f32]) -> Option<usize> {
+    if scores.iter().any(|s| s.is_nan()) {
+        return None;
+    }
+    let mut best = 0;
+    for (k, s) in scores.iter().enumerate().skip(1) {
+        if *s > scores[best] {
+            best = k;
+        }
+    }
+    Some(best)
 }
 
 /// One token's keys and values (`kv`: `d` keys, then `d` values) into the cache rows that
@@ -1119,8 +1160,8 @@ mod tests {
     }
 
     /// The models a parity test runs: PACT, PASTEL with each encoder, PASTEL with a memory
-    /// (with and without the per-step spec token), and one wide enough (d = 64) for the dense
-    /// kernel's register tiles.
+    /// (with and without the per-step spec token), one wide enough (d = 64) for the dense
+    /// kernel's register tiles, and PASTEL and PACT with several candidate actions.
     fn models() -> Vec<Header> {
         vec![
             header(ModelKind::Pact, SpecEncoder::None),
@@ -1140,7 +1181,25 @@ mod tests {
                 d_model: 64,
                 ..header(ModelKind::Pastel, SpecEncoder::Transformer)
             },
+            Header {
+                memory: true,
+                action_modes: 3,
+                ..header(ModelKind::Pastel, SpecEncoder::Transformer)
+            },
+            Header {
+                action_modes: 2,
+                ..header(ModelKind::Pact, SpecEncoder::None)
+            },
         ]
+    }
+
+    #[test]
+    fn the_best_score_is_the_first_of_equal_ones_and_a_nan_has_none() {
+        assert_eq!(best_scored(&[0.5]), Some(0));
+        assert_eq!(best_scored(&[0.1, 0.7, 0.7, -3.0]), Some(1));
+        assert_eq!(best_scored(&[f32::NEG_INFINITY, f32::INFINITY]), Some(1));
+        assert_eq!(best_scored(&[1.0, f32::NAN]), None);
+        assert_eq!(best_scored(&[f32::NAN, 1.0]), None);
     }
 
     /// Sequence `k`'s tick `t`: `[a_{t−1}, spec, s_t]` (without the spec token for PACT and

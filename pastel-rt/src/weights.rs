@@ -24,7 +24,8 @@
 //! | 140 | 4 | spec memory: 0 none, 1 every decoder block also attends to the spec encoder's token outputs (PASTEL) |
 //! | 144 | 4 | weight [`Encoding`] of the matrices: 0 f32 (version 2), 1 f16, 2 int8 (version 3) |
 //! | 148 | 4 | per-step spec token: 0 PASTEL's spec embedding is a token of every timestep (and PACT, which has none), 1 it is not: a PASTEL tick is `[a_{t−1}, s_t]` (version 4) |
-//! | 152 | 40 | reserved, zero |
+//! | 152 | 4 | candidate actions: 0 one action (every file before version 5), `k` in 2..=[`MAX_ACTION_MODES`] the action head proposes `k` actions and `mode_head` scores them (version 5) |
+//! | 156 | 36 | reserved, zero |
 //! | 192 | 96 × `n` | the table: per tensor its name (64 bytes, ASCII, zero-padded), rank (4), dims (4 × 4, unused ones zero), data offset from the file's start (8, a multiple of 64), encoding (4: the file's for a matrix, 0 for the rest) |
 //! | `H` | … | data: each tensor's values, row-major, at its offset; zero bytes between |
 //!
@@ -37,7 +38,8 @@
 //! scale per output column, then the `i8` values, and its weight is `w_ij = q_ij · s_j`.
 //! A file is written at the oldest version that can say what it holds ([`Header::version`]):
 //! f32 files stay version 2, readable by every release since the spec memory; a model without
-//! the per-step spec token is version 4, which older readers refuse by its number.
+//! the per-step spec token is version 4, one with several candidate actions version 5, which
+//! older readers refuse by their number.
 //!
 //! Reading validates everything and returns a [`WeightsError`] for each violation: magic,
 //! version, every length against the header, every hyper-parameter's range, offsets in range,
@@ -53,9 +55,11 @@ pub const MAGIC: [u8; 8] = *b"PASTELW\0";
 /// The newest format version this crate reads and writes. Version 2 added the spec memory
 /// (offset 140, and its tensors after the heads); version 3 the f16 and int8 matrices
 /// (offset 144 and the table's encoding field); version 4 PASTEL without the per-step spec
-/// token (offset 148). A version 1 file is refused with that reason (re-export its
-/// checkpoint).
-pub const VERSION: u32 = 4;
+/// token (offset 148); version 5 several candidate actions a step (offset 152). A version 1
+/// file is refused with that reason (re-export its checkpoint).
+pub const VERSION: u32 = 5;
+/// Most candidate actions a head may propose ([`Header::action_modes`]).
+pub const MAX_ACTION_MODES: u32 = 16;
 /// The oldest format version this crate reads: an f32 file is still written as version 2.
 pub const OLDEST_VERSION: u32 = 2;
 /// Alignment of the header length and of every tensor's data, in bytes.
@@ -211,6 +215,10 @@ pub struct Header {
     /// it a timestep is `[s_t, a_t]`, as PACT's, and the spec reaches the decoder through the
     /// spec memory and the cross-attention. False for PACT.
     pub spec_token: bool,
+    /// Candidate actions the action head proposes at every state, 1..=[`MAX_ACTION_MODES`]:
+    /// with more than one, `mode_head` scores them and the model acts on the best-scored (the
+    /// first of equal scores). 1 in every file before version 5.
+    pub action_modes: u32,
     /// How the matrices are stored.
     pub weights: Encoding,
 }
@@ -592,9 +600,10 @@ impl Layout {
             }
             i -= post.len();
         }
+        let candidates = h.action_dim.saturating_mul(h.action_modes);
         let tail: [(&str, [u32; 2], u32); 4] = [
-            ("action_head.weight", [d, h.action_dim], 2),
-            ("action_head.bias", [h.action_dim, 0], 1),
+            ("action_head.weight", [d, candidates], 2),
+            ("action_head.bias", [candidates, 0], 1),
             ("state_head.weight", [d, h.state_dim], 2),
             ("state_head.bias", [h.state_dim, 0], 1),
         ];
@@ -609,7 +618,20 @@ impl Layout {
         } else {
             0
         };
-        (i < memory).then(|| dxd(&Prefix("layer", i / MEMORY.len()), MEMORY[i % MEMORY.len()]))
+        if i < memory {
+            return Some(dxd(
+                &Prefix("layer", i / MEMORY.len()),
+                MEMORY[i % MEMORY.len()],
+            ));
+        }
+        i -= memory;
+        // The candidates' scores (last, with several candidate actions).
+        let scores: [(&str, [u32; 2], u32); 2] = [
+            ("mode_head.weight", [d, h.action_modes], 2),
+            ("mode_head.bias", [h.action_modes, 0], 1),
+        ];
+        let (n, dims, rank) = scores.get(i).filter(|_| h.action_modes > 1)?;
+        Some(spec(name(&[n]), &dims[..*rank as usize]))
     }
 }
 
@@ -640,9 +662,12 @@ impl Header {
     }
 
     /// The file version that can say what this header holds, the oldest that can: 2 for f32,
-    /// 3 for f16 and int8 matrices, 4 for PASTEL without the per-step spec token.
+    /// 3 for f16 and int8 matrices, 4 for PASTEL without the per-step spec token, 5 for
+    /// several candidate actions.
     pub fn version(&self) -> u32 {
-        if self.drops_spec_token() {
+        if self.action_modes > 1 {
+            5
+        } else if self.drops_spec_token() {
             4
         } else {
             self.weights.version()
@@ -698,6 +723,9 @@ impl Header {
         }
         if self.action_dim != 2 {
             return bad("action_dim", self.action_dim, "must be 2 (ux, uy)");
+        }
+        if !(1..=MAX_ACTION_MODES).contains(&self.action_modes) {
+            return bad("candidate actions", self.action_modes, "must be in 1..=16");
         }
         match self.kind {
             ModelKind::Pact => {
@@ -966,7 +994,9 @@ impl<'a> Weights<'a> {
         }
         let header = read_header(&f)?;
         if header.version() != version {
-            let (field, value) = if version == 4 || header.version() == 4 {
+            let (field, value) = if version == 5 || header.version() == 5 {
+                ("candidate actions", f.u32(152))
+            } else if version == 4 || header.version() == 4 {
                 ("per-step spec token", f.u32(148))
             } else {
                 ("weight encoding", header.weights.code())
@@ -975,7 +1005,8 @@ impl<'a> Weights<'a> {
                 field,
                 value: value.into(),
                 rule: "version 2 files are f32 (0), version 3 files f16 (1) or int8 (2), \
-                       version 4 files PASTEL without the per-step spec token (1)",
+                       version 4 files PASTEL without the per-step spec token (1), version 5 \
+                       files several candidate actions (2..=16)",
             });
         }
         header.validate()?;
@@ -1002,7 +1033,7 @@ impl<'a> Weights<'a> {
                 got: len as u64,
             });
         }
-        if bytes[152..FIXED].iter().any(|&b| b != 0) {
+        if bytes[156..FIXED].iter().any(|&b| b != 0) {
             return Err(WeightsError::BadField {
                 field: "reserved header bytes",
                 value: 0,
@@ -1276,6 +1307,17 @@ fn read_header(f: &Fields<'_>) -> Result<Header, WeightsError> {
                 });
             }
         },
+        action_modes: match f.u32(152) {
+            0 => 1,
+            k @ 2..=MAX_ACTION_MODES => k,
+            other => {
+                return Err(WeightsError::BadField {
+                    field: "candidate actions",
+                    value: other.into(),
+                    rule: "must be 0 (one action) or in 2..=16",
+                });
+            }
+        },
         weights,
     })
 }
@@ -1390,6 +1432,12 @@ pub fn write(
         148,
         &u32::from(h.drops_spec_token()).to_le_bytes(),
     );
+    let modes = if h.action_modes > 1 {
+        h.action_modes
+    } else {
+        0
+    };
+    put(&mut out, 152, &modes.to_le_bytes());
     let mut offset = header_len;
     for (index, t) in header.layout().enumerate() {
         let values = tensors
@@ -1582,6 +1630,7 @@ pub(crate) mod tests {
             },
             memory: false,
             spec_token: pastel,
+            action_modes: 1,
             weights: Encoding::F32,
         }
     }
@@ -1726,7 +1775,7 @@ pub(crate) mod tests {
     #[test]
     fn wrong_version_and_magic_say_so() {
         let bytes = file(&header(ModelKind::Pact, SpecEncoder::None));
-        for (found, says) in [(1, "older file"), (5, "newer file")] {
+        for (found, says) in [(1, "older file"), (6, "newer file")] {
             let mut other = aligned(&bytes);
             other[8] = found as u8;
             let e = Weights::parse(&other).unwrap_err();
@@ -1735,12 +1784,12 @@ pub(crate) mod tests {
                 WeightsError::UnsupportedVersion {
                     found,
                     oldest: 2,
-                    newest: 4,
+                    newest: 5,
                 }
             );
             let text = alloc::format!("{e}");
             assert!(
-                text.contains(says) && text.contains("versions 2 to 4"),
+                text.contains(says) && text.contains("versions 2 to 5"),
                 "{text}"
             );
         }
@@ -1920,6 +1969,80 @@ pub(crate) mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn several_candidate_actions_are_version_5_and_say_so() {
+        let one = header(ModelKind::Pastel, SpecEncoder::Transformer);
+        let field = |bytes: &[u8]| match Weights::parse(&aligned(bytes)) {
+            Err(WeightsError::BadField { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        for (kind, encoder) in [
+            (ModelKind::Pastel, SpecEncoder::Transformer),
+            (ModelKind::Pact, SpecEncoder::None),
+        ] {
+            for encoding in Encoding::ALL {
+                let h = Header {
+                    action_modes: 4,
+                    memory: kind == ModelKind::Pastel,
+                    weights: encoding,
+                    ..header(kind, encoder)
+                };
+                let bytes = file(&h);
+                assert_eq!((bytes[8], bytes[152]), (5, 4), "{kind:?} {encoding}");
+                let held = aligned(&bytes);
+                let w = Weights::parse(&held).expect("reads");
+                assert_eq!(*w.header(), h);
+                let names: Vec<_> = h.layout().map(|t| (t.name, t.dims)).collect();
+                let at = |n: &str| names.iter().find(|(name, _)| name == n).unwrap().1;
+                assert_eq!(at("action_head.weight")[..2], [8, 8], "four pairs");
+                assert_eq!(at("mode_head.weight")[..2], [8, 4]);
+                assert_eq!(at("mode_head.bias")[0], 4);
+                assert_eq!(
+                    names.last().unwrap().0,
+                    "mode_head.bias",
+                    "the scores come last"
+                );
+                // The same file calling itself version 4 (what a reader before version 5
+                // would need) is refused by name.
+                let mut v4 = bytes.clone();
+                v4[8] = 4;
+                assert_eq!(field(&resealed(v4)), "candidate actions");
+            }
+        }
+        // One candidate keeps its version and writes no scores.
+        let bytes = file(&one);
+        assert_eq!((bytes[8], bytes[152]), (2, 0));
+        assert!(one.layout().all(|t| !t.name.starts_with("mode_head")));
+        let mut v5 = bytes.clone();
+        v5[8] = 5;
+        assert_eq!(field(&resealed(v5)), "candidate actions");
+        // 1 written out, 17, a huge count; and a header that asks for 0 or 17 is not written.
+        for k in [1_u32, 17, u32::MAX] {
+            let mut bad = file(&Header {
+                action_modes: 4,
+                ..one
+            });
+            bad[152..156].copy_from_slice(&k.to_le_bytes());
+            assert_eq!(field(&resealed(bad)), "candidate actions", "{k}");
+        }
+        for k in [0, 17] {
+            let h = Header {
+                action_modes: k,
+                ..one
+            };
+            assert!(
+                matches!(
+                    write(&h, &[]),
+                    Err(WeightsError::BadField {
+                        field: "candidate actions",
+                        ..
+                    })
+                ),
+                "{k}"
+            );
+        }
     }
 
     #[test]

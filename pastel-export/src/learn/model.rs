@@ -26,7 +26,7 @@ use std::sync::{Mutex, MutexGuard};
 
 use burn::module::{Module, Param};
 use burn::nn::{Dropout, DropoutConfig, LayerNorm, LayerNormConfig, Linear};
-use burn::tensor::activation::{gelu, softmax};
+use burn::tensor::activation::{gelu, log_softmax, softmax};
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use pastel_stl::tokens::{DEFAULT_TOKENS, KINDS, feature_len};
 use rand::{Rng, SeedableRng};
@@ -100,11 +100,27 @@ pub struct Config {
     /// ignored for PACT.
     #[serde(default = "on")]
     pub spec_token: bool,
+    /// Candidate actions the head proposes at every `s_t`, with a score each; the model acts on
+    /// the best-scored one. 1 (a single regression, the default and every older checkpoint):
+    /// where the expert goes either way (either of two goals, round an obstacle on the left or
+    /// the right) one regressed action averages the ways and heads between them. More: each
+    /// candidate learns one way (winner-take-all) and the score learns which way this start
+    /// takes, so the model commits. At most [`MAX_ACTION_MODES`].
+    #[serde(default = "one")]
+    pub action_modes: usize,
 }
+
+/// Most candidate actions a head may propose ([`Config::action_modes`]).
+pub const MAX_ACTION_MODES: usize = 16;
 
 /// Serde's default of a switch that was always on before it existed.
 fn on() -> bool {
     true
+}
+
+/// Serde's default of a count that was always one before it existed.
+fn one() -> usize {
+    1
 }
 
 /// The spec encoder's kind.
@@ -135,6 +151,7 @@ impl Default for Config {
             max_spec_tokens: DEFAULT_TOKENS,
             memory: false,
             spec_token: true,
+            action_modes: 1,
         }
     }
 }
@@ -179,6 +196,7 @@ impl Config {
             ("n_heads", self.n_heads, 64),
             ("max_steps", self.max_steps, 4096),
             ("max_spec_tokens", self.max_spec_tokens, 4096),
+            ("action_modes", self.action_modes, MAX_ACTION_MODES),
         ] {
             if !(1..=max).contains(&value) {
                 return bad(name, value.to_string(), format!("must be in 1..={max}"));
@@ -358,6 +376,15 @@ impl Init {
 
 /// GPT's weight scale.
 const STD: f32 = 0.02;
+
+/// Share of the action loss that every candidate learns beside the winner (relaxed
+/// winner-take-all, Rupprecht et al. 2017): enough that a candidate no start has yet chosen is
+/// still drawn towards the data, little enough that the candidates stay apart.
+const MODE_RELAX: f32 = 0.05;
+
+/// Weight of the candidates' score (cross-entropy towards the nearest candidate) in the loss.
+/// The scores pick the action the model executes, so they weigh as much as the regression.
+const MODE_SCORE_WEIGHT: f32 = 1.0;
 
 fn dropout(p: f64) -> Dropout {
     // `Config::validate` checked `p` (burn's `init` panics on a value outside [0, 1)).
@@ -782,10 +809,14 @@ pub struct Model {
     pub cross: Option<CrossAttention>,
     /// PASTEL only: after the cross-attention's residual.
     pub ln_cross: Option<LayerNorm>,
-    /// `(d, 2)`: the action, read at `s_t`'s output.
+    /// `(d, 2 · modes)`: the candidate actions, read at `s_t`'s output (mode-major: candidate
+    /// `k` is columns `2k, 2k + 1`).
     pub action_head: Linear,
     /// `(d, 4)`: the next state, read at `a_t`'s output.
     pub state_head: Linear,
+    /// `(d, modes)`: each candidate action's score, read at `s_t`'s output (with more than one
+    /// [`Config::action_modes`]).
+    pub mode_head: Option<Linear>,
     /// `(4)`, untrained: [`Normalization::state_mean`].
     pub state_mean: Param<Tensor<1>>,
     /// `(4)`, untrained.
@@ -796,6 +827,8 @@ pub struct Model {
     pub action_scale: Param<Tensor<1>>,
     /// Tokens per timestep (3 or 2).
     pub tokens_per_step: usize,
+    /// Candidate actions per step ([`Config::action_modes`]).
+    pub action_modes: usize,
     /// Offset of `s_t` in its timestep: 1 after the per-step spec token, else 0.
     pub state_slot: usize,
     /// Heads of the decoder.
@@ -816,8 +849,11 @@ pub struct Input {
 /// What [`Model::forward`] returns, in normalised units.
 #[derive(Clone, Debug)]
 pub struct Output {
-    /// `(b, t, 2)`: `a_t` predicted at `s_t`.
+    /// `(b, t, 2)`: `a_t` predicted at `s_t` (the best-scored candidate, with several).
     pub action: Tensor<3>,
+    /// `(b, t, modes, 2)` candidates and `(b, t, modes)` scores (logits), with several
+    /// [`Config::action_modes`].
+    pub modes: Option<(Tensor<4>, Tensor<3>)>,
     /// `(b, t, 4)`: `s_{t+1}` predicted at `a_t`.
     pub next_state: Tensor<3>,
     /// `(b, d)`: the spec embedding (PASTEL).
@@ -867,13 +903,15 @@ impl Model {
             spec_encoder: c.spec.then(|| SpecEncoder::new(&mut init, c)),
             cross: c.spec.then(|| CrossAttention::new(&mut init, c)),
             ln_cross: c.spec.then(|| init.layer_norm(d)),
-            action_head: init.linear(d, ACTION_DIM, STD),
+            action_head: init.linear(d, ACTION_DIM * c.action_modes, STD),
             state_head: init.linear(d, STATE_DIM, STD),
+            mode_head: (c.action_modes > 1).then(|| init.linear(d, c.action_modes, STD)),
             state_mean: init.constant(norm.state_mean),
             state_scale: init.constant(norm.state_scale),
             action_mean: init.constant(norm.action_mean),
             action_scale: init.constant(norm.action_scale),
             tokens_per_step: c.tokens_per_step(),
+            action_modes: c.action_modes,
             state_slot: c.state_slot(),
             n_heads: c.n_heads,
         })
@@ -1032,8 +1070,30 @@ impl Model {
         };
         let z = z.reshape([b, t, k, d]); // (b, t, k, d)
         let at_slot = |slot: usize| z.clone().narrow(2, slot, 1).reshape([b, t, d]);
+        let at_state = at_slot(self.state_slot);
+        let candidates = self.action_head.forward(at_state.clone()); // (b, t, 2 · modes)
+        let (action, modes) = match &self.mode_head {
+            None => (candidates, None),
+            Some(head) => {
+                let scores = head.forward(at_state); // (b, t, modes)
+                let [_, _, k] = scores.dims();
+                let candidates = candidates.reshape([b, t, k, ACTION_DIM]);
+                // The first of equal best scores, as ONNX's ArgMax and the native decoder.
+                let best = scores
+                    .clone()
+                    .argmax(2)
+                    .reshape([b, t, 1, 1])
+                    .expand([b, t, 1, ACTION_DIM]);
+                let action = candidates
+                    .clone()
+                    .gather(2, best)
+                    .reshape([b, t, ACTION_DIM]);
+                (action, Some((candidates, scores)))
+            }
+        };
         Ok(Output {
-            action: self.action_head.forward(at_slot(self.state_slot)), // (b, t, 2)
+            action, // (b, t, 2)
+            modes,
             next_state: self.state_head.forward(at_slot(self.state_slot + 1)), // (b, t, 4)
             spec,
             cross,
@@ -1046,7 +1106,9 @@ impl Model {
 pub struct Loss {
     /// What is minimised: `prediction + spec_weight · spec`.
     pub total: Tensor<1>,
-    /// MSE + MAE of the normalised actions and next states, over the unmasked steps.
+    /// MSE + MAE of the normalised actions and next states, over the unmasked steps (with
+    /// several candidate actions: the nearest one's, relaxed, plus the scores' cross-entropy
+    /// towards it).
     pub prediction: Tensor<1>,
     /// `1 − cos(spec embedding, mean cross-attention output)`, batch mean (0 for PACT).
     pub spec: Tensor<1>,
@@ -1075,13 +1137,40 @@ impl Model {
             .normalize_actions(input.actions.clone())
             .narrow(1, 0, m);
         let target_s = self.normalize_states(input.states.clone()).narrow(1, 1, m);
-        let err_a = out.action.narrow(1, 0, m) - target_a; // (b, m, 2)
         let err_s = out.next_state.narrow(1, 0, m) - target_s; // (b, m, 4)
+        let mean_over_steps =
+            |per_step: Tensor<3>| (per_step * weights.clone()).sum() / count.clone();
         let term = |e: Tensor<3>, dims: usize| {
             let per_step = (e.clone().powf_scalar(2.0) + e.abs()).sum_dim(2); // (b, m, 1)
-            (per_step * weights.clone()).sum() / count.clone() / dims as f32
+            mean_over_steps(per_step) / dims as f32
         };
-        let prediction = term(err_a, ACTION_DIM) + term(err_s, STATE_DIM);
+        let action = match &out.modes {
+            None => term(out.action.narrow(1, 0, m) - target_a, ACTION_DIM),
+            Some((candidates, scores)) => {
+                let k = candidates.dims()[2];
+                let target = target_a
+                    .reshape([b, m, 1, ACTION_DIM])
+                    .expand([b, m, k, ACTION_DIM]);
+                let e = candidates.clone().narrow(1, 0, m) - target; // (b, m, k, 2)
+                let per_mode = (e.clone().powf_scalar(2.0) + e.abs())
+                    .sum_dim(3)
+                    .reshape([b, m, k])
+                    .div_scalar(ACTION_DIM as f32); // (b, m, k)
+                // Winner-take-all, relaxed: the nearest candidate learns the expert's action,
+                // every candidate a little of it (so none is left untrained), and the score
+                // learns which candidate was nearest.
+                let winner = per_mode.clone().argmin(2); // (b, m, 1)
+                let nearest = per_mode.clone().gather(2, winner.clone()); // (b, m, 1)
+                let spread = per_mode.mean_dim(2); // (b, m, 1)
+                let regression =
+                    nearest.mul_scalar(1.0 - MODE_RELAX) + spread.mul_scalar(MODE_RELAX);
+                let scores = scores.clone().narrow(1, 0, m); // (b, m, k)
+                let log_p = log_softmax(scores, 2);
+                let chosen = log_p.gather(2, winner).neg(); // (b, m, 1)
+                mean_over_steps(regression) + mean_over_steps(chosen).mul_scalar(MODE_SCORE_WEIGHT)
+            }
+        };
+        let prediction = action + term(err_s, STATE_DIM);
         let spec = match (&out.spec, &out.cross) {
             (Some(e), Some(c)) => {
                 let [_, _, d] = c.dims();

@@ -619,6 +619,8 @@ struct Shape {
     spec_token: bool,
     /// Rows of the spec memory (`max_spec_tokens` with one, else 0).
     memory: usize,
+    /// Candidate actions the head proposes (the graph returns the best-scored).
+    action_modes: usize,
 }
 
 fn shape(model: &Model, meta: &Meta) -> Shape {
@@ -637,6 +639,7 @@ fn shape(model: &Model, meta: &Meta) -> Shape {
         } else {
             0
         },
+        action_modes: c.action_modes,
     }
 }
 
@@ -878,8 +881,8 @@ pub fn decode_graph(model: &Model, meta: &Meta) -> Result<ModelProto, Error> {
     // The heads, back to physical units; with several candidate actions the best-scored
     // (ArgMax: the first of equal scores).
     let a = g.linear("action_head", &z);
-    let a = if model.action_modes > 1 {
-        let k = model.action_modes as i64;
+    let a = if s.action_modes > 1 {
+        let k = s.action_modes as i64;
         let scores = g.linear("mode_head", &z); // (1, k)
         let best = g.op(
             "ArgMax",

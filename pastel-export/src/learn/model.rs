@@ -827,8 +827,6 @@ pub struct Model {
     pub action_scale: Param<Tensor<1>>,
     /// Tokens per timestep (3 or 2).
     pub tokens_per_step: usize,
-    /// Candidate actions per step ([`Config::action_modes`]).
-    pub action_modes: usize,
     /// Offset of `s_t` in its timestep: 1 after the per-step spec token, else 0.
     pub state_slot: usize,
     /// Heads of the decoder.
@@ -911,7 +909,6 @@ impl Model {
             action_mean: init.constant(norm.action_mean),
             action_scale: init.constant(norm.action_scale),
             tokens_per_step: c.tokens_per_step(),
-            action_modes: c.action_modes,
             state_slot: c.state_slot(),
             n_heads: c.n_heads,
         })
@@ -1140,9 +1137,12 @@ impl Model {
         let err_s = out.next_state.narrow(1, 0, m) - target_s; // (b, m, 4)
         let mean_over_steps =
             |per_step: Tensor<3>| (per_step * weights.clone()).sum() / count.clone();
+        // Squared plus absolute error, each component; the last axis is the channels.
+        fn mse_mae<const D: usize>(e: Tensor<D>) -> Tensor<D> {
+            e.clone().powf_scalar(2.0) + e.abs()
+        }
         let term = |e: Tensor<3>, dims: usize| {
-            let per_step = (e.clone().powf_scalar(2.0) + e.abs()).sum_dim(2); // (b, m, 1)
-            mean_over_steps(per_step) / dims as f32
+            mean_over_steps(mse_mae(e).sum_dim(2)) / dims as f32 // over (b, m, 1)
         };
         let action = match &out.modes {
             None => term(out.action.narrow(1, 0, m) - target_a, ACTION_DIM),
@@ -1152,13 +1152,13 @@ impl Model {
                     .reshape([b, m, 1, ACTION_DIM])
                     .expand([b, m, k, ACTION_DIM]);
                 let e = candidates.clone().narrow(1, 0, m) - target; // (b, m, k, 2)
-                let per_mode = (e.clone().powf_scalar(2.0) + e.abs())
+                let per_mode = mse_mae(e)
                     .sum_dim(3)
                     .reshape([b, m, k])
                     .div_scalar(ACTION_DIM as f32); // (b, m, k)
                 // Winner-take-all, relaxed: the nearest candidate learns the expert's action,
-                // every candidate a little of it (so none is left untrained), and the score
-                // learns which candidate was nearest.
+                // the candidates' mean a little of it (so none is left untrained), and the
+                // scores learn which candidate was nearest.
                 let winner = per_mode.clone().argmin(2); // (b, m, 1)
                 let nearest = per_mode.clone().gather(2, winner.clone()); // (b, m, 1)
                 let spread = per_mode.mean_dim(2); // (b, m, 1)

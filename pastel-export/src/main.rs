@@ -200,7 +200,7 @@ enum EncoderKind {
 // The settings of a new run: --resume reads the saved ones and refuses these.
 #[command(group(clap::ArgGroup::new("fresh").multiple(true)))]
 struct TrainArgs {
-    /// Dataset files (pastel-dataset/1); with --resume, the run's own
+    /// Dataset files of one robot: the first's scenario is the run's; a later one may add records of its specs or specs of its own; with --resume, the run's own
     #[arg(long, value_name = "FILE", num_args = 1.., value_parser = path, required_unless_present = "resume", group = "fresh")]
     data: Vec<PathBuf>,
     /// The model

@@ -525,6 +525,16 @@ fn per_spec_trains_on_the_first_trajectories_of_each_spec() {
 
 /// A family dataset of `families` (as `scenarios/families.toml` otherwise), two experts each.
 fn family_file(dir: &std::path::Path, families: &[&str], seed: u64) -> std::path::PathBuf {
+    family_file_with(dir, families, seed, |text| text)
+}
+
+/// [`family_file`] with `edit` applied to the scenario text.
+fn family_file_with(
+    dir: &std::path::Path,
+    families: &[&str],
+    seed: u64,
+    edit: impl Fn(String) -> String,
+) -> std::path::PathBuf {
     use pastel_export::data::dataset;
     use pastel_export::data::scenario::Scenario;
     let text = include_str!("../../scenarios/families.toml");
@@ -533,12 +543,12 @@ fn family_file(dir: &std::path::Path, families: &[&str], seed: u64) -> std::path
         text.find("held_out").unwrap(),
     );
     let list: Vec<String> = families.iter().map(|f| format!("{f:?}")).collect();
-    let text = format!(
+    let text = edit(format!(
         "{}train = [{}]\n{}",
         &text[..from],
         list.join(", "),
         &text[to..]
-    );
+    ));
     let out = dir.join(format!("{}-{seed}.safetensors", families.join("+")));
     let scenario = Scenario::from_toml(&text).unwrap();
     dataset::generate(
@@ -552,34 +562,90 @@ fn family_file(dir: &std::path::Path, families: &[&str], seed: u64) -> std::path
     out
 }
 
+/// The spec name of each example, in order.
+fn example_names(data: &batch::Data) -> Vec<&str> {
+    data.examples
+        .iter()
+        .map(|e| data.spec_names[e.spec_name].as_str())
+        .collect()
+}
+
 #[test]
-fn a_later_file_may_weight_some_of_the_first_files_specs() {
+fn a_later_file_may_weight_the_earlier_specs_or_add_its_own() {
     let dir = tempfile::tempdir().unwrap();
     let both = family_file(dir.path(), &["reach", "sequence"], 1);
     let sequence = family_file(dir.path(), &["sequence"], 2);
     let until = family_file(dir.path(), &["until"], 3);
     let data = batch::load(&[both.clone(), sequence.clone()]).unwrap();
     assert_eq!(data.spec_names, ["reach", "sequence"]);
-    let names: Vec<&str> = data
-        .examples
-        .iter()
-        .map(|e| data.spec_names[e.spec_name].as_str())
-        .collect();
     // The first file's records in its order (reach, then sequence), then the later file's,
     // filed under the first file's index of "sequence", each with its own spec text.
     assert_eq!(
-        names,
+        example_names(&data),
         [
             "reach", "reach", "sequence", "sequence", "sequence", "sequence"
         ]
     );
     assert_eq!(data.specs.len(), 6, "every record has its own boxes");
-    // A later file with a spec the first lacks is refused, naming both lists.
-    for paths in [vec![sequence.clone(), both.clone()], vec![both, until]] {
-        let err = batch::load(&paths).unwrap_err().to_string();
-        assert!(
-            err.contains("a later file may hold some of the first's specs"),
-            "{err}"
-        );
-    }
+    // A later file's own specs are named after the earlier files', in its order.
+    let data = batch::load(&[sequence.clone(), both.clone(), until]).unwrap();
+    assert_eq!(data.spec_names, ["sequence", "reach", "until"]);
+    assert_eq!(
+        example_names(&data),
+        [
+            "sequence", "sequence", "reach", "reach", "sequence", "sequence", "until", "until"
+        ]
+    );
+    // Another robot is refused, naming the dynamics.
+    let faster = family_file_with(dir.path(), &["reach"], 4, |text| {
+        text.replace("max_speed = 1.0", "max_speed = 1.5")
+    });
+    let err = batch::load(&[both, faster]).unwrap_err().to_string();
+    assert!(
+        err.contains("dynamics") && err.contains("the same robot"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_run_on_families_and_the_papers_specs_evaluates_the_first_files_scenario() {
+    // Task families first (their scenario is the run's), the paper's three specs after them:
+    // the model trains on all five, and the closed-loop evaluation rolls out the families
+    // trained on and the held-out one, which the families' scenario draws.
+    let dir = tempfile::tempdir().unwrap();
+    let families = family_file(dir.path(), &["reach", "sequence"], 5);
+    let s = Settings {
+        data: vec![
+            families,
+            concat!(env!("CARGO_MANIFEST_DIR"), "/../data/paper-300.safetensors").into(),
+        ],
+        epochs: 1,
+        batch: 8,
+        eval_n: 1,
+        per_spec: Some(2),
+        ..settings(true)
+    };
+    let out = dir.path().join("run");
+    let run = train::run(&s, &out, &Session::default()).unwrap();
+    assert_eq!(
+        run.meta.spec_names,
+        ["reach", "sequence", "phi1", "phi2", "phi3"]
+    );
+    let report = run.report.expect("evaluated after the epoch");
+    let evaluated: Vec<&str> = report.specs.iter().map(|r| r.name.as_str()).collect();
+    assert_eq!(evaluated, ["reach", "sequence", "any-order"]);
+    let log = std::fs::read_to_string(out.join("log.csv")).unwrap();
+    let header = log.lines().next().unwrap();
+    assert!(header.contains("sat_sequence,") && header.contains("sat_any-order,"));
+    assert!(!header.contains("phi1"), "{header}");
+    // The checkpoint evaluates in the same scenario, as the evaluate command does.
+    let latest = std::fs::read_to_string(out.join("latest")).unwrap();
+    let scenario = pastel_export::data::scenario::Scenario::from_toml(
+        &std::fs::read_to_string(out.join(latest.trim()).join("scenario.toml")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        scenario.with_held_out(&run.meta.spec_names),
+        ["reach", "sequence", "any-order"]
+    );
 }

@@ -601,14 +601,31 @@ impl Scenario {
         }
     }
 
-    /// `trained` (the names a model was trained on), then the `[families]` held out of its
-    /// data: what evaluation reports, the held-out ones last.
-    pub fn with_held_out(&self, trained: &[String]) -> Vec<String> {
-        let held_out = self.families.iter().flat_map(|f| &f.held_out);
+    /// The names of `trained` that this scenario rolls out (its [`task_names`](Self::task_names)),
+    /// in their order. A model may also have trained on a later data file's specs from another
+    /// scenario of the same robot (the paper's specs beside task families): those are trained
+    /// on, and rolled out with their own scenario, not this one.
+    pub fn own_names(&self, trained: &[String]) -> Vec<String> {
+        let own = self.task_names();
         trained
             .iter()
+            .filter(|name| own.contains(name))
             .cloned()
-            .chain(held_out.map(|h| h.name().to_owned()))
+            .collect()
+    }
+
+    /// The [`own_names`](Self::own_names) of `trained` (the names a model was trained on), then
+    /// the `[families]` held out of its data that it did not train on: what evaluation reports,
+    /// the held-out ones last.
+    pub fn with_held_out(&self, trained: &[String]) -> Vec<String> {
+        let held_out = self.families.iter().flat_map(|f| &f.held_out);
+        self.own_names(trained)
+            .into_iter()
+            .chain(
+                held_out
+                    .map(|h| h.name().to_owned())
+                    .filter(|name| !trained.contains(name)),
+            )
             .collect()
     }
 

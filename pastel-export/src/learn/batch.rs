@@ -96,7 +96,7 @@ pub struct Data {
     pub examples: Vec<Example>,
     /// Distinct spec token matrices.
     pub specs: Vec<SpecTokens>,
-    /// Spec names, in the files' index order (the same in every file).
+    /// Spec names: the first file's in its index order, then those a later file adds.
     pub spec_names: Vec<String>,
     /// The first file's scenario (TOML text): dynamics, bounds and specs for evaluation.
     pub scenario_text: String,
@@ -183,12 +183,14 @@ pub fn read_mask(path: &Path, n: usize, steps: usize) -> Result<Option<Vec<f32>>
 }
 
 /// Reads dataset files (as [`dataset::read_file`]) into examples. The first file names the
-/// specs (or families); a later one may hold any of them, not all (more records of some
-/// shapes to weight a mix), and its records are filed under the first file's names.
+/// specs (or families) and the scenario a run evaluates in; a later one may hold some of
+/// them (more records of some shapes to weight a mix), filed under the earlier name, and
+/// specs of its own, from another scenario of the same robot (the paper's specs beside task
+/// families), named after the earlier files' in its order.
 ///
 /// # Errors
-/// [`Error::Setting`] for no files, [`Error::File`] for a file with a spec name the first
-/// lacks, other dynamics, or records that do not fit them, [`Error::Spec`] or [`Error::Tokens`]
+/// [`Error::Setting`] for no files, [`Error::File`] for a file of other dynamics than the
+/// first, or records that do not fit them, [`Error::Spec`] or [`Error::Tokens`]
 /// for a spec that does not parse or tokenize; the errors of [`dataset::read_file`] and
 /// [`read_mask`].
 pub fn load(paths: &[PathBuf]) -> Result<Data, Error> {
@@ -224,22 +226,31 @@ pub fn load_where(
             None => dataset::read_file(path)?,
         };
         let this = Scenario::from_toml(&file.scenario)?;
-        let names: Vec<String> = file.specs.iter().map(|(n, _)| n.clone()).collect();
-        // Each of this file's spec indices as an index into the first file's names.
-        let filed: Option<Vec<usize>> = names
-            .iter()
-            .map(|n| data.spec_names.iter().position(|m| m == n))
-            .collect();
-        let (Some(filed), true) = (filed, this.dynamics == scenario.dynamics) else {
+        if this.dynamics != scenario.dynamics {
             return Err(Error::file(
                 path,
                 format!(
-                    "has specs {names:?} and dynamics {:?}; the first file of data has {:?} and \
-                     {:?} (a later file may hold some of the first's specs, no others)",
-                    this.dynamics, data.spec_names, scenario.dynamics
+                    "has dynamics {:?}; the first file of data has {:?} (every file of a run \
+                     is data of the same robot)",
+                    this.dynamics, scenario.dynamics
                 ),
             ));
-        };
+        }
+        // Each of this file's spec indices as an index into the run's names: a spec the
+        // earlier files have is filed under it, a new one is added after them.
+        let filed: Vec<usize> = file
+            .specs
+            .iter()
+            .map(|(name, _)| {
+                data.spec_names
+                    .iter()
+                    .position(|m| m == name)
+                    .unwrap_or_else(|| {
+                        data.spec_names.push(name.clone());
+                        data.spec_names.len() - 1
+                    })
+            })
+            .collect();
         add_file(
             &mut data,
             &mut by_text,

@@ -51,7 +51,8 @@ pub const FORMAT: &str = "pastel-checkpoint/1";
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Settings {
-    /// Dataset files (`pastel-dataset/1`), read in order.
+    /// Dataset files of one robot, read in order ([`batch::load`]: the first names the
+    /// scenario; a later one may add specs of its own).
     pub data: Vec<PathBuf>,
     /// The model (PASTEL or PACT, and its size).
     pub model: Config,
@@ -295,8 +296,9 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
     // Data, split by trajectory; DAgger's records (all for training) after the files'.
     let mut data = with_dagger(&settings, out, 0)?;
     let scenario = Scenario::from_toml(&data.scenario_text)?;
-    // Evaluated: the specs trained on, then any task family held out of the data (logged
-    // beside them, never used to pick the best checkpoint).
+    // Evaluated: the specs trained on that the first file's scenario holds, then any task
+    // family held out of the data (logged beside them, never used to pick the best checkpoint).
+    let own_names = scenario.own_names(&data.spec_names);
     let evaluated_names = scenario.with_held_out(&data.spec_names);
     let base = data.examples.len();
     let (mut train, heldout) = batch::split(base, settings.heldout, settings.seed);
@@ -442,7 +444,7 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
         // The best checkpoint is chosen on the specs trained on, never on a held-out family.
         let better = report
             .as_ref()
-            .map(|r| r.first(data.spec_names.len()))
+            .map(|r| r.first(own_names.len()))
             .map(|r| [r.mean_satisfaction(), r.mean_robustness()])
             .filter(|s| {
                 meta.best
@@ -471,11 +473,11 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
                 heldout_spec: held_spec,
                 seconds: elapsed,
                 report: report.as_ref(),
-                trained: data.spec_names.len(),
+                trained: own_names.len(),
             },
         )?;
         if evaluated {
-            let held_out = &evaluated_names[data.spec_names.len()..];
+            let held_out = &evaluated_names[own_names.len()..];
             let title = format!(
                 "{} {}, closed-loop satisfaction per epoch",
                 if settings.model.spec {
@@ -513,7 +515,7 @@ pub fn run(settings: &Settings, out: &Path, session: &Session) -> Result<Summary
             let (labels, stats) = dagger::round(
                 &model.valid(),
                 &data.scenario_text,
-                &data.spec_names,
+                &own_names,
                 &settings.dagger,
                 settings.seed,
                 round,

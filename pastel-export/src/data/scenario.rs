@@ -604,7 +604,7 @@ impl Scenario {
     /// The names of `trained` that this scenario rolls out (its [`task_names`](Self::task_names)),
     /// in their order. A model may also have trained on a later data file's specs from another
     /// scenario of the same robot (the paper's specs beside task families): those are trained
-    /// on, and rolled out with their own scenario, not this one.
+    /// on but not rolled out here; the runtime's `rollout` measures them in their own scenario.
     pub fn own_names(&self, trained: &[String]) -> Vec<String> {
         let own = self.task_names();
         trained
